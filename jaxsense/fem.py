@@ -1,0 +1,205 @@
+"""Piecewise-linear (P1) Galerkin discretisation of `[0, l]` with Dirichlet ends.
+
+The unknowns are the coefficients of the `n - 1` interior hat functions
+`phi_1 ... phi_{n-1}` of the paper's section 4. Every integral is a composite
+Gauss-Legendre rule with `quadrature_order` points per element (the paper used two),
+so the same rule integrates the constant matrices and the sensor-dependent ones.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float
+
+
+class Mesh(eqx.Module):
+    """A uniform mesh of `n_elements` elements on `[0, length]` with a quadrature rule.
+
+    All fields are static: they fix array shapes, so changing one recompiles.
+    """
+
+    n_elements: int = eqx.field(static=True)
+    length: float = eqx.field(static=True, default=1.0)
+    quadrature_order: int = eqx.field(static=True, default=2)
+
+    def __check_init__(self):
+        if not isinstance(self.n_elements, int | np.integer) or self.n_elements < 2:
+            raise ValueError(
+                f"n_elements={self.n_elements!r} is invalid: need an integer >= 2 "
+                "(one interior node at least)"
+            )
+        if not np.isfinite(self.length) or self.length <= 0:
+            raise ValueError(f"length={self.length!r} is invalid: need a finite value > 0")
+        if (
+            not isinstance(self.quadrature_order, int | np.integer)
+            or not 1 <= self.quadrature_order <= 64
+        ):
+            raise ValueError(
+                f"quadrature_order={self.quadrature_order!r} is invalid: need an integer "
+                "number of Gauss points per element in 1..64"
+            )
+
+    @property
+    def h(self) -> float:
+        """Element width `l / n`."""
+        return self.length / self.n_elements
+
+    @property
+    def n_unknowns(self) -> int:
+        """Number of interior nodes, `n - 1`."""
+        return self.n_elements - 1
+
+    def nodes(self) -> Float[Array, " n_unknowns"]:
+        """Coordinates of the interior nodes `i l / n`, `i = 1 ... n-1`."""
+        return jnp.arange(1, self.n_elements) * self.h
+
+    def quadrature(self) -> tuple[Float[Array, "n_elements q"], Float[Array, "n_elements q"]]:
+        """Composite Gauss-Legendre points and weights, one row per element."""
+        tau, w = np.polynomial.legendre.leggauss(self.quadrature_order)
+        left = np.arange(self.n_elements)[:, None] * self.h
+        points = left + 0.5 * self.h * (1.0 + tau)[None, :]
+        weights = np.broadcast_to(0.5 * self.h * w, points.shape)
+        return jnp.asarray(points), jnp.asarray(weights)
+
+    def local_basis(self) -> tuple[Float[Array, "q 2"], Float[Array, " 2"]]:
+        """Values at the Gauss points of the element's two hats, and their slopes.
+
+        Column 0 is the hat of the element's left node, column 1 of its right node.
+        """
+        tau, _ = np.polynomial.legendre.leggauss(self.quadrature_order)
+        values = np.stack([0.5 * (1.0 - tau), 0.5 * (1.0 + tau)], axis=1)
+        slopes = np.array([-1.0, 1.0]) / self.h
+        return jnp.asarray(values), jnp.asarray(slopes)
+
+
+class Tridiagonal(eqx.Module):
+    """A tridiagonal matrix by its bands: `lower[i] = A[i, i-1]`, `upper[i] = A[i, i+1]`.
+
+    The convention (`lower[0] = upper[-1] = 0`) is that of `jax.lax.linalg.tridiagonal_solve`.
+    """
+
+    lower: Float[Array, "... n"]
+    diagonal: Float[Array, "... n"]
+    upper: Float[Array, "... n"]
+
+    def to_dense(self) -> Float[Array, "n n"]:
+        return (
+            jnp.diag(self.diagonal)
+            + jnp.diag(self.lower[1:], k=-1)
+            + jnp.diag(self.upper[:-1], k=1)
+        )
+
+    def matvec(self, x: Float[Array, " n"]) -> Float[Array, " n"]:
+        zero = jnp.zeros_like(x[:1])
+        below = jnp.concatenate([zero, x[:-1]])
+        above = jnp.concatenate([x[1:], zero])
+        return self.lower * below + self.diagonal * x + self.upper * above
+
+
+def _assemble(local: Float[Array, "n_elements 2 2"]) -> Tridiagonal:
+    """Sum element matrices into the interior-node bands (boundary rows dropped)."""
+    diagonal = local[:-1, 1, 1] + local[1:, 0, 0]
+    upper = jnp.concatenate([local[1:-1, 0, 1], jnp.zeros(1, local.dtype)])
+    lower = jnp.concatenate([jnp.zeros(1, local.dtype), local[1:-1, 1, 0]])
+    return Tridiagonal(lower, diagonal, upper)
+
+
+def assemble_weighted_mass(
+    mesh: Mesh, coefficient: Float[ArrayLike, "n_elements q"] | float = 1.0
+) -> Tridiagonal:
+    """Bands of `W_ij = ∫ kappa(xi) phi_i phi_j dxi` for `kappa` given at the Gauss points.
+
+    With `kappa = 1` this is the mass matrix `M`; with `kappa = sum_k c_k^2` it is the
+    observer matrix `Q(s)` of `C*C` (section 2.2 with `L = C*`).
+    """
+    _, weights = mesh.quadrature()
+    values, _ = mesh.local_basis()
+    kw = weights * jnp.asarray(coefficient, dtype=weights.dtype)
+    local = jnp.einsum("eq,qa,qb->eab", kw, values, values)
+    return _assemble(local)
+
+
+def assemble_mass(mesh: Mesh) -> Tridiagonal:
+    """Mass (Gram) matrix `M_ij = ∫ phi_i phi_j`; equals `h/6 tridiag(1, 4, 1)`."""
+    return assemble_weighted_mass(mesh)
+
+
+def assemble_stiffness(mesh: Mesh) -> Tridiagonal:
+    """Stiffness matrix `K_ij = ∫ phi_i' phi_j'`; equals `1/h tridiag(-1, 2, -1)`."""
+    _, weights = mesh.quadrature()
+    _, slopes = mesh.local_basis()
+    length = jnp.sum(weights, axis=1)
+    local = length[:, None, None] * slopes[None, :, None] * slopes[None, None, :]
+    return _assemble(local)
+
+
+def assemble_advection(mesh: Mesh) -> Tridiagonal:
+    """Advection matrix `G_ij = ∫ phi_j' phi_i`, the weak form of `x_xi` tested with `phi_i`.
+
+    This is the transpose of the paper's printed `L^n_ij = ∫ phi_i' phi_j` (NOTES item 1):
+    with `G`, `-a2 G` transports the field towards `xi = l` when `a2 > 0`.
+    It equals `1/2 tridiag(-1, 0, 1)` and is skew-symmetric.
+    """
+    _, weights = mesh.quadrature()
+    values, slopes = mesh.local_basis()
+    # local[e, a, b] = ∫_e phi_b' phi_a
+    local = jnp.einsum("eq,qa,b->eab", weights, values, slopes)
+    return _assemble(local)
+
+
+def interpolate(mesh: Mesh, function) -> Float[Array, " n_unknowns"]:
+    """Nodal interpolant: coefficients `X_i = f(xi_i)` at the interior nodes.
+
+    In 1D the `H_0^1`-orthogonal projection `P_n` onto the P1 space (the paper's choice)
+    coincides with the nodal interpolant for any `f` in `H_0^1` (NOTES item 4).
+    """
+    return jnp.asarray(function(mesh.nodes()))
+
+
+def evaluate(
+    mesh: Mesh, coefficients: Float[Array, " n_unknowns"], points: Float[ArrayLike, "..."]
+) -> Float[Array, "..."]:
+    """Value of the Galerkin field `sum_i X_i phi_i` at arbitrary points of `[0, l]`."""
+    full = jnp.concatenate([jnp.zeros(1), coefficients, jnp.zeros(1)]).astype(
+        coefficients.dtype
+    )
+    grid = jnp.arange(mesh.n_elements + 1) * mesh.h
+    return jnp.interp(jnp.asarray(points), grid, full)
+
+
+def at_quadrature(
+    mesh: Mesh, coefficients: Float[Array, " n_unknowns"]
+) -> Float[Array, "n_elements q"]:
+    """Values of the Galerkin field at the Gauss points of every element."""
+    values, _ = mesh.local_basis()
+    zero = jnp.zeros(1, coefficients.dtype)
+    left = jnp.concatenate([zero, coefficients])
+    right = jnp.concatenate([coefficients, zero])
+    return left[:, None] * values[None, :, 0] + right[:, None] * values[None, :, 1]
+
+
+def slope_per_element(
+    mesh: Mesh, coefficients: Float[Array, " n_unknowns"]
+) -> Float[Array, " n_elements"]:
+    """Derivative of the Galerkin field, constant on each element."""
+    zero = jnp.zeros(1, coefficients.dtype)
+    full = jnp.concatenate([zero, coefficients, zero])
+    return jnp.diff(full) / mesh.h
+
+
+def load_vector(
+    mesh: Mesh, values: Float[Array, "n_elements q"]
+) -> Float[Array, " n_unknowns"]:
+    """Galerkin load vector `b_i = ∫ f phi_i` for `f` given at the Gauss points."""
+    basis, _ = mesh.local_basis()
+    _, weights = mesh.quadrature()
+    local = jnp.einsum("eq,qa->ea", weights * values, basis)
+    return local[:-1, 1] + local[1:, 0]
+
+
+def integrate(mesh: Mesh, values: Float[Array, "n_elements q"]) -> Float[Array, ""]:
+    """`∫_0^l f` for `f` given at the Gauss points."""
+    _, weights = mesh.quadrature()
+    return jnp.sum(weights * values)

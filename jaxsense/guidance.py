@@ -1,0 +1,150 @@
+"""Sensor guidance policies: fixed sensors, Case 1 (3.5) and Case 2 (3.16).
+
+A policy is a small pytree of its parameters plus the rule that moves the sensors. The
+continuous laws give a velocity `ds/dt`; the switching law gives the next positions at its
+switching instants. The solver (`simulate.py`) decides how to integrate each kind.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float
+
+from .fem import Mesh, at_quadrature, evaluate
+from .sensors import AbstractShape, output_error, shapes_at_quadrature
+
+
+def _is_concrete(*values) -> bool:
+    return not any(isinstance(v, jax.core.Tracer) for v in values)
+
+
+class AbstractGuidance(eqx.Module):
+    """A rule for moving the sensors from what the observer knows."""
+
+    @abc.abstractmethod
+    def velocity(
+        self,
+        mesh: Mesh,
+        shape: AbstractShape,
+        positions: Float[Array, " m"],
+        error: Float[Array, " n_unknowns"],
+    ) -> Float[Array, " m"]:
+        """Continuous part of the law: `ds/dt` given the positions and the error `ebar`."""
+
+
+class FixedGuidance(AbstractGuidance):
+    """Immobile sensors: the baseline of every figure in section 4."""
+
+    def velocity(self, mesh, shape, positions, error):
+        return jnp.zeros_like(positions)
+
+
+class SwitchingGuidance(AbstractGuidance):
+    """Case 1 (3.5): every `switch_period`, jump to the largest output error in the support.
+
+    At each instant `t_k = k * switch_period` (`k >= 1`; the sensors hold their initial
+    positions on `[0, switch_period)`) sensor `i` jumps to the point of
+    `[s_i - dxi, s_i + dxi]` where `|eps(t_k, xi; s_i)| = |c e + d v_i|` is largest, and
+    stands still until the next instant. The maximum is taken over `search_points`
+    equally spaced candidates spanning the support (the current position is the middle
+    one, and it wins ties, so a sensor that sees no error does not move: Remark 3.1).
+    Candidates whose support would leave `[0, l]` are excluded.
+    """
+
+    switch_period: float = eqx.field(static=True, default=0.1)
+    search_points: int = eqx.field(static=True, default=201)
+
+    def __check_init__(self):
+        if not np.isfinite(self.switch_period) or self.switch_period <= 0:
+            raise ValueError(
+                f"switch_period={self.switch_period!r} is invalid: need a finite value > 0"
+            )
+        if (
+            not isinstance(self.search_points, int | np.integer)
+            or self.search_points < 3
+            or self.search_points % 2 == 0
+        ):
+            raise ValueError(
+                f"search_points={self.search_points!r} is invalid: need an odd integer >= 3 "
+                "(the middle candidate is the current position)"
+            )
+
+    def velocity(self, mesh, shape, positions, error):
+        return jnp.zeros_like(positions)
+
+    def next_positions(
+        self,
+        mesh: Mesh,
+        shape: AbstractShape,
+        noise_shape: AbstractShape | None,
+        positions: Float[Array, " m"],
+        error: Float[Array, " n_unknowns"],
+        bounds: tuple[Array, Array],
+        noise: Float[ArrayLike, " m"] = 0.0,
+    ) -> Float[Array, " m"]:
+        """The argmax of (3.5) for every sensor."""
+        offsets = jnp.linspace(-1.0, 1.0, self.search_points) * shape.half_width
+        noise = jnp.broadcast_to(jnp.asarray(noise, positions.dtype), positions.shape)
+        centre = self.search_points // 2
+
+        def one(position, v):
+            candidates = position + offsets
+            eps = output_error(
+                shape, noise_shape, position, candidates, evaluate(mesh, error, candidates), v
+            )
+            size = jnp.abs(eps)
+            admissible = (candidates >= bounds[0]) & (candidates <= bounds[1])
+            size = jnp.where(admissible, size, -jnp.inf)
+            best = jnp.argmax(size)
+            return jnp.where(size[best] > size[centre], candidates[best], position)
+
+        return jax.vmap(one)(positions, noise)
+
+
+class LyapunovGuidance(AbstractGuidance):
+    """Case 2 (3.16): `ds_i/dt = -2 gamma < ∂C_i/∂s_i ebar, C_i ebar >_{L2,g}`.
+
+    `∂c/∂s` comes from `jax.jvp` of the shaping function. With `gamma > 0` this is the law
+    exactly as printed. Since `2 c ∂c/∂s = ∂(c^2)/∂s`, it is gradient *descent* of
+    `∫ c(xi; s_i)^2 ebar^2 g`, the error energy the sensor sees: it moves a sensor towards
+    the side of its support where the error is smaller (see docs/reproduction.md, item 7).
+    `reverse=True` flips the sign (gradient ascent: the sensor climbs towards larger
+    error). It is an option of this library, not the paper's law.
+
+    `weight` is the density `g(xi) > 0` of (3.11), a function of `xi`; `None` means `g = 1`.
+    """
+
+    gamma: Float[ArrayLike, ""] = 1.0
+    reverse: bool = eqx.field(static=True, default=False)
+    weight: Callable[[Array], Array] | None = eqx.field(static=True, default=None)
+
+    def __check_init__(self):
+        if _is_concrete(self.gamma):
+            g = np.asarray(self.gamma)
+            if g.shape != () or not np.isfinite(g) or g < 0:
+                raise ValueError(
+                    f"gamma={self.gamma!r} is invalid: need a finite scalar >= 0 "
+                    "(the sign of the law is chosen with reverse=True, not by gamma)"
+                )
+
+    def weight_at(self, points: Array) -> Array:
+        """`g` at the given points."""
+        if self.weight is None:
+            return jnp.ones_like(points)
+        return jnp.broadcast_to(jnp.asarray(self.weight(points)), points.shape)
+
+    def velocity(self, mesh, shape, positions, error):
+        points, weights = mesh.quadrature()
+        c, dc_ds = jax.jvp(
+            lambda s: shapes_at_quadrature(mesh, shape, s), (positions,), (jnp.ones_like(positions),)
+        )
+        e = at_quadrature(mesh, error)
+        density = weights * self.weight_at(points) * e**2
+        rate = -2.0 * self.gamma * jnp.sum(dc_ds * c * density[None], axis=(1, 2))
+        return -rate if self.reverse else rate

@@ -1,0 +1,197 @@
+"""The problem as immutable pytrees: process, sensors, solver settings, scenario.
+
+Arrays (coefficients, positions, gains) are leaves, so they can be differentiated and
+vmapped; whatever fixes a shape (mesh size, quadrature order, number of saves, horizon,
+policy kind) is static. Every constructor validates its inputs and raises a `ValueError`
+that names the parameter, its value and what is allowed. Defaults are the paper's
+section-4 values; where the paper is silent the choice is documented in
+`docs/reproduction.md`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float
+
+from .fem import Mesh
+from .guidance import AbstractGuidance, FixedGuidance
+from .sensors import AbstractShape, QuarticNoiseProfile, SmoothedBox, admissible_bounds
+
+SOLVERS = ("tsit5", "dopri5", "dopri8", "kvaerno5")
+
+
+def paper_initial_condition(xi: Array) -> Array:
+    """`x(0, xi) = sin(pi xi / l) exp(-7 xi^2)` with `l = 1` (Figure 4.1)."""
+    return jnp.sin(jnp.pi * xi) * jnp.exp(-7.0 * xi**2)
+
+
+def zero_field(xi: Array) -> Array:
+    """`xhat(0, xi) = 0`, the paper's initial estimate."""
+    return jnp.zeros_like(xi)
+
+
+def _concrete(value) -> np.ndarray | None:
+    if isinstance(value, jax.core.Tracer):
+        return None
+    return np.asarray(value)
+
+
+def _check_scalar(name: str, value, *, positive: bool = False) -> None:
+    v = _concrete(value)
+    if v is None:
+        return
+    if v.shape != () or not np.isfinite(v) or (positive and v <= 0):
+        allowed = "a finite scalar > 0" if positive else "a finite scalar"
+        raise ValueError(f"{name}={value!r} is invalid: need {allowed}")
+
+
+class Process(eqx.Module):
+    """`x_t = a1 x_xixi - a2 x_xi - a3 x` on `[0, l]`, `x = 0` at both ends (2.1).
+
+    `a2 > 0` transports the field towards `xi = l`. The control input `b2 u` of (2.1) is
+    zero in the paper's study and here.
+    """
+
+    diffusion: Float[ArrayLike, ""] = 5e-3
+    advection: Float[ArrayLike, ""] = 0.15
+    decay: Float[ArrayLike, ""] = 3e-3
+    initial_condition: Callable[[Array], Array] = eqx.field(
+        static=True, default=paper_initial_condition
+    )
+    initial_estimate: Callable[[Array], Array] = eqx.field(static=True, default=zero_field)
+
+    def __check_init__(self):
+        _check_scalar("diffusion (a1)", self.diffusion, positive=True)
+        _check_scalar("advection (a2)", self.advection)
+        _check_scalar("decay (a3)", self.decay)
+        for name in ("initial_condition", "initial_estimate"):
+            if not callable(getattr(self, name)):
+                raise ValueError(
+                    f"{name}={getattr(self, name)!r} is invalid: need a function of xi"
+                )
+
+
+class Sensors(eqx.Module):
+    """`m` sensors: centres `s_k`, output shaping `c` and noise shaping `d` (section 2.1)."""
+
+    positions: Float[Array, " m"]
+    shape: AbstractShape = SmoothedBox()
+    noise_shape: AbstractShape = QuarticNoiseProfile()
+
+    def __init__(self, positions, shape=None, noise_shape=None, *, half_width=None):
+        if half_width is not None and (shape is not None or noise_shape is not None):
+            raise ValueError("half_width is given twice: pass it or the shapes, not both")
+        if half_width is not None:
+            _check_scalar("half_width", half_width, positive=True)
+        hw = 0.1 if half_width is None else half_width
+        self.shape = SmoothedBox(hw) if shape is None else shape
+        self.noise_shape = QuarticNoiseProfile(hw) if noise_shape is None else noise_shape
+        p = _concrete(positions)
+        if p is not None:
+            if p.ndim != 1:
+                raise ValueError(
+                    f"positions has shape {p.shape}: need a 1-D list of sensor centres"
+                )
+            if p.size == 0:
+                raise ValueError("positions=[] is invalid: need at least one sensor")
+            if not np.all(np.isfinite(p)):
+                raise ValueError(f"positions={p.tolist()} is invalid: every value must be finite")
+        self.positions = jnp.asarray(positions, dtype=float)
+
+    def __check_init__(self):
+        for name in ("shape", "noise_shape"):
+            if not isinstance(getattr(self, name), AbstractShape):
+                raise ValueError(
+                    f"{name}={getattr(self, name)!r} is invalid: need an AbstractShape"
+                )
+        a, b = _concrete(self.shape.half_width), _concrete(self.noise_shape.half_width)
+        if a is not None and b is not None and not np.allclose(a, b):
+            raise ValueError(
+                f"noise_shape.half_width={float(b)} differs from shape.half_width={float(a)}: "
+                "c and d must share the sensor support"
+            )
+
+    @property
+    def count(self) -> int:
+        return self.positions.shape[0]
+
+
+class SolverSettings(eqx.Module):
+    """Time integration: a diffrax solver with PID step-size control (NOTES item 6).
+
+    The default, Tsit5 at `rtol = 1e-10, atol = 1e-12`, keeps the error norms within 1e-6
+    (relative) of a run with tenfold tighter tolerances; `tests/test_simulate.py` checks it.
+    """
+
+    solver: str = eqx.field(static=True, default="tsit5")
+    rtol: float = eqx.field(static=True, default=1e-10)
+    atol: float = eqx.field(static=True, default=1e-12)
+    max_steps: int = eqx.field(static=True, default=200_000)
+
+    def __check_init__(self):
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver={self.solver!r} is invalid: choose one of {SOLVERS}")
+        for name in ("rtol", "atol"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or not 0 < v < 1:
+                raise ValueError(f"{name}={v!r} is invalid: need a value in (0, 1)")
+        if not isinstance(self.max_steps, int | np.integer) or self.max_steps < 1:
+            raise ValueError(f"max_steps={self.max_steps!r} is invalid: need an integer >= 1")
+
+    def tightened(self, factor: float = 10.0) -> SolverSettings:
+        """The same settings with both tolerances divided by `factor`."""
+        return SolverSettings(self.solver, self.rtol / factor, self.atol / factor, self.max_steps)
+
+
+class Scenario(eqx.Module):
+    """Everything one simulation needs: process, mesh, sensors, policy, horizon, solver.
+
+    `t_final` and `num_saves` are static (they fix the number of Case 1 intervals and the
+    shape of the output); the saves are `num_saves` uniform times from 0 to `t_final`.
+    """
+
+    sensors: Sensors
+    process: Process = Process()
+    mesh: Mesh = Mesh(80)
+    policy: AbstractGuidance = FixedGuidance()
+    t_final: float = eqx.field(static=True, default=10.0)
+    num_saves: int = eqx.field(static=True, default=201)
+    solver: SolverSettings = SolverSettings()
+
+    def __check_init__(self):
+        if not isinstance(self.policy, AbstractGuidance):
+            raise ValueError(f"policy={self.policy!r} is invalid: need an AbstractGuidance")
+        if not isinstance(self.t_final, int | float | np.floating | np.integer) or not (
+            np.isfinite(self.t_final) and self.t_final > 0
+        ):
+            raise ValueError(f"t_final={self.t_final!r} is invalid: need a finite value > 0")
+        if not isinstance(self.num_saves, int | np.integer) or self.num_saves < 2:
+            raise ValueError(f"num_saves={self.num_saves!r} is invalid: need an integer >= 2")
+        length = self.mesh.length
+        hw = _concrete(self.sensors.shape.half_width)
+        if hw is not None and not float(hw) < length / 2:
+            raise ValueError(
+                f"half_width={float(hw)} is invalid: need 0 < half_width < l/2 = {length / 2} "
+                "so that a sensor's support fits in the domain"
+            )
+        p = _concrete(self.sensors.positions)
+        if p is not None and hw is not None:
+            lo, hi = (float(b) for b in admissible_bounds(length, hw))
+            bad = p[(p < lo - 1e-12) | (p > hi + 1e-12)]
+            if bad.size:
+                where = "outside [0, l]" if np.any((bad < 0) | (bad > length)) else (
+                    "too close to the boundary"
+                )
+                raise ValueError(
+                    f"positions={p.tolist()} is invalid: {bad.tolist()} {where}; every centre "
+                    f"must lie in [half_width, l - half_width] = [{lo:g}, {hi:g}] so that its "
+                    "support stays inside the domain"
+                )
+
+    def save_times(self) -> Float[Array, " num_saves"]:
+        return jnp.linspace(0.0, self.t_final, self.num_saves)
