@@ -162,9 +162,7 @@ def evaluate(
     mesh: Mesh, coefficients: Float[Array, " n_unknowns"], points: Float[ArrayLike, "..."]
 ) -> Float[Array, "..."]:
     """Value of the Galerkin field `sum_i X_i phi_i` at arbitrary points of `[0, l]`."""
-    full = jnp.concatenate([jnp.zeros(1), coefficients, jnp.zeros(1)]).astype(
-        coefficients.dtype
-    )
+    full = jnp.concatenate([jnp.zeros(1), coefficients, jnp.zeros(1)]).astype(coefficients.dtype)
     grid = jnp.arange(mesh.n_elements + 1) * mesh.h
     return jnp.interp(jnp.asarray(points), grid, full)
 
@@ -189,9 +187,7 @@ def slope_per_element(
     return jnp.diff(full) / mesh.h
 
 
-def load_vector(
-    mesh: Mesh, values: Float[Array, "n_elements q"]
-) -> Float[Array, " n_unknowns"]:
+def load_vector(mesh: Mesh, values: Float[Array, "n_elements q"]) -> Float[Array, " n_unknowns"]:
     """Galerkin load vector `b_i = ∫ f phi_i` for `f` given at the Gauss points."""
     basis, _ = mesh.local_basis()
     _, weights = mesh.quadrature()

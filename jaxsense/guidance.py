@@ -16,12 +16,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
+from ._checks import check_scalar, float_leaf
 from .fem import Mesh, at_quadrature, evaluate
 from .sensors import AbstractShape, output_error, shapes_at_quadrature
-
-
-def _is_concrete(*values) -> bool:
-    return not any(isinstance(v, jax.core.Tracer) for v in values)
 
 
 class AbstractGuidance(eqx.Module):
@@ -120,18 +117,19 @@ class LyapunovGuidance(AbstractGuidance):
     `weight` is the density `g(xi) > 0` of (3.11), a function of `xi`; `None` means `g = 1`.
     """
 
-    gamma: Float[ArrayLike, ""] = 1.0
+    gamma: Float[ArrayLike, ""] = eqx.field(default=1.0, converter=float_leaf)
     reverse: bool = eqx.field(static=True, default=False)
     weight: Callable[[Array], Array] | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
-        if _is_concrete(self.gamma):
-            g = np.asarray(self.gamma)
-            if g.shape != () or not np.isfinite(g) or g < 0:
-                raise ValueError(
-                    f"gamma={self.gamma!r} is invalid: need a finite scalar >= 0 "
-                    "(the sign of the law is chosen with reverse=True, not by gamma)"
-                )
+        try:
+            check_scalar("gamma", self.gamma, nonnegative=True)
+        except ValueError as err:
+            raise ValueError(
+                f"{err} (the sign of the law is chosen with reverse=True, not by gamma)"
+            ) from None
+        if self.weight is not None and not callable(self.weight):
+            raise ValueError(f"weight={self.weight!r} is invalid: need a function g(xi) > 0")
 
     def weight_at(self, points: Array) -> Array:
         """`g` at the given points."""
@@ -142,7 +140,9 @@ class LyapunovGuidance(AbstractGuidance):
     def velocity(self, mesh, shape, positions, error):
         points, weights = mesh.quadrature()
         c, dc_ds = jax.jvp(
-            lambda s: shapes_at_quadrature(mesh, shape, s), (positions,), (jnp.ones_like(positions),)
+            lambda s: shapes_at_quadrature(mesh, shape, s),
+            (positions,),
+            (jnp.ones_like(positions),),
         )
         e = at_quadrature(mesh, error)
         density = weights * self.weight_at(points) * e**2

@@ -76,9 +76,7 @@ class Observer(eqx.Module):
         """
         positions = self.admissible(y["positions"])
         error = y["state"] - y["estimate"]
-        injection = self.mass_inverse @ apply_observer_gain(
-            self.mesh, self.shape, positions, error
-        )
+        injection = self.mass_inverse @ apply_observer_gain(self.mesh, self.shape, positions, error)
         velocity = self.policy.velocity(self.mesh, self.shape, positions, error)
         blocked = ((y["positions"] <= self.lower) & (velocity < 0)) | (
             (y["positions"] >= self.upper) & (velocity > 0)

@@ -13,11 +13,11 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
+from ._checks import check_scalar, float_leaf, is_concrete
 from .fem import Mesh
 from .guidance import AbstractGuidance, FixedGuidance
 from .sensors import AbstractShape, QuarticNoiseProfile, SmoothedBox, admissible_bounds
@@ -36,18 +36,7 @@ def zero_field(xi: Array) -> Array:
 
 
 def _concrete(value) -> np.ndarray | None:
-    if isinstance(value, jax.core.Tracer):
-        return None
-    return np.asarray(value)
-
-
-def _check_scalar(name: str, value, *, positive: bool = False) -> None:
-    v = _concrete(value)
-    if v is None:
-        return
-    if v.shape != () or not np.isfinite(v) or (positive and v <= 0):
-        allowed = "a finite scalar > 0" if positive else "a finite scalar"
-        raise ValueError(f"{name}={value!r} is invalid: need {allowed}")
+    return np.asarray(value) if is_concrete(value) else None
 
 
 class Process(eqx.Module):
@@ -57,18 +46,18 @@ class Process(eqx.Module):
     zero in the paper's study and here.
     """
 
-    diffusion: Float[ArrayLike, ""] = 5e-3
-    advection: Float[ArrayLike, ""] = 0.15
-    decay: Float[ArrayLike, ""] = 3e-3
+    diffusion: Float[ArrayLike, ""] = eqx.field(default=5e-3, converter=float_leaf)
+    advection: Float[ArrayLike, ""] = eqx.field(default=0.15, converter=float_leaf)
+    decay: Float[ArrayLike, ""] = eqx.field(default=3e-3, converter=float_leaf)
     initial_condition: Callable[[Array], Array] = eqx.field(
         static=True, default=paper_initial_condition
     )
     initial_estimate: Callable[[Array], Array] = eqx.field(static=True, default=zero_field)
 
     def __check_init__(self):
-        _check_scalar("diffusion (a1)", self.diffusion, positive=True)
-        _check_scalar("advection (a2)", self.advection)
-        _check_scalar("decay (a3)", self.decay)
+        check_scalar("diffusion (a1)", self.diffusion, positive=True)
+        check_scalar("advection (a2)", self.advection)
+        check_scalar("decay (a3)", self.decay)
         for name in ("initial_condition", "initial_estimate"):
             if not callable(getattr(self, name)):
                 raise ValueError(
@@ -87,7 +76,7 @@ class Sensors(eqx.Module):
         if half_width is not None and (shape is not None or noise_shape is not None):
             raise ValueError("half_width is given twice: pass it or the shapes, not both")
         if half_width is not None:
-            _check_scalar("half_width", half_width, positive=True)
+            check_scalar("half_width", half_width, positive=True)
         hw = 0.1 if half_width is None else half_width
         self.shape = SmoothedBox(hw) if shape is None else shape
         self.noise_shape = QuarticNoiseProfile(hw) if noise_shape is None else noise_shape
@@ -184,8 +173,10 @@ class Scenario(eqx.Module):
             lo, hi = (float(b) for b in admissible_bounds(length, hw))
             bad = p[(p < lo - 1e-12) | (p > hi + 1e-12)]
             if bad.size:
-                where = "outside [0, l]" if np.any((bad < 0) | (bad > length)) else (
-                    "too close to the boundary"
+                where = (
+                    "outside [0, l]"
+                    if np.any((bad < 0) | (bad > length))
+                    else ("too close to the boundary")
                 )
                 raise ValueError(
                     f"positions={p.tolist()} is invalid: {bad.tolist()} {where}; every centre "

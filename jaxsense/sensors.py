@@ -16,15 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
+from ._checks import check_scalar, float_leaf, is_concrete
 from .fem import Mesh, Tridiagonal, assemble_weighted_mass, at_quadrature, load_vector
-
-
-def _finite_positive(name: str, value) -> None:
-    if isinstance(value, jax.core.Tracer):
-        return
-    v = np.asarray(value)
-    if v.shape != () or not np.isfinite(v) or v <= 0:
-        raise ValueError(f"{name}={value!r} is invalid: need a finite scalar > 0")
 
 
 class AbstractShape(eqx.Module):
@@ -45,11 +38,11 @@ class SmoothedBox(AbstractShape):
     `xi_r`/`xi_l` cubic written once with `|xi - s|`; it is C¹ with zero slope at both ends.
     """
 
-    half_width: Float[ArrayLike, ""] = 0.1
+    half_width: Float[ArrayLike, ""] = eqx.field(default=0.1, converter=float_leaf)
     flat_fraction: float = eqx.field(static=True, default=0.6)
 
     def __check_init__(self):
-        _finite_positive("half_width", self.half_width)
+        check_scalar("half_width", self.half_width, positive=True)
         if not 0.0 <= self.flat_fraction < 1.0:
             raise ValueError(
                 f"flat_fraction={self.flat_fraction!r} is invalid: need 0 <= value < 1"
@@ -72,13 +65,13 @@ class QuarticNoiseProfile(AbstractShape):
     make `d` jump twice; they are not used.
     """
 
-    half_width: Float[ArrayLike, ""] = 0.1
-    sigma_min: Float[ArrayLike, ""] = 0.1
-    sigma_max: Float[ArrayLike, ""] = 1.0
+    half_width: Float[ArrayLike, ""] = eqx.field(default=0.1, converter=float_leaf)
+    sigma_min: Float[ArrayLike, ""] = eqx.field(default=0.1, converter=float_leaf)
+    sigma_max: Float[ArrayLike, ""] = eqx.field(default=1.0, converter=float_leaf)
 
     def __check_init__(self):
-        _finite_positive("half_width", self.half_width)
-        if not any(isinstance(v, jax.core.Tracer) for v in (self.sigma_min, self.sigma_max)):
+        check_scalar("half_width", self.half_width, positive=True)
+        if is_concrete(self.sigma_min, self.sigma_max):
             lo, hi = float(self.sigma_min), float(self.sigma_max)
             if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 <= lo <= hi):
                 raise ValueError(

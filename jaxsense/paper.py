@@ -1,0 +1,216 @@
+"""The paper's section-4 study: scenarios, the runs behind Figures 4.1-4.5, the summary.
+
+Every value the paper states is used as stated; every value it leaves open has a default
+here, and `docs/reproduction.md` gives the reason for each.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Iterable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .fem import Mesh, evaluate
+from .guidance import AbstractGuidance, FixedGuidance, LyapunovGuidance, SwitchingGuidance
+from .observer import lyapunov_functional
+from .problem import Process, Scenario, Sensors, SolverSettings
+from .sensors import QuarticNoiseProfile, SmoothedBox
+from .simulate import Trajectory, simulate
+
+POLICIES = ("fixed", "case1", "case2", "case2-reversed")
+POLICY_LABELS = {
+    "fixed": "fixed",
+    "case1": "Case 1 (3.5)",
+    "case2": "Case 2 (3.16), as printed",
+    "case2-reversed": "Case 2, reversed sign (not in paper)",
+}
+SENSOR_LAYOUTS = {"one sensor": (0.5,), "two sensors": (0.475, 0.525)}
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyConfig:
+    """Every parameter of the section-4 study. Paper values unless marked otherwise."""
+
+    diffusion: float = 5e-3  # a1, paper
+    advection: float = 0.15  # a2, paper
+    decay: float = 3e-3  # a3, paper
+    length: float = 1.0  # l, paper
+    half_width: float = 0.1  # dxi = l/10, paper
+    flat_fraction: float = 0.6  # c = 1 on |xi - s| <= 0.6 dxi, paper
+    sigma_min: float = 0.1  # d at the sensor centre; not stated (unused without noise)
+    sigma_max: float = 1.0  # d outside the support; not stated (unused without noise)
+    elements: int = 80  # n, paper
+    quadrature: int = 2  # Gauss points per element, paper
+    t_final: float = 10.0  # not stated: 1.5 transport times l/a2
+    saves: int = 201  # output resolution (every 0.05 s)
+    gamma: float = 1.0  # Case 2 gain; not stated
+    switch_period: float = 0.5  # Case 1 period; not stated: dxi/period = 0.2 > a2
+    search_points: int = 201  # Case 1 argmax grid over the support (spacing dxi/100)
+    solver: str = "tsit5"
+    rtol: float = 1e-10
+    atol: float = 1e-12
+    profile_times: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)  # Figure 4.3 snapshots
+
+    def as_dict(self) -> dict:
+        """JSON-ready copy (tuples become lists)."""
+        return {
+            k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()
+        }
+
+
+def make_policy(name: str, config: StudyConfig = StudyConfig()) -> AbstractGuidance:
+    """The guidance policy called `name` (one of `POLICIES`) with the config's gains."""
+    if name == "fixed":
+        return FixedGuidance()
+    if name == "case1":
+        return SwitchingGuidance(config.switch_period, config.search_points)
+    if name in ("case2", "case2-reversed"):
+        return LyapunovGuidance(config.gamma, reverse=name == "case2-reversed")
+    raise ValueError(f"policy={name!r} is invalid: choose one of {POLICIES}")
+
+
+def make_scenario(
+    positions: Iterable[float], policy: str, config: StudyConfig = StudyConfig()
+) -> Scenario:
+    """The paper's process and sensors with the given initial positions and policy."""
+    return Scenario(
+        sensors=Sensors(
+            jnp.asarray(list(positions), dtype=float),
+            SmoothedBox(config.half_width, config.flat_fraction),
+            QuarticNoiseProfile(config.half_width, config.sigma_min, config.sigma_max),
+        ),
+        process=Process(config.diffusion, config.advection, config.decay),
+        mesh=Mesh(config.elements, config.length, config.quadrature),
+        policy=make_policy(policy, config),
+        t_final=config.t_final,
+        num_saves=config.saves,
+        solver=SolverSettings(config.solver, config.rtol, config.atol),
+    )
+
+
+def check_success(trajectory: Trajectory, what: str) -> None:
+    """Raise a `RuntimeError` naming the run if the solver did not succeed."""
+    if not bool(trajectory.succeeded):
+        raise RuntimeError(
+            f"the solver failed for {what} (diffrax result code {int(trajectory.result)}); "
+            "try a larger max_steps or looser tolerances"
+        )
+
+
+def lyapunov_along(scenario: Scenario, trajectory: Trajectory) -> np.ndarray:
+    """`V(t)` of (3.12) at the save times of a finished run."""
+    policy = scenario.policy if isinstance(scenario.policy, LyapunovGuidance) else None
+
+    def one(positions, error):
+        return lyapunov_functional(
+            scenario.mesh, scenario.process, scenario.sensors.shape, positions, error, policy
+        )
+
+    return np.asarray(jax.vmap(one)(trajectory.sensor_positions, trajectory.errors))
+
+
+def run_study(
+    config: StudyConfig = StudyConfig(),
+    *,
+    policies: Iterable[str] = POLICIES,
+    progress: Callable[[Iterable], Iterable] = lambda it: it,
+) -> dict:
+    """Run every policy for the one- and two-sensor layouts; return arrays by layout/policy."""
+    runs = [(layout, policy) for layout in SENSOR_LAYOUTS for policy in policies]
+    results: dict = {layout: {} for layout in SENSOR_LAYOUTS}
+    for layout, policy in progress(runs):
+        scenario = make_scenario(SENSOR_LAYOUTS[layout], policy, config)
+        trajectory = simulate(scenario)
+        check_success(trajectory, f"{policy}, {layout}")
+        results[layout][policy] = {"scenario": scenario, "trajectory": trajectory}
+    return results
+
+
+def profiles(
+    scenario: Scenario, trajectory: Trajectory, times: Iterable[float], points: np.ndarray
+) -> np.ndarray:
+    """Error profiles `e(t, xi)` at the save times nearest to `times`."""
+    saved = np.asarray(trajectory.times)
+    rows = [int(np.argmin(np.abs(saved - t))) for t in times]
+    return np.stack(
+        [np.asarray(evaluate(scenario.mesh, trajectory.errors[j], points)) for j in rows]
+    )
+
+
+def case2_velocity_map(
+    config: StudyConfig = StudyConfig(), centres: np.ndarray | None = None
+) -> dict:
+    """Case 2 velocity at t = 0 for one sensor placed anywhere, both signs (NOTES item 7)."""
+    scenario = make_scenario([0.5], "case2", config)
+    mesh = scenario.mesh
+    if centres is None:
+        centres = np.linspace(config.half_width, config.length - config.half_width, 321)
+    error0 = jnp.asarray(
+        scenario.process.initial_condition(mesh.nodes())
+        - scenario.process.initial_estimate(mesh.nodes())
+    )
+    law = LyapunovGuidance(config.gamma)
+    velocity = jax.vmap(lambda s: law.velocity(mesh, scenario.sensors.shape, s[None], error0)[0])(
+        jnp.asarray(centres)
+    )
+    return {"centres": np.asarray(centres), "velocity_printed": np.asarray(velocity)}
+
+
+def quadrature_study(
+    config: StudyConfig = StudyConfig(),
+    orders: Iterable[int] = (1, 2, 3, 4, 8),
+    *,
+    policy: str = "case2",
+    progress: Callable[[Iterable], Iterable] = lambda it: it,
+) -> dict:
+    """Sensitivity of one run to the Gauss rule (NOTES item 5), single sensor at 0.5."""
+    out = {}
+    for order in progress(list(orders)):
+        cfg = dataclasses.replace(config, quadrature=order)
+        scenario = make_scenario(SENSOR_LAYOUTS["one sensor"], policy, cfg)
+        trajectory = simulate(scenario)
+        check_success(trajectory, f"{policy} with quadrature order {order}")
+        out[order] = trajectory
+    return out
+
+
+def summarise(config: StudyConfig, results: dict, extra: dict | None = None) -> dict:
+    """The JSON-ready numbers behind the figures, plus derived comparisons."""
+    summary: dict = {"config": config.as_dict(), "layouts": {}}
+    for layout, by_policy in results.items():
+        entry: dict = {"initial_positions": list(SENSOR_LAYOUTS[layout]), "policies": {}}
+        baseline = float(by_policy["fixed"]["trajectory"].integrated_squared_error)
+        for policy, run in by_policy.items():
+            tr: Trajectory = run["trajectory"]
+            norms = np.asarray(tr.error_norms)
+            ise = float(tr.integrated_squared_error)
+            record = {
+                "label": POLICY_LABELS[policy],
+                "t": np.asarray(tr.times).tolist(),
+                "error_l2": norms.tolist(),
+                "sensor_positions": np.asarray(tr.sensor_positions).tolist(),
+                "integrated_squared_error": ise,
+                "integrated_squared_error_vs_fixed": ise / baseline,
+                "final_error_l2": float(norms[-1]),
+                "num_steps": int(tr.num_steps),
+                "num_rejected_steps": int(tr.num_rejected_steps),
+            }
+            for t_mark in (1.0, 2.0, 5.0):
+                j = int(np.argmin(np.abs(np.asarray(tr.times) - t_mark)))
+                record[f"error_l2_at_{t_mark:g}"] = float(norms[j])
+            if policy.startswith("case2"):
+                v = lyapunov_along(run["scenario"], tr)
+                record["lyapunov_V"] = v.tolist()
+                record["lyapunov_V_max_increase"] = float(max(0.0, np.max(np.diff(v))))
+            entry["policies"][policy] = record
+        ranking = sorted(
+            entry["policies"], key=lambda p: entry["policies"][p]["integrated_squared_error"]
+        )
+        entry["ranking_by_integrated_squared_error"] = ranking
+        summary["layouts"][layout] = entry
+    if extra:
+        summary.update(extra)
+    return summary

@@ -1,0 +1,238 @@
+"""Figures. The one module that imports matplotlib.
+
+Each `plot_*` function draws on `ax` (a new figure when `ax is None`) and returns the
+artists it drew; each `figure_*` function builds one whole figure of the reproduction from
+the results of `jaxsense.paper.run_study` and returns the `Figure`.
+"""
+
+from __future__ import annotations
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from .paper import POLICY_LABELS, SENSOR_LAYOUTS, profiles
+
+STYLES = {
+    "fixed": {"color": "k", "linestyle": "-"},
+    "case1": {"color": "tab:blue", "linestyle": "--"},
+    "case2": {"color": "tab:red", "linestyle": ":"},
+    "case2-reversed": {"color": "tab:gray", "linestyle": "-."},
+}
+
+
+def _axes(ax):
+    if ax is None:
+        _, ax = plt.subplots()
+    return ax
+
+
+def plot_field(points, values, ax=None, **kwargs):
+    """A field `f(xi)` on `[0, l]`."""
+    ax = _axes(ax)
+    (line,) = ax.plot(points, values, **kwargs)
+    ax.set_xlabel(r"$\xi$")
+    return line
+
+
+def plot_error_norms(by_policy: dict, ax=None):
+    """`||e(t)||` for each policy of one sensor layout (Figure 4.2)."""
+    ax = _axes(ax)
+    lines = []
+    for policy, run in by_policy.items():
+        tr = run["trajectory"]
+        (line,) = ax.plot(tr.times, tr.error_norms, label=POLICY_LABELS[policy], **STYLES[policy])
+        lines.append(line)
+    ax.set_xlabel("t")
+    ax.set_ylabel(r"$\|e(t)\|_{L_2}$")
+    ax.legend()
+    return lines
+
+
+def plot_sensor_paths(by_policy: dict, policies, ax=None):
+    """Sensor positions against time; the fixed sensors as solid lines (Figures 4.4, 4.5)."""
+    ax = _axes(ax)
+    lines = []
+    for policy in policies:
+        tr = by_policy[policy]["trajectory"]
+        paths = np.asarray(tr.sensor_positions)
+        style = dict(STYLES[policy])
+        drawstyle = "steps-post" if policy == "case1" else "default"
+        for k in range(paths.shape[1]):
+            (line,) = ax.plot(
+                tr.times,
+                paths[:, k],
+                drawstyle=drawstyle,
+                label=POLICY_LABELS[policy] if k == 0 else None,
+                **style,
+            )
+            lines.append(line)
+    ax.set_xlabel("t")
+    ax.set_ylabel(r"sensor position $\xi^s(t)$")
+    ax.legend()
+    return lines
+
+
+def figure_4_1(scenario, points=None):
+    """Initial state `x(0, xi)` and estimate `xhat(0, xi)`."""
+    points = np.linspace(0.0, scenario.mesh.length, 401) if points is None else points
+    fig, ax = plt.subplots(figsize=(6, 4))
+    plot_field(
+        points,
+        np.asarray(scenario.process.initial_condition(points)),
+        ax,
+        color="k",
+        label=r"$x(0,\xi)=\sin(\pi\xi)e^{-7\xi^2}$",
+    )
+    plot_field(
+        points,
+        np.asarray(scenario.process.initial_estimate(points)),
+        ax,
+        color="tab:blue",
+        linestyle="--",
+        label=r"$\hat x(0,\xi)$",
+    )
+    ax.set_ylabel("initial condition")
+    ax.set_title("Figure 4.1: initial condition")
+    ax.legend()
+    fig.tight_layout()
+    return fig
+
+
+def figure_2_1(sensors, centre: float, length: float = 1.0):
+    """The shaping functions `c` and `d` at `xi^s = centre` (the paper's Figure 2.1)."""
+    points = np.linspace(0.0, length, 1001)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    plot_field(
+        points,
+        np.asarray(sensors.shape(points, centre)),
+        axes[0],
+        color="k",
+        label=r"$c(\xi;\xi^s)$",
+    )
+    box = (np.abs(points - centre) <= float(sensors.shape.half_width)).astype(float)
+    plot_field(points, box, axes[0], color="tab:gray", linestyle="--", label="box")
+    axes[0].set_title("(a) output shaping $c$")
+    d = np.asarray(sensors.noise_shape(points, centre))
+    plot_field(points, d, axes[1], color="k", label=r"$d(\xi;\xi^s)$")
+    plot_field(
+        points,
+        d * box,
+        axes[1],
+        color="tab:red",
+        linestyle=":",
+        label=r"$d$ times box (enters $y$)",
+    )
+    axes[1].set_title(r"(b) noise shaping $d$ (continuous reading)")
+    for ax in axes:
+        ax.legend()
+    fig.tight_layout()
+    return fig
+
+
+def figure_4_2(results):
+    """Error norms, fixed vs Case 1 vs Case 2, one and two sensors."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for ax, (layout, by_policy) in zip(axes, results.items(), strict=True):
+        plot_error_norms(by_policy, ax)
+        ax.set_title(f"{layout}: initial positions {list(SENSOR_LAYOUTS[layout])}")
+    fig.suptitle("Figure 4.2: evolution of state error norms")
+    fig.tight_layout()
+    return fig
+
+
+def figure_4_3(results, times):
+    """Error profiles `e(t, xi)` at several times, one row per sensor layout."""
+    fig, axes = plt.subplots(
+        len(results), len(times), figsize=(3.2 * len(times), 6.5), sharex=True, squeeze=False
+    )
+    for row, (layout, by_policy) in enumerate(results.items()):
+        for policy, run in by_policy.items():
+            sc, tr = run["scenario"], run["trajectory"]
+            points = np.linspace(0.0, sc.mesh.length, 401)
+            prof = profiles(sc, tr, times, points)
+            for col in range(len(times)):
+                axes[row, col].plot(
+                    points, prof[col], label=POLICY_LABELS[policy], **STYLES[policy]
+                )
+        for col, t in enumerate(times):
+            ax = axes[row, col]
+            ax.set_title(f"{layout}, t = {t:g}")
+            ax.set_xlabel(r"$\xi$")
+            ax.axhline(0.0, color="0.8", linewidth=0.5)
+        axes[row, 0].set_ylabel(r"$e(t,\xi)$")
+    axes[0, -1].legend(fontsize="small")
+    fig.suptitle("Figure 4.3: spatial distribution of the error at different times")
+    fig.tight_layout()
+    return fig
+
+
+def _figure_paths(results, policies, title):
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for ax, (layout, by_policy) in zip(axes, results.items(), strict=True):
+        plot_sensor_paths(by_policy, ["fixed", *[p for p in policies if p in by_policy]], ax)
+        ax.set_title(layout)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def figure_4_4(results):
+    """Case 1 sensor trajectories (dashed) against the fixed sensors (solid)."""
+    return _figure_paths(results, ["case1"], "Figure 4.4: Case 1 sensor trajectories")
+
+
+def figure_4_5(results):
+    """Case 2 sensor trajectories (dotted; reversed sign dash-dot) against fixed (solid)."""
+    return _figure_paths(
+        results, ["case2", "case2-reversed"], "Figure 4.5: Case 2 sensor trajectories"
+    )
+
+
+def figure_case2_direction(velocity_map: dict, scenario):
+    """Where (3.16) moves a sensor: velocity at t = 0 against the initial error profile."""
+    centres = velocity_map["centres"]
+    velocity = velocity_map["velocity_printed"]
+    mesh = scenario.mesh
+    points = np.linspace(0.0, mesh.length, 401)
+    error0 = np.asarray(scenario.process.initial_condition(points)) - np.asarray(
+        scenario.process.initial_estimate(points)
+    )
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    ax.plot(centres, velocity, color="tab:red", linestyle=":", label="(3.16) as printed")
+    ax.plot(centres, -velocity, color="tab:gray", linestyle="-.", label="reversed sign")
+    ax.axhline(0.0, color="0.7", linewidth=0.6)
+    ax.set_xlabel(r"sensor centre $\xi^s$")
+    ax.set_ylabel(r"$d\xi^s/dt$ at $t = 0$")
+    twin = ax.twinx()
+    twin.plot(points, error0**2, color="k", linewidth=1, label=r"$e(0,\xi)^2$")
+    twin.set_ylabel(r"$e(0,\xi)^2$")
+    peak = points[np.argmax(np.abs(error0))]
+    ax.axvline(peak, color="k", linestyle="--", linewidth=0.6)
+    handles = ax.get_legend_handles_labels()
+    handles2 = twin.get_legend_handles_labels()
+    ax.legend(handles[0] + handles2[0], handles[1] + handles2[1], loc="lower right")
+    ax.set_title("Case 2 direction: printed law moves away from the error peak")
+    fig.tight_layout()
+    return fig
+
+
+def figure_quadrature(study: dict):
+    """Error norm and sensor path of one run for several Gauss rules (NOTES item 5)."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    reference = study[max(study)]
+    for order, tr in study.items():
+        axes[0].semilogy(
+            tr.times,
+            np.abs(np.asarray(tr.error_norms - reference.error_norms)) + 1e-18,
+            label=f"{order} point(s)",
+        )
+        axes[1].plot(tr.times, tr.sensor_positions[:, 0], label=f"{order} point(s)")
+    axes[0].set_title(f"|norm - norm with {max(study)} points|")
+    axes[0].set_xlabel("t")
+    axes[1].set_title("sensor path")
+    axes[1].set_xlabel("t")
+    for ax in axes:
+        ax.legend(fontsize="small")
+    fig.suptitle("Dependence on the Gauss-Legendre rule (Case 2, one sensor)")
+    fig.tight_layout()
+    return fig
