@@ -32,13 +32,16 @@ class Mesh(eqx.Module):
             )
         if not np.isfinite(self.length) or self.length <= 0:
             raise ValueError(f"length={self.length!r} is invalid: need a finite value > 0")
+        # One point per element under-integrates the mass matrix (h/4 tridiag(1, 2, 1),
+        # condition number ~ n^2), which makes the system needlessly stiff.
         if (
             not isinstance(self.quadrature_order, int | np.integer)
-            or not 1 <= self.quadrature_order <= 64
+            or not 2 <= self.quadrature_order <= 64
         ):
             raise ValueError(
                 f"quadrature_order={self.quadrature_order!r} is invalid: need an integer "
-                "number of Gauss points per element in 1..64"
+                "number of Gauss points per element in 2..64 (2 integrates M, K and the "
+                "advection matrix exactly)"
             )
 
     @property

@@ -123,7 +123,7 @@ def run_study(
     results: dict = {layout: {} for layout in SENSOR_LAYOUTS}
     for layout, policy in progress(runs):
         scenario = make_scenario(SENSOR_LAYOUTS[layout], policy, config)
-        trajectory = simulate(scenario)
+        trajectory = simulate(scenario, throw=False)
         check_success(trajectory, f"{policy}, {layout}")
         results[layout][policy] = {"scenario": scenario, "trajectory": trajectory}
     return results
@@ -141,27 +141,75 @@ def profiles(
 
 
 def case2_velocity_map(
-    config: StudyConfig = StudyConfig(), centres: np.ndarray | None = None
+    config: StudyConfig = StudyConfig(),
+    orders: Iterable[int] = (2, 16),
+    centres: np.ndarray | None = None,
 ) -> dict:
-    """Case 2 velocity at t = 0 for one sensor placed anywhere, both signs (NOTES item 7)."""
-    scenario = make_scenario([0.5], "case2", config)
-    mesh = scenario.mesh
+    """Case 2 velocity (3.16) at t = 0 of one sensor placed anywhere (NOTES items 5, 7).
+
+    One curve per Gauss rule: with few points the velocity is only piecewise smooth in
+    the sensor position, since the sensor's breakpoints cross the quadrature points.
+    """
     if centres is None:
         centres = np.linspace(config.half_width, config.length - config.half_width, 321)
-    error0 = jnp.asarray(
-        scenario.process.initial_condition(mesh.nodes())
-        - scenario.process.initial_estimate(mesh.nodes())
-    )
     law = LyapunovGuidance(config.gamma)
-    velocity = jax.vmap(lambda s: law.velocity(mesh, scenario.sensors.shape, s[None], error0)[0])(
-        jnp.asarray(centres)
-    )
-    return {"centres": np.asarray(centres), "velocity_printed": np.asarray(velocity)}
+    velocities = {}
+    for order in orders:
+        scenario = make_scenario([0.5], "case2", dataclasses.replace(config, quadrature=order))
+        mesh, shape = scenario.mesh, scenario.sensors.shape
+        nodes = mesh.nodes()
+        error0 = scenario.process.initial_condition(nodes) - scenario.process.initial_estimate(
+            nodes
+        )
+        velocities[order] = np.asarray(
+            jax.vmap(law.velocity, in_axes=(None, None, 0, None))(
+                mesh, shape, jnp.asarray(centres)[:, None], error0
+            )[:, 0]
+        )
+    return {"centres": np.asarray(centres), "velocity_printed": velocities}
+
+
+def sensitivity_study(
+    config: StudyConfig = StudyConfig(),
+    switch_periods: Iterable[float] = (0.1, 0.25, 0.5, 1.0),
+    gammas: Iterable[float] = (0.1, 1.0, 10.0),
+    *,
+    progress: Callable[[Iterable], Iterable] = lambda it: it,
+) -> dict:
+    """Time-integrated error, relative to fixed sensors, against the unstated gains.
+
+    The paper gives neither the Case 1 period nor the Case 2 gain, so the comparison of
+    the policies is reported over a range of each rather than at one chosen value.
+    """
+    runs = [(layout, "fixed", None) for layout in SENSOR_LAYOUTS]
+    runs += [(layout, "case1", dt) for layout in SENSOR_LAYOUTS for dt in switch_periods]
+    runs += [
+        (layout, policy, g)
+        for layout in SENSOR_LAYOUTS
+        for policy in ("case2", "case2-reversed")
+        for g in gammas
+    ]
+    ise: dict = {layout: {} for layout in SENSOR_LAYOUTS}
+    for layout, policy, value in progress(runs):
+        if policy == "case1":
+            cfg = dataclasses.replace(config, switch_period=value)
+        elif value is not None:
+            cfg = dataclasses.replace(config, gamma=value)
+        else:
+            cfg = config
+        trajectory = simulate(make_scenario(SENSOR_LAYOUTS[layout], policy, cfg), throw=False)
+        check_success(trajectory, f"{policy} ({value}), {layout}")
+        key = policy if value is None else f"{policy}:{value:g}"
+        ise[layout][key] = float(trajectory.integrated_squared_error)
+    return {
+        layout: {key: v / values["fixed"] for key, v in values.items()}
+        for layout, values in ise.items()
+    }
 
 
 def quadrature_study(
     config: StudyConfig = StudyConfig(),
-    orders: Iterable[int] = (1, 2, 3, 4, 8),
+    orders: Iterable[int] = (2, 3, 4, 8, 16),
     *,
     policy: str = "case2",
     progress: Callable[[Iterable], Iterable] = lambda it: it,
@@ -171,7 +219,7 @@ def quadrature_study(
     for order in progress(list(orders)):
         cfg = dataclasses.replace(config, quadrature=order)
         scenario = make_scenario(SENSOR_LAYOUTS["one sensor"], policy, cfg)
-        trajectory = simulate(scenario)
+        trajectory = simulate(scenario, throw=False)
         check_success(trajectory, f"{policy} with quadrature order {order}")
         out[order] = trajectory
     return out

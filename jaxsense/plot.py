@@ -189,11 +189,11 @@ def figure_4_5(results):
 
 
 def figure_case2_direction(velocity_map: dict, scenario):
-    """Where (3.16) moves a sensor: velocity at t = 0 against the initial error profile."""
+    """Where (3.16) moves a sensor: its velocity at t = 0 against the initial error."""
     centres = velocity_map["centres"]
-    velocity = velocity_map["velocity_printed"]
-    mesh = scenario.mesh
-    points = np.linspace(0.0, mesh.length, 401)
+    order = scenario.mesh.quadrature_order
+    velocity = velocity_map["velocity_printed"][order]
+    points = np.linspace(0.0, scenario.mesh.length, 401)
     error0 = np.asarray(scenario.process.initial_condition(points)) - np.asarray(
         scenario.process.initial_estimate(points)
     )
@@ -206,33 +206,35 @@ def figure_case2_direction(velocity_map: dict, scenario):
     twin = ax.twinx()
     twin.plot(points, error0**2, color="k", linewidth=1, label=r"$e(0,\xi)^2$")
     twin.set_ylabel(r"$e(0,\xi)^2$")
-    peak = points[np.argmax(np.abs(error0))]
-    ax.axvline(peak, color="k", linestyle="--", linewidth=0.6)
-    handles = ax.get_legend_handles_labels()
-    handles2 = twin.get_legend_handles_labels()
-    ax.legend(handles[0] + handles2[0], handles[1] + handles2[1], loc="lower right")
-    ax.set_title("Case 2 direction: printed law moves away from the error peak")
+    ax.axvline(points[np.argmax(np.abs(error0))], color="k", linestyle="--", linewidth=0.6)
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = twin.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, loc="lower right")
+    ax.set_title("Case 2 at t = 0: the printed law moves a sensor away from the error peak")
     fig.tight_layout()
     return fig
 
 
-def figure_quadrature(study: dict):
-    """Error norm and sensor path of one run for several Gauss rules (NOTES item 5)."""
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    reference = study[max(study)]
+def figure_quadrature(study: dict, velocity_map: dict):
+    """Dependence on the Gauss rule: one Case 2 run, and the t = 0 velocity map."""
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    highest = max(study)
+    reference = study[highest]
     for order, tr in study.items():
-        axes[0].semilogy(
-            tr.times,
-            np.abs(np.asarray(tr.error_norms - reference.error_norms)) + 1e-18,
-            label=f"{order} point(s)",
-        )
-        axes[1].plot(tr.times, tr.sensor_positions[:, 0], label=f"{order} point(s)")
-    axes[0].set_title(f"|norm - norm with {max(study)} points|")
-    axes[0].set_xlabel("t")
+        if order != highest:
+            diff = np.abs(np.asarray(tr.error_norms - reference.error_norms))
+            axes[0].semilogy(tr.times[1:], diff[1:], label=f"{order} points")
+        axes[1].plot(tr.times, tr.sensor_positions[:, 0], label=f"{order} points")
+    axes[0].set_title(f"|error norm - error norm with {highest} points|")
     axes[1].set_title("sensor path")
-    axes[1].set_xlabel("t")
+    for ax in axes[:2]:
+        ax.set_xlabel("t")
+    for order, velocity in velocity_map["velocity_printed"].items():
+        axes[2].plot(velocity_map["centres"], velocity, label=f"{order} points")
+    axes[2].set_xlabel(r"sensor centre $\xi^s$")
+    axes[2].set_title(r"(3.16) velocity at $t = 0$")
     for ax in axes:
         ax.legend(fontsize="small")
-    fig.suptitle("Dependence on the Gauss-Legendre rule (Case 2, one sensor)")
+    fig.suptitle("Dependence on the Gauss-Legendre rule (Case 2 as printed, one sensor at 0.5)")
     fig.tight_layout()
     return fig

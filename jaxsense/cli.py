@@ -1,0 +1,349 @@
+"""Command line: `jaxsense reproduce` and `jaxsense simulate`.
+
+Argument errors exit with status 2 and one line on stderr; solver failures with status 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+from . import __version__
+from .paper import POLICIES, StudyConfig
+
+DEFAULTS = StudyConfig()
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line, without the usage block."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+class _Defaults(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    pass
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0 or value != value or value in (float("inf"),):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number > 0")
+    return value
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if value != value or abs(value) == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return value
+
+
+def _int_at_least(lowest: int):
+    def parse(text: str) -> int:
+        value = int(text)
+        if value < lowest:
+            raise argparse.ArgumentTypeError(f"{text!r} is below the minimum {lowest}")
+        return value
+
+    return parse
+
+
+def _add_model_options(p: argparse.ArgumentParser) -> None:
+    d = DEFAULTS
+    p.add_argument(
+        "--t-final",
+        type=_positive_float,
+        default=d.t_final,
+        help="final time T (not stated in the paper)",
+    )
+    p.add_argument(
+        "--gamma", type=_finite_float, default=d.gamma, help="Case 2 gain gamma >= 0 of (3.16)"
+    )
+    p.add_argument(
+        "--switch-period",
+        type=_positive_float,
+        default=d.switch_period,
+        help="Case 1 switching period dt of (3.5)",
+    )
+    p.add_argument(
+        "--search-points",
+        type=_int_at_least(3),
+        default=d.search_points,
+        help="Case 1 argmax grid: odd number of candidates over the support",
+    )
+    p.add_argument(
+        "--elements",
+        type=_int_at_least(2),
+        default=d.elements,
+        help="number n of P1 elements (n - 1 unknowns)",
+    )
+    p.add_argument(
+        "--quadrature",
+        type=_int_at_least(1),
+        default=d.quadrature,
+        help="Gauss-Legendre points per element for every integral",
+    )
+    p.add_argument(
+        "--saves",
+        type=_int_at_least(2),
+        default=d.saves,
+        help="number K of uniform save times from 0 to T inclusive",
+    )
+    p.add_argument(
+        "--half-width", type=_positive_float, default=d.half_width, help="sensor half-support dxi"
+    )
+    p.add_argument("--diffusion", type=_positive_float, default=d.diffusion, help="a1")
+    p.add_argument("--advection", type=_finite_float, default=d.advection, help="a2")
+    p.add_argument("--decay", type=_finite_float, default=d.decay, help="a3")
+    p.add_argument(
+        "--solver",
+        choices=("tsit5", "dopri5", "dopri8", "kvaerno5"),
+        default=d.solver,
+        help="diffrax solver",
+    )
+    p.add_argument("--rtol", type=_positive_float, default=d.rtol, help="relative tolerance")
+    p.add_argument("--atol", type=_positive_float, default=d.atol, help="absolute tolerance")
+
+
+def _config(args) -> StudyConfig:
+    return dataclasses.replace(
+        DEFAULTS,
+        t_final=args.t_final,
+        gamma=args.gamma,
+        switch_period=args.switch_period,
+        search_points=args.search_points,
+        elements=args.elements,
+        quadrature=args.quadrature,
+        saves=args.saves,
+        half_width=args.half_width,
+        diffusion=args.diffusion,
+        advection=args.advection,
+        decay=args.decay,
+        solver=args.solver,
+        rtol=args.rtol,
+        atol=args.atol,
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="jaxsense",
+        description="Estimation of PDE-governed fields with mobile sensors "
+        "(Demetriou & Hussein 2009), in JAX.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    rep = sub.add_parser(
+        "reproduce",
+        formatter_class=_Defaults,
+        help="run the paper's section-4 study and write Figures 4.1-4.5 and summary.json",
+        description="Run the section-4 study (one sensor at 0.5; two at 0.475 and 0.525; "
+        "fixed, Case 1, Case 2 and the reversed-sign Case 2) with the paper's values and "
+        "documented defaults; write fig4_1.png ... fig4_5.png, fig2_1.png, "
+        "fig_case2_direction.png, fig_quadrature.png and summary.json.",
+    )
+    rep.add_argument(
+        "--out",
+        type=Path,
+        default=Path("reproduction"),
+        help="output directory (created if missing)",
+    )
+    rep.add_argument("--force", action="store_true", help="overwrite existing output files")
+    rep.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    _add_model_options(rep)
+    rep.set_defaults(func=_reproduce)
+
+    sim = sub.add_parser(
+        "simulate",
+        formatter_class=_Defaults,
+        help="run one simulation and write JSON",
+        description="Run one simulation and write JSON with config, t, error_l2, "
+        "sensor_positions and solver statistics (to stdout without --output).",
+    )
+    sim.add_argument(
+        "--policy",
+        choices=POLICIES,
+        default="fixed",
+        help="guidance policy: fixed sensors, Case 1 (3.5), Case 2 (3.16) as "
+        "printed, or Case 2 with the sign reversed",
+    )
+    sim.add_argument(
+        "--sensors",
+        type=_finite_float,
+        nargs="+",
+        default=[0.5],
+        metavar="S",
+        help="initial sensor centres in [dxi, l - dxi]",
+    )
+    sim.add_argument("--output", type=Path, default=None, help="JSON file (default: stdout)")
+    sim.add_argument("--force", action="store_true", help="overwrite an existing --output")
+    _add_model_options(sim)
+    sim.set_defaults(func=_simulate)
+    return parser
+
+
+def _refuse_overwrite(paths, force: bool) -> None:
+    existing = [str(p) for p in paths if p.exists()]
+    if existing and not force:
+        raise FileExistsError(
+            f"refusing to overwrite {', '.join(existing)}; pass --force to replace"
+        )
+
+
+def _simulate(args) -> int:
+    from .paper import check_success, make_scenario
+    from .simulate import simulate
+
+    if args.output is not None:
+        _refuse_overwrite([args.output], args.force)
+    config = _config(args)
+    scenario = make_scenario(args.sensors, args.policy, config)
+    start = time.perf_counter()
+    trajectory = simulate(scenario, throw=False)
+    trajectory.error_norms.block_until_ready()
+    wall = time.perf_counter() - start
+    check_success(trajectory, f"policy {args.policy}")
+    payload = {
+        "config": {"policy": args.policy, "sensors": list(args.sensors), **config.as_dict()},
+        "t": trajectory.times.tolist(),
+        "error_l2": trajectory.error_norms.tolist(),
+        "sensor_positions": trajectory.sensor_positions.tolist(),
+        "integrated_squared_error": float(trajectory.integrated_squared_error),
+        "solver": {
+            "name": config.solver,
+            "rtol": config.rtol,
+            "atol": config.atol,
+            "num_steps": int(trajectory.num_steps),
+            "num_rejected_steps": int(trajectory.num_rejected_steps),
+            "result": int(trajectory.result),
+            "succeeded": bool(trajectory.succeeded),
+            "wall_time_s": wall,
+        },
+    }
+    text = json.dumps(payload, indent=1)
+    if args.output is None:
+        print(text)
+    else:
+        args.output.parent.mkdir(parents=True, exist_ok=True)
+        args.output.write_text(text + "\n")
+    return 0
+
+
+REPRODUCTION_FILES = (
+    "fig2_1.png",
+    "fig4_1.png",
+    "fig4_2.png",
+    "fig4_3.png",
+    "fig4_4.png",
+    "fig4_5.png",
+    "fig_case2_direction.png",
+    "fig_quadrature.png",
+    "summary.json",
+)
+
+
+def _reproduce(args) -> int:
+    import matplotlib.pyplot as plt
+    from tqdm import tqdm
+
+    from . import paper, plot
+
+    out: Path = args.out
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"--out={out} exists and is not a directory")
+    _refuse_overwrite([out / name for name in REPRODUCTION_FILES], args.force)
+    config = _config(args)
+
+    def progress(items, desc):
+        return tqdm(items, desc=desc, unit="run", disable=args.no_progress, file=sys.stderr)
+
+    start = time.perf_counter()
+    results = paper.run_study(config, progress=lambda it: progress(it, "section-4 runs"))
+    quadrature = paper.quadrature_study(
+        config, progress=lambda it: progress(it, "quadrature study")
+    )
+    velocity_map = paper.case2_velocity_map(config)
+    sensitivity = paper.sensitivity_study(
+        config, progress=lambda it: progress(it, "sensitivity study")
+    )
+    reference = quadrature[max(quadrature)]
+    extra = {
+        "quadrature_study": {
+            "policy": "case2",
+            "positions": list(paper.SENSOR_LAYOUTS["one sensor"]),
+            "orders": {
+                str(order): {
+                    "integrated_squared_error": float(tr.integrated_squared_error),
+                    "max_abs_error_l2_difference_vs_highest": float(
+                        abs(tr.error_norms - reference.error_norms).max()
+                    ),
+                    "max_abs_position_difference_vs_highest": float(
+                        abs(tr.sensor_positions - reference.sensor_positions).max()
+                    ),
+                    "final_position": float(tr.sensor_positions[-1, 0]),
+                }
+                for order, tr in quadrature.items()
+            },
+        },
+        "case2_velocity_map_t0": {
+            "centres": velocity_map["centres"].tolist(),
+            "velocity_printed_by_quadrature": {
+                str(order): v.tolist() for order, v in velocity_map["velocity_printed"].items()
+            },
+        },
+        "sensitivity_integrated_squared_error_vs_fixed": sensitivity,
+    }
+    summary = paper.summarise(config, results, extra)
+
+    out.mkdir(parents=True, exist_ok=True)
+    one = results["one sensor"]["fixed"]["scenario"]
+    figures = {
+        "fig2_1.png": plot.figure_2_1(one.sensors, 0.5 * config.length, config.length),
+        "fig4_1.png": plot.figure_4_1(one),
+        "fig4_2.png": plot.figure_4_2(results),
+        "fig4_3.png": plot.figure_4_3(results, config.profile_times),
+        "fig4_4.png": plot.figure_4_4(results),
+        "fig4_5.png": plot.figure_4_5(results),
+        "fig_case2_direction.png": plot.figure_case2_direction(velocity_map, one),
+        "fig_quadrature.png": plot.figure_quadrature(quadrature, velocity_map),
+    }
+    for name, fig in figures.items():
+        fig.savefig(out / name, dpi=120)
+        plt.close(fig)
+    summary["wall_time_s"] = time.perf_counter() - start
+    summary["versions"] = {"jax": jax.__version__, "jaxsense": __version__}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    print(
+        f"wrote {len(figures)} figures and summary.json to {out} in {summary['wall_time_s']:.0f} s"
+    )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    # Float64 before any array exists: the estimation errors reach 1e-4 of their initial
+    # value and the gradient checks need double precision.
+    jax.config.update("jax_enable_x64", True)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, FileExistsError) as err:
+        print(f"jaxsense {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except RuntimeError as err:
+        print(f"jaxsense {args.command}: error: {err}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
