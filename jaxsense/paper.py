@@ -62,11 +62,17 @@ class StudyConfig:
 
 
 def make_policy(name: str, config: StudyConfig = StudyConfig()) -> AbstractGuidance:
-    """The guidance policy called `name` (one of `POLICIES`) with the config's gains."""
+    """The guidance policy called `name` (one of `POLICIES`) with the config's gains.
+
+    Both gains are validated whichever policy is asked for, so a bad value is reported
+    even when this policy would not use it.
+    """
+    switching = SwitchingGuidance(config.switch_period, config.search_points)
+    LyapunovGuidance(config.gamma)
     if name == "fixed":
         return FixedGuidance()
     if name == "case1":
-        return SwitchingGuidance(config.switch_period, config.search_points)
+        return switching
     if name in ("case2", "case2-reversed"):
         return LyapunovGuidance(config.gamma, reverse=name == "case2-reversed")
     raise ValueError(f"policy={name!r} is invalid: choose one of {POLICIES}")

@@ -1,0 +1,153 @@
+"""The command line end to end: JSON schema, files written, overwrite refusal, bad input."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from jaxsense.cli import REPRODUCTION_FILES, main
+
+SHORT = ["--t-final", "1", "--saves", "11"]
+
+
+def run_cli(*args):
+    """Run `python -m jaxsense` in a subprocess (as a user would) and capture everything."""
+    return subprocess.run(
+        [sys.executable, "-m", "jaxsense", *args], capture_output=True, text=True, timeout=600
+    )
+
+
+def test_simulate_json_schema_to_stdout(capsys):
+    assert main(["simulate", "--policy", "case2", "--sensors", "0.4", "0.6", *SHORT]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out) >= {"config", "t", "error_l2", "sensor_positions", "solver"}
+    np.testing.assert_allclose(out["t"], np.linspace(0.0, 1.0, 11), rtol=0, atol=1e-15)
+    assert len(out["error_l2"]) == 11
+    assert np.shape(out["sensor_positions"]) == (11, 2)
+    assert out["sensor_positions"][0] == [0.4, 0.6]
+    # every parameter, defaults included
+    config = out["config"]
+    for key in (
+        "policy",
+        "sensors",
+        "gamma",
+        "switch_period",
+        "elements",
+        "quadrature",
+        "saves",
+        "t_final",
+        "diffusion",
+        "advection",
+        "decay",
+        "half_width",
+        "rtol",
+        "atol",
+        "solver",
+        "search_points",
+    ):
+        assert key in config, key
+    assert config["elements"] == 80 and config["quadrature"] == 2  # paper values
+    assert config["diffusion"] == 5e-3 and config["advection"] == 0.15
+    assert out["solver"]["succeeded"] is True and out["solver"]["num_steps"] > 0
+    # the error decays
+    assert out["error_l2"][-1] < out["error_l2"][0]
+
+
+def test_simulate_case1_moves_sensor(capsys):
+    args = ["simulate", "--policy", "case1", "--switch-period", "0.25", *SHORT]
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    positions = np.asarray(out["sensor_positions"])[:, 0]
+    assert positions[0] == 0.5
+    assert np.any(positions != 0.5)
+    # piecewise constant between switches: at most 4 distinct values in [0, 1]
+    assert len(np.unique(positions)) <= 4
+
+
+def test_simulate_output_file_and_refusal(tmp_path, capsys):
+    target = tmp_path / "run.json"
+    assert main(["simulate", *SHORT, "--output", str(target)]) == 0
+    first = target.read_text()
+    assert json.loads(first)["config"]["policy"] == "fixed"
+    capsys.readouterr()
+    # a second run must not overwrite without --force
+    assert main(["simulate", *SHORT, "--policy", "case2", "--output", str(target)]) == 2
+    err = capsys.readouterr().err
+    assert "refusing to overwrite" in err and "--force" in err
+    assert target.read_text() == first
+    assert main(["simulate", *SHORT, "--policy", "case2", "--output", str(target), "--force"]) == 0
+    assert json.loads(target.read_text())["config"]["policy"] == "case2"
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--sensors", "0.05"], "positions"),
+        (["--sensors", "1.5"], "outside"),
+        (["--gamma", "-1"], "gamma"),
+        (["--t-final", "0"], "--t-final"),
+        (["--t-final", "nan"], "--t-final"),
+        (["--elements", "1"], "--elements"),
+        (["--quadrature", "1"], "quadrature"),
+        (["--half-width", "0.6"], "half_width"),
+        (["--policy", "case3"], "--policy"),
+        (["--search-points", "4"], "search_points"),
+        (["--switch-period", "-0.1"], "--switch-period"),
+        (["--diffusion", "0"], "--diffusion"),
+        (["--sensors"], "--sensors"),
+    ],
+)
+def test_bad_arguments_exit_with_one_line(args, needle):
+    result = run_cli("simulate", *SHORT, *args)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert needle in lines[0]
+    assert "Traceback" not in result.stderr
+    assert result.stdout == ""
+
+
+def test_help_lists_every_option_with_default():
+    result = run_cli("simulate", "--help")
+    assert result.returncode == 0
+    for option in (
+        "--policy",
+        "--sensors",
+        "--t-final",
+        "--gamma",
+        "--switch-period",
+        "--elements",
+        "--quadrature",
+        "--saves",
+        "--output",
+        "--force",
+    ):
+        assert option in result.stdout, option
+    assert "(default: 0.5)" in result.stdout  # --switch-period
+    result = run_cli("reproduce", "--help")
+    assert result.returncode == 0 and "--out" in result.stdout and "--force" in result.stdout
+
+
+@pytest.mark.slow
+def test_reproduce_writes_every_file_and_refuses_overwrite(tmp_path):
+    out = tmp_path / "repro"
+    result = run_cli("reproduce", "--out", str(out), "--t-final", "2", "--saves", "41")
+    assert result.returncode == 0, result.stderr[-2000:]
+    for name in REPRODUCTION_FILES:
+        assert (out / name).stat().st_size > 0, name
+    assert (out / "fig4_2.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["config"]["t_final"] == 2.0
+    for layout in ("one sensor", "two sensors"):
+        policies = summary["layouts"][layout]["policies"]
+        assert set(policies) == {"fixed", "case1", "case2", "case2-reversed"}
+        for record in policies.values():
+            assert len(record["error_l2"]) == 41
+            assert record["error_l2"][-1] < record["error_l2"][0]
+    assert "progress" not in result.stdout  # the bar goes to stderr
+    stamp = (out / "summary.json").stat().st_mtime_ns
+    again = run_cli("reproduce", "--out", str(out), "--t-final", "2", "--saves", "41")
+    assert again.returncode == 2 and "refusing to overwrite" in again.stderr
+    assert (out / "summary.json").stat().st_mtime_ns == stamp
