@@ -37,7 +37,9 @@ def hat_slopes(n_elements: int, length: float, x: np.ndarray) -> np.ndarray:
 
 def tridiag(n: int, sub: float, diag: float, sup: float) -> np.ndarray:
     return (
-        np.diag(np.full(n, diag)) + np.diag(np.full(n - 1, sub), -1) + np.diag(np.full(n - 1, sup), 1)
+        np.diag(np.full(n, diag))
+        + np.diag(np.full(n - 1, sub), -1)
+        + np.diag(np.full(n - 1, sup), 1)
     )
 
 
@@ -87,9 +89,9 @@ def paper_box_ds(xi, s, dxi):
 def noise_profile(xi, s, dxi, sigma_min, sigma_max):
     """The continuous reading of `d` (NOTES item 2): the quartic over the whole support."""
     big_xi = np.abs(np.asarray(xi, dtype=float) - s) / dxi
-    quartic = sigma_min + 2 * (sigma_max - sigma_min) * big_xi**2 - (
-        sigma_max - sigma_min
-    ) * big_xi**4
+    quartic = (
+        sigma_min + 2 * (sigma_max - sigma_min) * big_xi**2 - (sigma_max - sigma_min) * big_xi**4
+    )
     return np.where(big_xi <= 1.0, quartic, sigma_max)
 
 

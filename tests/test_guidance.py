@@ -1,0 +1,171 @@
+"""Guidance laws: the Case 2 velocity (3.16) and the Case 1 argmax jump (3.5)."""
+
+import jax.numpy as jnp
+import numpy as np
+import numpy_reference as ref
+import pytest
+
+from jaxsense import (
+    FixedGuidance,
+    LyapunovGuidance,
+    Mesh,
+    SmoothedBox,
+    SwitchingGuidance,
+    admissible_bounds,
+    interpolate,
+    paper_initial_condition,
+)
+
+DXI = 0.1
+BOUNDS = admissible_bounds(1.0, DXI)
+
+
+def seen_energy(n, order, s, coefficients, weight):
+    """`J(s) = ∫ c(xi; s)^2 e(xi)^2 g(xi)` by the composite rule, all in NumPy."""
+    x, w = ref.gauss_rule(n, 1.0, order)
+    e = ref.hats(n, 1.0, x).T @ coefficients
+    return np.sum(w * ref.paper_box(x, s, DXI) ** 2 * e**2 * weight(x))
+
+
+@pytest.mark.parametrize("weighted", [False, True])
+@pytest.mark.parametrize("order", [2, 3])
+def test_lyapunov_velocity_is_minus_gamma_times_gradient_of_seen_energy(order, weighted):
+    n = 80
+    mesh = Mesh(n, quadrature_order=order)
+    shape = SmoothedBox(DXI)
+    weight = (lambda x: 1.0 + x**2) if weighted else None
+    g = (lambda x: 1.0 + x**2) if weighted else np.ones_like
+    error = interpolate(mesh, lambda x: jnp.sin(3 * x) * jnp.exp(-4 * x) + 0.2 * x)
+    positions = jnp.array([0.3137, 0.6021])
+    gamma = 0.7
+    velocity = np.asarray(
+        LyapunovGuidance(gamma, weight=weight).velocity(mesh, shape, positions, error)
+    )
+    e = np.asarray(error)
+    step = 1e-6
+    expected = [
+        -gamma
+        * (seen_energy(n, order, s + step, e, g) - seen_energy(n, order, s - step, e, g))
+        / (2 * step)
+        for s in np.asarray(positions)
+    ]
+    # J is a piecewise polynomial in s: central FD truncation ~1e-12, rounding ~1e-17/1e-6
+    np.testing.assert_allclose(velocity, expected, rtol=1e-7, atol=1e-12)
+    assert np.all(np.abs(velocity) > 1e-3)
+
+
+def test_lyapunov_velocity_sign_conventions():
+    mesh = Mesh(80)
+    shape = SmoothedBox(DXI)
+    error = interpolate(mesh, lambda x: jnp.cos(5 * x) + 1.5)
+    positions = jnp.array([0.25, 0.5, 0.75])
+    forward = LyapunovGuidance(2.0).velocity(mesh, shape, positions, error)
+    backward = LyapunovGuidance(2.0, reverse=True).velocity(mesh, shape, positions, error)
+    np.testing.assert_array_equal(backward, -forward)  # a sign flip, bit for bit
+    assert np.all(forward != 0)
+    np.testing.assert_array_equal(
+        LyapunovGuidance(0.0).velocity(mesh, shape, positions, error), 0.0
+    )
+    # Linear in gamma.
+    half = LyapunovGuidance(1.0).velocity(mesh, shape, positions, error)
+    np.testing.assert_allclose(forward, 2.0 * half, rtol=1e-15)
+    np.testing.assert_array_equal(FixedGuidance().velocity(mesh, shape, positions, error), 0.0)
+
+
+def test_printed_law_moves_a_sensor_towards_smaller_error():
+    # NOTES item 7. At s = 0.5 the paper's x(0) = xbar - xhat(0) decreases across the
+    # support [0.4, 0.6], so the law as printed (gradient descent of the seen error
+    # energy) moves the sensor right, away from the error; reverse=True moves it left.
+    mesh = Mesh(80)
+    shape = SmoothedBox(DXI)
+    error = interpolate(mesh, paper_initial_condition)
+    values = np.asarray(error)[np.arange(31, 48)]  # nodes 0.4 ... 0.6
+    assert np.all(np.diff(values) < 0)
+    s = jnp.array([0.5])
+    assert float(LyapunovGuidance(1.0).velocity(mesh, shape, s, error)[0]) > 0
+    assert float(LyapunovGuidance(1.0, reverse=True).velocity(mesh, shape, s, error)[0]) < 0
+
+
+# ---------------------------------------------------------------- Case 1
+
+
+def peaked_error(mesh, peak, width=0.05):
+    return interpolate(mesh, lambda x: jnp.maximum(0.0, 1.0 - jnp.abs(x - peak) / width))
+
+
+@pytest.mark.parametrize("search_points", [201, 41, 11])
+def test_switching_jumps_to_the_peak_of_the_output_error(search_points):
+    mesh = Mesh(80)
+    shape = SmoothedBox(DXI)
+    peak = 43 / 80  # a node, so the P1 field peaks exactly there; inside the flat top
+    error = peaked_error(mesh, peak)
+    policy = SwitchingGuidance(0.1, search_points)
+    s = 0.5
+    new = float(policy.next_positions(mesh, shape, None, jnp.array([s]), error, BOUNDS)[0])
+    spacing = 2 * DXI / (search_points - 1)
+    assert abs(new - peak) <= spacing / 2 + 1e-12  # the candidate nearest the peak
+    steps = (new - s) / spacing
+    assert steps == pytest.approx(round(steps), abs=1e-9)  # on the candidate grid
+    assert new != s
+
+
+def test_switching_moves_each_sensor_from_its_own_support():
+    mesh = Mesh(80)
+    shape = SmoothedBox(DXI)
+    error = peaked_error(mesh, 21 / 80) + 0.5 * peaked_error(mesh, 59 / 80)
+    policy = SwitchingGuidance(0.1, 201)
+    new = policy.next_positions(mesh, shape, None, jnp.array([0.3, 0.7]), error, BOUNDS)
+    np.testing.assert_allclose(new, [21 / 80, 59 / 80], atol=0.0005 + 1e-12)
+
+
+def test_switching_stays_put_when_the_sensor_sees_no_error():
+    # Remark 3.1: zero output error in the support means no move, even with error elsewhere.
+    mesh = Mesh(80)
+    shape = SmoothedBox(DXI)
+    policy = SwitchingGuidance(0.1, 201)
+    s = jnp.array([0.5])
+    zero = jnp.zeros(79)
+    np.testing.assert_array_equal(policy.next_positions(mesh, shape, None, s, zero, BOUNDS), s)
+    elsewhere = peaked_error(mesh, 0.2)
+    np.testing.assert_array_equal(policy.next_positions(mesh, shape, None, s, elsewhere, BOUNDS), s)
+    # A constant error on the flat top is a tie: the current position wins.
+    flat = jnp.ones(79)
+    np.testing.assert_array_equal(policy.next_positions(mesh, shape, None, s, flat, BOUNDS), s)
+
+
+@pytest.mark.parametrize("s, peak, bound", [(0.15, 0.06, 0.1), (0.86, 0.95, 0.9)])
+def test_switching_never_leaves_the_admissible_interval(s, peak, bound):
+    mesh = Mesh(80)
+    shape = SmoothedBox(DXI)
+    policy = SwitchingGuidance(0.1, 201)
+    error = peaked_error(mesh, peak, width=0.2)
+    new = float(policy.next_positions(mesh, shape, None, jnp.array([s]), error, BOUNDS)[0])
+    assert float(BOUNDS[0]) - 1e-12 <= new <= float(BOUNDS[1]) + 1e-12
+    # the error grows towards the excluded peak, so the sensor stops at the bound
+    assert new == pytest.approx(bound, abs=0.001)
+
+
+# ---------------------------------------------------------------- bad inputs
+
+
+@pytest.mark.parametrize("period", [0.0, -0.1, float("nan"), float("inf")])
+def test_switching_period_is_validated(period):
+    with pytest.raises(ValueError, match=r"switch_period=.* is invalid: need a finite value > 0"):
+        SwitchingGuidance(switch_period=period)
+
+
+@pytest.mark.parametrize("points", [200, 2, 1, 0, -3, 3.0])
+def test_search_points_is_validated(points):
+    with pytest.raises(ValueError, match=r"search_points=.* is invalid: need an odd integer >= 3"):
+        SwitchingGuidance(search_points=points)
+
+
+@pytest.mark.parametrize("gamma", [-1.0, float("nan"), float("inf"), np.ones(2)])
+def test_gamma_is_validated(gamma):
+    with pytest.raises(ValueError, match=r"gamma=.* is invalid: need a finite scalar >= 0"):
+        LyapunovGuidance(gamma)
+
+
+def test_weight_must_be_callable():
+    with pytest.raises(ValueError, match=r"weight=2.0 is invalid: need a function"):
+        LyapunovGuidance(1.0, weight=2.0)
