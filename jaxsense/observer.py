@@ -15,6 +15,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import lineax as lx
 from jaxtyping import Array, Float
 
 from .fem import (
@@ -24,11 +25,18 @@ from .fem import (
     assemble_stiffness,
     at_quadrature,
     integrate,
+    load_vector,
     slope_per_element,
 )
 from .guidance import AbstractGuidance, LyapunovGuidance
 from .problem import Process, Scenario
-from .sensors import AbstractShape, admissible_bounds, apply_observer_gain, coverage
+from .sensors import (
+    AbstractShape,
+    admissible_bounds,
+    apply_observer_gain,
+    coverage,
+    noise_input_vectors,
+)
 
 
 def assemble_system(mesh: Mesh, process: Process) -> Float[Array, "n n"]:
@@ -51,10 +59,14 @@ class Observer(eqx.Module):
     mass_inverse: Float[Array, "n n"]
     lower: Float[Array, ""]
     upper: Float[Array, ""]
+    noise_shape: AbstractShape
+    process_input: Float[Array, " n"]  # M^-1 B1 sqrt(q)
+    measurement_scale: Float[Array, ""]  # sqrt(r)
 
     def __init__(self, scenario: Scenario):
         self.mesh = scenario.mesh
         self.shape = scenario.sensors.shape
+        self.noise_shape = scenario.sensors.noise_shape
         self.policy = scenario.policy
         self.mass = assemble_mass(self.mesh).to_dense()
         # Dense inverse is exact enough (M is well conditioned: cond <= 3) and makes the
@@ -62,31 +74,67 @@ class Observer(eqx.Module):
         self.mass_inverse = jnp.linalg.inv(self.mass)
         self.generator = self.mass_inverse @ assemble_system(self.mesh, scenario.process)
         self.lower, self.upper = admissible_bounds(self.mesh.length, self.shape.half_width)
+        noise = scenario.noise
+        if noise is None:
+            self.process_input = jnp.zeros(self.mesh.n_unknowns)
+            self.measurement_scale = jnp.zeros(())
+        else:
+            points, _ = self.mesh.quadrature()
+            b1 = load_vector(self.mesh, noise.process_shape(points))
+            self.process_input = self.mass_inverse @ b1 * jnp.sqrt(noise.process_intensity)
+            self.measurement_scale = jnp.sqrt(noise.measurement_intensity)
 
     def admissible(self, positions: Float[Array, " m"]) -> Float[Array, " m"]:
         """Positions clipped into `[dxi, l - dxi]`."""
         return jnp.clip(positions, self.lower, self.upper)
 
     def vector_field(self, t, y: dict, args) -> dict:
-        """Right-hand side for `y = {state, estimate, positions, cost}`.
+        """Drift for `y = {state, estimate, positions, cost}` (and `nominal` with noise).
 
         The sensors move with the policy velocity, projected so that no sensor leaves
-        `[dxi, l - dxi]` (a sensor on the bound may only move inwards). `cost` accumulates
+        `[dxi, l - dxi]` (a sensor on the bound may only move inwards). The policy sees the
+        nominal error `ebar = xbar - xhat` (3.10) when the nominal state (3.9) is carried,
+        and `e` otherwise (noise-free, where `xbar = x`). `cost` accumulates
         `∫ ||e||^2 dt` so the time-integrated error is differentiable at solver accuracy.
         """
         positions = self.admissible(y["positions"])
         error = y["state"] - y["estimate"]
         injection = self.mass_inverse @ apply_observer_gain(self.mesh, self.shape, positions, error)
-        velocity = self.policy.velocity(self.mesh, self.shape, positions, error)
+        nominal_error = y["nominal"] - y["estimate"] if "nominal" in y else error
+        velocity = self.policy.velocity(self.mesh, self.shape, positions, nominal_error)
         blocked = ((y["positions"] <= self.lower) & (velocity < 0)) | (
             (y["positions"] >= self.upper) & (velocity > 0)
         )
-        return {
+        out = {
             "state": self.generator @ y["state"],
             "estimate": self.generator @ y["estimate"] + injection,
             "positions": jnp.where(blocked, 0.0, velocity),
             "cost": error @ self.mass @ error,
         }
+        if "nominal" in y:
+            out["nominal"] = self.generator @ y["nominal"]
+        return out
+
+    def measurement_inputs(self, positions: Float[Array, " m"]) -> Float[Array, "n m"]:
+        """Columns `sqrt(r) M^-1 ∫ c_k d_k phi_i`: how each channel `dV_k` enters `xhat`."""
+        rows = noise_input_vectors(self.mesh, self.shape, self.noise_shape, positions)
+        return self.measurement_scale * (self.mass_inverse @ rows.T)
+
+    def diffusion(self, t, y: dict, args) -> lx.PyTreeLinearOperator:
+        """Noise term for the Brownian channels `(w, v_1, ..., v_m)` (unit intensity).
+
+        `dX += M^-1 B1 sqrt(q) dW_0` and `dXhat += sum_k sqrt(r) M^-1 C*D_k dW_k`; it
+        depends on the state only through the sensor positions, which carry no noise.
+        """
+        positions = self.admissible(y["positions"])
+        m = positions.shape[0]
+        zeros = jax.tree.map(lambda a: jnp.zeros(a.shape + (1 + m,), a.dtype), y)
+        columns = {
+            **zeros,
+            "state": zeros["state"].at[:, 0].set(self.process_input),
+            "estimate": zeros["estimate"].at[:, 1:].set(self.measurement_inputs(positions)),
+        }
+        return lx.PyTreeLinearOperator(columns, jax.eval_shape(lambda: y))
 
 
 def error_norm(mass: Float[Array, "n n"], error: Float[Array, "... n"]) -> Float[Array, "..."]:

@@ -110,6 +110,54 @@ class Sensors(eqx.Module):
         return self.positions.shape[0]
 
 
+def uniform_field(xi: Array) -> Array:
+    """`b1(xi) = 1`: the process noise acts uniformly on the domain."""
+    return jnp.ones_like(xi)
+
+
+class Noise(eqx.Module):
+    """Process and measurement noise, zero-mean Gaussian and white in time (2.1), (2.2).
+
+    The true state is driven by `b1(xi) w(t)` with `E[w(t) w(t')] = q delta(t - t')`, and
+    each sensor's output by `d(xi; s_k) v_k(t)`, independent channels with
+    `E[v_k(t) v_k(t')] = r delta(t - t')`. The coupled system becomes an SDE with additive
+    noise, integrated with the fixed step `time_step` (see `simulate`).
+
+    Case 1 needs the output error at an instant; white noise has no pointwise value, so a
+    sensor reports its output averaged over the last `sample_window` seconds:
+    `v_k(t_k) = (V_k(t_k) - V_k(t_k - window)) / window` from the same Brownian path that
+    drives the observer (variance `r / window`).
+    """
+
+    process_intensity: Float[ArrayLike, ""] = eqx.field(default=1e-3, converter=float_leaf)
+    measurement_intensity: Float[ArrayLike, ""] = eqx.field(default=1e-3, converter=float_leaf)
+    process_shape: Callable[[Array], Array] = eqx.field(static=True, default=uniform_field)
+    time_step: float = eqx.field(static=True, default=0.005)
+    sample_window: float = eqx.field(static=True, default=0.05)
+
+    def __check_init__(self):
+        check_scalar("process_intensity", self.process_intensity, nonnegative=True)
+        check_scalar("measurement_intensity", self.measurement_intensity, nonnegative=True)
+        if not callable(self.process_shape):
+            raise ValueError(
+                f"process_shape={self.process_shape!r} is invalid: need a function b1(xi)"
+            )
+        for name in ("time_step", "sample_window"):
+            v = getattr(self, name)
+            if not isinstance(v, int | float | np.floating) or not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name}={v!r} is invalid: need a finite value > 0")
+        if not _is_multiple(self.sample_window, self.time_step):
+            raise ValueError(
+                f"sample_window={self.sample_window!r} is invalid: need a whole multiple of "
+                f"time_step={self.time_step!r}"
+            )
+
+
+def _is_multiple(value: float, step: float) -> bool:
+    ratio = value / step
+    return round(ratio) >= 1 and abs(ratio - round(ratio)) < 1e-9 * max(1.0, ratio)
+
+
 class SolverSettings(eqx.Module):
     """Time integration: a diffrax solver with PID step-size control (NOTES item 6).
 
@@ -151,6 +199,7 @@ class Scenario(eqx.Module):
     t_final: float = eqx.field(static=True, default=10.0)
     num_saves: int = eqx.field(static=True, default=201)
     solver: SolverSettings = SolverSettings()
+    noise: Noise | None = None
 
     def __check_init__(self):
         if not isinstance(self.policy, AbstractGuidance):
@@ -183,6 +232,32 @@ class Scenario(eqx.Module):
                     f"must lie in [half_width, l - half_width] = [{lo:g}, {hi:g}] so that its "
                     "support stays inside the domain"
                 )
+
+        if self.noise is not None:
+            if not isinstance(self.noise, Noise):
+                raise ValueError(f"noise={self.noise!r} is invalid: need a Noise or None")
+            step = self.noise.time_step
+            if not _is_multiple(self.t_final, step):
+                raise ValueError(
+                    f"t_final={self.t_final!r} is invalid with noise: need a whole multiple "
+                    f"of noise.time_step={step!r}"
+                )
+            period = getattr(self.policy, "switch_period", None)
+            if period is not None and not _is_multiple(period, step):
+                raise ValueError(
+                    f"switch_period={period!r} is invalid with noise: need a whole multiple "
+                    f"of noise.time_step={step!r}"
+                )
+            if period is not None and self.noise.sample_window > period + 1e-12:
+                raise ValueError(
+                    f"noise.sample_window={self.noise.sample_window!r} is invalid: it may not "
+                    f"exceed switch_period={period!r}"
+                )
+
+    @property
+    def steps(self) -> int:
+        """Number of fixed steps of a noisy run."""
+        return round(self.t_final / self.noise.time_step)
 
     def save_times(self) -> Float[Array, " num_saves"]:
         return jnp.linspace(0.0, self.t_final, self.num_saves)

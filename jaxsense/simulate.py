@@ -9,8 +9,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, Int
+from jaxtyping import Array, Float, Int, PRNGKeyArray
 
+from .brownian import GridBrownianPath
 from .fem import interpolate
 from .guidance import SwitchingGuidance
 from .observer import Observer, error_norm
@@ -24,18 +25,27 @@ _SOLVERS = {
 }
 
 
+_SDE_SOLVERS = {
+    "general_shark": diffrax.GeneralShARK,
+    "heun": diffrax.Heun,
+    "euler": diffrax.Euler,
+}
+
+
 class Trajectory(eqx.Module):
     """A finished simulation, sampled at `num_saves` uniform times from 0 to `t_final`.
 
     `sensor_positions[j]` is right-continuous at Case 1 switching instants (the position
-    just after a jump). `integrated_squared_error` is `∫_0^T ||e||^2 dt`, integrated by the
-    solver alongside the state. `num_steps` counts accepted and rejected steps over all
-    solves; `result` is diffrax's code (0 on success).
+    just after a jump). `nominal_states` is the noise-free nominal process (3.9), equal to
+    `states` without noise. `integrated_squared_error` is `∫_0^T ||e||^2 dt`, integrated
+    by the solver alongside the state. `num_steps` counts accepted and rejected steps over
+    all solves; `result` is diffrax's code (0 on success).
     """
 
     times: Float[Array, " k"]
     states: Float[Array, "k n"]
     estimates: Float[Array, "k n"]
+    nominal_states: Float[Array, "k n"]
     sensor_positions: Float[Array, "k m"]
     error_norms: Float[Array, " k"]
     integrated_squared_error: Float[Array, ""]
@@ -53,34 +63,80 @@ class Trajectory(eqx.Module):
         return self.result == 0
 
 
-def _solve(observer: Observer, settings: SolverSettings, t0, t1, y0, ts, throw: bool):
-    return diffrax.diffeqsolve(
-        diffrax.ODETerm(observer.vector_field),
-        _SOLVERS[settings.solver](),
-        t0,
-        t1,
-        None,
-        y0,
-        saveat=diffrax.SaveAt(ts=ts, t1=True),
-        stepsize_controller=diffrax.PIDController(rtol=settings.rtol, atol=settings.atol),
-        adjoint=diffrax.RecursiveCheckpointAdjoint(),
-        max_steps=settings.max_steps,
-        throw=throw,
-    )
-
-
 def _result_code(result) -> Array:
     return jnp.asarray(result._value, dtype=jnp.int32)
 
 
+class _Solver(eqx.Module):
+    """How one stretch `[t0, t1]` of the coupled system is integrated."""
+
+    observer: Observer
+    settings: SolverSettings
+    brownian: GridBrownianPath | None
+    sde_solver: str = eqx.field(static=True, default="general_shark")
+    throw: bool = eqx.field(static=True, default=True)
+
+    def __call__(self, t0, t1, y0, ts, max_steps: int):
+        if self.brownian is None:
+            terms = diffrax.ODETerm(self.observer.vector_field)
+            solver = _SOLVERS[self.settings.solver]()
+            controller = diffrax.PIDController(rtol=self.settings.rtol, atol=self.settings.atol)
+            dt0 = None
+        else:
+            terms = diffrax.MultiTerm(
+                diffrax.ODETerm(self.observer.vector_field),
+                diffrax.ControlTerm(self.observer.diffusion, self.brownian),
+            )
+            solver = _SDE_SOLVERS[self.sde_solver]()
+            controller = diffrax.ConstantStepSize()
+            dt0 = self.brownian.dt
+        sol = diffrax.diffeqsolve(
+            terms,
+            solver,
+            t0,
+            t1,
+            dt0,
+            y0,
+            saveat=diffrax.SaveAt(ts=ts, t1=True),
+            stepsize_controller=controller,
+            adjoint=diffrax.RecursiveCheckpointAdjoint(),
+            max_steps=max_steps,
+            throw=self.throw,
+        )
+        saved = jax.tree.map(lambda a: a[:-1], sol.ys)
+        end = jax.tree.map(lambda a: a[-1], sol.ys)
+        stats = (
+            sol.stats["num_steps"],
+            sol.stats["num_rejected_steps"],
+            _result_code(sol.result),
+        )
+        return saved, end, stats
+
+
 @eqx.filter_jit
-def simulate(scenario: Scenario, *, throw: bool = True) -> Trajectory:
+def simulate(
+    scenario: Scenario,
+    key: PRNGKeyArray | None = None,
+    *,
+    brownian: GridBrownianPath | None = None,
+    throw: bool = True,
+) -> Trajectory:
     """Integrate the coupled true state, estimate and sensors of `scenario`.
 
-    Continuous policies (fixed, Case 2) are one adaptive solve of the whole system.
+    Without noise (`scenario.noise is None`), continuous policies (fixed, Case 2) are one
+    adaptive ODE solve of the whole system. With noise, the true state, the nominal
+    process (3.9) and the estimate form an SDE with additive noise, integrated with
+    diffrax's ShARK (strong order 1.5 for additive noise) at the fixed step
+    `noise.time_step` on a `GridBrownianPath` drawn from `key`; the same key gives the
+    same run, bit for bit.
+
     Case 1 is a switched system (3.6)-(3.8): one solve per interval of constant positions,
     the state carried across each switch unchanged (Assumption 3.1), the jump of (3.5)
-    taken from the error at the end of the interval.
+    taken from the output error at the end of the interval.
+
+    Instead of `key`, a ready `brownian` path with `1 + m` channels on the grid of
+    `noise.time_step` may be given (e.g. one path coarsened to several steps, for a
+    convergence study).
 
     With `throw=True` a solver failure (e.g. `max_steps` reached) raises; with
     `throw=False` it is reported in `Trajectory.result` (useful inside `vmap`).
@@ -88,29 +144,50 @@ def simulate(scenario: Scenario, *, throw: bool = True) -> Trajectory:
     observer = Observer(scenario)
     mesh = scenario.mesh
     ts = scenario.save_times()
+    dtype = scenario.sensors.positions.dtype
     y0 = {
         "state": interpolate(mesh, scenario.process.initial_condition),
         "estimate": interpolate(mesh, scenario.process.initial_estimate),
         "positions": scenario.sensors.positions,
-        "cost": jnp.zeros((), scenario.sensors.positions.dtype),
+        "cost": jnp.zeros((), dtype),
     }
+    if scenario.noise is None:
+        if key is not None or brownian is not None:
+            raise ValueError("key or brownian was given but scenario.noise is None")
+        max_steps = scenario.solver.max_steps
+    else:
+        channels = 1 + scenario.sensors.count
+        if (key is None) == (brownian is None):
+            raise ValueError(
+                "scenario.noise is set: pass exactly one of key=jax.random.key(seed) "
+                "or brownian=GridBrownianPath(...)"
+            )
+        if brownian is None:
+            brownian = GridBrownianPath.sample(
+                key, 0.0, scenario.noise.time_step, scenario.steps, channels, dtype
+            )
+        expected = (scenario.steps + 1, channels)
+        if brownian.values.shape != expected or brownian.dt != scenario.noise.time_step:
+            raise ValueError(
+                f"brownian has shape {brownian.values.shape} and dt={brownian.dt}: need "
+                f"shape {expected} and dt=noise.time_step={scenario.noise.time_step}"
+            )
+        y0["nominal"] = y0["state"]
+        max_steps = scenario.steps + 1
+    solve = _Solver(observer, scenario.solver, brownian, throw=throw)
     policy = scenario.policy
     if isinstance(policy, SwitchingGuidance):
-        ys, final, steps, rejected, result = _simulate_switching(
-            scenario, observer, policy, y0, ts, throw
+        ys, final, (steps, rejected, result) = _simulate_switching(
+            scenario, observer, policy, solve, y0, ts, max_steps
         )
     else:
-        sol = _solve(observer, scenario.solver, 0.0, scenario.t_final, y0, ts, throw)
-        ys = jax.tree.map(lambda a: a[:-1], sol.ys)
-        final = jax.tree.map(lambda a: a[-1], sol.ys)
-        steps = sol.stats["num_steps"]
-        rejected = sol.stats["num_rejected_steps"]
-        result = _result_code(sol.result)
+        ys, final, (steps, rejected, result) = solve(0.0, scenario.t_final, y0, ts, max_steps)
     errors = ys["state"] - ys["estimate"]
     return Trajectory(
         times=ts,
         states=ys["state"],
         estimates=ys["estimate"],
+        nominal_states=ys.get("nominal", ys["state"]),
         sensor_positions=observer.admissible(ys["positions"]),
         error_norms=error_norm(observer.mass, errors),
         integrated_squared_error=final["cost"],
@@ -120,7 +197,7 @@ def simulate(scenario: Scenario, *, throw: bool = True) -> Trajectory:
     )
 
 
-def _simulate_switching(scenario, observer, policy, y0, ts, throw):
+def _simulate_switching(scenario, observer, policy, solve, y0, ts, max_steps):
     t_final = scenario.t_final
     n_intervals = max(1, math.ceil(t_final / policy.switch_period - 1e-9))
     starts = np.minimum(np.arange(n_intervals) * policy.switch_period, t_final)
@@ -129,22 +206,28 @@ def _simulate_switching(scenario, observer, policy, y0, ts, throw):
     sensors = scenario.sensors
     bounds = (observer.lower, observer.upper)
 
+    def measured_noise(t1):
+        # The sensors' outputs averaged over the last sample window (see `Noise`).
+        if solve.brownian is None:
+            return jnp.zeros(sensors.count, y0["positions"].dtype)
+        window = scenario.noise.sample_window
+        increment = solve.brownian.evaluate(t1 - window, t1)[1:]
+        return observer.measurement_scale * increment / window
+
     def interval(y, bounds_k):
         t0, t1 = bounds_k
-        sol = _solve(observer, scenario.solver, t0, t1, y, jnp.clip(ts, t0, t1), throw)
-        saved = jax.tree.map(lambda a: a[:-1], sol.ys)
-        end = jax.tree.map(lambda a: a[-1], sol.ys)
+        saved, end, stats = solve(t0, t1, y, jnp.clip(ts, t0, t1), max_steps)
         error = end["state"] - end["estimate"]
         jumped = policy.next_positions(
-            scenario.mesh, sensors.shape, sensors.noise_shape, end["positions"], error, bounds
+            scenario.mesh,
+            sensors.shape,
+            sensors.noise_shape,
+            end["positions"],
+            error,
+            bounds,
+            measured_noise(t1),
         )
-        end = {**end, "positions": jumped}
-        stats = (
-            sol.stats["num_steps"],
-            sol.stats["num_rejected_steps"],
-            _result_code(sol.result),
-        )
-        return end, (saved, stats)
+        return {**end, "positions": jumped}, (saved, stats)
 
     final, (saved, (steps, rejected, results)) = jax.lax.scan(
         interval, y0, (jnp.asarray(starts), jnp.asarray(ends))
@@ -154,5 +237,4 @@ def _simulate_switching(scenario, observer, policy, y0, ts, throw):
     owner = np.clip(np.searchsorted(starts, save_times, side="right") - 1, 0, n_intervals - 1)
     picks = np.arange(scenario.num_saves)
     ys = jax.tree.map(lambda a: a[owner, picks], saved)
-    failed = jnp.max(results)
-    return ys, final, jnp.sum(steps), jnp.sum(rejected), failed
+    return ys, final, (jnp.sum(steps), jnp.sum(rejected), jnp.max(results))
