@@ -112,9 +112,61 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--atol", type=_positive_float, default=d.atol, help="absolute tolerance")
 
 
+def _add_noise_options(p: argparse.ArgumentParser, *, noisy_by_default: bool) -> None:
+    d = DEFAULTS
+    q = d.process_noise if noisy_by_default else 0.0
+    r = d.measurement_noise if noisy_by_default else 0.0
+    p.add_argument(
+        "--process-noise",
+        type=_nonnegative_float,
+        default=q,
+        help="intensity q of the process noise b1 w(t), b1 = 1"
+        + ("" if noisy_by_default else " (0 and 0: noise-free)"),
+    )
+    p.add_argument(
+        "--measurement-noise",
+        type=_nonnegative_float,
+        default=r,
+        help="intensity r of each sensor's noise v_k(t)",
+    )
+    p.add_argument(
+        "--noise-step",
+        type=_positive_float,
+        default=d.noise_step,
+        help="fixed step of the SDE solver (GeneralShARK)",
+    )
+    p.add_argument(
+        "--sample-window",
+        type=_positive_float,
+        default=d.sample_window,
+        help="Case 1: window over which a sensor averages its noisy output",
+    )
+    p.add_argument("--seed", type=int, default=d.seed, help="integer seed of the noise")
+
+
+def _nonnegative_float(text: str) -> float:
+    value = _finite_float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is negative")
+    return value
+
+
 def _config(args) -> StudyConfig:
+    noise = {
+        name: getattr(args, name)
+        for name in (
+            "process_noise",
+            "measurement_noise",
+            "noise_step",
+            "sample_window",
+            "seed",
+            "runs",
+        )
+        if hasattr(args, name)
+    }
     return dataclasses.replace(
         DEFAULTS,
+        **noise,
         t_final=args.t_final,
         gamma=args.gamma,
         switch_period=args.switch_period,
@@ -157,7 +209,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.add_argument("--force", action="store_true", help="overwrite existing output files")
     rep.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    rep.add_argument(
+        "--noise",
+        action="store_true",
+        help="also run the noisy variant of the study (Monte Carlo; writes "
+        "fig4_2_noisy.png, fig4_4_noisy.png, fig4_5_noisy.png)",
+    )
+    rep.add_argument(
+        "--runs",
+        type=_int_at_least(2),
+        default=64,
+        help="Monte Carlo runs per policy and layout for --noise",
+    )
     _add_model_options(rep)
+    _add_noise_options(rep, noisy_by_default=True)
     rep.set_defaults(func=_reproduce)
 
     sim = sub.add_parser(
@@ -185,7 +250,46 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--output", type=Path, default=None, help="JSON file (default: stdout)")
     sim.add_argument("--force", action="store_true", help="overwrite an existing --output")
     _add_model_options(sim)
+    _add_noise_options(sim, noisy_by_default=False)
     sim.set_defaults(func=_simulate)
+
+    mc = sub.add_parser(
+        "montecarlo",
+        formatter_class=_Defaults,
+        help="Monte Carlo ensemble of noisy runs: statistics and plots",
+        description="Run R noisy simulations per policy (vmapped over seeds, in chunks) and "
+        "write montecarlo.json and montecarlo.npz (mean, standard deviation and quantiles "
+        "of ||e(t)|| and of the sensor paths) and the plots montecarlo_error.png and "
+        "montecarlo_paths.png.",
+    )
+    mc.add_argument(
+        "--policy", choices=POLICIES, nargs="+", default=list(POLICIES), help="policies to compare"
+    )
+    mc.add_argument(
+        "--sensors",
+        type=_finite_float,
+        nargs="+",
+        default=[0.5],
+        metavar="S",
+        help="initial sensor centres in [dxi, l - dxi]",
+    )
+    mc.add_argument(
+        "--runs", type=_int_at_least(2), default=DEFAULTS.runs, help="number R of runs per policy"
+    )
+    mc.add_argument(
+        "--chunk-size",
+        type=_int_at_least(1),
+        default=64,
+        help="runs vmapped together (memory grows with it)",
+    )
+    mc.add_argument(
+        "--out", type=Path, default=Path("montecarlo"), help="output directory (created if missing)"
+    )
+    mc.add_argument("--force", action="store_true", help="overwrite existing output files")
+    mc.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    _add_model_options(mc)
+    _add_noise_options(mc, noisy_by_default=True)
+    mc.set_defaults(func=_montecarlo)
     return parser
 
 
@@ -204,20 +308,27 @@ def _simulate(args) -> int:
     if args.output is not None:
         _refuse_overwrite([args.output], args.force)
     config = _config(args)
-    scenario = make_scenario(args.sensors, args.policy, config)
+    noisy = config.process_noise > 0 or config.measurement_noise > 0
+    scenario = make_scenario(args.sensors, args.policy, config, noisy=noisy)
+    key = jax.random.key(config.seed) if noisy else None
     start = time.perf_counter()
-    trajectory = simulate(scenario, throw=False)
+    trajectory = simulate(scenario, key, throw=False)
     trajectory.error_norms.block_until_ready()
     wall = time.perf_counter() - start
     check_success(trajectory, f"policy {args.policy}")
     payload = {
-        "config": {"policy": args.policy, "sensors": list(args.sensors), **config.as_dict()},
+        "config": {
+            "policy": args.policy,
+            "sensors": list(args.sensors),
+            "noisy": noisy,
+            **config.as_dict(),
+        },
         "t": trajectory.times.tolist(),
         "error_l2": trajectory.error_norms.tolist(),
         "sensor_positions": trajectory.sensor_positions.tolist(),
         "integrated_squared_error": float(trajectory.integrated_squared_error),
         "solver": {
-            "name": config.solver,
+            "name": "general_shark (fixed step)" if noisy else config.solver,
             "rtol": config.rtol,
             "atol": config.atol,
             "num_steps": int(trajectory.num_steps),
@@ -249,6 +360,102 @@ REPRODUCTION_FILES = (
 )
 
 
+NOISY_FILES = ("fig4_2_noisy.png", "fig4_4_noisy.png", "fig4_5_noisy.png")
+MONTECARLO_FILES = (
+    "montecarlo.json",
+    "montecarlo.npz",
+    "montecarlo_error.png",
+    "montecarlo_paths.png",
+)
+
+
+def _montecarlo(args) -> int:
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from tqdm import tqdm
+
+    from . import montecarlo, paper, plot
+
+    out: Path = args.out
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"--out={out} exists and is not a directory")
+    _refuse_overwrite([out / name for name in MONTECARLO_FILES], args.force)
+    config = _config(args)
+    if config.process_noise == 0 and config.measurement_noise == 0:
+        raise ValueError("--process-noise and --measurement-noise are both 0: nothing is random")
+    scenarios = {
+        policy: paper.make_scenario(args.sensors, policy, config, noisy=True)
+        for policy in args.policy
+    }
+    start = time.perf_counter()
+    stats = {}
+    for policy, scenario in scenarios.items():
+        chunks = tqdm(
+            desc=f"{policy} runs",
+            total=args.runs,
+            unit="run",
+            disable=args.no_progress,
+            file=sys.stderr,
+        )
+
+        def progress(starts, bar=chunks):
+            for first in starts:
+                yield first
+                bar.update(min(args.chunk_size, args.runs - first))
+
+        ensemble = montecarlo.run_ensemble(
+            scenario,
+            runs=args.runs,
+            seed=config.seed,
+            chunk_size=args.chunk_size,
+            progress=progress,
+        )
+        chunks.close()
+        stats[policy] = montecarlo.statistics(ensemble)
+    wall = time.perf_counter() - start
+    layout = f"sensors at {list(args.sensors)}"
+    out.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "config": {
+            "policies": list(args.policy),
+            "sensors": list(args.sensors),
+            "chunk_size": args.chunk_size,
+            **config.as_dict(),
+        },
+        "statistics": paper.summarise_noisy({layout: stats})[layout],
+        "wall_time_s": wall,
+    }
+    (out / "montecarlo.json").write_text(json.dumps(payload, indent=1) + "\n")
+    arrays = {"times": np.asarray(next(iter(stats.values())).times)}
+    for policy, st in stats.items():
+        for name in (
+            "error_mean",
+            "error_std",
+            "error_quantiles",
+            "position_mean",
+            "position_std",
+            "position_quantiles",
+        ):
+            arrays[f"{policy}/{name}"] = np.asarray(getattr(st, name))
+    np.savez(out / "montecarlo.npz", **arrays)
+    figures = {
+        "montecarlo_error.png": plot.figure_noisy_error_norms({layout: stats}),
+        "montecarlo_paths.png": plot.figure_noisy_paths(
+            {layout: stats},
+            [p for p in args.policy if p != "fixed"],
+            "Sensor paths under noise (mean, 5-95 % band)",
+        ),
+    }
+    for name, fig in figures.items():
+        fig.savefig(out / name, dpi=120)
+        plt.close(fig)
+    print(
+        f"wrote {', '.join(MONTECARLO_FILES)} to {out}: {args.runs} runs per policy, "
+        f"{len(stats)} policies in {wall:.0f} s"
+    )
+    return 0
+
+
 def _reproduce(args) -> int:
     import matplotlib.pyplot as plt
     from tqdm import tqdm
@@ -258,7 +465,8 @@ def _reproduce(args) -> int:
     out: Path = args.out
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"--out={out} exists and is not a directory")
-    _refuse_overwrite([out / name for name in REPRODUCTION_FILES], args.force)
+    names = REPRODUCTION_FILES + (NOISY_FILES if args.noise else ())
+    _refuse_overwrite([out / name for name in names], args.force)
     config = _config(args)
 
     def progress(items, desc):
@@ -317,6 +525,25 @@ def _reproduce(args) -> int:
     for name, fig in figures.items():
         fig.savefig(out / name, dpi=120)
         plt.close(fig)
+    if args.noise:
+        noisy = paper.run_noisy_study(config, progress=lambda it: progress(it, "noisy study"))
+        summary["noisy"] = {
+            "runs": config.runs,
+            "seed": config.seed,
+            "layouts": paper.summarise_noisy(noisy),
+        }
+        noisy_figures = {
+            "fig4_2_noisy.png": plot.figure_noisy_error_norms(noisy),
+            "fig4_4_noisy.png": plot.figure_noisy_paths(
+                noisy, ["case1"], "Noisy Figure 4.4: Case 1 sensor paths"
+            ),
+            "fig4_5_noisy.png": plot.figure_noisy_paths(
+                noisy, ["case2", "case2-reversed"], "Noisy Figure 4.5: Case 2 sensor paths"
+            ),
+        }
+        for name, fig in noisy_figures.items():
+            fig.savefig(out / name, dpi=120)
+            plt.close(fig)
     summary["wall_time_s"] = time.perf_counter() - start
     summary["versions"] = {"jax": jax.__version__, "jaxsense": __version__}
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")

@@ -15,8 +15,9 @@ import numpy as np
 
 from .fem import Mesh, evaluate
 from .guidance import AbstractGuidance, FixedGuidance, LyapunovGuidance, SwitchingGuidance
+from .montecarlo import EnsembleStatistics, run_ensemble, statistics
 from .observer import lyapunov_functional
-from .problem import Process, Scenario, Sensors, SolverSettings
+from .problem import Noise, Process, Scenario, Sensors, SolverSettings
 from .sensors import QuarticNoiseProfile, SmoothedBox
 from .simulate import Trajectory, simulate
 
@@ -53,6 +54,13 @@ class StudyConfig:
     rtol: float = 1e-10
     atol: float = 1e-12
     profile_times: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)  # Figure 4.3 snapshots
+    # The noisy study (not in the paper's section 4; see docs/reproduction.md, "Noise").
+    process_noise: float = 1e-3  # q, intensity of w(t); b1 = 1
+    measurement_noise: float = 1e-3  # r, intensity of each v_k(t)
+    noise_step: float = 0.005  # fixed SDE step
+    sample_window: float = 0.05  # Case 1 output averaging window
+    runs: int = 256  # Monte Carlo runs
+    seed: int = 0
 
     def as_dict(self) -> dict:
         """JSON-ready copy (tuples become lists)."""
@@ -78,10 +86,27 @@ def make_policy(name: str, config: StudyConfig = StudyConfig()) -> AbstractGuida
     raise ValueError(f"policy={name!r} is invalid: choose one of {POLICIES}")
 
 
+def make_noise(config: StudyConfig = StudyConfig()) -> Noise:
+    """The config's process and measurement noise."""
+    return Noise(
+        config.process_noise,
+        config.measurement_noise,
+        time_step=config.noise_step,
+        sample_window=config.sample_window,
+    )
+
+
 def make_scenario(
-    positions: Iterable[float], policy: str, config: StudyConfig = StudyConfig()
+    positions: Iterable[float],
+    policy: str,
+    config: StudyConfig = StudyConfig(),
+    *,
+    noisy: bool = False,
 ) -> Scenario:
-    """The paper's process and sensors with the given initial positions and policy."""
+    """The paper's process and sensors with the given initial positions and policy.
+
+    With `noisy=True` the config's noise is added (simulate it with a PRNG key).
+    """
     return Scenario(
         sensors=Sensors(
             jnp.asarray(list(positions), dtype=float),
@@ -94,6 +119,7 @@ def make_scenario(
         t_final=config.t_final,
         num_saves=config.saves,
         solver=SolverSettings(config.solver, config.rtol, config.atol),
+        noise=make_noise(config) if noisy else None,
     )
 
 
@@ -267,4 +293,45 @@ def summarise(config: StudyConfig, results: dict, extra: dict | None = None) -> 
         summary["layouts"][layout] = entry
     if extra:
         summary.update(extra)
+    return summary
+
+
+def run_noisy_study(
+    config: StudyConfig = StudyConfig(),
+    *,
+    policies: Iterable[str] = POLICIES,
+    progress: Callable[[Iterable], Iterable] = lambda it: it,
+) -> dict[str, dict[str, EnsembleStatistics]]:
+    """Monte Carlo statistics of every policy for both layouts, with the config's noise."""
+    runs = [(layout, policy) for layout in SENSOR_LAYOUTS for policy in policies]
+    out: dict = {layout: {} for layout in SENSOR_LAYOUTS}
+    for layout, policy in progress(runs):
+        scenario = make_scenario(SENSOR_LAYOUTS[layout], policy, config, noisy=True)
+        ensemble = run_ensemble(scenario, runs=config.runs, seed=config.seed)
+        out[layout][policy] = statistics(ensemble)
+    return out
+
+
+def summarise_noisy(stats: dict[str, dict[str, EnsembleStatistics]]) -> dict:
+    """JSON-ready noisy statistics with the ranking by mean time-integrated error."""
+    summary = {}
+    for layout, by_policy in stats.items():
+        records = {policy: st.as_dict() for policy, st in by_policy.items()}
+        baseline = (
+            float(by_policy["fixed"].integrated_squared_error_mean)
+            if ("fixed" in by_policy)
+            else None
+        )
+        for policy, st in by_policy.items():
+            mean = float(st.integrated_squared_error_mean)
+            sem = float(st.integrated_squared_error_std) / np.sqrt(st.runs - st.failures)
+            records[policy]["integrated_squared_error_standard_error"] = sem
+            if baseline is not None:
+                records[policy]["integrated_squared_error_mean_vs_fixed"] = mean / baseline
+        summary[layout] = {
+            "policies": records,
+            "ranking_by_mean_integrated_squared_error": sorted(
+                records, key=lambda p: records[p]["integrated_squared_error_mean"]
+            ),
+        }
     return summary

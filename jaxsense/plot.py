@@ -238,3 +238,73 @@ def figure_quadrature(study: dict, velocity_map: dict):
     fig.suptitle("Dependence on the Gauss-Legendre rule (Case 2 as printed, one sensor at 0.5)")
     fig.tight_layout()
     return fig
+
+
+def plot_band(times, mean, low, high, label=None, ax=None, **style):
+    """A mean curve with a shaded band between two quantiles."""
+    ax = _axes(ax)
+    (line,) = ax.plot(times, mean, label=label, **style)
+    band = ax.fill_between(times, low, high, color=line.get_color(), alpha=0.18, linewidth=0)
+    return line, band
+
+
+def _band_indices(stats):
+    levels = list(stats.quantile_levels)
+    return levels.index(min(levels)), levels.index(max(levels))
+
+
+def figure_noisy_error_norms(stats: dict):
+    """Noisy analogue of Figure 4.2: mean `||e(t)||` with its 5-95 % band per policy."""
+    fig, axes = plt.subplots(
+        1, len(stats), figsize=(5.5 * len(stats), 4), sharey=True, squeeze=False
+    )
+    for ax, (layout, by_policy) in zip(axes[0], stats.items(), strict=True):
+        for policy, st in by_policy.items():
+            lo, hi = _band_indices(st)
+            plot_band(
+                st.times,
+                st.error_mean,
+                st.error_quantiles[lo],
+                st.error_quantiles[hi],
+                label=POLICY_LABELS[policy],
+                ax=ax,
+                **STYLES[policy],
+            )
+        runs = next(iter(by_policy.values())).runs
+        ax.set_title(f"{layout} ({runs} runs; mean, 5-95 % band)")
+        ax.set_xlabel("t")
+        ax.set_ylabel(r"$\|e(t)\|_{L_2}$")
+        ax.legend()
+    fig.suptitle("Noisy Figure 4.2: state error norms under noise")
+    fig.tight_layout()
+    return fig
+
+
+def figure_noisy_paths(stats: dict, policies, title: str):
+    """Noisy analogue of Figures 4.4/4.5: mean sensor paths with 5-95 % bands."""
+    fig, axes = plt.subplots(
+        1, len(stats), figsize=(5.5 * len(stats), 4), sharey=True, squeeze=False
+    )
+    for ax, (layout, by_policy) in zip(axes[0], stats.items(), strict=True):
+        for policy in ["fixed", *policies]:
+            if policy not in by_policy:
+                continue
+            st = by_policy[policy]
+            lo, hi = _band_indices(st)
+            for k in range(st.position_mean.shape[1]):
+                plot_band(
+                    st.times,
+                    st.position_mean[:, k],
+                    st.position_quantiles[lo, :, k],
+                    st.position_quantiles[hi, :, k],
+                    label=POLICY_LABELS[policy] if k == 0 else None,
+                    ax=ax,
+                    **STYLES[policy],
+                )
+        ax.set_title(layout)
+        ax.set_xlabel("t")
+        ax.set_ylabel(r"sensor position $\xi^s(t)$")
+        ax.legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig

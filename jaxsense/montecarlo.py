@@ -1,0 +1,154 @@
+"""Monte Carlo ensembles over seeds: one `vmap`ped, chunked batch of noisy runs.
+
+Run `i` of an ensemble with seed `S` uses `jax.random.split(jax.random.key(S), R)[i]`, so
+every run is reproducible on its own and an ensemble does not depend on the chunk size.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from .problem import Scenario
+from .simulate import simulate
+
+QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
+
+
+class Ensemble(eqx.Module):
+    """Per-run outputs of an ensemble (only what the statistics need)."""
+
+    times: Float[Array, " k"]
+    error_norms: Float[Array, "runs k"]
+    sensor_positions: Float[Array, "runs k m"]
+    integrated_squared_error: Float[Array, " runs"]
+    result: Int[Array, " runs"]
+
+    @property
+    def runs(self) -> int:
+        return self.error_norms.shape[0]
+
+
+class EnsembleStatistics(eqx.Module):
+    """Mean, standard deviation and quantiles of `||e(t)||` and of the sensor paths.
+
+    Statistics are over the runs that succeeded; `failures` counts the others.
+    `*_standard_error` is the standard deviation divided by `sqrt(runs)`.
+    """
+
+    times: Float[Array, " k"]
+    runs: int = eqx.field(static=True)
+    failures: int = eqx.field(static=True)
+    quantile_levels: tuple[float, ...] = eqx.field(static=True)
+    error_mean: Float[Array, " k"]
+    error_std: Float[Array, " k"]
+    error_quantiles: Float[Array, "q k"]
+    position_mean: Float[Array, "k m"]
+    position_std: Float[Array, "k m"]
+    position_quantiles: Float[Array, "q k m"]
+    integrated_squared_error_mean: Float[Array, ""]
+    integrated_squared_error_std: Float[Array, ""]
+
+    @property
+    def error_standard_error(self) -> Float[Array, " k"]:
+        return self.error_std / np.sqrt(self.runs - self.failures)
+
+    def as_dict(self) -> dict:
+        """JSON-ready copy."""
+        out = {
+            "runs": self.runs,
+            "failures": self.failures,
+            "quantile_levels": list(self.quantile_levels),
+        }
+        for name in (
+            "times",
+            "error_mean",
+            "error_std",
+            "error_quantiles",
+            "position_mean",
+            "position_std",
+            "position_quantiles",
+            "integrated_squared_error_mean",
+            "integrated_squared_error_std",
+        ):
+            out[name] = np.asarray(getattr(self, name)).tolist()
+        return out
+
+
+def run_keys(seed: int, runs: int) -> Array:
+    """The PRNG key of every run of an ensemble."""
+    return jax.random.split(jax.random.key(seed), runs)
+
+
+_FIELDS = ("error_norms", "sensor_positions", "integrated_squared_error", "result")
+
+
+@eqx.filter_jit
+def _batch(scenario: Scenario, keys: Array) -> tuple[Array, ...]:
+    def one(key):
+        tr = simulate(scenario, key, throw=False)
+        return tuple(getattr(tr, name) for name in _FIELDS)
+
+    return jax.vmap(one)(keys)
+
+
+def run_ensemble(
+    scenario: Scenario,
+    *,
+    runs: int,
+    seed: int = 0,
+    chunk_size: int = 64,
+    progress: Callable[[Iterable], Iterable] = lambda it: it,
+) -> Ensemble:
+    """`runs` noisy simulations of `scenario`, vmapped in chunks of `chunk_size`.
+
+    Every chunk has the same size (the last is padded and trimmed), so the batch is
+    compiled once. A run whose solver fails is kept with its `result` code.
+    """
+    if scenario.noise is None:
+        raise ValueError("scenario.noise is None: a Monte Carlo ensemble needs noise")
+    if not isinstance(runs, int | np.integer) or runs < 1:
+        raise ValueError(f"runs={runs!r} is invalid: need an integer >= 1")
+    if not isinstance(chunk_size, int | np.integer) or chunk_size < 1:
+        raise ValueError(f"chunk_size={chunk_size!r} is invalid: need an integer >= 1")
+    keys = run_keys(seed, runs)
+    size = min(chunk_size, runs)
+    parts = []
+    for start in progress(range(0, runs, size)):
+        chunk = keys[start : start + size]
+        valid = chunk.shape[0]
+        if valid < size:
+            chunk = jnp.concatenate([chunk, keys[: size - valid]])
+        parts.append([a[:valid] for a in _batch(scenario, chunk)])
+    columns = [jnp.concatenate(column) for column in zip(*parts, strict=True)]
+    return Ensemble(scenario.save_times(), *columns)
+
+
+def statistics(ensemble: Ensemble, quantiles: Iterable[float] = QUANTILES) -> EnsembleStatistics:
+    """Statistics over the successful runs of an ensemble."""
+    ok = np.asarray(ensemble.result) == 0
+    if not ok.any():
+        raise RuntimeError(f"all {ensemble.runs} runs of the ensemble failed")
+    levels = tuple(float(q) for q in quantiles)
+    norms = np.asarray(ensemble.error_norms)[ok]
+    paths = np.asarray(ensemble.sensor_positions)[ok]
+    ise = np.asarray(ensemble.integrated_squared_error)[ok]
+    return EnsembleStatistics(
+        times=np.asarray(ensemble.times),
+        runs=ensemble.runs,
+        failures=int((~ok).sum()),
+        quantile_levels=levels,
+        error_mean=norms.mean(0),
+        error_std=norms.std(0, ddof=1) if len(norms) > 1 else np.zeros(norms.shape[1]),
+        error_quantiles=np.quantile(norms, levels, axis=0),
+        position_mean=paths.mean(0),
+        position_std=paths.std(0, ddof=1) if len(paths) > 1 else np.zeros(paths.shape[1:]),
+        position_quantiles=np.quantile(paths, levels, axis=0),
+        integrated_squared_error_mean=ise.mean(),
+        integrated_squared_error_std=ise.std(ddof=1) if len(ise) > 1 else np.zeros(()),
+    )
