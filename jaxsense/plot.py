@@ -256,7 +256,7 @@ def _band_indices(stats):
 def figure_noisy_error_norms(stats: dict):
     """Noisy analogue of Figure 4.2: mean `||e(t)||` with its 5-95 % band per policy."""
     fig, axes = plt.subplots(
-        1, len(stats), figsize=(5.5 * len(stats), 4), sharey=True, squeeze=False
+        1, len(stats), figsize=(max(8.0, 5.5 * len(stats)), 4), sharey=True, squeeze=False
     )
     for ax, (layout, by_policy) in zip(axes[0], stats.items(), strict=True):
         for policy, st in by_policy.items():
@@ -283,7 +283,7 @@ def figure_noisy_error_norms(stats: dict):
 def figure_noisy_paths(stats: dict, policies, title: str):
     """Noisy analogue of Figures 4.4/4.5: mean sensor paths with 5-95 % bands."""
     fig, axes = plt.subplots(
-        1, len(stats), figsize=(5.5 * len(stats), 4), sharey=True, squeeze=False
+        1, len(stats), figsize=(max(8.0, 5.5 * len(stats)), 4), sharey=True, squeeze=False
     )
     for ax, (layout, by_policy) in zip(axes[0], stats.items(), strict=True):
         for policy in ["fixed", *policies]:
