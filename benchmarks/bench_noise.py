@@ -1,0 +1,141 @@
+"""What a Brownian path costs: noisy runs against a noise-free run with the same steps.
+
+Compares, for the paper's two-sensor Case 2 scenario on [0, 10] with the fixed step
+0.005 (2000 steps):
+
+- `ode`: the noise-free drift alone, diffrax `Ralston` (2 drift evaluations per step, as
+  GeneralShARK makes), constant step: the baseline;
+- `sde_grid`: `jaxsense.simulate` with noise, GeneralShARK on a `GridBrownianPath`;
+- `sde_tree`: the same SDE on diffrax's `VirtualBrownianTree` (tolerance dt/8);
+- `sde_grid_batch64`: per-run time of a vmapped batch of 64 seeds (Monte Carlo use).
+
+Run: `python benchmarks/bench_noise.py` (writes benchmarks/results/noise.json).
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import diffrax  # noqa: E402
+import equinox as eqx  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import jaxsense as js  # noqa: E402
+from jaxsense import paper  # noqa: E402
+
+REPEATS = 5
+
+
+def median_time(fn, *args) -> float:
+    jax.block_until_ready(fn(*args))  # warm-up (compilation)
+    times = []
+    for _ in range(REPEATS):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
+def main() -> None:
+    config = paper.StudyConfig()
+    scenario = paper.make_scenario((0.475, 0.525), "case2", config, noisy=True)
+    observer = js.Observer(scenario)
+    dt = scenario.noise.time_step
+    y0 = {
+        "state": js.interpolate(scenario.mesh, scenario.process.initial_condition),
+        "estimate": js.interpolate(scenario.mesh, scenario.process.initial_estimate),
+        "nominal": js.interpolate(scenario.mesh, scenario.process.initial_condition),
+        "positions": scenario.sensors.positions,
+        "cost": jnp.zeros(()),
+    }
+    saveat = diffrax.SaveAt(ts=scenario.save_times())
+
+    @eqx.filter_jit
+    def ode(y0):
+        return diffrax.diffeqsolve(
+            diffrax.ODETerm(observer.vector_field),
+            diffrax.Ralston(),
+            0.0,
+            scenario.t_final,
+            dt,
+            y0,
+            saveat=saveat,
+            max_steps=scenario.steps + 1,
+        ).ys["cost"]
+
+    @eqx.filter_jit
+    def sde_grid(key):
+        return js.simulate(scenario, key).integrated_squared_error
+
+    @eqx.filter_jit
+    def sde_tree(key):
+        path = diffrax.VirtualBrownianTree(
+            0.0,
+            scenario.t_final,
+            tol=dt / 8,
+            shape=(1 + scenario.sensors.count,),
+            key=key,
+            levy_area=diffrax.SpaceTimeLevyArea,
+        )
+        terms = diffrax.MultiTerm(
+            diffrax.ODETerm(observer.vector_field),
+            diffrax.ControlTerm(observer.diffusion, path),
+        )
+        return diffrax.diffeqsolve(
+            terms,
+            diffrax.GeneralShARK(),
+            0.0,
+            scenario.t_final,
+            dt,
+            y0,
+            saveat=saveat,
+            max_steps=scenario.steps + 1,
+        ).ys["cost"]
+
+    @eqx.filter_jit
+    def sde_batch(keys):
+        return jax.vmap(lambda k: js.simulate(scenario, k).integrated_squared_error)(keys)
+
+    key = jax.random.key(0)
+    keys = jax.random.split(key, 64)
+    results = {
+        "ode": median_time(ode, y0),
+        "sde_grid": median_time(sde_grid, key),
+        "sde_tree": median_time(sde_tree, key),
+        "sde_grid_batch64_per_run": median_time(sde_batch, keys) / 64,
+    }
+    ratios = {f"{name}/ode": t / results["ode"] for name, t in results.items() if name != "ode"}
+    report = {
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor(),
+            "cpus": jax.local_device_count(),
+            "jax": jax.__version__,
+        },
+        "scenario": {
+            "policy": "case2",
+            "sensors": [0.475, 0.525],
+            "steps": scenario.steps,
+            "dt": dt,
+            "elements": scenario.mesh.n_elements,
+        },
+        "seconds": results,
+        "ratios": ratios,
+        "target": "sde_grid/ode <= 3",
+    }
+    out = Path(__file__).parent / "results" / "noise.json"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps(report, indent=1) + "\n")
+    print(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()
