@@ -39,7 +39,8 @@ class Trajectory(eqx.Module):
     just after a jump). `nominal_states` is the noise-free nominal process (3.9), equal to
     `states` without noise. `integrated_squared_error` is `∫_0^T ||e||^2 dt`, integrated
     by the solver alongside the state. `num_steps` counts accepted and rejected steps over
-    all solves; `result` is diffrax's code (0 on success).
+    all solves; `result` is diffrax's code (0 on success), or `NONFINITE` (-1) when the
+    state became non-finite.
     """
 
     times: Float[Array, " k"]
@@ -61,6 +62,9 @@ class Trajectory(eqx.Module):
     @property
     def succeeded(self) -> Array:
         return self.result == 0
+
+
+NONFINITE = -1  # Trajectory.result when the state became non-finite
 
 
 def _result_code(result) -> Array:
@@ -183,13 +187,23 @@ def simulate(
     else:
         ys, final, (steps, rejected, result) = solve(0.0, scenario.t_final, y0, ts, max_steps)
     errors = ys["state"] - ys["estimate"]
+    norms = error_norm(observer.mass, errors)
+    # A fixed step beyond the stability limit blows up without any solver error.
+    finite = jnp.all(jnp.isfinite(norms)) & jnp.isfinite(final["cost"])
+    result = jnp.where((result == 0) & ~finite, NONFINITE, result)
+    if throw:
+        norms = eqx.error_if(
+            norms,
+            ~finite,
+            "the state became non-finite: reduce noise.time_step (or the tolerances)",
+        )
     return Trajectory(
         times=ts,
         states=ys["state"],
         estimates=ys["estimate"],
         nominal_states=ys.get("nominal", ys["state"]),
         sensor_positions=observer.admissible(ys["positions"]),
-        error_norms=error_norm(observer.mass, errors),
+        error_norms=norms,
         integrated_squared_error=final["cost"],
         num_steps=jnp.asarray(steps),
         num_rejected_steps=jnp.asarray(rejected),
