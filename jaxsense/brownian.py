@@ -14,6 +14,7 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
 
@@ -52,7 +53,9 @@ class GridBrownianPath(diffrax.AbstractBrownianPath):
         `H = (a H1 + b H2)/(a + b) + (b W1 - a W2) / (2 (a + b))`.
         """
         steps = self.levy_areas.shape[0]
-        if factor < 1 or steps % factor:
+        if not isinstance(factor, int | np.integer) or factor < 1 or factor & (factor - 1):
+            raise ValueError(f"factor={factor!r} is invalid: need a power of two")
+        if steps % factor:
             raise ValueError(f"factor={factor} is invalid: need a divisor of steps={steps}")
         w, h, length = jnp.diff(self.values, axis=0), self.levy_areas, self.dt
         while w.shape[0] > steps // factor:
@@ -61,8 +64,6 @@ class GridBrownianPath(diffrax.AbstractBrownianPath):
             h = 0.5 * (h1 + h2) + 0.25 * (w1 - w2)
             w = w1 + w2
             length = 2 * length
-        if length != self.dt * factor:
-            raise ValueError(f"factor={factor} is invalid: need a power of two")
         return GridBrownianPath(self.t0, length, self.values[::factor], h)
 
     def _index(self, t) -> Array:

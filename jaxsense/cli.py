@@ -544,6 +544,7 @@ def _reproduce(args) -> int:
         for name, fig in noisy_figures.items():
             fig.savefig(out / name, dpi=120)
             plt.close(fig)
+        figures.update(noisy_figures)
     summary["wall_time_s"] = time.perf_counter() - start
     summary["versions"] = {"jax": jax.__version__, "jaxsense": __version__}
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")

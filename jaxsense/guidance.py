@@ -51,7 +51,10 @@ class SwitchingGuidance(AbstractGuidance):
     stands still until the next instant. The maximum is taken over `search_points`
     equally spaced candidates spanning the support (the current position is the middle
     one, and it wins ties, so a sensor that sees no error does not move: Remark 3.1).
-    Candidates whose support would leave `[0, l]` are excluded.
+    Candidates whose support would leave `[0, l]` are excluded, and so are the two ends
+    of the support: there `c = 0`, the output is pure noise `d v` of equal size at both
+    ends, and a first-index argmax would always pick the left one (a systematic drift
+    under noise). Without noise the ends never win, since `eps = 0` there.
     """
 
     switch_period: float = eqx.field(static=True, default=0.1)
@@ -96,7 +99,8 @@ class SwitchingGuidance(AbstractGuidance):
                 shape, noise_shape, position, candidates, evaluate(mesh, error, candidates), v
             )
             size = jnp.abs(eps)
-            admissible = (candidates >= bounds[0]) & (candidates <= bounds[1])
+            interior = jnp.arange(self.search_points) % (self.search_points - 1) != 0
+            admissible = interior & (candidates >= bounds[0]) & (candidates <= bounds[1])
             size = jnp.where(admissible, size, -jnp.inf)
             best = jnp.argmax(size)
             return jnp.where(size[best] > size[centre], candidates[best], position)

@@ -53,6 +53,7 @@ class EnsembleStatistics(eqx.Module):
     position_quantiles: Float[Array, "q k m"]
     integrated_squared_error_mean: Float[Array, ""]
     integrated_squared_error_std: Float[Array, ""]
+    integrated_squared_error_runs: Float[Array, " runs"]  # per run, NaN where failed
 
     @property
     def error_standard_error(self) -> Float[Array, " k"]:
@@ -151,4 +152,7 @@ def statistics(ensemble: Ensemble, quantiles: Iterable[float] = QUANTILES) -> En
         position_quantiles=np.quantile(paths, levels, axis=0),
         integrated_squared_error_mean=ise.mean(),
         integrated_squared_error_std=ise.std(ddof=1) if len(ise) > 1 else np.zeros(()),
+        integrated_squared_error_runs=np.where(
+            ok, np.asarray(ensemble.integrated_squared_error), np.nan
+        ),
     )

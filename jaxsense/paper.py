@@ -328,6 +328,18 @@ def summarise_noisy(stats: dict[str, dict[str, EnsembleStatistics]]) -> dict:
             records[policy]["integrated_squared_error_standard_error"] = sem
             if baseline is not None:
                 records[policy]["integrated_squared_error_mean_vs_fixed"] = mean / baseline
+                # Every policy sees the same noise paths (same seeds), so the paired
+                # difference to fixed sensors is far more precise than the two means.
+                diff = np.asarray(st.integrated_squared_error_runs) - np.asarray(
+                    by_policy["fixed"].integrated_squared_error_runs
+                )
+                diff = diff[np.isfinite(diff)]
+                records[policy]["paired_difference_vs_fixed"] = {
+                    "mean": float(diff.mean()),
+                    "standard_error": float(diff.std(ddof=1) / np.sqrt(diff.size))
+                    if diff.size > 1
+                    else 0.0,
+                }
         summary[layout] = {
             "policies": records,
             "ranking_by_mean_integrated_squared_error": sorted(
