@@ -9,6 +9,7 @@ so the same rule integrates the constant matrices and the sensor-dependent ones.
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
@@ -94,11 +95,24 @@ class Tridiagonal(eqx.Module):
             + jnp.diag(self.upper[:-1], k=1)
         )
 
-    def matvec(self, x: Float[Array, " n"]) -> Float[Array, " n"]:
-        zero = jnp.zeros_like(x[:1])
-        below = jnp.concatenate([zero, x[:-1]])
-        above = jnp.concatenate([x[1:], zero])
+    def matvec(self, x: Float[Array, "... n"]) -> Float[Array, "... n"]:
+        """`A x` in O(n), over the last axis of `x`."""
+        zero = jnp.zeros_like(x[..., :1])
+        below = jnp.concatenate([zero, x[..., :-1]], axis=-1)
+        above = jnp.concatenate([x[..., 1:], zero], axis=-1)
         return self.lower * below + self.diagonal * x + self.upper * above
+
+    def solve(self, rhs: Float[Array, "n k"]) -> Float[Array, "n k"]:
+        """`A^-1 rhs` in O(n k) (Thomas algorithm; no pivoting, fine for M)."""
+        return jax.lax.linalg.tridiagonal_solve(self.lower, self.diagonal, self.upper, rhs)
+
+    def __add__(self, other: Tridiagonal) -> Tridiagonal:
+        return Tridiagonal(
+            self.lower + other.lower, self.diagonal + other.diagonal, self.upper + other.upper
+        )
+
+    def __rmul__(self, scale) -> Tridiagonal:
+        return Tridiagonal(scale * self.lower, scale * self.diagonal, scale * self.upper)
 
 
 def _assemble(local: Float[Array, "n_elements 2 2"]) -> Tridiagonal:

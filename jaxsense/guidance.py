@@ -8,6 +8,7 @@ switching instants. The solver (`simulate.py`) decides how to integrate each kin
 from __future__ import annotations
 
 import abc
+import math
 from collections.abc import Callable
 
 import equinox as eqx
@@ -16,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from ._checks import check_scalar, float_leaf
+from ._checks import check_scalar, float_leaf, is_concrete
 from .fem import Mesh, at_quadrature, evaluate
 from .sensors import AbstractShape, output_error, shapes_at_quadrature
 
@@ -57,13 +58,17 @@ class SwitchingGuidance(AbstractGuidance):
     under noise). Without noise the ends never win, since `eps = 0` there.
     """
 
-    switch_period: float = eqx.field(static=True, default=0.1)
+    switch_period: Float[ArrayLike, ""] = eqx.field(default=0.1, converter=float_leaf)
     search_points: int = eqx.field(static=True, default=201)
+    max_switches: int | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
-        if not np.isfinite(self.switch_period) or self.switch_period <= 0:
+        check_scalar("switch_period", self.switch_period, positive=True)
+        if self.max_switches is not None and (
+            not isinstance(self.max_switches, int | np.integer) or self.max_switches < 1
+        ):
             raise ValueError(
-                f"switch_period={self.switch_period!r} is invalid: need a finite value > 0"
+                f"max_switches={self.max_switches!r} is invalid: need an integer >= 1 or None"
             )
         if (
             not isinstance(self.search_points, int | np.integer)
@@ -77,6 +82,21 @@ class SwitchingGuidance(AbstractGuidance):
 
     def velocity(self, mesh, shape, positions, error):
         return jnp.zeros_like(positions)
+
+    def intervals(self, t_final: float) -> int:
+        """Number of constant-position intervals in `[0, t_final]` (static).
+
+        `ceil(t_final / switch_period)`; with a traced period (a batch over periods) it
+        is `max_switches`, which must cover the shortest period of the batch.
+        """
+        if self.max_switches is not None:
+            return self.max_switches
+        if not is_concrete(self.switch_period):
+            raise ValueError(
+                "switch_period is traced (batched): set max_switches to "
+                "ceil(t_final / shortest period)"
+            )
+        return max(1, math.ceil(t_final / float(self.switch_period) - 1e-9))
 
     def next_positions(
         self,

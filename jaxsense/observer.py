@@ -20,6 +20,7 @@ from jaxtyping import Array, Float
 
 from .fem import (
     Mesh,
+    Tridiagonal,
     assemble_advection,
     assemble_mass,
     assemble_stiffness,
@@ -38,41 +39,62 @@ from .sensors import (
     noise_input_vectors,
 )
 
+DENSE_LIMIT = 256  # unknowns up to which the dense M^-1 A is faster (measured)
 
-def assemble_system(mesh: Mesh, process: Process) -> Float[Array, "n n"]:
-    """The Galerkin operator `A = -a1 K - a2 G - a3 M` (dense)."""
+
+def assemble_system_bands(mesh: Mesh, process: Process) -> Tridiagonal:
+    """Bands of the Galerkin operator `A = -a1 K - a2 G - a3 M`."""
     return (
-        -process.diffusion * assemble_stiffness(mesh).to_dense()
-        - process.advection * assemble_advection(mesh).to_dense()
-        - process.decay * assemble_mass(mesh).to_dense()
+        (-process.diffusion) * assemble_stiffness(mesh)
+        + (-process.advection) * assemble_advection(mesh)
+        + (-process.decay) * assemble_mass(mesh)
     )
 
 
+def assemble_system(mesh: Mesh, process: Process) -> Float[Array, "n n"]:
+    """The Galerkin operator `A = -a1 K - a2 G - a3 M` (dense)."""
+    return assemble_system_bands(mesh, process).to_dense()
+
+
 class Observer(eqx.Module):
-    """The assembled coupled system for one scenario; `vector_field` has diffrax's signature."""
+    """The assembled coupled system for one scenario; `vector_field` has diffrax's signature.
+
+    The Galerkin matrices are tridiagonal. Up to `DENSE_LIMIT` unknowns `M^-1 A` is
+    precomputed densely (two small matvecs per evaluation are the fastest there); above
+    it every product and every solve with `M` is banded, so a step costs O(n m) and
+    `n` in the thousands is practical (`benchmarks/bench_batch.py` measures both).
+    """
 
     mesh: Mesh
     shape: AbstractShape
+    noise_shape: AbstractShape
     policy: AbstractGuidance
-    mass: Float[Array, "n n"]
-    generator: Float[Array, "n n"]  # M^-1 A
-    mass_inverse: Float[Array, "n n"]
+    banded: bool = eqx.field(static=True)
+    mass: Tridiagonal
+    system: Tridiagonal  # A
+    generator: Float[Array, "n n"] | None  # M^-1 A, dense path only
+    mass_inverse: Float[Array, "n n"] | None  # dense path only
+    active: Float[Array, " m"]
     lower: Float[Array, ""]
     upper: Float[Array, ""]
-    noise_shape: AbstractShape
     process_input: Float[Array, " n"]  # M^-1 B1 sqrt(q)
     measurement_scale: Float[Array, ""]  # sqrt(r)
 
-    def __init__(self, scenario: Scenario):
+    def __init__(self, scenario: Scenario, *, banded: bool | None = None):
         self.mesh = scenario.mesh
         self.shape = scenario.sensors.shape
         self.noise_shape = scenario.sensors.noise_shape
         self.policy = scenario.policy
-        self.mass = assemble_mass(self.mesh).to_dense()
-        # Dense inverse is exact enough (M is well conditioned: cond <= 3) and makes the
-        # vector field two small matvecs.
-        self.mass_inverse = jnp.linalg.inv(self.mass)
-        self.generator = self.mass_inverse @ assemble_system(self.mesh, scenario.process)
+        self.banded = self.mesh.n_unknowns > DENSE_LIMIT if banded is None else banded
+        self.mass = assemble_mass(self.mesh)
+        self.system = assemble_system_bands(self.mesh, scenario.process)
+        if self.banded:
+            self.generator = self.mass_inverse = None
+        else:
+            # M is well conditioned (cond <= 3): its dense inverse is accurate.
+            self.mass_inverse = jnp.linalg.inv(self.mass.to_dense())
+            self.generator = self.mass_inverse @ self.system.to_dense()
+        self.active = scenario.sensors.active.astype(scenario.sensors.positions.dtype)
         self.lower, self.upper = admissible_bounds(self.mesh.length, self.shape.half_width)
         noise = scenario.noise
         if noise is None:
@@ -81,8 +103,16 @@ class Observer(eqx.Module):
         else:
             points, _ = self.mesh.quadrature()
             b1 = load_vector(self.mesh, noise.process_shape(points))
-            self.process_input = self.mass_inverse @ b1 * jnp.sqrt(noise.process_intensity)
+            self.process_input = self.solve_mass(b1) * jnp.sqrt(noise.process_intensity)
             self.measurement_scale = jnp.sqrt(noise.measurement_intensity)
+
+    def solve_mass(self, rhs: Float[Array, "n ..."]) -> Float[Array, "n ..."]:
+        """`M^-1 rhs` for a vector or the columns of a matrix."""
+        if not self.banded:
+            return self.mass_inverse @ rhs
+        column = rhs.ndim == 1
+        out = self.mass.solve(rhs[:, None] if column else rhs)
+        return out[:, 0] if column else out
 
     def admissible(self, positions: Float[Array, " m"]) -> Float[Array, " m"]:
         """Positions clipped into `[dxi, l - dxi]`."""
@@ -92,33 +122,38 @@ class Observer(eqx.Module):
         """Drift for `y = {state, estimate, positions, cost}` (and `nominal` with noise).
 
         The sensors move with the policy velocity, projected so that no sensor leaves
-        `[dxi, l - dxi]` (a sensor on the bound may only move inwards). The policy sees the
-        nominal error `ebar = xbar - xhat` (3.10) when the nominal state (3.9) is carried,
-        and `e` otherwise (noise-free, where `xbar = x`). `cost` accumulates
-        `∫ ||e||^2 dt` so the time-integrated error is differentiable at solver accuracy.
+        `[dxi, l - dxi]` (a sensor on the bound may only move inwards); inactive slots
+        neither sense nor move. The policy sees the nominal error `ebar = xbar - xhat`
+        (3.10) when the nominal state (3.9) is carried, and `e` otherwise (noise-free,
+        where `xbar = x`). `cost` accumulates `∫ ||e||^2 dt` so the time-integrated error
+        is differentiable at solver accuracy.
         """
         positions = self.admissible(y["positions"])
         error = y["state"] - y["estimate"]
-        injection = self.mass_inverse @ apply_observer_gain(self.mesh, self.shape, positions, error)
+        gain = apply_observer_gain(self.mesh, self.shape, positions, error, self.active)
+        fields = ["state", "estimate"] + (["nominal"] if "nominal" in y else [])
+        if self.banded:
+            rhs = jnp.stack([self.system.matvec(y[name]) for name in fields], axis=1)
+            rates = self.solve_mass(rhs.at[:, 1].add(gain))
+            out = {name: rates[:, i] for i, name in enumerate(fields)}
+        else:
+            out = {name: self.generator @ y[name] for name in fields}
+            out["estimate"] = out["estimate"] + self.mass_inverse @ gain
         nominal_error = y["nominal"] - y["estimate"] if "nominal" in y else error
-        velocity = self.policy.velocity(self.mesh, self.shape, positions, nominal_error)
+        velocity = self.active * self.policy.velocity(
+            self.mesh, self.shape, positions, nominal_error
+        )
         blocked = ((y["positions"] <= self.lower) & (velocity < 0)) | (
             (y["positions"] >= self.upper) & (velocity > 0)
         )
-        out = {
-            "state": self.generator @ y["state"],
-            "estimate": self.generator @ y["estimate"] + injection,
-            "positions": jnp.where(blocked, 0.0, velocity),
-            "cost": error @ self.mass @ error,
-        }
-        if "nominal" in y:
-            out["nominal"] = self.generator @ y["nominal"]
+        out["positions"] = jnp.where(blocked, 0.0, velocity)
+        out["cost"] = error @ self.mass.matvec(error)
         return out
 
     def measurement_inputs(self, positions: Float[Array, " m"]) -> Float[Array, "n m"]:
         """Columns `sqrt(r) M^-1 ∫ c_k d_k phi_i`: how each channel `dV_k` enters `xhat`."""
         rows = noise_input_vectors(self.mesh, self.shape, self.noise_shape, positions)
-        return self.measurement_scale * (self.mass_inverse @ rows.T)
+        return self.measurement_scale * self.solve_mass((self.active[:, None] * rows).T)
 
     def diffusion(self, t, y: dict, args) -> lx.PyTreeLinearOperator:
         """Noise term for the Brownian channels `(w, v_1, ..., v_m)` (unit intensity).
@@ -137,8 +172,12 @@ class Observer(eqx.Module):
         return lx.PyTreeLinearOperator(columns, jax.eval_shape(lambda: y))
 
 
-def error_norm(mass: Float[Array, "n n"], error: Float[Array, "... n"]) -> Float[Array, "..."]:
-    """`||e|| = sqrt(E^T M E)`, the L2 norm of a Galerkin field."""
+def error_norm(
+    mass: Tridiagonal | Float[Array, "n n"], error: Float[Array, "... n"]
+) -> Float[Array, "..."]:
+    """`||e|| = sqrt(E^T M E)`, the L2 norm of a Galerkin field (`M` banded or dense)."""
+    if isinstance(mass, Tridiagonal):
+        return jnp.sqrt(jnp.sum(error * mass.matvec(error), axis=-1))
     return jnp.sqrt(jnp.einsum("...i,ij,...j->...", error, mass, error))
 
 
@@ -149,6 +188,7 @@ def lyapunov_functional(
     positions: Float[Array, " m"],
     error: Float[Array, " n"],
     policy: LyapunovGuidance | None = None,
+    active: Float[Array, " m"] | None = None,
 ) -> Float[Array, ""]:
     """`V = -<ebar, A_o(s) ebar>_g` of (3.12), `A_o = A - C*C`, for a Galerkin `ebar`.
 
@@ -170,6 +210,6 @@ def lyapunov_functional(
         process.diffusion * g * de**2
         + (process.diffusion * dg + process.advection * g) * e * de
         + process.decay * g * e**2
-        + g * coverage(mesh, shape, positions) * e**2
+        + g * coverage(mesh, shape, positions, active) * e**2
     )
     return integrate(mesh, integrand)

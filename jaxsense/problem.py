@@ -15,7 +15,7 @@ from collections.abc import Callable
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, ArrayLike, Bool, Float
 
 from ._checks import check_scalar, float_leaf, is_concrete
 from .fem import Mesh
@@ -66,13 +66,18 @@ class Process(eqx.Module):
 
 
 class Sensors(eqx.Module):
-    """`m` sensors: centres `s_k`, output shaping `c` and noise shaping `d` (section 2.1)."""
+    """`m` sensors: centres `s_k`, output shaping `c` and noise shaping `d` (section 2.1).
+
+    `active` marks the slots that exist: an inactive slot neither senses nor moves, so
+    scenarios with different sensor counts can be padded to one shape and vmapped.
+    """
 
     positions: Float[Array, " m"]
+    active: Bool[Array, " m"]
     shape: AbstractShape = SmoothedBox()
     noise_shape: AbstractShape = QuarticNoiseProfile()
 
-    def __init__(self, positions, shape=None, noise_shape=None, *, half_width=None):
+    def __init__(self, positions, shape=None, noise_shape=None, *, half_width=None, active=None):
         if half_width is not None and (shape is not None or noise_shape is not None):
             raise ValueError("half_width is given twice: pass it or the shapes, not both")
         if half_width is not None:
@@ -91,6 +96,19 @@ class Sensors(eqx.Module):
             if not np.all(np.isfinite(p)):
                 raise ValueError(f"positions={p.tolist()} is invalid: every value must be finite")
         self.positions = jnp.asarray(positions, dtype=float)
+        if active is None:
+            self.active = jnp.ones(self.positions.shape, dtype=bool)
+        else:
+            a = _concrete(active)
+            if a is not None:
+                if a.shape != self.positions.shape:
+                    raise ValueError(
+                        f"active has shape {a.shape}: need one flag per sensor slot, shape "
+                        f"{self.positions.shape}"
+                    )
+                if not a.any():
+                    raise ValueError("active has no True entry: need at least one sensor")
+            self.active = jnp.asarray(active, dtype=bool)
 
     def __check_init__(self):
         for name in ("shape", "noise_shape"):
@@ -242,7 +260,7 @@ class Scenario(eqx.Module):
                     f"t_final={self.t_final!r} is invalid with noise: need a whole multiple "
                     f"of noise.time_step={step!r}"
                 )
-            period = getattr(self.policy, "switch_period", None)
+            period = _concrete(getattr(self.policy, "switch_period", None))
             if period is not None and not _is_multiple(period, step):
                 raise ValueError(
                     f"switch_period={period!r} is invalid with noise: need a whole multiple "

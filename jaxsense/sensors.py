@@ -93,17 +93,30 @@ def shapes_at_quadrature(
 
 
 def coverage(
-    mesh: Mesh, shape: AbstractShape, positions: Float[Array, " m"]
+    mesh: Mesh,
+    shape: AbstractShape,
+    positions: Float[Array, " m"],
+    active: Float[Array, " m"] | None = None,
 ) -> Float[Array, "n_elements q"]:
-    """`sum_k c(xi; s_k)^2` at the Gauss points: the multiplier of `C*C`."""
-    return jnp.sum(shapes_at_quadrature(mesh, shape, positions) ** 2, axis=0)
+    """`sum_k c(xi; s_k)^2` at the Gauss points: the multiplier of `C*C`.
+
+    `active` (1 or 0 per sensor slot) switches sensors off, so that batches with different
+    sensor counts can share one padded shape.
+    """
+    c2 = shapes_at_quadrature(mesh, shape, positions) ** 2
+    if active is not None:
+        c2 = c2 * active[:, None, None]
+    return jnp.sum(c2, axis=0)
 
 
 def assemble_observer_gain(
-    mesh: Mesh, shape: AbstractShape, positions: Float[Array, " m"]
+    mesh: Mesh,
+    shape: AbstractShape,
+    positions: Float[Array, " m"],
+    active: Float[Array, " m"] | None = None,
 ) -> Tridiagonal:
     """Bands of `Q(s)_ij = sum_k ∫ c(xi; s_k)^2 phi_i phi_j dxi`, the Galerkin `C*C`."""
-    return assemble_weighted_mass(mesh, coverage(mesh, shape, positions))
+    return assemble_weighted_mass(mesh, coverage(mesh, shape, positions, active))
 
 
 def apply_observer_gain(
@@ -111,10 +124,11 @@ def apply_observer_gain(
     shape: AbstractShape,
     positions: Float[Array, " m"],
     coefficients: Float[Array, " n_unknowns"],
+    active: Float[Array, " m"] | None = None,
 ) -> Float[Array, " n_unknowns"]:
-    """`Q(s) E` without forming `Q`: the load vector of `sum_k c_k^2 e`."""
+    """`Q(s) E` without forming `Q`: the load vector of `sum_k c_k^2 e`, O(n m)."""
     field = at_quadrature(mesh, coefficients)
-    return load_vector(mesh, coverage(mesh, shape, positions) * field)
+    return load_vector(mesh, coverage(mesh, shape, positions, active) * field)
 
 
 def noise_input_vectors(

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import diffrax
 import equinox as eqx
 import jax
@@ -117,7 +115,6 @@ class _Solver(eqx.Module):
         return saved, end, stats
 
 
-@eqx.filter_jit
 def simulate(
     scenario: Scenario,
     key: PRNGKeyArray | None = None,
@@ -145,6 +142,25 @@ def simulate(
     With `throw=True` a solver failure (e.g. `max_steps` reached) raises; with
     `throw=False` it is reported in `Trajectory.result` (useful inside `vmap`).
     """
+    return _integrate_jit(scenario, key, brownian, throw, _interval_count(scenario))
+
+
+def _simulate_eager(scenario, key=None, *, brownian=None, throw=True) -> Trajectory:
+    """`simulate` without `jit` (debugging, and the jit-equivalence test)."""
+    return _integrate(scenario, key, brownian, throw, _interval_count(scenario))
+
+
+simulate.__wrapped__ = _simulate_eager
+
+
+def _interval_count(scenario: Scenario) -> int:
+    # Static: the number of Case 1 intervals fixes the shape of the scan.
+    if isinstance(scenario.policy, SwitchingGuidance):
+        return scenario.policy.intervals(scenario.t_final)
+    return 0
+
+
+def _integrate(scenario, key, brownian, throw, intervals) -> Trajectory:
     observer = Observer(scenario)
     mesh = scenario.mesh
     ts = scenario.save_times()
@@ -182,7 +198,7 @@ def simulate(
     policy = scenario.policy
     if isinstance(policy, SwitchingGuidance):
         ys, final, (steps, rejected, result) = _simulate_switching(
-            scenario, observer, policy, solve, y0, ts, max_steps
+            scenario, observer, policy, solve, y0, ts, max_steps, intervals
         )
     else:
         ys, final, (steps, rejected, result) = solve(0.0, scenario.t_final, y0, ts, max_steps)
@@ -211,12 +227,18 @@ def simulate(
     )
 
 
-def _simulate_switching(scenario, observer, policy, solve, y0, ts, max_steps):
+def _simulate_switching(scenario, observer, policy, solve, y0, ts, max_steps, n_intervals):
     t_final = scenario.t_final
-    n_intervals = max(1, math.ceil(t_final / policy.switch_period - 1e-9))
-    starts = np.minimum(np.arange(n_intervals) * policy.switch_period, t_final)
-    ends = np.minimum(starts + policy.switch_period, t_final)
-    ends[-1] = t_final
+    period = policy.switch_period
+    # With a traced period (batches over periods) the scan runs `max_switches` intervals;
+    # those past t_final have zero length and change nothing.
+    needed = jnp.maximum(jnp.ceil(t_final / period - 1e-9), 1)
+    period = eqx.error_if(
+        period, needed > n_intervals, "max_switches is too small for this switch_period"
+    )
+    starts = jnp.minimum(jnp.arange(n_intervals) * period, t_final)
+    ends = jnp.minimum(starts + period, t_final)
+    ends = jnp.where(jnp.arange(n_intervals) == needed - 1, t_final, ends)
     sensors = scenario.sensors
     bounds = (observer.lower, observer.upper)
 
@@ -241,14 +263,17 @@ def _simulate_switching(scenario, observer, policy, solve, y0, ts, max_steps):
             bounds,
             measured_noise(t1),
         )
+        # Inactive slots and the empty intervals past t_final do not jump.
+        jumped = jnp.where((observer.active > 0) & (t1 > t0), jumped, end["positions"])
         return {**end, "positions": jumped}, (saved, stats)
 
-    final, (saved, (steps, rejected, results)) = jax.lax.scan(
-        interval, y0, (jnp.asarray(starts), jnp.asarray(ends))
-    )
+    final, (saved, (steps, rejected, results)) = jax.lax.scan(interval, y0, (starts, ends))
     # Save j belongs to the interval that contains t_j (right-continuous at switches).
-    save_times = np.linspace(0.0, t_final, scenario.num_saves)
-    owner = np.clip(np.searchsorted(starts, save_times, side="right") - 1, 0, n_intervals - 1)
+    save_times = jnp.linspace(0.0, t_final, scenario.num_saves)
+    owner = jnp.clip(jnp.floor(save_times / period + 1e-9), 0, needed - 1).astype(int)
     picks = np.arange(scenario.num_saves)
     ys = jax.tree.map(lambda a: a[owner, picks], saved)
     return ys, final, (jnp.sum(steps), jnp.sum(rejected), jnp.max(results))
+
+
+_integrate_jit = eqx.filter_jit(_integrate)

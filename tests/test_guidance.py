@@ -150,7 +150,7 @@ def test_switching_never_leaves_the_admissible_interval(s, peak, bound):
 
 @pytest.mark.parametrize("period", [0.0, -0.1, float("nan"), float("inf")])
 def test_switching_period_is_validated(period):
-    with pytest.raises(ValueError, match=r"switch_period=.* is invalid: need a finite value > 0"):
+    with pytest.raises(ValueError, match=r"switch_period=.* is invalid: need a finite scalar > 0"):
         SwitchingGuidance(switch_period=period)
 
 
