@@ -290,6 +290,49 @@ def build_parser() -> argparse.ArgumentParser:
     _add_model_options(mc)
     _add_noise_options(mc, noisy_by_default=True)
     mc.set_defaults(func=_montecarlo)
+
+    sw = sub.add_parser(
+        "sweep",
+        formatter_class=_Defaults,
+        help="sensor-count and gain sweeps in one compiled, vmapped call",
+        description="For each policy, simulate m = 1 ... --max-sensors evenly spaced sensors "
+        "(padded slots with an active mask), crossed with --gammas (Case 2) and "
+        "--switch-periods (Case 1) when given, all in one compiled call; write sweep.json, "
+        "sweep.npz, sweep_sensor_count.png and, with gains, sweep_gains.png.",
+    )
+    sw.add_argument(
+        "--policy",
+        choices=POLICIES,
+        nargs="+",
+        default=["fixed", "case1", "case2"],
+        help="policies to sweep",
+    )
+    sw.add_argument(
+        "--max-sensors", type=_int_at_least(1), default=8, help="largest sensor count M"
+    )
+    sw.add_argument(
+        "--gammas",
+        type=_nonnegative_float,
+        nargs="+",
+        default=None,
+        help="Case 2 gains to cross with the sensor counts",
+    )
+    sw.add_argument(
+        "--switch-periods",
+        type=_positive_float,
+        nargs="+",
+        default=None,
+        help="Case 1 periods to cross with the sensor counts",
+    )
+    sw.add_argument(
+        "--shard", action="store_true", help="split each batch over all JAX devices (jax.sharding)"
+    )
+    sw.add_argument(
+        "--out", type=Path, default=Path("sweep"), help="output directory (created if missing)"
+    )
+    sw.add_argument("--force", action="store_true", help="overwrite existing output files")
+    _add_model_options(sw)
+    sw.set_defaults(func=_sweep)
     return parser
 
 
@@ -452,6 +495,125 @@ def _montecarlo(args) -> int:
     print(
         f"wrote {', '.join(MONTECARLO_FILES)} to {out}: {args.runs} runs per policy, "
         f"{len(stats)} policies in {wall:.0f} s"
+    )
+    return 0
+
+
+SWEEP_FILES = ("sweep.json", "sweep.npz", "sweep_sensor_count.png", "sweep_gains.png")
+
+
+def _sweep(args) -> int:
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from . import paper, plot, sweep
+
+    out: Path = args.out
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"--out={out} exists and is not a directory")
+    _refuse_overwrite([out / name for name in SWEEP_FILES], args.force)
+    config = _config(args)
+    if config.length - 2 * config.half_width <= 0:
+        raise ValueError(f"--half-width={config.half_width} leaves no admissible position")
+    batches, coords, gains = {}, {}, {}
+    for policy in args.policy:
+        axes = {}
+        if policy.startswith("case2") and args.gammas:
+            axes["gamma"] = args.gammas
+        if policy == "case1" and args.switch_periods:
+            axes["switch_period"] = args.switch_periods
+        base = paper.make_scenario([0.5 * config.length], policy, config)
+        batches[policy], coords[policy] = sweep.grid(base, axes, max_sensors=args.max_sensors)
+        gains[policy] = next(iter(axes), None)
+    sizes = {policy: sweep.batch_size(b) for policy, b in batches.items()}
+    if args.shard:
+        mesh = sweep.device_mesh()
+        batches = {
+            p: sweep.shard(sweep.pad(b, mesh.devices.size)[0], mesh) for p, b in batches.items()
+        }
+    start = time.perf_counter()
+    trajectories = sweep.run_many(batches)
+    jax.block_until_ready(trajectories)
+    wall = time.perf_counter() - start
+
+    out.mkdir(parents=True, exist_ok=True)
+    arrays, members, count_table, gain_table = {}, {}, {}, {}
+    for policy, tr in trajectories.items():
+        n = sizes[policy]
+        numbers = {k: v[:n] for k, v in sweep.summarise(tr).items()}
+        arrays[f"{policy}/times"] = np.asarray(tr.times[0])
+        arrays[f"{policy}/error_l2"] = np.asarray(tr.error_norms[:n])
+        arrays[f"{policy}/sensor_positions"] = np.asarray(tr.sensor_positions[:n])
+        for name, values in numbers.items():
+            arrays[f"{policy}/{name}"] = values
+        for name, values in coords[policy].items():
+            arrays[f"{policy}/coord_{name}"] = np.asarray(values)
+        members[policy] = [
+            {
+                **{name: coords[policy][name][i] for name in coords[policy]},
+                **{name: numbers[name][i].item() for name in numbers},
+            }
+            for i in range(n)
+        ]
+        failed = [m for m in members[policy] if m["result"] != 0]
+        if failed:
+            print(
+                f"jaxsense sweep: warning: {len(failed)} {policy} member(s) failed: {failed}",
+                file=sys.stderr,
+            )
+        counts = np.asarray(coords[policy]["sensors"])
+        gain = gains[policy]
+        if gain is None:
+            pick = np.ones(n, bool)
+        else:
+            default = getattr(config, gain)
+            values = np.asarray(coords[policy][gain])
+            chosen = values[np.argmin(np.abs(values - default))]
+            pick = values == chosen
+            gain_table[policy] = {
+                "gain": gain,
+                "values": sorted(set(values.tolist())),
+                "by_sensors": {
+                    int(m): [
+                        numbers["integrated_squared_error"][i] for i in np.flatnonzero(counts == m)
+                    ]
+                    for m in sorted(set(counts.tolist()))
+                },
+            }
+        count_table[policy] = {
+            "sensors": counts[pick].tolist(),
+            "final_error_l2": numbers["final_error_l2"][pick].tolist(),
+            "integrated_squared_error": numbers["integrated_squared_error"][pick].tolist(),
+        }
+    np.savez(out / "sweep.npz", **arrays)
+    payload = {
+        "config": {
+            "policies": list(args.policy),
+            "max_sensors": args.max_sensors,
+            "gammas": args.gammas,
+            "switch_periods": args.switch_periods,
+            "placement": "evenly spaced in [dxi, l - dxi]",
+            "shard": args.shard,
+            "devices": jax.device_count(),
+            **config.as_dict(),
+        },
+        "members": members,
+        "sensor_count_table": count_table,
+        "compiled_calls": 1,
+        "wall_time_s": wall,
+    }
+    (out / "sweep.json").write_text(json.dumps(payload, indent=1) + "\n")
+    figures = {"sweep_sensor_count.png": plot.figure_sensor_count(count_table)}
+    if gain_table:
+        figures["sweep_gains.png"] = plot.figure_gain_sweep(gain_table)
+    for name, fig in figures.items():
+        fig.savefig(out / name, dpi=120)
+        plt.close(fig)
+    total = sum(sizes.values())
+    print(
+        f"swept {total} members ({', '.join(f'{p}: {n}' for p, n in sizes.items())}) in one "
+        f"compiled call, {wall:.0f} s; wrote {', '.join(sorted(figures))} and sweep.json/npz "
+        f"to {out}"
     )
     return 0
 

@@ -308,3 +308,47 @@ def figure_noisy_paths(stats: dict, policies, title: str):
     fig.suptitle(title)
     fig.tight_layout()
     return fig
+
+
+def figure_sensor_count(table: dict):
+    """Final and time-integrated error against the number of sensors, one line per policy.
+
+    `table[policy] = {"sensors": [...], "final_error_l2": [...],
+    "integrated_squared_error": [...]}`.
+    """
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for policy, row in table.items():
+        style = {**STYLES[policy], "marker": "o"}
+        axes[0].semilogy(
+            row["sensors"], row["integrated_squared_error"], label=POLICY_LABELS[policy], **style
+        )
+        axes[1].semilogy(
+            row["sensors"], row["final_error_l2"], label=POLICY_LABELS[policy], **style
+        )
+    axes[0].set_ylabel(r"$\int_0^T \|e\|^2 dt$")
+    axes[1].set_ylabel(r"$\|e(T)\|$")
+    for ax in axes:
+        ax.set_xlabel("number of sensors m")
+        ax.legend()
+    fig.suptitle("Sensor-count sweep (evenly spaced initial positions)")
+    fig.tight_layout()
+    return fig
+
+
+def figure_gain_sweep(table: dict):
+    """Time-integrated error against the policy gain, one line per sensor count.
+
+    `table[policy] = {"gain": name, "values": [...], "by_sensors": {m: [ise...]}}`.
+    """
+    fig, axes = plt.subplots(1, len(table), figsize=(5.5 * len(table), 4), squeeze=False)
+    for ax, (policy, row) in zip(axes[0], table.items(), strict=True):
+        for count, values in row["by_sensors"].items():
+            ax.plot(row["values"], values, marker="o", label=f"m = {count}")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel(row["gain"])
+        ax.set_ylabel(r"$\int_0^T \|e\|^2 dt$")
+        ax.set_title(POLICY_LABELS[policy])
+        ax.legend(fontsize="small", ncol=2)
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,260 @@
+"""Batches of scenarios in one compiled call: stacking, grids, sensor-count sweeps, sharding.
+
+A batch is one `Scenario` whose array leaves carry a leading batch axis; `run` vmaps
+`simulate` over it (never a Python loop over members) with `throw=False`, so a member
+whose solver fails is reported in its own `Trajectory.result` and the others are kept.
+`shard` spreads a batch over every JAX device (several GPUs, or several hosts under
+`jax.distributed`) with a named sharding of the batch axis; the computation is unchanged.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Mapping, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import AxisType, NamedSharding, PartitionSpec
+from jaxtyping import Array, Float, PRNGKeyArray
+
+from .guidance import SwitchingGuidance
+from .problem import Scenario
+from .simulate import Trajectory, simulate
+
+# The scenario leaf each named grid axis sets.
+AXES: dict[str, Callable[[Scenario], Array]] = {
+    "gamma": lambda s: s.policy.gamma,
+    "switch_period": lambda s: s.policy.switch_period,
+    "diffusion": lambda s: s.process.diffusion,
+    "advection": lambda s: s.process.advection,
+    "decay": lambda s: s.process.decay,
+    "positions": lambda s: s.sensors.positions,
+}
+
+
+def evenly_spaced(
+    count: int, slots: int, half_width: float, length: float = 1.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """The default placement of `count` sensors in `slots` padded slots.
+
+    Active centres split the admissible interval `[dxi, l - dxi]` into `count` equal cells
+    and sit at their midpoints (one sensor: `l/2`); unused slots are parked at `l/2` and
+    marked inactive.
+    """
+    if not 1 <= count <= slots:
+        raise ValueError(f"count={count} is invalid: need 1 <= count <= slots={slots}")
+    lo, hi = half_width, length - half_width
+    positions = np.full(slots, 0.5 * length)
+    positions[:count] = lo + (hi - lo) * (np.arange(count) + 0.5) / count
+    active = np.arange(slots) < count
+    return positions, active
+
+
+def stack(scenarios: Sequence[Scenario]) -> Scenario:
+    """One batched scenario from members that differ only in array leaves.
+
+    For Case 1 the number of switching intervals must be static across the batch, so
+    `max_switches` is set from the shortest period when it is not given.
+    """
+    if not scenarios:
+        raise ValueError("scenarios=[] is invalid: need at least one scenario")
+    first = scenarios[0]
+    if isinstance(first.policy, SwitchingGuidance) and first.policy.max_switches is None:
+        periods = [float(s.policy.switch_period) for s in scenarios]
+        count = max(1, math.ceil(first.t_final / min(periods) - 1e-9))
+        scenarios = [
+            eqx.tree_at(lambda s: s.policy, s, _with_max_switches(s.policy, count))
+            for s in scenarios
+        ]
+    structures = {jax.tree.structure(s) for s in scenarios}
+    if len(structures) > 1:
+        raise ValueError(
+            "scenarios differ in a static field (mesh, horizon, saves, policy kind, sensor "
+            "slots, solver or noise settings): only array leaves may vary within a batch"
+        )
+    shapes = {tuple(np.shape(leaf) for leaf in jax.tree.leaves(s)) for s in scenarios}
+    if len(shapes) > 1:
+        raise ValueError("scenarios differ in array shapes (e.g. the number of sensor slots)")
+    return jax.tree.map(lambda *leaves: jnp.stack([jnp.asarray(x) for x in leaves]), *scenarios)
+
+
+def _with_max_switches(policy: SwitchingGuidance, count: int) -> SwitchingGuidance:
+    return SwitchingGuidance(policy.switch_period, policy.search_points, max_switches=count)
+
+
+def batch_size(batch: Scenario) -> int:
+    """Number of members of a batched scenario."""
+    return int(jax.tree.leaves(batch)[0].shape[0])
+
+
+def member(batch: Scenario, index: int) -> Scenario:
+    """Member `index` of a batch, as an ordinary scenario."""
+    return jax.tree.map(lambda leaf: leaf[index], batch)
+
+
+def grid(
+    base: Scenario,
+    axes: Mapping[str, Sequence] | None = None,
+    *,
+    max_sensors: int | None = None,
+    placements: Sequence[Sequence[float]] | None = None,
+) -> tuple[Scenario, dict[str, list]]:
+    """The Cartesian product of `axes` (names from `AXES`) applied to `base`.
+
+    With `max_sensors`, a leading axis `sensors = 1 ... max_sensors` is added: every member
+    has `max_sensors` slots, the first `m` active, placed by `placements[m - 1]` or
+    `evenly_spaced`. Returns the batch and, for each axis, the value of every member
+    (row-major order: the last axis varies fastest).
+    """
+    axes = dict(axes or {})
+    unknown = set(axes) - set(AXES)
+    if unknown:
+        raise ValueError(f"axes {sorted(unknown)} are unknown: choose from {sorted(AXES)}")
+    for name, values in axes.items():
+        if len(values) == 0:
+            raise ValueError(f"axis {name!r} has no values")
+    if max_sensors is None:
+        bases = [(None, base)]
+    else:
+        bases = list(enumerate(_sensor_counts(base, max_sensors, placements), start=1))
+    names = list(axes)
+    members = []
+    coords: dict[str, list] = {name: [] for name in names}
+    if max_sensors is not None:
+        coords = {"sensors": [], **coords}
+    for count, scenario0 in bases:
+        for combo in itertools.product(*(axes[name] for name in names)):
+            scenario = scenario0
+            for name, value in zip(names, combo, strict=True):
+                current = AXES[name](scenario)
+                value = jnp.asarray(value, dtype=jnp.result_type(current))
+                if value.shape != np.shape(current):
+                    raise ValueError(
+                        f"axis {name!r} value has shape {value.shape}: need {np.shape(current)}"
+                    )
+                scenario = eqx.tree_at(AXES[name], scenario, value)
+                coords[name].append(np.asarray(value).tolist())
+            if count is not None:
+                coords["sensors"].append(count)
+            members.append(scenario)
+    return stack(members), coords
+
+
+def sensor_count_batch(
+    base: Scenario,
+    max_sensors: int,
+    placements: Sequence[Sequence[float]] | None = None,
+) -> Scenario:
+    """Members `m = 1 ... max_sensors`, padded to `max_sensors` slots with an active mask."""
+    return grid(base, max_sensors=max_sensors, placements=placements)[0]
+
+
+def _sensor_counts(base, max_sensors, placements) -> list[Scenario]:
+    if not isinstance(max_sensors, int | np.integer) or max_sensors < 1:
+        raise ValueError(f"max_sensors={max_sensors!r} is invalid: need an integer >= 1")
+    if placements is not None and len(placements) != max_sensors:
+        raise ValueError(
+            f"placements has {len(placements)} entries: need one per sensor count 1..{max_sensors}"
+        )
+    hw = float(base.sensors.shape.half_width)
+    members = []
+    for count in range(1, max_sensors + 1):
+        positions, active = evenly_spaced(count, max_sensors, hw, base.mesh.length)
+        if placements is not None:
+            given = np.asarray(placements[count - 1], dtype=float)
+            if given.shape != (count,):
+                raise ValueError(
+                    f"placements[{count - 1}] has {given.size} positions: need {count}"
+                )
+            positions[:count] = given
+        sensors = type(base.sensors)(
+            positions, base.sensors.shape, base.sensors.noise_shape, active=active
+        )
+        members.append(_replace(base, sensors=sensors))
+    return members
+
+
+def _replace(scenario: Scenario, **fields) -> Scenario:
+    """A scenario with some fields replaced, validated again."""
+    values = {f: getattr(scenario, f) for f in scenario.__dataclass_fields__}
+    values.update(fields)
+    return Scenario(**values)
+
+
+def _run_one(scenario: Scenario, key) -> Trajectory:
+    return simulate(scenario, key, throw=False)
+
+
+@eqx.filter_jit
+def run(batch: Scenario, keys: PRNGKeyArray | None = None) -> Trajectory:
+    """`simulate` every member of `batch` in one vmapped, compiled call.
+
+    `keys` (one per member) is required when the batch has noise. Failed members carry
+    their code in `Trajectory.result`; the others are unaffected.
+    """
+    if keys is None:
+        return jax.vmap(lambda s: _run_one(s, None))(batch)
+    return jax.vmap(_run_one)(batch, keys)
+
+
+@eqx.filter_jit
+def run_many(batches: Mapping[str, Scenario], keys: PRNGKeyArray | None = None) -> dict:
+    """Several batches (e.g. one per policy kind) in one compiled call."""
+    return {
+        name: jax.vmap(lambda s: _run_one(s, None))(b)
+        if keys is None
+        else jax.vmap(_run_one)(b, keys)
+        for name, b in batches.items()
+    }
+
+
+def device_mesh(devices: Sequence[jax.Device] | None = None) -> jax.sharding.Mesh:
+    """A one-axis (`"batch"`) mesh over the devices, with `Auto` axis types.
+
+    `jax.make_mesh` defaults to explicit axis types in recent JAX, which breaks a
+    vmapped diffrax solve under sharding; automatic axes work.
+    """
+    devices = jax.devices() if devices is None else list(devices)
+    return jax.sharding.Mesh(np.asarray(devices), ("batch",), axis_types=(AxisType.Auto,))
+
+
+def shard(batch: Scenario, mesh: jax.sharding.Mesh | None = None) -> Scenario:
+    """Place a batch on every device of `mesh`, split along the batch axis.
+
+    The batch size must be a multiple of the number of devices (pad with `pad`).
+    Multi-host: call `jax.distributed.initialize()` first on every host; `jax.devices()`
+    then lists the devices of all hosts and the same code runs unchanged.
+    """
+    mesh = device_mesh() if mesh is None else mesh
+    size, devices = batch_size(batch), mesh.devices.size
+    if size % devices:
+        raise ValueError(
+            f"batch size {size} is not a multiple of the {devices} devices: pad it first"
+        )
+    sharding = NamedSharding(mesh, PartitionSpec("batch"))
+    return jax.tree.map(lambda leaf: jax.device_put(leaf, sharding), batch)
+
+
+def pad(batch: Scenario, multiple: int) -> tuple[Scenario, int]:
+    """Repeat the last member until the size is a multiple of `multiple`; returns the size."""
+    size = batch_size(batch)
+    extra = (-size) % multiple
+    if extra == 0:
+        return batch, size
+    padded = jax.tree.map(
+        lambda leaf: jnp.concatenate([leaf, jnp.repeat(leaf[-1:], extra, axis=0)]), batch
+    )
+    return padded, size
+
+
+def summarise(trajectories: Trajectory) -> dict[str, Float[np.ndarray, "..."]]:
+    """Per-member scalars of a batched trajectory."""
+    return {
+        "final_error_l2": np.asarray(trajectories.error_norms[:, -1]),
+        "integrated_squared_error": np.asarray(trajectories.integrated_squared_error),
+        "result": np.asarray(trajectories.result),
+        "num_steps": np.asarray(trajectories.num_steps),
+    }
