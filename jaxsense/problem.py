@@ -260,7 +260,9 @@ class Scenario(eqx.Module):
                     f"t_final={self.t_final!r} is invalid with noise: need a whole multiple "
                     f"of noise.time_step={step!r}"
                 )
-            period = _concrete(getattr(self.policy, "switch_period", None))
+            period = getattr(self.policy, "switch_period", None)
+            period = None if period is None else _concrete(period)
+            period = None if period is None else float(period)
             if period is not None and not _is_multiple(period, step):
                 raise ValueError(
                     f"switch_period={period!r} is invalid with noise: need a whole multiple "

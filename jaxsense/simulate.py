@@ -187,10 +187,15 @@ def _integrate(scenario, key, brownian, throw, intervals) -> Trajectory:
                 key, 0.0, scenario.noise.time_step, scenario.steps, channels, dtype
             )
         expected = (scenario.steps + 1, channels)
-        if brownian.values.shape != expected or brownian.dt != scenario.noise.time_step:
+        if (
+            brownian.values.shape != expected
+            or brownian.dt != scenario.noise.time_step
+            or brownian.t0 != 0.0
+        ):
             raise ValueError(
-                f"brownian has shape {brownian.values.shape} and dt={brownian.dt}: need "
-                f"shape {expected} and dt=noise.time_step={scenario.noise.time_step}"
+                f"brownian has shape {brownian.values.shape}, t0={brownian.t0} and "
+                f"dt={brownian.dt}: need shape {expected}, t0=0 and "
+                f"dt=noise.time_step={scenario.noise.time_step}"
             )
         y0["nominal"] = y0["state"]
         max_steps = scenario.steps + 1

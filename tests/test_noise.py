@@ -15,6 +15,7 @@ one bound with probability 1e-6.
 """
 
 import functools
+import json
 import os
 import shutil
 import subprocess
@@ -44,6 +45,7 @@ from jaxsense import (
 )
 from jaxsense.brownian import GridBrownianPath
 from jaxsense.problem import Noise
+from jaxsense.simulate import NONFINITE
 
 Z = scipy.stats.norm.isf(0.5e-6)  # ~ 4.9: two-sided probability 1e-6 per bound
 
@@ -56,10 +58,11 @@ DXI = 0.1
 SIGMA_MIN, SIGMA_MAX = 0.1, 1.0  # QuarticNoiseProfile defaults
 STEP = 0.005  # the default noise.time_step
 WINDOW = 0.05  # a multiple of STEP and STEP / 2, below the Case 1 period
+SWITCH_PERIOD, SEARCH_POINTS, GAMMA = 0.5, 201, 1.0  # the paper study's defaults
 POLICIES = {
     "fixed": FixedGuidance(),
-    "case1": SwitchingGuidance(0.5, 201),
-    "case2": LyapunovGuidance(1.0),
+    "case1": SwitchingGuidance(SWITCH_PERIOD, SEARCH_POINTS),
+    "case2": LyapunovGuidance(GAMMA),
 }
 PROCESS = Process()
 A1, A2, A3 = float(PROCESS.diffusion), float(PROCESS.advection), float(PROCESS.decay)
@@ -122,8 +125,9 @@ def measurement_inputs(positions) -> np.ndarray:
             N_ELEMENTS,
             1.0,
             2,
-            lambda x, s=s: ref.paper_box(x, s, DXI)
-            * ref.noise_profile(x, s, DXI, SIGMA_MIN, SIGMA_MAX),
+            lambda x, s=s: (
+                ref.paper_box(x, s, DXI) * ref.noise_profile(x, s, DXI, SIGMA_MIN, SIGMA_MAX)
+            ),
         )
         for s in positions
     ]
@@ -182,9 +186,10 @@ def test_noise_free_run_is_unchanged_by_the_noise_code(policy):
 
 PRE_NOISE_COMMIT = "537015c"  # the last commit before the noise work (no Noise, no key)
 
+# Run in a subprocess on the exported old package; argv: output file, package root, config.
 _PRE_NOISE_SCRIPT = textwrap.dedent(
     """
-    import sys
+    import json, sys
     import jax
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
@@ -193,26 +198,40 @@ _PRE_NOISE_SCRIPT = textwrap.dedent(
     from jaxsense import FixedGuidance, LyapunovGuidance, Mesh, Scenario, Sensors
     from jaxsense import SwitchingGuidance, simulate
     assert jaxsense.__file__.startswith(sys.argv[2]), jaxsense.__file__
+    c = json.loads(sys.argv[3])
     policies = {
         "fixed": FixedGuidance(),
-        "case1": SwitchingGuidance(0.5, 201),
-        "case2": LyapunovGuidance(1.0),
+        "case1": SwitchingGuidance(c["switch_period"], c["search_points"]),
+        "case2": LyapunovGuidance(c["gamma"]),
     }
     out = {}
     for name, policy in policies.items():
-        tr = simulate(Scenario(Sensors(jnp.asarray(%r)), mesh=Mesh(%d), policy=policy,
-                               t_final=%r, num_saves=%d))
-        for field in ("states", "estimates", "sensor_positions", "error_norms",
-                      "integrated_squared_error", "num_steps"):
+        scenario = Scenario(Sensors(jnp.asarray(c["positions"])), mesh=Mesh(c["elements"]),
+                            policy=policy, t_final=c["t_final"], num_saves=c["saves"])
+        tr = simulate(scenario)
+        for field in c["fields"]:
             out[name + "/" + field] = np.asarray(getattr(tr, field))
     np.savez(sys.argv[1], **out)
     """
-    % (POSITIONS, N_ELEMENTS, T_FINAL, SAVES)
+)
+_COMPARED = (
+    "states",
+    "estimates",
+    "sensor_positions",
+    "error_norms",
+    "integrated_squared_error",
+    "num_steps",
 )
 
 
-@pytest.mark.slow
-def test_noise_free_run_is_bitwise_the_pre_noise_code(tmp_path):
+def test_noise_free_run_matches_the_pre_noise_code(tmp_path):
+    """The noise-free path still gives the core study's results.
+
+    Bitwise equality held until the banded-operator refactor reassociated a few sums
+    (A assembled from bands, E^T (M E) instead of (E^T M) E); since then the runs agree
+    to round-off amplified by the adaptive step controller (measured 1e-12 relative,
+    3e-14 absolute).
+    """
     root = Path(__file__).resolve().parents[1]
     git = shutil.which("git")
     if git is None:
@@ -226,9 +245,19 @@ def test_noise_free_run_is_bitwise_the_pre_noise_code(tmp_path):
     old.mkdir()
     subprocess.run(["tar", "-x", "-C", str(old)], input=archive.stdout, check=True)
     (tmp_path / "script.py").write_text(_PRE_NOISE_SCRIPT)
+    config = {
+        "positions": list(POSITIONS),
+        "elements": N_ELEMENTS,
+        "t_final": T_FINAL,
+        "saves": SAVES,
+        "switch_period": SWITCH_PERIOD,
+        "search_points": SEARCH_POINTS,
+        "gamma": GAMMA,
+        "fields": list(_COMPARED),
+    }
     out = tmp_path / "old.npz"
     done = subprocess.run(
-        [sys.executable, str(tmp_path / "script.py"), str(out), str(old)],
+        [sys.executable, str(tmp_path / "script.py"), str(out), str(old), json.dumps(config)],
         env={**os.environ, "PYTHONPATH": str(old)},
         capture_output=True,
         text=True,
@@ -238,16 +267,13 @@ def test_noise_free_run_is_bitwise_the_pre_noise_code(tmp_path):
     before = np.load(out)
     for policy in POLICIES:
         now = adaptive_run(policy)
-        for field in (
-            "states",
-            "estimates",
-            "sensor_positions",
-            "error_norms",
-            "integrated_squared_error",
-            "num_steps",
-        ):
-            np.testing.assert_array_equal(
-                np.asarray(getattr(now, field)), before[f"{policy}/{field}"], err_msg=field
+        for field in _COMPARED:
+            np.testing.assert_allclose(
+                np.asarray(getattr(now, field)),
+                before[f"{policy}/{field}"],
+                rtol=1e-11,  # reassociated float64 sums, through adaptive step control
+                atol=1e-13,
+                err_msg=field,
             )
 
 
@@ -278,12 +304,13 @@ def test_noise_needs_exactly_one_source_of_randomness():
     ],
 )
 def test_brownian_with_wrong_grid_raises(dt, steps, channels, shape):
+    """A path on another grid, with other channels or another length is refused."""
     scenario = make_scenario("fixed", noise(1e-3, 1e-3))
     path = GridBrownianPath.sample(jax.random.key(0), 0.0, dt, steps, channels)
     with pytest.raises(
         ValueError,
-        match=rf"brownian has shape {shape} and dt={dt}: need shape \(401, 3\) "
-        rf"and dt=noise.time_step={STEP}",
+        match=rf"brownian has shape {shape}, t0=0.0 and dt={dt}: need shape \(401, 3\), "
+        rf"t0=0 and dt=noise.time_step={STEP}",
     ):
         simulate(scenario, brownian=path)
 
@@ -301,9 +328,13 @@ def test_zero_intensities_are_the_deterministic_solution(policy):
     for a, b in zip(leaves(coarse), leaves(noisy_run(policy, 0.0, 0.0, seed=1)), strict=True):
         np.testing.assert_array_equal(a, b)
     fine = noisy_run(policy, 0.0, 0.0, seed=0, step=STEP / 2)
-    exact = adaptive_run(policy)  # Tsit5 at rtol 1e-10: exact at this scale
+    # Tsit5 at rtol 1e-10, atol 1e-12: its error (< 1e-8) is 1e-3 of the discrepancies
+    exact = adaptive_run(policy)
     d_coarse, d_fine = discrepancy(coarse, exact), discrepancy(fine, exact)
     halving = discrepancy(coarse, fine)
+    print(
+        f"{policy}: |dt - exact| {d_coarse:.3g}, |dt/2 - exact| {d_fine:.3g}, halving {halving:.3g}"
+    )
     # GeneralShARK is second order on an ODE (measured ratio d_coarse / d_fine ~ 4.0);
     # order > log2(3) says the discrepancy is a discretisation error that vanishes...
     assert d_fine < d_coarse / 3, (d_coarse, d_fine)
@@ -356,6 +387,23 @@ def test_nominal_states_are_the_noise_free_solution(policy):
     assert float(np.max(np.abs(noisy.states - noisy.nominal_states))) > 100 * d
 
 
+def test_a_fixed_step_beyond_stability_is_reported():
+    # Mesh(20): M^-1 A has eigenvalues down to about -22, far outside the explicit
+    # stability region at dt = 0.25; over 160 steps the state overflows to inf
+    scenario = Scenario(
+        Sensors(jnp.asarray(POSITIONS)),
+        mesh=MESH,
+        t_final=40.0,
+        num_saves=9,
+        noise=Noise(1e-2, 1e-2, time_step=0.25, sample_window=0.25),
+    )
+    tr = simulate(scenario, jax.random.key(0), throw=False)
+    assert int(tr.result) == NONFINITE and not bool(tr.succeeded)
+    assert not np.all(np.isfinite(np.asarray(tr.error_norms)))
+    with pytest.raises(eqx.EquinoxRuntimeError, match="the state became non-finite"):
+        simulate(scenario, jax.random.key(0))
+
+
 # ----------------------------------------------------------------- noise inputs
 
 
@@ -391,7 +439,9 @@ def test_noise_inputs_match_the_reference():
 # ----------------------------------------------------------------- the law of the SDE
 
 ENSEMBLE_RUNS = 1024
-Q_LAW, R_LAW = 1e-2, 1e-2
+# r >> q: N_k = ∫ c_k d_k phi_i is small (d = sigma_min = 0.1 at the centre), and the
+# measurement noise must carry a fair share of the error covariance to be tested
+Q_LAW, R_LAW = 1e-2, 1.0
 
 
 @functools.cache
@@ -436,7 +486,8 @@ def check_moments(samples, mean, covariance, label):
 
 def test_open_loop_state_mean_and_covariance():
     times, states, _ = law_ensemble()
-    np.testing.assert_array_equal(states[:, 0], np.broadcast_to(X0, states[:, 0].shape))
+    np.testing.assert_array_equal(states[:, 0], np.broadcast_to(states[0, 0], states[:, 0].shape))
+    np.testing.assert_allclose(states[0, 0], X0, rtol=1e-14)  # same interpolant, rounding
     drift = np.linalg.solve(MASS, SYSTEM)
     mean = np.stack([scipy.linalg.expm(drift * t) @ X0 for t in times])
     cov = covariances(drift, Q_LAW * np.outer(PROCESS_INPUT, PROCESS_INPUT), times)
@@ -457,7 +508,7 @@ def test_observer_error_mean_and_covariance_fixed_sensors():
     worst = check_moments(errors, mean, cov, "error")
     # both sources matter here: without the measurement noise tr(M P_e) is much smaller
     without_r = covariances(drift, Q_LAW * np.outer(PROCESS_INPUT, PROCESS_INPUT), times)
-    assert np.trace(MASS @ without_r[-1]) < 0.8 * np.trace(MASS @ cov[-1])
+    assert np.trace(MASS @ without_r[-1]) < 0.5 * np.trace(MASS @ cov[-1])
     print("error: largest |z|", worst)
 
 
@@ -496,7 +547,9 @@ def test_strong_order(policy):
         return jnp.concatenate([tr.states[-1], tr.estimates[-1], tr.sensor_positions[-1]])
 
     finals = {f: jax.jit(jax.vmap(lambda k, f=f: final(k, f)))(seeds) for f in (1, *FACTORS)}
-    errors = np.array([float(jnp.mean(jnp.linalg.norm(finals[f] - finals[1], axis=1))) for f in FACTORS])
+    errors = np.array(
+        [float(jnp.mean(jnp.linalg.norm(finals[f] - finals[1], axis=1))) for f in FACTORS]
+    )
     slope = np.polyfit(np.log(DT_REF * np.array(FACTORS)), np.log(errors), 1)[0]
     print(f"{policy}: errors {errors}, slope {slope:.3f}")
     assert np.all(np.diff(errors) > 0), errors
@@ -506,13 +559,16 @@ def test_strong_order(policy):
 # ----------------------------------------------------------------- validation
 
 
+NEED_NONNEGATIVE = "is invalid: need a finite scalar >= 0"
+
+
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"process_intensity": -1e-3}, r"process_intensity=.*-0\.001.* is invalid: need a finite scalar >= 0"),
-        ({"measurement_intensity": -2.0}, r"measurement_intensity=.*-2\.0.* is invalid: need a finite scalar >= 0"),
-        ({"process_intensity": np.nan}, r"process_intensity=.*nan.* is invalid: need a finite scalar"),
-        ({"measurement_intensity": np.inf}, r"measurement_intensity=.*inf.* is invalid: need a finite scalar"),
+        ({"process_intensity": -1e-3}, rf"process_intensity=.*-0\.001.* {NEED_NONNEGATIVE}"),
+        ({"measurement_intensity": -2.0}, rf"measurement_intensity=.*-2\..* {NEED_NONNEGATIVE}"),
+        ({"process_intensity": np.nan}, rf"process_intensity=.*nan.* {NEED_NONNEGATIVE}"),
+        ({"measurement_intensity": np.inf}, rf"measurement_intensity=.*inf.* {NEED_NONNEGATIVE}"),
         ({"time_step": 0.0}, r"time_step=0\.0 is invalid: need a finite value > 0"),
         ({"time_step": -0.01}, r"time_step=-0\.01 is invalid: need a finite value > 0"),
         ({"time_step": np.inf}, r"time_step=inf is invalid: need a finite value > 0"),
@@ -567,3 +623,10 @@ def test_scenario_validation_with_noise():
         noise=Noise(time_step=0.005, sample_window=0.1),
     )
     assert ok.steps == 20
+
+
+def test_brownian_starting_late_raises():
+    scenario = make_scenario("fixed", noise(1e-3, 1e-3))
+    path = GridBrownianPath.sample(jax.random.key(0), 0.3, STEP, 400, 3)
+    with pytest.raises(ValueError, match=r"t0=0.3 .* need shape \(401, 3\), t0=0"):
+        simulate(scenario, brownian=path)
