@@ -228,9 +228,9 @@ def test_noise_free_run_matches_the_pre_noise_code(tmp_path):
     """The noise-free path still gives the core study's results.
 
     Bitwise equality held until the banded-operator refactor reassociated a few sums
-    (A assembled from bands, E^T (M E) instead of (E^T M) E); since then the runs agree
-    to round-off amplified by the adaptive step controller (measured 1e-12 relative,
-    3e-14 absolute).
+    (A assembled from bands, E^T (M E) instead of (E^T M) E). A round-off change moves
+    the adaptive step sequence, after which two correct runs agree to the solver
+    tolerance, not to round-off (measured: 1.3e-9 relative, 4e-11 absolute).
     """
     root = Path(__file__).resolve().parents[1]
     git = shutil.which("git")
@@ -271,8 +271,8 @@ def test_noise_free_run_matches_the_pre_noise_code(tmp_path):
             np.testing.assert_allclose(
                 np.asarray(getattr(now, field)),
                 before[f"{policy}/{field}"],
-                rtol=1e-11,  # reassociated float64 sums, through adaptive step control
-                atol=1e-13,
+                rtol=1e-8,  # solver tolerance rtol=1e-10 per step, accumulated
+                atol=1e-10,
                 err_msg=field,
             )
 
