@@ -227,10 +227,12 @@ _COMPARED = (
 def test_noise_free_run_matches_the_pre_noise_code(tmp_path):
     """The noise-free path still gives the core study's results.
 
-    Bitwise equality held until the banded-operator refactor reassociated a few sums
-    (A assembled from bands, E^T (M E) instead of (E^T M) E). A round-off change moves
-    the adaptive step sequence, after which two correct runs agree to the solver
-    tolerance, not to round-off (measured: 1.3e-9 relative, 4e-11 absolute).
+    Bitwise equality held until the banded-operator refactor reassociated a few sums.
+    Fixed sensors and Case 1 (smooth right-hand sides) still agree to round-off
+    (measured 4e-16). Case 2's velocity has kinks where quadrature points cross the
+    shaping function's breakpoints, so a round-off change moves its adaptive step
+    sequence (366 vs 370 steps) and the runs then agree to solver accuracy (measured
+    7e-8, against the 1e-6 bar of the tolerance study).
     """
     root = Path(__file__).resolve().parents[1]
     git = shutil.which("git")
@@ -267,13 +269,16 @@ def test_noise_free_run_matches_the_pre_noise_code(tmp_path):
     before = np.load(out)
     for policy in POLICIES:
         now = adaptive_run(policy)
+        smooth = policy != "case2"
         for field in _COMPARED:
+            if field == "num_steps" and not smooth:
+                continue
             np.testing.assert_allclose(
                 np.asarray(getattr(now, field)),
                 before[f"{policy}/{field}"],
-                rtol=1e-8,  # solver tolerance rtol=1e-10 per step, accumulated
-                atol=1e-10,
-                err_msg=field,
+                rtol=1e-12 if smooth else 1e-6,  # round-off / the tolerance-study bar
+                atol=1e-14 if smooth else 1e-8,
+                err_msg=f"{policy}: {field}",
             )
 
 
