@@ -471,14 +471,7 @@ def _montecarlo(args) -> int:
     (out / "montecarlo.json").write_text(json.dumps(payload, indent=1) + "\n")
     arrays = {"times": np.asarray(next(iter(stats.values())).times)}
     for policy, st in stats.items():
-        for name in (
-            "error_mean",
-            "error_std",
-            "error_quantiles",
-            "position_mean",
-            "position_std",
-            "position_quantiles",
-        ):
+        for name in montecarlo.PROFILE_FIELDS:
             arrays[f"{policy}/{name}"] = np.asarray(getattr(st, name))
     np.savez(out / "montecarlo.npz", **arrays)
     figures = {

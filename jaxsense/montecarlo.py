@@ -18,6 +18,16 @@ from .problem import Scenario
 from .simulate import simulate
 
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
+# The statistics of EnsembleStatistics over time, and its scalar ones.
+PROFILE_FIELDS = (
+    "error_mean",
+    "error_std",
+    "error_quantiles",
+    "position_mean",
+    "position_std",
+    "position_quantiles",
+)
+SCALAR_FIELDS = ("integrated_squared_error_mean", "integrated_squared_error_std")
 
 
 class Ensemble(eqx.Module):
@@ -66,17 +76,7 @@ class EnsembleStatistics(eqx.Module):
             "failures": self.failures,
             "quantile_levels": list(self.quantile_levels),
         }
-        for name in (
-            "times",
-            "error_mean",
-            "error_std",
-            "error_quantiles",
-            "position_mean",
-            "position_std",
-            "position_quantiles",
-            "integrated_squared_error_mean",
-            "integrated_squared_error_std",
-        ):
+        for name in ("times", *PROFILE_FIELDS, *SCALAR_FIELDS):
             out[name] = np.asarray(getattr(self, name)).tolist()
         return out
 
