@@ -23,13 +23,6 @@ _SOLVERS = {
 }
 
 
-_SDE_SOLVERS = {
-    "general_shark": diffrax.GeneralShARK,
-    "heun": diffrax.Heun,
-    "euler": diffrax.Euler,
-}
-
-
 class Trajectory(eqx.Module):
     """A finished simulation, sampled at `num_saves` uniform times from 0 to `t_final`.
 
@@ -66,6 +59,7 @@ NONFINITE = -1  # Trajectory.result when the state became non-finite
 
 
 def _result_code(result) -> Array:
+    # diffrax's RESULTS has no public integer accessor; the code is what users report.
     return jnp.asarray(result._value, dtype=jnp.int32)
 
 
@@ -75,7 +69,6 @@ class _Solver(eqx.Module):
     observer: Observer
     settings: SolverSettings
     brownian: GridBrownianPath | None
-    sde_solver: str = eqx.field(static=True, default="general_shark")
     throw: bool = eqx.field(static=True, default=True)
 
     def __call__(self, t0, t1, y0, ts, max_steps: int):
@@ -89,7 +82,9 @@ class _Solver(eqx.Module):
                 diffrax.ODETerm(self.observer.vector_field),
                 diffrax.ControlTerm(self.observer.diffusion, self.brownian),
             )
-            solver = _SDE_SOLVERS[self.sde_solver]()
+            # Strong order 1.5 for additive noise; ShARK itself refuses a diffusion that
+            # reads the state, even only through the noise-free sensor positions.
+            solver = diffrax.GeneralShARK()
             controller = diffrax.ConstantStepSize()
             dt0 = self.brownian.dt
         sol = diffrax.diffeqsolve(
@@ -127,7 +122,7 @@ def simulate(
     Without noise (`scenario.noise is None`), continuous policies (fixed, Case 2) are one
     adaptive ODE solve of the whole system. With noise, the true state, the nominal
     process (3.9) and the estimate form an SDE with additive noise, integrated with
-    diffrax's ShARK (strong order 1.5 for additive noise) at the fixed step
+    diffrax's GeneralShARK (strong order 1.5 for additive noise) at the fixed step
     `noise.time_step` on a `GridBrownianPath` drawn from `key`; the same key gives the
     same run, bit for bit.
 
