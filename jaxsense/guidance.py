@@ -58,9 +58,20 @@ class SwitchingGuidance(AbstractGuidance):
     under noise). Without noise the ends never win, since `eps = 0` there.
     """
 
-    switch_period: Float[ArrayLike, ""] = eqx.field(default=0.1, converter=float_leaf)
-    search_points: int = eqx.field(static=True, default=201)
-    max_switches: int | None = eqx.field(static=True, default=None)
+    switch_period: Float[ArrayLike, ""] | float
+    search_points: int = eqx.field(static=True)
+    max_switches: int | None = eqx.field(static=True)
+
+    def __init__(self, switch_period=0.1, search_points: int = 201, max_switches=None):
+        # Without `max_switches` the period fixes the number of intervals (a shape), so it
+        # stays a Python float, which `eqx.filter_jit` treats as static. With
+        # `max_switches` it is an array leaf that a batch may vary.
+        if max_switches is None and is_concrete(switch_period) and np.ndim(switch_period) == 0:
+            self.switch_period = float(switch_period)
+        else:
+            self.switch_period = float_leaf(switch_period)
+        self.search_points = search_points
+        self.max_switches = max_switches
 
     def __check_init__(self):
         check_scalar("switch_period", self.switch_period, positive=True)
@@ -93,8 +104,8 @@ class SwitchingGuidance(AbstractGuidance):
             return self.max_switches
         if not is_concrete(self.switch_period):
             raise ValueError(
-                "switch_period is traced (batched): set max_switches to "
-                "ceil(t_final / shortest period)"
+                "switch_period is traced (batched): build the policy with max_switches "
+                "= ceil(t_final / shortest period)"
             )
         return max(1, math.ceil(t_final / float(self.switch_period) - 1e-9))
 

@@ -229,7 +229,7 @@ def _integrate(scenario, key, brownian, throw, intervals) -> Trajectory:
 
 def _simulate_switching(scenario, observer, policy, solve, y0, ts, max_steps, n_intervals):
     t_final = scenario.t_final
-    period = policy.switch_period
+    period = jnp.asarray(policy.switch_period, dtype=y0["positions"].dtype)
     # With a traced period (batches over periods) the scan runs `max_switches` intervals;
     # those past t_final have zero length and change nothing.
     needed = jnp.maximum(jnp.ceil(t_final / period - 1e-9), 1)

@@ -244,3 +244,29 @@ def test_standard_error_shrinks_like_one_over_sqrt_runs():
     # have the same sigma but group means that do not average out: the checks must see it
     repeated = np.repeat(values[: TOTAL_RUNS // 16], 16)
     assert not within(standard_error_checks(repeated, float(repeated.std(ddof=1))))
+
+
+def test_case1_ensemble_runs_and_matches_single_runs():
+    """Case 1 inside the jitted ensemble: the switching period must stay static there.
+
+    (Regression: a Case 1 ensemble once failed because the period was traced.)
+    """
+    from jaxsense import SwitchingGuidance
+
+    scenario = Scenario(
+        SMALL.sensors,
+        mesh=SMALL.mesh,
+        policy=SwitchingGuidance(0.1, 21),
+        t_final=SMALL.t_final,
+        num_saves=SMALL.num_saves,
+        noise=SMALL.noise,
+    )
+    ensemble = run_ensemble(scenario, runs=3, seed=SEED, chunk_size=2)
+    assert np.all(np.asarray(ensemble.result) == 0)
+    for i, key in enumerate(run_keys(SEED, 3)):
+        single = simulate(scenario, key)
+        np.testing.assert_array_equal(ensemble.sensor_positions[i], single.sensor_positions)
+        np.testing.assert_allclose(ensemble.error_norms[i], single.error_norms, **ROUNDING)
+    # the noisy output moves the sensors, and differently in different runs
+    final = np.asarray(ensemble.sensor_positions[:, -1, 0])
+    assert np.ptp(final) > 0
