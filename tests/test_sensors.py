@@ -94,7 +94,11 @@ def test_smoothed_box_slope_is_not_zero_mid_ramp():
 
 # ---------------------------------------------------------------- QuarticNoiseProfile
 
-sigmas = st.tuples(st.floats(0.0, 1.0), st.floats(0.01, 2.0)).map(lambda t: (t[0], t[0] + t[1]))
+# No subnormal sigma_min: XLA on CPU flushes subnormals to zero (found by hypothesis:
+# sigma_min = 1.1e-308 came back as 0.0), which says nothing about the shaping function.
+sigmas = st.tuples(st.floats(0.0, 1.0, allow_subnormal=False), st.floats(0.01, 2.0)).map(
+    lambda t: (t[0], t[0] + t[1])
+)
 
 
 @FEW
