@@ -1,4 +1,4 @@
-"""Sensor guidance policies: fixed sensors, Case 1 (3.5) and Case 2 (3.16).
+"""Sensor guidance policies: fixed, Case 1 (3.5), Case 2 (3.16), open loop, receding horizon.
 
 A policy is a small pytree of its parameters plus the rule that moves the sensors. The
 continuous laws give a velocity `ds/dt`; the switching law gives the next positions at its
@@ -32,14 +32,16 @@ class AbstractGuidance(eqx.Module):
         shape: AbstractShape,
         positions: Float[Array, " m"],
         error: Float[Array, " n_unknowns"],
+        *,
+        t: Float[ArrayLike, ""] = 0.0,
     ) -> Float[Array, " m"]:
-        """Continuous part of the law: `ds/dt` given the positions and the error `ebar`."""
+        """Continuous part of the law: `ds/dt` at time `t` given the positions and `ebar`."""
 
 
 class FixedGuidance(AbstractGuidance):
     """Immobile sensors: the baseline of every figure in section 4."""
 
-    def velocity(self, mesh, shape, positions, error):
+    def velocity(self, mesh, shape, positions, error, *, t=0.0):
         return jnp.zeros_like(positions)
 
 
@@ -91,7 +93,7 @@ class SwitchingGuidance(AbstractGuidance):
                 "(the middle candidate is the current position)"
             )
 
-    def velocity(self, mesh, shape, positions, error):
+    def velocity(self, mesh, shape, positions, error, *, t=0.0):
         return jnp.zeros_like(positions)
 
     def intervals(self, t_final: float) -> int:
@@ -155,6 +157,7 @@ class LyapunovGuidance(AbstractGuidance):
     gamma: Float[ArrayLike, ""] = eqx.field(default=1.0, converter=float_leaf)
     reverse: bool = eqx.field(static=True, default=False)
     weight: Callable[[Array], Array] | None = eqx.field(static=True, default=None)
+    max_speed: float | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
         try:
@@ -165,6 +168,7 @@ class LyapunovGuidance(AbstractGuidance):
             ) from None
         if self.weight is not None and not callable(self.weight):
             raise ValueError(f"weight={self.weight!r} is invalid: need a function g(xi) > 0")
+        _check_speed(self.max_speed, allow_none=True)
 
     def weight_at(self, points: Array) -> Array:
         """`g` at the given points."""
@@ -172,7 +176,7 @@ class LyapunovGuidance(AbstractGuidance):
             return jnp.ones_like(points)
         return jnp.broadcast_to(jnp.asarray(self.weight(points)), points.shape)
 
-    def velocity(self, mesh, shape, positions, error):
+    def velocity(self, mesh, shape, positions, error, *, t=0.0):
         points, weights = mesh.quadrature()
         c, dc_ds = jax.jvp(
             lambda s: shapes_at_quadrature(mesh, shape, s),
@@ -182,4 +186,127 @@ class LyapunovGuidance(AbstractGuidance):
         e = at_quadrature(mesh, error)
         density = weights * self.weight_at(points) * e**2
         rate = -2.0 * self.gamma * jnp.sum(dc_ds * c * density[None], axis=(1, 2))
-        return -rate if self.reverse else rate
+        rate = -rate if self.reverse else rate
+        if self.max_speed is None:
+            return rate
+        # Saturation keeps the direction of the law and caps its speed (fair comparisons).
+        return jnp.clip(rate, -self.max_speed, self.max_speed)
+
+
+def _check_speed(value, *, allow_none: bool = False, name: str = "max_speed") -> None:
+    if value is None and allow_none:
+        return
+    if not isinstance(value, int | float | np.floating | np.integer) or not (
+        np.isfinite(value) and value > 0
+    ):
+        allowed = "a finite value > 0" + (" or None" if allow_none else "")
+        raise ValueError(f"{name}={value!r} is invalid: need {allowed}")
+
+
+class OpenLoopGuidance(AbstractGuidance):
+    """A planned path: each sensor's velocity is piecewise linear in time between knots.
+
+    Knot `j` sits at `start + j * knot_spacing` and carries the velocities
+    `knot_velocities[:, j]`; before the first knot and after the last one the velocity
+    holds its end value. Positions follow by integration, so the path is C¹ and its speed
+    never exceeds the largest knot speed. With `max_speed` the velocity is also clipped to
+    `[-max_speed, max_speed]`; the paths `jaxsense.design` optimises are
+    `max_speed * tanh(u)` at the knots, inside the limit by construction. The path does not
+    read the error: it is open loop.
+    """
+
+    knot_velocities: Float[Array, "m k"] = eqx.field(converter=lambda v: jnp.asarray(v, float))
+    knot_spacing: Float[ArrayLike, ""] = eqx.field(converter=float_leaf)
+    start: Float[ArrayLike, ""] = eqx.field(default=0.0, converter=float_leaf)
+    max_speed: float | None = eqx.field(static=True, default=None)
+
+    def __check_init__(self):
+        check_scalar("knot_spacing", self.knot_spacing, positive=True)
+        _check_speed(self.max_speed, allow_none=True)
+        if jnp.ndim(self.knot_velocities) != 2 or jnp.shape(self.knot_velocities)[1] < 1:
+            raise ValueError(
+                f"knot_velocities has shape {jnp.shape(self.knot_velocities)}: need "
+                "(sensors, knots) with at least one knot"
+            )
+        if is_concrete(self.knot_velocities):
+            v = np.asarray(self.knot_velocities)
+            if not np.all(np.isfinite(v)):
+                raise ValueError("knot_velocities is invalid: every value must be finite")
+            if self.max_speed is not None and np.max(np.abs(v)) > self.max_speed * (1 + 1e-12):
+                raise ValueError(
+                    f"knot_velocities reach speed {np.max(np.abs(v)):g}: need at most "
+                    f"max_speed={self.max_speed:g}"
+                )
+
+    @property
+    def knots(self) -> int:
+        return self.knot_velocities.shape[1]
+
+    def velocity(self, mesh, shape, positions, error, *, t=0.0):
+        v = self.knot_velocities.astype(positions.dtype)
+        if self.knots == 1:
+            rate = v[:, 0]
+        else:
+            tau = (t - self.start) / self.knot_spacing
+            j = jnp.clip(jnp.floor(tau), 0, self.knots - 2).astype(int)
+            w = jnp.clip(tau - j, 0.0, 1.0)
+            rate = (1.0 - w) * v[:, j] + w * v[:, j + 1]
+        if self.max_speed is None:
+            return rate
+        return jnp.clip(rate, -self.max_speed, self.max_speed)
+
+
+class RecedingHorizonGuidance(AbstractGuidance):
+    """Receding-horizon gradient guidance on the predicted expected error.
+
+    Every `update_period` `dt` (at `t_k = k dt`) the sensors plan their velocities over
+    the horizon `[t_k, t_k + horizon_updates * dt]` as an open-loop path with knots every
+    `dt` (`max_speed * tanh(u)`, so the limit holds by construction), by `iterations`
+    Adam steps (`learning_rate`) on the predicted `∫ tr(M P) dt` over the horizon, started
+    from the previous plan shifted by one knot. They follow the first stretch
+    `[t_k, t_{k+1}]` of the plan and plan again. The velocity is continuous: each plan
+    starts from the velocity the sensors have (at `t_0` it is planned too).
+
+    The decision reads the information state `(P(t_k), s(t_k))`, never the true state.
+    `model_elements` sets the mesh of the onboard prediction model (`None`: the
+    scenario's mesh); a coarser model makes each plan cheaper.
+
+    With the fixed gain `L = C*` the covariance `P` does not depend on the measurements,
+    so the whole closed loop can be (and is) computed before the sensors move:
+    `jaxsense.receding.plan` returns the resulting `OpenLoopGuidance`, and `simulate` and
+    `expected_error` use it. A vehicle running this law online would make the same
+    decisions at the same instants.
+    """
+
+    max_speed: float = eqx.field(static=True, default=0.2)
+    update_period: float = eqx.field(static=True, default=0.5)
+    horizon_updates: int = eqx.field(static=True, default=4)
+    iterations: int = eqx.field(static=True, default=10)
+    learning_rate: float = eqx.field(static=True, default=0.1)
+    model_elements: int | None = eqx.field(static=True, default=None)
+
+    def __check_init__(self):
+        _check_speed(self.max_speed)
+        _check_speed(self.update_period, name="update_period")
+        _check_speed(self.learning_rate, name="learning_rate")
+        for name in ("horizon_updates", "iterations"):
+            v = getattr(self, name)
+            if not isinstance(v, int | np.integer) or v < 1:
+                raise ValueError(f"{name}={v!r} is invalid: need an integer >= 1")
+        if self.model_elements is not None and (
+            not isinstance(self.model_elements, int | np.integer) or self.model_elements < 2
+        ):
+            raise ValueError(
+                f"model_elements={self.model_elements!r} is invalid: need an integer >= 2 "
+                "or None (predict on the scenario's own mesh)"
+            )
+
+    def updates(self, t_final: float) -> int:
+        """Number of planning instants in `[0, t_final)` (static)."""
+        return max(1, math.ceil(t_final / self.update_period - 1e-9))
+
+    def velocity(self, mesh, shape, positions, error, *, t=0.0):
+        raise TypeError(
+            "RecedingHorizonGuidance moves the sensors along the path its planner builds: "
+            "use jaxsense.receding.plan(scenario), or simulate/expected_error, which call it"
+        )

@@ -35,6 +35,7 @@ from .sensors import (
     AbstractShape,
     admissible_bounds,
     apply_observer_gain,
+    assemble_observer_gain,
     coverage,
     noise_input_vectors,
 )
@@ -140,15 +141,57 @@ class Observer(eqx.Module):
             out = {name: self.generator @ y[name] for name in fields}
             out["estimate"] = out["estimate"] + self.mass_inverse @ gain
         nominal_error = y["nominal"] - y["estimate"] if "nominal" in y else error
-        velocity = self.active * self.policy.velocity(
-            self.mesh, self.shape, positions, nominal_error
-        )
-        blocked = ((y["positions"] <= self.lower) & (velocity < 0)) | (
-            (y["positions"] >= self.upper) & (velocity > 0)
-        )
-        out["positions"] = jnp.where(blocked, 0.0, velocity)
+        out["positions"] = self.sensor_velocity(t, y["positions"], nominal_error)
         out["cost"] = error @ self.mass.matvec(error)
         return out
+
+    def sensor_velocity(
+        self, t, positions: Float[Array, " m"], error: Float[Array, " n"]
+    ) -> Float[Array, " m"]:
+        """The policy velocity, zero for inactive slots and projected onto `[dxi, l - dxi]`.
+
+        A sensor on a bound may only move inwards, so no sensor ever leaves the
+        admissible set (NOTES item 8).
+        """
+        velocity = self.active * self.policy.velocity(
+            self.mesh, self.shape, self.admissible(positions), error, t=t
+        )
+        blocked = ((positions <= self.lower) & (velocity < 0)) | (
+            (positions >= self.upper) & (velocity > 0)
+        )
+        return jnp.where(blocked, 0.0, velocity)
+
+    def noise_intensity(self, positions: Float[Array, " m"]) -> Float[Array, "n n"]:
+        """`S(s) = q bbar bbar^T + r sum_k nbar_k nbar_k^T`, the error's noise intensity."""
+        columns = jnp.concatenate(
+            [self.process_input[:, None], self.measurement_inputs(positions)], axis=1
+        )
+        return columns @ columns.T
+
+    def covariance_field(self, t, y: dict, args) -> dict:
+        """Drift for `y = {covariance, positions, cost}`: the error's Lyapunov equation.
+
+        With `L = C*` and positions that do not depend on the measurements, the Galerkin
+        error `dE = F(s) E dt + noise`, `F(s) = M^-1 (A - Q(s))`, has the second moment
+        `P = E[E E^T]` with
+
+            P' = F(s) P + P F(s)^T + S(s),       E||e||^2 = tr(M P),
+
+        so `cost` accumulates `∫ tr(M P) dt`. `F P` is formed without a dense `F`:
+        `A P` and `Q P` are band products, then one product (or banded solve) with `M^-1`.
+        `P` stays symmetric because the rate is `H + H^T`.
+        """
+        p = y["covariance"]
+        positions = self.admissible(y["positions"])
+        gain = assemble_observer_gain(self.mesh, self.shape, positions, self.active)
+        # Band products act on the last axis: for symmetric P, band.matvec(P).T = band @ P.
+        coupled = self.system.matvec(p).T - gain.matvec(p).T
+        h = self.solve_mass(coupled)
+        return {
+            "covariance": h + h.T + self.noise_intensity(positions),
+            "positions": self.sensor_velocity(t, y["positions"], jnp.zeros(p.shape[0], p.dtype)),
+            "cost": jnp.sum(self.mass.matvec(p).diagonal()),
+        }
 
     def measurement_inputs(self, positions: Float[Array, " m"]) -> Float[Array, "n m"]:
         """Columns `sqrt(r) M^-1 ∫ c_k d_k phi_i`: how each channel `dV_k` enters `xhat`."""

@@ -281,3 +281,11 @@ class Scenario(eqx.Module):
 
     def save_times(self) -> Float[Array, " num_saves"]:
         return jnp.linspace(0.0, self.t_final, self.num_saves)
+
+    def with_elements(self, n_elements: int | None) -> Scenario:
+        """The same scenario on a mesh of `n_elements` (`None`: unchanged), e.g. a reduced
+        model for design or onboard prediction."""
+        if n_elements is None or n_elements == self.mesh.n_elements:
+            return self
+        mesh = Mesh(n_elements, self.mesh.length, self.mesh.quadrature_order)
+        return eqx.tree_at(lambda s: s.mesh, self, mesh)

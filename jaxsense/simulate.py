@@ -1,4 +1,8 @@
-"""The one place that calls diffrax: `simulate(scenario) -> Trajectory`."""
+"""The solves: `simulate(scenario) -> Trajectory`, `expected_error(scenario) -> ExpectedError`.
+
+`simulate` integrates one realisation of the coupled system; `expected_error` integrates
+the Lyapunov equation of the error's second moment (`covariance.py`).
+"""
 
 from __future__ import annotations
 
@@ -10,10 +14,12 @@ import numpy as np
 from jaxtyping import Array, Float, Int, PRNGKeyArray
 
 from .brownian import GridBrownianPath
+from .covariance import ExpectedError, check_predictable, initial_second_moment, predict
 from .fem import interpolate
-from .guidance import SwitchingGuidance
+from .guidance import RecedingHorizonGuidance, SwitchingGuidance
 from .observer import Observer, error_norm
 from .problem import Scenario, SolverSettings
+from .receding import plan
 
 _SOLVERS = {
     "tsit5": diffrax.Tsit5,
@@ -155,7 +161,16 @@ def _interval_count(scenario: Scenario) -> int:
     return 0
 
 
+def _planned(scenario: Scenario) -> Scenario:
+    # The receding-horizon law depends on the covariance only, so its path is planned
+    # first (see RecedingHorizonGuidance) and then followed like any open-loop path.
+    if isinstance(scenario.policy, RecedingHorizonGuidance):
+        return eqx.tree_at(lambda s: s.policy, scenario, plan(scenario))
+    return scenario
+
+
 def _integrate(scenario, key, brownian, throw, intervals) -> Trajectory:
+    scenario = _planned(scenario)
     observer = Observer(scenario)
     mesh = scenario.mesh
     ts = scenario.save_times()
@@ -277,3 +292,50 @@ def _simulate_switching(scenario, observer, policy, solve, y0, ts, max_steps, n_
 
 
 _integrate_jit = eqx.filter_jit(_integrate)
+
+
+def expected_error(
+    scenario: Scenario,
+    *,
+    initial_covariance: Float[Array, "n n"] | None = None,
+    throw: bool = True,
+) -> ExpectedError:
+    """`E||e(t)||^2 = tr(M P(t))` and `∫_0^T tr(M P) dt` for `scenario` (see `covariance`).
+
+    `P(0)` is the known initial error's `ebar_0 ebar_0^T` plus `initial_covariance`; the
+    noise intensities are the scenario's (`noise=None`: no noise, and with no initial
+    covariance the result is the realised error of `simulate`). The policy must not read
+    the measurements: fixed, open loop or receding horizon. Differentiable like `simulate`.
+    """
+    check_predictable(scenario)
+    if initial_covariance is not None:
+        initial_second_moment(scenario, initial_covariance)  # validates the shape eagerly
+    return _expected_jit(scenario, initial_covariance, throw)
+
+
+def _expected(scenario, initial_covariance, throw) -> ExpectedError:
+    scenario = _planned(scenario)
+    observer = Observer(scenario)
+    ts = scenario.save_times()
+    end, (traces, positions), (steps, result) = predict(
+        observer,
+        scenario.solver,
+        0.0,
+        scenario.t_final,
+        initial_second_moment(scenario, initial_covariance),
+        scenario.sensors.positions,
+        ts,
+        throw=throw,
+    )
+    return ExpectedError(
+        times=ts,
+        expected_squared_errors=traces,
+        sensor_positions=positions,
+        integrated_expected_error=end["cost"],
+        final_covariance=end["covariance"],
+        num_steps=jnp.asarray(steps),
+        result=result,
+    )
+
+
+_expected_jit = eqx.filter_jit(_expected)

@@ -1,0 +1,205 @@
+"""Gradient-based design with optax: optimal fixed placement and optimal open-loop paths.
+
+Two objectives, both differentiable through diffrax:
+
+- `"expected"`: `∫_0^T tr(M P) dt = ∫_0^T E||e||^2 dt` from the error's Lyapunov equation
+  (`expected_error`), with the scenario's noise and the known initial error;
+- `"realised"`: `∫_0^T ||e||^2 dt` of the noise-free run from the paper's known initial
+  condition (`simulate` with `noise=None`); it equals `"expected"` without noise.
+
+Admissibility: placements are projected onto `[dxi, l - dxi]` after every Adam step
+(projected gradient); paths keep it through the sensor-velocity projection of the
+observer. The speed limit of a path holds by construction: its knot velocities are
+`max_speed * tanh(u)` and the optimiser works on `u`.
+
+`model_elements` optimises on a coarser Galerkin model than the scenario's (the
+covariance equation costs `O(n^3)` per step); the returned design is then evaluated on
+whatever mesh the caller chooses.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jaxtyping import Array, Float
+
+from .guidance import FixedGuidance, OpenLoopGuidance, _check_speed
+from .problem import Scenario
+from .sensors import admissible_bounds
+from .simulate import expected_error, simulate
+
+OBJECTIVES = ("expected", "realised")
+
+
+def objective_function(
+    scenario: Scenario, objective: str = "expected"
+) -> Callable[[Scenario], Float[Array, ""]]:
+    """`scenario -> J(scenario)` for `objective` in `OBJECTIVES` (validated here)."""
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective={objective!r} is invalid: choose one of {OBJECTIVES}")
+    if objective == "expected":
+        return lambda s: expected_error(s).integrated_expected_error
+    return lambda s: simulate(eqx.tree_at(lambda x: x.noise, s, None)).integrated_squared_error
+
+
+def _check_iterations(iterations, learning_rate) -> None:
+    if not isinstance(iterations, int | np.integer) or iterations < 1:
+        raise ValueError(f"iterations={iterations!r} is invalid: need an integer >= 1")
+    _check_speed(learning_rate, name="learning_rate")
+
+
+class PlacementResult(eqx.Module):
+    """Projected Adam from each start; `positions` is the best placement found.
+
+    `histories[i, j]` is the objective at iteration `j` of start `i` (`j = 0`: the
+    start); `final_positions[i]` is the best iterate of start `i`.
+    """
+
+    positions: Float[Array, " m"]
+    objective: Float[Array, ""]
+    starts: Float[Array, "k m"]
+    final_positions: Float[Array, "k m"]
+    final_objectives: Float[Array, " k"]
+    histories: Float[Array, "k iterations+1"]
+
+
+def optimal_placement(
+    scenario: Scenario,
+    starts: Float[Array, "k m"],
+    *,
+    objective: str = "expected",
+    iterations: int = 40,
+    learning_rate: float = 0.01,
+    model_elements: int | None = None,
+    progress: Callable[[Iterable], Iterable] = lambda it: it,
+) -> PlacementResult:
+    """Minimise the objective over the positions of `m` fixed sensors, from every start.
+
+    `starts` has one row of `m` admissible centres per start. Each iteration is one Adam
+    step (`learning_rate`, in units of length, decays to 0 on a cosine schedule), then a
+    projection onto `[dxi, l - dxi]`. The best iterate of each start is kept.
+    """
+    objective_of = objective_function(scenario, objective)
+    _check_iterations(iterations, learning_rate)
+    starts = jnp.atleast_2d(jnp.asarray(starts, float))
+    m = scenario.sensors.count
+    if starts.ndim != 2 or starts.shape[1] != m:
+        raise ValueError(f"starts has shape {starts.shape}: need (starts, {m}), one row per start")
+    bounds = admissible_bounds(scenario.mesh.length, scenario.sensors.shape.half_width)
+    lower, upper = (float(b) for b in bounds)
+    outside = np.asarray((starts < lower - 1e-12) | (starts > upper + 1e-12))
+    if outside.any():
+        raise ValueError(
+            f"starts={np.asarray(starts).tolist()} is invalid: every centre must lie in "
+            f"[{lower:g}, {upper:g}]"
+        )
+    model = eqx.tree_at(lambda s: s.policy, scenario.with_elements(model_elements), FixedGuidance())
+
+    def cost(positions):
+        return objective_of(eqx.tree_at(lambda s: s.sensors.positions, model, positions))
+
+    def project(positions):
+        return optax.projections.projection_box(positions, lower, upper)
+
+    runs = [_descend(cost, start, iterations, learning_rate, project, progress) for start in starts]
+    histories = jnp.stack([h for h, _ in runs])
+    final_positions = jnp.stack([best for _, best in runs])
+    final_objectives = jnp.min(histories, axis=1)
+    winner = jnp.argmin(final_objectives)
+    return PlacementResult(
+        positions=final_positions[winner],
+        objective=final_objectives[winner],
+        starts=starts,
+        final_positions=final_positions,
+        final_objectives=final_objectives,
+        histories=histories,
+    )
+
+
+def _descend(cost, start, iterations, learning_rate, project, progress):
+    """Adam (cosine-decayed step) from `start`; the objective history and best iterate.
+
+    Starts run one after another rather than under `vmap`: a vmapped adaptive solve
+    steps in lockstep with its slowest member (measured 3x slower here).
+    """
+    optimizer = optax.adam(optax.cosine_decay_schedule(learning_rate, iterations))
+    value_and_grad = eqx.filter_jit(jax.value_and_grad(cost))
+
+    @eqx.filter_jit
+    def step(params, state, grads):
+        updates, state = optimizer.update(grads, state, params)
+        return project(optax.apply_updates(params, updates)), state
+
+    params, state = start, optimizer.init(start)
+    history, iterates = [], []
+    for _ in progress(range(iterations)):
+        value, grads = value_and_grad(params)
+        history.append(value)
+        iterates.append(params)
+        params, state = step(params, state, grads)
+    history.append(eqx.filter_jit(cost)(params))
+    iterates.append(params)
+    history = jnp.stack(history)
+    return history, iterates[int(jnp.argmin(history))]
+
+
+class PathResult(eqx.Module):
+    """The optimised open-loop path and the objective at every iteration (0: at rest)."""
+
+    policy: OpenLoopGuidance
+    objective: Float[Array, ""]
+    history: Float[Array, " iterations+1"]
+
+
+def open_loop_path(
+    controls: Float[Array, "m k"], t_final: float, max_speed: float
+) -> OpenLoopGuidance:
+    """The path with knot velocities `max_speed * tanh(controls)` spread over `[0, t_final]`."""
+    knots = controls.shape[1]
+    spacing = t_final / max(knots - 1, 1)
+    return OpenLoopGuidance(max_speed * jnp.tanh(controls), spacing, 0.0, max_speed=max_speed)
+
+
+def optimal_path(
+    scenario: Scenario,
+    *,
+    max_speed: float,
+    knots: int = 21,
+    objective: str = "expected",
+    iterations: int = 60,
+    learning_rate: float = 0.1,
+    model_elements: int | None = None,
+    progress: Callable[[Iterable], Iterable] = lambda it: it,
+) -> PathResult:
+    """Minimise the objective over open-loop paths from the scenario's initial positions.
+
+    Each sensor's velocity is piecewise linear between `knots` knots uniformly spread over
+    `[0, T]`, with knot values `max_speed * tanh(u)`; Adam works on `u` (`learning_rate`
+    in those units, cosine-decayed), starting from `u = 0` (sensors at rest, i.e. fixed
+    at the initial positions). The gradient runs through the whole diffrax solve. The
+    best iterate wins.
+    """
+    objective_of = objective_function(scenario, objective)
+    _check_iterations(iterations, learning_rate)
+    _check_speed(max_speed)
+    if not isinstance(knots, int | np.integer) or knots < 2:
+        raise ValueError(f"knots={knots!r} is invalid: need an integer >= 2")
+    model = scenario.with_elements(model_elements)
+    t_final = scenario.t_final
+
+    def cost(controls):
+        path = open_loop_path(controls, t_final, max_speed)
+        return objective_of(eqx.tree_at(lambda s: s.policy, model, path))
+
+    controls = jnp.zeros((scenario.sensors.count, knots))
+    history, best = _descend(cost, controls, iterations, learning_rate, lambda u: u, progress)
+    return PathResult(
+        policy=open_loop_path(best, t_final, max_speed),
+        objective=jnp.min(history),
+        history=history,
+    )

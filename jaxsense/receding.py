@@ -1,0 +1,98 @@
+"""The receding-horizon planner: `RecedingHorizonGuidance` turned into its sensor path.
+
+At each update instant `t_k` the planner takes a few Adam steps on the predicted
+`∫_{t_k}^{t_k + H} tr(M P) dt` (`covariance.predict`, differentiated through diffrax) over
+the knot velocities of the horizon, then advances `(P, s)` along the first stretch of the
+plan. Everything is one `lax.scan`, so it runs under `jit` and `vmap`.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optax
+from jaxtyping import Array, Float
+
+from .covariance import initial_second_moment, predict
+from .guidance import FixedGuidance, OpenLoopGuidance, RecedingHorizonGuidance
+from .observer import Observer
+from .problem import Scenario
+
+
+def plan(
+    scenario: Scenario, initial_covariance: Float[Array, "n n"] | None = None
+) -> OpenLoopGuidance:
+    """The path the receding-horizon law of `scenario.policy` makes the sensors follow.
+
+    Returns an `OpenLoopGuidance` with one knot per update instant (and one at the end),
+    whose velocities never exceed `policy.max_speed`. `initial_covariance` (on the
+    prediction model's mesh) is added to the known initial error's `ebar_0 ebar_0^T`
+    (see `covariance.initial_second_moment`).
+    """
+    policy = scenario.policy
+    if not isinstance(policy, RecedingHorizonGuidance):
+        raise ValueError(
+            f"policy={type(policy).__name__} is invalid: plan needs a RecedingHorizonGuidance"
+        )
+    model = scenario.with_elements(policy.model_elements)
+    t_final = scenario.t_final
+    dt = policy.update_period
+    speed = policy.max_speed
+    knots = policy.horizon_updates + 1
+    observer = Observer(eqx.tree_at(lambda s: s.policy, model, FixedGuidance()))
+    settings = scenario.solver
+    positions = scenario.sensors.positions
+    m = positions.shape[0]
+    dtype = positions.dtype
+
+    def following(velocities, start) -> Observer:
+        path = OpenLoopGuidance(velocities, dt, start, max_speed=speed)
+        return eqx.tree_at(lambda o: o.policy, observer, path)
+
+    def knot_velocities(u, current, first):
+        v = speed * jnp.tanh(u)
+        return v.at[:, 0].set(jnp.where(first, v[:, 0], current))
+
+    def predicted(u, current, first, covariance, positions, t0):
+        v = knot_velocities(u, current, first)
+        end, _, _ = predict(
+            following(v, t0),
+            settings,
+            t0,
+            t0 + policy.horizon_updates * dt,
+            covariance,
+            positions,
+        )
+        return end["cost"]
+
+    optimizer = optax.adam(policy.learning_rate)
+
+    def update(carry, k):
+        covariance, positions, current, u = carry
+        t0 = k * dt
+        first = k == 0
+
+        def step(state, _):
+            u, opt_state = state
+            grad = jax.grad(predicted)(u, current, first, covariance, positions, t0)
+            updates, opt_state = optimizer.update(grad, opt_state, u)
+            return (optax.apply_updates(u, updates), opt_state), None
+
+        (u, _), _ = jax.lax.scan(step, (u, optimizer.init(u)), None, length=policy.iterations)
+        v = knot_velocities(u, current, first)
+        t1 = jnp.minimum(t0 + dt, t_final)
+        end, _, _ = predict(following(v[:, :2], t0), settings, t0, t1, covariance, positions)
+        # Warm start: the rest of this plan, its last knot repeated.
+        shifted = jnp.concatenate([u[:, 1:], u[:, -1:]], axis=1)
+        return (end["covariance"], end["positions"], v[:, 1], shifted), (v[:, 0], v[:, 1])
+
+    start = (
+        initial_second_moment(model, initial_covariance),
+        positions,
+        jnp.zeros(m, dtype),
+        jnp.zeros((m, knots), dtype),
+    )
+    _, (v_start, v_end) = jax.lax.scan(update, start, jnp.arange(policy.updates(t_final)))
+    path = jnp.concatenate([v_start[:1].T, v_end.T], axis=1)
+    return OpenLoopGuidance(path, dt, 0.0, max_speed=speed)
