@@ -15,7 +15,8 @@ from pathlib import Path
 import jax
 
 from . import __version__
-from .paper import POLICIES, StudyConfig
+from .comparison import DesignSettings
+from .paper import GUIDANCE_POLICIES, POLICIES, StudyConfig
 
 DEFAULTS = StudyConfig()
 
@@ -110,6 +111,18 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--rtol", type=_positive_float, default=d.rtol, help="relative tolerance")
     p.add_argument("--atol", type=_positive_float, default=d.atol, help="absolute tolerance")
+    p.add_argument(
+        "--max-speed",
+        type=_positive_float,
+        default=d.max_speed,
+        help="speed limit v_max of the rhc policy (and of every moving policy in compare)",
+    )
+    p.add_argument(
+        "--model-elements",
+        type=_int_at_least(2),
+        default=d.model_elements,
+        help="elements of the reduced model that rhc predicts with and compare designs on",
+    )
 
 
 def _add_noise_options(p: argparse.ArgumentParser, *, noisy_by_default: bool) -> None:
@@ -181,6 +194,8 @@ def _config(args) -> StudyConfig:
         solver=args.solver,
         rtol=args.rtol,
         atol=args.atol,
+        max_speed=args.max_speed,
+        model_elements=args.model_elements,
     )
 
 
@@ -225,6 +240,39 @@ def build_parser() -> argparse.ArgumentParser:
     _add_noise_options(rep, noisy_by_default=True)
     rep.set_defaults(func=_reproduce)
 
+    cmp = sub.add_parser(
+        "compare",
+        formatter_class=_Defaults,
+        help="fair comparison of the paper's laws with optimised and receding-horizon guidance",
+        description="For one sensor at 0.5 and two at 0.475/0.525, with every moving policy "
+        "limited to --max-speed: fixed sensors (initial and optimal placement), Case 1 "
+        "(period dxi/v_max), Case 2 as printed and reversed (saturated), the optimal "
+        "open-loop path and receding-horizon guidance; noise-free and over a Monte Carlo "
+        "ensemble. Writes comparison.json, comparison.md and figures.",
+    )
+    cmp.add_argument("--out", type=Path, default=Path("comparison"), help="output directory")
+    cmp.add_argument("--force", action="store_true", help="overwrite existing output files")
+    cmp.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    cmp.add_argument("--no-noise", action="store_true", help="skip the noisy comparison")
+    cmp.add_argument(
+        "--runs", type=_int_at_least(2), default=DEFAULTS.runs, help="Monte Carlo runs"
+    )
+    cmp.add_argument(
+        "--placement-iterations",
+        type=_int_at_least(1),
+        default=DesignSettings.placement_iterations,
+        help="Adam iterations per placement start",
+    )
+    cmp.add_argument(
+        "--path-iterations",
+        type=_int_at_least(1),
+        default=DesignSettings.path_iterations,
+        help="Adam iterations of the open-loop path",
+    )
+    _add_model_options(cmp)
+    _add_noise_options(cmp, noisy_by_default=True)
+    cmp.set_defaults(func=_compare)
+
     sim = sub.add_parser(
         "simulate",
         formatter_class=_Defaults,
@@ -234,10 +282,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sim.add_argument(
         "--policy",
-        choices=POLICIES,
+        choices=GUIDANCE_POLICIES,
         default="fixed",
         help="guidance policy: fixed sensors, Case 1 (3.5), Case 2 (3.16) as "
-        "printed, or Case 2 with the sign reversed",
+        "printed, Case 2 with the sign reversed, or receding-horizon gradient guidance "
+        "(rhc: plans on the expected error, |v| <= --max-speed)",
     )
     sim.add_argument(
         "--sensors",
@@ -263,7 +312,11 @@ def build_parser() -> argparse.ArgumentParser:
         "montecarlo_paths.png.",
     )
     mc.add_argument(
-        "--policy", choices=POLICIES, nargs="+", default=list(POLICIES), help="policies to compare"
+        "--policy",
+        choices=GUIDANCE_POLICIES,
+        nargs="+",
+        default=list(POLICIES),
+        help="policies to compare",
     )
     mc.add_argument(
         "--sensors",
@@ -705,6 +758,70 @@ def _reproduce(args) -> int:
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     print(
         f"wrote {len(figures)} figures and summary.json to {out} in {summary['wall_time_s']:.0f} s"
+    )
+    return 0
+
+
+COMPARISON_FILES = (
+    "comparison.json",
+    "comparison.md",
+    "comparison_ratios.png",
+    "comparison_noise_free.png",
+    "comparison_noisy.png",
+    "comparison_designs.png",
+)
+
+
+def _compare(args) -> int:
+    import matplotlib.pyplot as plt
+    from tqdm import tqdm
+
+    from . import comparison, plot
+
+    out: Path = args.out
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"--out={out} exists and is not a directory")
+    names = [n for n in COMPARISON_FILES if not (args.no_noise and n == "comparison_noisy.png")]
+    _refuse_overwrite([out / name for name in names], args.force)
+    config = _config(args)
+    settings = DesignSettings(
+        placement_iterations=args.placement_iterations, path_iterations=args.path_iterations
+    )
+    if config.model_elements > config.elements:
+        raise ValueError(
+            f"--model-elements={config.model_elements} is invalid: the design model may not "
+            f"be finer than the evaluation mesh (--elements={config.elements})"
+        )
+
+    def progress(items, desc):
+        return tqdm(items, desc=desc, disable=args.no_progress, file=sys.stderr, leave=False)
+
+    start = time.perf_counter()
+    results = comparison.run_comparison(
+        config, settings, noisy=not args.no_noise, progress=progress
+    )
+    summary = comparison.summarise_comparison(config, results)
+    summary["design_settings"] = dataclasses.asdict(settings)
+    out.mkdir(parents=True, exist_ok=True)
+    figures = {"comparison_noise_free.png": plot.figure_comparison(summary, "noise-free")}
+    if not args.no_noise:
+        figures["comparison_noisy.png"] = plot.figure_comparison(summary, "noisy")
+    ratios, ax = plt.subplots(figsize=(10, 5))
+    plot.plot_comparison_ratios(summary, ax=ax)
+    ratios.tight_layout()
+    figures["comparison_ratios.png"] = ratios
+    figures["comparison_designs.png"] = plot.figure_design_histories(summary)
+    for name, fig in figures.items():
+        fig.savefig(out / name, dpi=120)
+        plt.close(fig)
+    summary["wall_time_s"] = time.perf_counter() - start
+    summary["versions"] = {"jax": jax.__version__, "jaxsense": __version__}
+    (out / "comparison.json").write_text(json.dumps(summary, indent=1) + "\n")
+    (out / "comparison.md").write_text(comparison.comparison_table(summary))
+    print(comparison.comparison_table(summary))
+    print(
+        f"wrote comparison.json, comparison.md and {len(figures)} figures to {out} in "
+        f"{summary['wall_time_s']:.0f} s"
     )
     return 0
 

@@ -126,7 +126,7 @@ def predict(
         None,
         y0,
         saveat=diffrax.SaveAt(subs=subs),
-        stepsize_controller=diffrax.PIDController(rtol=settings.rtol, atol=settings.atol),
+        stepsize_controller=settings.controller(observer.policy),
         adjoint=diffrax.RecursiveCheckpointAdjoint(),
         max_steps=settings.max_steps,
         throw=throw,

@@ -242,6 +242,10 @@ class OpenLoopGuidance(AbstractGuidance):
     def knots(self) -> int:
         return self.knot_velocities.shape[1]
 
+    def knot_times(self) -> Float[Array, " k"]:
+        """Where the velocity has its kinks; the solvers step onto them."""
+        return self.start + self.knot_spacing * jnp.arange(self.knots)
+
     def velocity(self, mesh, shape, positions, error, *, t=0.0):
         v = self.knot_velocities.astype(positions.dtype)
         if self.knots == 1:

@@ -14,19 +14,27 @@ import jax.numpy as jnp
 import numpy as np
 
 from .fem import Mesh, evaluate
-from .guidance import AbstractGuidance, FixedGuidance, LyapunovGuidance, SwitchingGuidance
+from .guidance import (
+    AbstractGuidance,
+    FixedGuidance,
+    LyapunovGuidance,
+    RecedingHorizonGuidance,
+    SwitchingGuidance,
+)
 from .montecarlo import EnsembleStatistics, run_ensemble, statistics
 from .observer import lyapunov_functional
 from .problem import Noise, Process, Scenario, Sensors, SolverSettings
 from .sensors import QuarticNoiseProfile, SmoothedBox
 from .simulate import Trajectory, simulate
 
-POLICIES = ("fixed", "case1", "case2", "case2-reversed")
+POLICIES = ("fixed", "case1", "case2", "case2-reversed")  # the paper's study
+GUIDANCE_POLICIES = (*POLICIES, "rhc")  # every policy a scenario can be given by name
 POLICY_LABELS = {
     "fixed": "fixed",
     "case1": "Case 1 (3.5)",
     "case2": "Case 2 (3.16), as printed",
     "case2-reversed": "Case 2, reversed sign (not in paper)",
+    "rhc": "receding-horizon gradient guidance (not in paper)",
 }
 SENSOR_LAYOUTS = {"one sensor": (0.5,), "two sensors": (0.475, 0.525)}
 
@@ -61,6 +69,13 @@ class StudyConfig:
     sample_window: float = 0.05  # Case 1 output averaging window
     runs: int = 256  # Monte Carlo runs
     seed: int = 0
+    # Gradient-based guidance (not in the paper; see docs/gradient_guidance.md).
+    max_speed: float = 0.2  # v_max of every moving policy in the fair comparison: dxi/period
+    rhc_update_period: float = 0.5  # receding horizon: plan every 0.5 s ...
+    rhc_horizon_updates: int = 4  # ... over a 2 s horizon ...
+    rhc_iterations: int = 10  # ... with 10 Adam steps ...
+    rhc_learning_rate: float = 0.1  # ... on u, v = v_max tanh(u)
+    model_elements: int = 40  # the design / onboard prediction model (n = 40, see docs)
 
     def as_dict(self) -> dict:
         """JSON-ready copy (tuples become lists)."""
@@ -83,7 +98,16 @@ def make_policy(name: str, config: StudyConfig = StudyConfig()) -> AbstractGuida
         return switching
     if name in ("case2", "case2-reversed"):
         return LyapunovGuidance(config.gamma, reverse=name == "case2-reversed")
-    raise ValueError(f"policy={name!r} is invalid: choose one of {POLICIES}")
+    if name == "rhc":
+        return RecedingHorizonGuidance(
+            max_speed=config.max_speed,
+            update_period=config.rhc_update_period,
+            horizon_updates=config.rhc_horizon_updates,
+            iterations=config.rhc_iterations,
+            learning_rate=config.rhc_learning_rate,
+            model_elements=config.model_elements,
+        )
+    raise ValueError(f"policy={name!r} is invalid: choose one of {GUIDANCE_POLICIES}")
 
 
 def make_noise(config: StudyConfig = StudyConfig()) -> Noise:

@@ -17,6 +17,9 @@ STYLES = {
     "case1": {"color": "tab:blue", "linestyle": "--"},
     "case2": {"color": "tab:red", "linestyle": ":"},
     "case2-reversed": {"color": "tab:gray", "linestyle": "-."},
+    "fixed-optimal": {"color": "tab:green", "linestyle": "-"},
+    "open-loop": {"color": "tab:purple", "linestyle": "-"},
+    "rhc": {"color": "tab:orange", "linestyle": "--"},
 }
 
 
@@ -350,5 +353,82 @@ def figure_gain_sweep(table: dict):
         ax.set_ylabel(r"$\int_0^T \|e\|^2 dt$")
         ax.set_title(POLICY_LABELS[policy])
         ax.legend(fontsize="small", ncol=2)
+    fig.tight_layout()
+    return fig
+
+
+def plot_comparison_ratios(summary: dict, ax=None):
+    """Each compared policy's time-integrated error over the best paper policy's, for
+    every setting and layout of `comparison.summarise_comparison` (1 = as good)."""
+    ax = _axes(ax)
+    groups = [
+        (f"{setting}\n{layout}", entry)
+        for setting, by_layout in summary["settings"].items()
+        for layout, entry in by_layout.items()
+    ]
+    names = list(groups[0][1]["policies"])
+    width = 0.8 / len(names)
+    bars = []
+    for i, name in enumerate(names):
+        ratios = [entry["policies"][name]["vs_best_paper_policy"] for _, entry in groups]
+        x = np.arange(len(groups)) + (i - (len(names) - 1) / 2) * width
+        bars.append(
+            ax.bar(x, ratios, width, label=summary["labels"][name], color=STYLES[name]["color"])
+        )
+    ax.axhline(1.0, color="k", linewidth=0.8)
+    ax.set_xticks(np.arange(len(groups)), [g for g, _ in groups])
+    ax.set_ylabel("∫‖e‖²dt / best paper policy")
+    ax.legend(fontsize="small", ncol=2)
+    return bars
+
+
+def figure_comparison(summary: dict, setting: str):
+    """Error norms (top) and sensor paths (bottom) of every compared policy, one column
+    per layout; with noise the mean over the runs."""
+    by_layout = summary["settings"][setting]
+    fig, axes = plt.subplots(2, len(by_layout), figsize=(6 * len(by_layout), 8), squeeze=False)
+    for column, (layout, entry) in enumerate(by_layout.items()):
+        for name, row in entry["policies"].items():
+            style = STYLES[name]
+            t = np.asarray(row["t"])
+            axes[0, column].plot(t, row["error_l2"], label=summary["labels"][name], **style)
+            paths = np.asarray(row["sensor_positions"])
+            drawstyle = "steps-post" if name == "case1" else "default"
+            for k in range(paths.shape[1]):
+                axes[1, column].plot(
+                    t, paths[:, k], drawstyle=drawstyle, label=None if k else name, **style
+                )
+        mean = "mean " if setting == "noisy" else ""
+        axes[0, column].set_title(f"{layout}, {setting}")
+        axes[0, column].set_ylabel(rf"{mean}$\|e(t)\|_{{L_2}}$")
+        axes[1, column].set_ylabel(f"{mean}sensor position")
+        axes[1, column].set_xlabel("t")
+    axes[0, 0].legend(fontsize="small")
+    axes[1, 0].legend(fontsize="small")
+    fig.tight_layout()
+    return fig
+
+
+def figure_design_histories(summary: dict):
+    """Objective against Adam iteration: every placement start and the open-loop path."""
+    entries = [
+        (f"{setting}, {layout}", entry["designs"])
+        for setting, by_layout in summary["settings"].items()
+        for layout, entry in by_layout.items()
+    ]
+    fig, axes = plt.subplots(1, len(entries), figsize=(4.5 * len(entries), 4), squeeze=False)
+    for ax, (title, designs) in zip(axes[0], entries, strict=True):
+        for i, history in enumerate(designs["placement"]["histories"]):
+            ax.plot(
+                history,
+                color=STYLES["fixed-optimal"]["color"],
+                alpha=0.5 + 0.2 * (i == 0),
+                label="placement starts" if i == 0 else None,
+            )
+        ax.plot(designs["open_loop"]["history"], label="open-loop path", **STYLES["open-loop"])
+        ax.set_title(f"{title} ({designs['objective']})", fontsize="small")
+        ax.set_xlabel("Adam iteration")
+    axes[0, 0].set_ylabel("objective (design model)")
+    axes[0, 0].legend(fontsize="small")
     fig.tight_layout()
     return fig

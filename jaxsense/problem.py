@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import diffrax
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
@@ -197,6 +198,15 @@ class SolverSettings(eqx.Module):
                 raise ValueError(f"{name}={v!r} is invalid: need a value in (0, 1)")
         if not isinstance(self.max_steps, int | np.integer) or self.max_steps < 1:
             raise ValueError(f"max_steps={self.max_steps!r} is invalid: need an integer >= 1")
+
+    def controller(self, policy: AbstractGuidance | None = None):
+        """diffrax's PID controller; it steps onto the knots of an open-loop path, where
+        the velocity has kinks (else the gradients would be accurate to ~1e-3 only)."""
+        pid = diffrax.PIDController(rtol=self.rtol, atol=self.atol)
+        knot_times = getattr(policy, "knot_times", None)
+        if knot_times is None:
+            return pid
+        return diffrax.ClipStepSizeController(pid, step_ts=knot_times())
 
     def tightened(self, factor: float = 10.0) -> SolverSettings:
         """The same settings with both tolerances divided by `factor`."""

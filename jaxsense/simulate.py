@@ -81,7 +81,7 @@ class _Solver(eqx.Module):
         if self.brownian is None:
             terms = diffrax.ODETerm(self.observer.vector_field)
             solver = _SOLVERS[self.settings.solver]()
-            controller = diffrax.PIDController(rtol=self.settings.rtol, atol=self.settings.atol)
+            controller = self.settings.controller(self.observer.policy)
             dt0 = None
         else:
             terms = diffrax.MultiTerm(

@@ -1,0 +1,276 @@
+"""The fair comparison: the paper's laws against gradient-based guidance.
+
+Every policy has the same sensors (count, initial positions, shapes) and every moving
+policy the same speed limit `v_max` (`StudyConfig.max_speed`):
+
+- fixed sensors at the initial positions, and at the optimal placement;
+- Case 1 with the period `dxi / v_max`, so that no jump (at most `dxi`) is longer than
+  `v_max` times the period it is held for (the jump itself stays instantaneous, as in
+  the paper: an advantage to Case 1);
+- Case 2 as printed and reversed, the velocity saturated at `+-v_max`;
+- the optimal open-loop path and the receding-horizon law, `|v| <= v_max` by construction.
+
+The designs (placement, open-loop path) and the receding-horizon predictions use the
+reduced model of `StudyConfig.model_elements`; every policy is evaluated on the full
+mesh. Noise-free, the designs minimise the realised `∫ ||e||^2 dt` from the paper's known
+initial condition; with noise, the expected `∫ tr(M P) dt`. Noisy runs share their seeds
+across policies, so paired differences are reported.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Iterable
+
+import equinox as eqx
+import numpy as np
+
+from .design import optimal_path, optimal_placement
+from .guidance import AbstractGuidance, FixedGuidance, LyapunovGuidance, SwitchingGuidance
+from .montecarlo import run_ensemble, statistics
+from .paper import (
+    POLICIES,
+    SENSOR_LAYOUTS,
+    StudyConfig,
+    check_success,
+    make_policy,
+    make_scenario,
+)
+from .problem import Scenario
+from .receding import plan
+from .sensors import admissible_bounds
+from .simulate import expected_error, simulate
+
+COMPARED = ("fixed", "fixed-optimal", "case1", "case2", "case2-reversed", "open-loop", "rhc")
+LABELS = {
+    "fixed": "fixed, initial positions",
+    "fixed-optimal": "fixed, optimal placement",
+    "case1": "Case 1 (3.5), period dxi/v_max",
+    "case2": "Case 2 (3.16) as printed, |v| <= v_max",
+    "case2-reversed": "Case 2 reversed, |v| <= v_max",
+    "open-loop": "optimal open-loop path",
+    "rhc": "receding-horizon gradient guidance",
+}
+PAPER = POLICIES  # "the best of the paper's policies" is the best of these
+PREDICTABLE = ("fixed", "fixed-optimal", "open-loop", "rhc")  # motion ignores measurements
+
+
+@dataclasses.dataclass(frozen=True)
+class DesignSettings:
+    """Optimiser settings of the designs (not in the paper)."""
+
+    placement_iterations: int = 25
+    placement_learning_rate: float = 0.01  # in units of length
+    path_knots: int = 21  # one velocity knot every T/20 = 0.5 s
+    path_iterations: int = 40
+    path_learning_rate: float = 0.1  # on u, v = v_max tanh(u)
+
+
+def paper_laws(config: StudyConfig) -> dict[str, AbstractGuidance]:
+    """The paper's policies under the speed limit (see the module docstring)."""
+    return {
+        "fixed": FixedGuidance(),
+        "case1": SwitchingGuidance(config.half_width / config.max_speed, config.search_points),
+        "case2": LyapunovGuidance(config.gamma, max_speed=config.max_speed),
+        "case2-reversed": LyapunovGuidance(config.gamma, reverse=True, max_speed=config.max_speed),
+    }
+
+
+def placement_starts(positions: Iterable[float], config: StudyConfig) -> np.ndarray:
+    """Three starts: the initial layout, evenly spread sensors, and that spread shifted left."""
+    positions = np.asarray(list(positions), float)
+    m = positions.size
+    lower, upper = (float(b) for b in admissible_bounds(config.length, config.half_width))
+    spread = lower + (upper - lower) * (np.arange(m) + 1) / (m + 1)
+    shifted = lower + 0.6 * (spread - lower)
+    return np.stack([positions, spread, shifted])
+
+
+def _with_policy(scenario: Scenario, policy: AbstractGuidance) -> Scenario:
+    return eqx.tree_at(lambda s: s.policy, scenario, policy)
+
+
+def design_scenarios(
+    positions: Iterable[float],
+    config: StudyConfig,
+    settings: DesignSettings = DesignSettings(),
+    *,
+    noisy: bool,
+    progress: Callable[[Iterable, str], Iterable] = lambda it, desc: it,
+) -> tuple[dict[str, Scenario], dict]:
+    """One scenario per compared policy (designs solved here) and the design records."""
+    positions = list(positions)
+    base = make_scenario(positions, "fixed", config, noisy=noisy)
+    scenarios = {name: _with_policy(base, law) for name, law in paper_laws(config).items()}
+    objective = "expected" if noisy else "realised"
+    placement = optimal_placement(
+        base,
+        placement_starts(positions, config),
+        objective=objective,
+        iterations=settings.placement_iterations,
+        learning_rate=settings.placement_learning_rate,
+        model_elements=config.model_elements,
+        progress=lambda it: progress(it, "placement"),
+    )
+    scenarios["fixed-optimal"] = eqx.tree_at(
+        lambda s: s.sensors.positions, base, placement.positions
+    )
+    path = optimal_path(
+        base,
+        max_speed=config.max_speed,
+        knots=settings.path_knots,
+        objective=objective,
+        iterations=settings.path_iterations,
+        learning_rate=settings.path_learning_rate,
+        model_elements=config.model_elements,
+        progress=lambda it: progress(it, "open-loop path"),
+    )
+    scenarios["open-loop"] = _with_policy(base, path.policy)
+    # The receding-horizon path depends on P only: plan it once, then every run follows it.
+    rhc_path = plan(_with_policy(base, make_policy("rhc", config)))
+    scenarios["rhc"] = _with_policy(base, rhc_path)
+    records = {
+        "objective": objective,
+        "placement": {
+            "starts": np.asarray(placement.starts).tolist(),
+            "final_positions": np.asarray(placement.final_positions).tolist(),
+            "histories": np.asarray(placement.histories).tolist(),
+            "positions": np.asarray(placement.positions).tolist(),
+        },
+        "open_loop": {
+            "history": np.asarray(path.history).tolist(),
+            "knot_velocities": np.asarray(path.policy.knot_velocities).tolist(),
+        },
+        "rhc": {"knot_velocities": np.asarray(rhc_path.knot_velocities).tolist()},
+    }
+    return {name: scenarios[name] for name in COMPARED}, records
+
+
+DEFAULT_CONFIG = StudyConfig()
+
+
+def run_comparison(
+    config: StudyConfig = DEFAULT_CONFIG,
+    settings: DesignSettings = DesignSettings(),
+    *,
+    layouts: dict[str, tuple[float, ...]] = SENSOR_LAYOUTS,
+    noisy: bool = True,
+    progress: Callable[[Iterable, str], Iterable] = lambda it, desc: it,
+) -> dict:
+    """Design and evaluate every compared policy for every layout, noise-free and noisy.
+
+    Returns, per setting (`"noise-free"`, `"noisy"`) and layout, the scenarios, design
+    records and results: the trajectory (noise-free) or ensemble statistics (noisy),
+    and for the policies that ignore the measurements the expected error `tr(M P)`.
+    """
+    settings_list = ["noise-free"] + (["noisy"] if noisy else [])
+    out: dict = {}
+    for setting in settings_list:
+        out[setting] = {}
+        for layout, positions in layouts.items():
+            scenarios, records = design_scenarios(
+                positions, config, settings, noisy=setting == "noisy", progress=progress
+            )
+            results = {}
+            for name in progress(list(scenarios), f"{setting}, {layout}"):
+                scenario = scenarios[name]
+                if setting == "noise-free":
+                    trajectory = simulate(scenario, throw=False)
+                    check_success(trajectory, f"{name}, {layout}")
+                    results[name] = {"trajectory": trajectory}
+                else:
+                    ensemble = run_ensemble(scenario, runs=config.runs, seed=config.seed)
+                    results[name] = {"statistics": statistics(ensemble)}
+                if name in PREDICTABLE:
+                    results[name]["expected"] = expected_error(scenario)
+            out[setting][layout] = {
+                "scenarios": scenarios,
+                "designs": records,
+                "results": results,
+            }
+    return out
+
+
+def summarise_comparison(config: StudyConfig, comparison: dict) -> dict:
+    """JSON-ready table: every policy's time-integrated error and its ratio to the best
+    of the paper's policies (fixed, Case 1, Case 2 either sign) in the same setting."""
+    summary: dict = {"config": config.as_dict(), "labels": LABELS, "settings": {}}
+    for setting, by_layout in comparison.items():
+        summary["settings"][setting] = {}
+        for layout, entry in by_layout.items():
+            results = entry["results"]
+            rows: dict = {}
+            runs: dict = {}
+            for name, result in results.items():
+                row: dict = {"label": LABELS[name]}
+                if "trajectory" in result:
+                    tr = result["trajectory"]
+                    row["integrated_squared_error"] = float(tr.integrated_squared_error)
+                    row["t"] = np.asarray(tr.times).tolist()
+                    row["error_l2"] = np.asarray(tr.error_norms).tolist()
+                    row["sensor_positions"] = np.asarray(tr.sensor_positions).tolist()
+                else:
+                    st = result["statistics"]
+                    row["t"] = np.asarray(st.times).tolist()
+                    row["error_l2"] = np.asarray(st.error_mean).tolist()  # the mean
+                    row["sensor_positions"] = np.asarray(st.position_mean).tolist()
+                    row["integrated_squared_error"] = float(st.integrated_squared_error_mean)
+                    row["standard_error"] = float(st.integrated_squared_error_std) / np.sqrt(
+                        st.runs - st.failures
+                    )
+                    row["failures"] = st.failures
+                    runs[name] = np.asarray(st.integrated_squared_error_runs)
+                if "expected" in result:
+                    row["expected_integrated_error"] = float(
+                        result["expected"].integrated_expected_error
+                    )
+                rows[name] = row
+            best = min(PAPER, key=lambda p: rows[p]["integrated_squared_error"])
+            for name, row in rows.items():
+                row["vs_best_paper_policy"] = (
+                    row["integrated_squared_error"] / rows[best]["integrated_squared_error"]
+                )
+                if runs:
+                    diff = runs[name] - runs[best]
+                    diff = diff[np.isfinite(diff)]
+                    row["paired_difference_vs_best_paper_policy"] = {
+                        "mean": float(diff.mean()),
+                        "standard_error": float(diff.std(ddof=1) / np.sqrt(diff.size)),
+                    }
+            summary["settings"][setting][layout] = {
+                "initial_positions": list(SENSOR_LAYOUTS.get(layout, ())),
+                "best_paper_policy": best,
+                "policies": rows,
+                "designs": entry["designs"],
+                "ranking": sorted(rows, key=lambda p: rows[p]["integrated_squared_error"]),
+            }
+    return summary
+
+
+def comparison_table(summary: dict) -> str:
+    """The summary as a Markdown table (one block per setting and layout)."""
+    lines = []
+    for setting, by_layout in summary["settings"].items():
+        for layout, entry in by_layout.items():
+            best = entry["best_paper_policy"]
+            lines += [
+                f"### {setting}, {layout} (best paper policy: {LABELS[best]})",
+                "",
+                "| policy | ∫‖e‖²dt | vs best paper policy | paired difference | "
+                "predicted ∫tr(MP)dt |",
+                "|---|---|---|---|---|",
+            ]
+            for row in entry["policies"].values():
+                value = f"{row['integrated_squared_error']:.5f}"
+                if "standard_error" in row:
+                    value += f" ± {row['standard_error']:.5f}"
+                paired = row.get("paired_difference_vs_best_paper_policy")
+                paired = f"{paired['mean']:+.5f} ± {paired['standard_error']:.5f}" if paired else ""
+                expected = row.get("expected_integrated_error")
+                expected = f"{expected:.5f}" if expected is not None else ""
+                lines.append(
+                    f"| {row['label']} | {value} | {row['vs_best_paper_policy']:.3f} | "
+                    f"{paired} | {expected} |"
+                )
+            lines.append("")
+    return "\n".join(lines)

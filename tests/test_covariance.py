@@ -1,0 +1,165 @@
+"""The expected-error objective: the Lyapunov equation of the error's second moment."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsense import FixedGuidance, LyapunovGuidance, Mesh, Scenario, Sensors, simulate
+from jaxsense.covariance import initial_second_moment
+from jaxsense.guidance import OpenLoopGuidance, SwitchingGuidance
+from jaxsense.montecarlo import run_ensemble
+from jaxsense.observer import Observer
+from jaxsense.problem import Noise
+from jaxsense.simulate import expected_error
+
+# Gauss points exact for the quartic Q(s) entries on the flat part; 16 elements keep the
+# n x n equation cheap while leaving the sensor support a few elements wide.
+MESH = Mesh(16, quadrature_order=4)
+PATH = OpenLoopGuidance([[0.1, -0.15, 0.05], [-0.1, 0.0, 0.2]], 0.5)  # knots at 0, 0.5, 1
+NOISE = Noise(0.05, 0.05, time_step=0.005)  # strong, so the noise part is tested
+
+
+def scenario(policy=FixedGuidance(), noise=None, positions=(0.35, 0.65)) -> Scenario:
+    return Scenario(
+        Sensors(jnp.asarray(positions)),
+        mesh=MESH,
+        policy=policy,
+        t_final=1.0,
+        num_saves=11,
+        noise=noise,
+    )
+
+
+@pytest.mark.parametrize("policy", [FixedGuidance(), PATH], ids=["fixed", "open-loop"])
+def test_without_noise_the_expected_error_is_the_realised_error(policy):
+    # P(0) = e0 e0^T and S = 0 give P(t) = e(t) e(t)^T: tr(M P) = ||e||^2 exactly.
+    run = simulate(scenario(policy))
+    expected = expected_error(scenario(policy))
+    tolerance = {"rtol": 1e-8}  # two adaptive solves at rtol 1e-10
+    np.testing.assert_allclose(
+        expected.integrated_expected_error, run.integrated_squared_error, **tolerance
+    )
+    np.testing.assert_allclose(expected.expected_squared_errors, run.error_norms**2, **tolerance)
+    # The open-loop velocity has kinks at its knots; the step controller crosses them to
+    # ~1e-8 (measured 8e-9), differently in the two solves.
+    np.testing.assert_allclose(expected.sensor_positions, run.sensor_positions, atol=5e-8)
+    e = run.errors[-1]
+    np.testing.assert_allclose(expected.final_covariance, jnp.outer(e, e), atol=1e-11)
+
+
+def test_covariance_field_is_the_lyapunov_equation():
+    # One evaluation against the dense formula F P + P F^T + S with F = M^-1 (A - Q(s)).
+    noisy = scenario(noise=NOISE)
+    observer = Observer(noisy)
+    n = MESH.n_unknowns
+    root = jax.random.normal(jax.random.key(0), (n, n))
+    p = root @ root.T
+    positions = jnp.asarray([0.3, 0.62])
+    rate = observer.covariance_field(
+        0.0, {"covariance": p, "positions": positions, "cost": 0.0}, None
+    )
+    from jaxsense import assemble_observer_gain, assemble_system
+
+    mass = observer.mass.to_dense()
+    drift = jnp.linalg.solve(
+        mass,
+        assemble_system(MESH, noisy.process)
+        - assemble_observer_gain(MESH, noisy.sensors.shape, positions).to_dense(),
+    )
+    inputs = jnp.concatenate(
+        [observer.process_input[:, None], observer.measurement_inputs(positions)], axis=1
+    )
+    reference = drift @ p + p @ drift.T + inputs @ inputs.T
+    np.testing.assert_allclose(rate["covariance"], reference, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(rate["cost"], jnp.trace(mass @ p), rtol=1e-13)
+    np.testing.assert_array_equal(rate["positions"], 0.0)
+
+
+MC_RUNS = 2048
+
+
+@pytest.mark.parametrize("policy", [FixedGuidance(), PATH], ids=["fixed", "open-loop"])
+def test_expected_error_matches_the_monte_carlo_ensemble(policy):
+    noisy = scenario(policy, NOISE)
+    prediction = expected_error(noisy)
+    ensemble = run_ensemble(noisy, runs=MC_RUNS, seed=11, chunk_size=512)
+    assert int(jnp.sum(ensemble.result != 0)) == 0
+    squared = np.asarray(ensemble.error_norms) ** 2
+    mean = squared.mean(axis=0)
+    standard_error = squared.std(axis=0, ddof=1) / np.sqrt(MC_RUNS)
+    # 4.5 standard errors on each of 10 correlated times: a correct model fails < 1e-4.
+    z = np.abs(mean[1:] - np.asarray(prediction.expected_squared_errors[1:])) / standard_error[1:]
+    assert np.all(z < 4.5), z
+    integrated = np.asarray(ensemble.integrated_squared_error)
+    z_int = abs(integrated.mean() - float(prediction.integrated_expected_error)) / (
+        integrated.std(ddof=1) / np.sqrt(MC_RUNS)
+    )
+    assert z_int < 4.5, z_int
+    # The noise must matter, or the test would only repeat the noise-free identity.
+    noise_free = float(expected_error(scenario(policy)).integrated_expected_error)
+    gap = float(prediction.integrated_expected_error) - noise_free
+    assert gap > 20 * integrated.std(ddof=1) / np.sqrt(MC_RUNS)
+
+
+def test_initial_covariance_adds_its_propagated_trace():
+    # Linearity: P0 = e0 e0^T + Sigma0 adds the expected error of Sigma0 alone.
+    n = MESH.n_unknowns
+    sigma = 1e-3 * jnp.eye(n)
+    base = scenario()
+    zero_ic = eqx.tree_at(
+        lambda s: s.process, base, type(base.process)(initial_condition=lambda x: 0 * x)
+    )
+    both = expected_error(base, initial_covariance=sigma).integrated_expected_error
+    parts = (
+        expected_error(base).integrated_expected_error
+        + expected_error(zero_ic, initial_covariance=sigma).integrated_expected_error
+    )
+    np.testing.assert_allclose(both, parts, rtol=1e-8)
+    np.testing.assert_allclose(initial_second_moment(zero_ic, sigma), sigma, atol=0)
+
+
+def test_expected_error_gradient_matches_central_differences():
+    noisy = scenario(noise=NOISE)
+
+    def objective(positions):
+        s = eqx.tree_at(lambda x: x.sensors.positions, noisy, positions)
+        return expected_error(s).integrated_expected_error
+
+    x = jnp.asarray([0.35, 0.65])
+    grad = jax.grad(objective)(x)
+    h = 1e-5
+    for i in range(2):
+        e = jnp.zeros(2).at[i].set(h)
+        central = (objective(x + e) - objective(x - e)) / (2 * h)
+        np.testing.assert_allclose(grad[i], central, rtol=1e-5)  # O(h^2) + solver noise
+    assert np.all(np.abs(np.asarray(grad)) > 1e-4)  # a real signal, not a flat objective
+
+
+def test_expected_error_is_jit_and_vmap_consistent():
+    noisy = scenario(noise=NOISE)
+
+    def objective(positions):
+        s = eqx.tree_at(lambda x: x.sensors.positions, noisy, positions)
+        return expected_error(s).integrated_expected_error
+
+    batch = jnp.asarray([[0.3, 0.6], [0.4, 0.7], [0.5, 0.55]])
+    vmapped = jax.vmap(objective)(batch)
+    single = jnp.stack([objective(b) for b in batch])
+    np.testing.assert_allclose(vmapped, single, rtol=1e-8)  # batched kernels round differently
+
+
+@pytest.mark.parametrize(
+    "policy",
+    [LyapunovGuidance(1.0), SwitchingGuidance(0.5)],
+    ids=["case2", "case1"],
+)
+def test_policies_that_read_the_measurements_are_refused(policy):
+    with pytest.raises(ValueError, match="depends on the measured error"):
+        expected_error(scenario(policy))
+
+
+def test_initial_covariance_shape_is_checked():
+    with pytest.raises(ValueError, match=r"initial_covariance has shape \(3, 3\): need \(15, 15\)"):
+        expected_error(scenario(), initial_covariance=jnp.eye(3))
