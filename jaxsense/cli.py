@@ -16,7 +16,7 @@ import jax
 
 from . import __version__
 from .comparison import DesignSettings
-from .paper import GUIDANCE_POLICIES, POLICIES, StudyConfig
+from .paper import GUIDANCE_POLICIES, POLICIES, SENSOR_LAYOUTS, StudyConfig
 
 DEFAULTS = StudyConfig()
 
@@ -255,6 +255,13 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     cmp.add_argument("--no-noise", action="store_true", help="skip the noisy comparison")
     cmp.add_argument(
+        "--layout",
+        choices=list(SENSOR_LAYOUTS),
+        nargs="+",
+        default=list(SENSOR_LAYOUTS),
+        help="sensor layouts to compare (the paper's two)",
+    )
+    cmp.add_argument(
         "--runs", type=_int_at_least(2), default=DEFAULTS.runs, help="Monte Carlo runs"
     )
     cmp.add_argument(
@@ -355,7 +362,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sw.add_argument(
         "--policy",
-        choices=POLICIES,
+        choices=GUIDANCE_POLICIES,
         nargs="+",
         default=["fixed", "case1", "case2"],
         help="policies to sweep",
@@ -797,8 +804,9 @@ def _compare(args) -> int:
         return tqdm(items, desc=desc, disable=args.no_progress, file=sys.stderr, leave=False)
 
     start = time.perf_counter()
+    layouts = {name: SENSOR_LAYOUTS[name] for name in args.layout}
     results = comparison.run_comparison(
-        config, settings, noisy=not args.no_noise, progress=progress
+        config, settings, layouts=layouts, noisy=not args.no_noise, progress=progress
     )
     summary = comparison.summarise_comparison(config, results)
     summary["design_settings"] = dataclasses.asdict(settings)

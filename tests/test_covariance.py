@@ -21,7 +21,10 @@ PATH = OpenLoopGuidance([[0.1, -0.15, 0.05], [-0.1, 0.0, 0.2]], 0.5)  # knots at
 NOISE = Noise(0.05, 0.05, time_step=0.005)  # strong, so the noise part is tested
 
 
-def scenario(policy=FixedGuidance(), noise=None, positions=(0.35, 0.65)) -> Scenario:
+FIXED = FixedGuidance()
+
+
+def scenario(policy=FIXED, noise=None, positions=(0.35, 0.65)) -> Scenario:
     return Scenario(
         Sensors(jnp.asarray(positions)),
         mesh=MESH,

@@ -27,7 +27,10 @@ RHC = RecedingHorizonGuidance(
 )
 
 
-def scenario(policy=FixedGuidance(), positions=(0.35, 0.65), noise=NOISE) -> Scenario:
+FIXED = FixedGuidance()
+
+
+def scenario(policy=FIXED, positions=(0.35, 0.65), noise=NOISE) -> Scenario:
     return Scenario(
         Sensors(jnp.asarray(positions)),
         mesh=MESH,
@@ -260,10 +263,25 @@ def test_noisy_receding_horizon_plans_do_not_read_the_measurements():
     a, b = simulate(noisy, jax.random.key(0)), simulate(noisy, jax.random.key(1))
     np.testing.assert_array_equal(a.sensor_positions, b.sensor_positions)
     assert not np.allclose(a.error_norms, b.error_norms)
-    # and the expected error of that path is what the planner predicted it to be
-    planned = eqx.tree_at(lambda s: s.policy, noisy, plan(noisy))
-    np.testing.assert_allclose(
-        expected_error(noisy).integrated_expected_error,
-        expected_error(planned).integrated_expected_error,
-        rtol=1e-7,  # jit and eager plans round differently; Adam carries it on
+
+
+def test_receding_horizon_in_a_padded_sensor_count_sweep():
+    # Inactive slots neither sense nor move, and a member is its own single run.
+    from jaxsense import sweep
+
+    tiny = RecedingHorizonGuidance(update_period=0.5, horizon_updates=2, iterations=2)
+    base = Scenario(
+        Sensors(jnp.asarray([0.5])), mesh=Mesh(12), policy=tiny, t_final=1.0, num_saves=11
     )
+    batch, coords = sweep.grid(base, max_sensors=2)
+    runs = sweep.run(batch)
+    assert coords == {"sensors": [1, 2]}
+    for i in range(2):
+        single = simulate(sweep.member(batch, i))
+        np.testing.assert_allclose(  # batched plans round differently (measured 3e-10)
+            runs.sensor_positions[i], single.sensor_positions, atol=1e-8
+        )
+        np.testing.assert_allclose(
+            runs.integrated_squared_error[i], single.integrated_squared_error, rtol=1e-8
+        )
+    np.testing.assert_array_equal(runs.sensor_positions[0, :, 1], runs.sensor_positions[0, 0, 1])

@@ -1,0 +1,110 @@
+"""`jaxsense compare` and `--policy rhc` end to end, at a tiny size."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from jaxsense.cli import COMPARISON_FILES
+from jaxsense.comparison import COMPARED, PAPER
+
+TINY = ["--elements", "12", "--model-elements", "8", "--t-final", "1", "--saves", "11"]
+
+
+def run_cli(*args):
+    """`python -m jaxsense` in a subprocess, as a user would run it."""
+    return subprocess.run(
+        [sys.executable, "-m", "jaxsense", *args], capture_output=True, text=True, check=False
+    )
+
+
+@pytest.fixture(scope="module")
+def compared(tmp_path_factory):
+    out = tmp_path_factory.mktemp("compare")
+    done = run_cli(
+        "compare",
+        "--out",
+        str(out),
+        "--no-noise",
+        "--no-progress",
+        "--layout",
+        "one sensor",
+        "--placement-iterations",
+        "2",
+        "--path-iterations",
+        "2",
+        *TINY,
+    )
+    assert done.returncode == 0, done.stderr
+    return out, done
+
+
+def test_compare_writes_the_table_and_figures(compared):
+    out, done = compared
+    for name in COMPARISON_FILES:
+        if name != "comparison_noisy.png":
+            assert (out / name).stat().st_size > 0, name
+    assert not (out / "comparison_noisy.png").exists()
+    summary = json.loads((out / "comparison.json").read_text())
+    assert list(summary["settings"]["noise-free"]) == ["one sensor"]
+    for layout in ("one sensor",):
+        entry = summary["settings"]["noise-free"][layout]
+        assert list(entry["policies"]) == list(COMPARED)
+        best = entry["best_paper_policy"]
+        assert best in PAPER
+        values = {p: r["integrated_squared_error"] for p, r in entry["policies"].items()}
+        assert values[best] == min(values[p] for p in PAPER)
+        for p, row in entry["policies"].items():
+            assert row["vs_best_paper_policy"] == pytest.approx(values[p] / values[best])
+        # the speed limit holds for every moving policy but Case 1 (which jumps)
+        for p in ("case2", "case2-reversed", "open-loop", "rhc"):
+            paths = np.asarray(entry["policies"][p]["sensor_positions"])
+            speed = np.abs(np.diff(paths, axis=0)) / np.diff(entry["policies"][p]["t"])[:, None]
+            assert speed.max() <= 0.2 * (1 + 1e-9), p
+        # without noise the expected error of a predictable policy is its realised error
+        for p in ("fixed", "fixed-optimal", "open-loop", "rhc"):
+            row = entry["policies"][p]
+            assert row["expected_integrated_error"] == pytest.approx(
+                row["integrated_squared_error"], rel=1e-7
+            )
+    assert "optimal open-loop path" in (out / "comparison.md").read_text()
+    assert "wrote comparison.json" in done.stdout
+
+
+def test_compare_refuses_to_overwrite(compared):
+    out, _ = compared
+    done = run_cli("compare", "--out", str(out), "--no-noise", *TINY)
+    assert done.returncode == 2
+    assert "refusing to overwrite" in done.stderr and "--force" in done.stderr
+
+
+def test_compare_refuses_a_design_model_finer_than_the_mesh(tmp_path):
+    done = run_cli(
+        "compare", "--out", str(tmp_path / "c"), "--elements", "12", "--model-elements", "20"
+    )
+    assert done.returncode == 2
+    assert "--model-elements=20 is invalid" in done.stderr
+    assert not (tmp_path / "c").exists()
+
+
+def test_simulate_with_the_receding_horizon_policy(tmp_path):
+    output = tmp_path / "rhc.json"
+    done = run_cli(
+        "simulate",
+        "--policy",
+        "rhc",
+        "--sensors",
+        "0.3",
+        "--max-speed",
+        "0.1",
+        "--output",
+        str(output),
+        *TINY,
+    )
+    assert done.returncode == 0, done.stderr
+    record = json.loads(output.read_text())
+    paths = np.asarray(record["sensor_positions"])
+    speed = np.abs(np.diff(paths, axis=0)) / np.diff(record["t"])[:, None]
+    assert 0 < speed.max() <= 0.1 * (1 + 1e-9)
