@@ -247,7 +247,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="For one sensor at 0.5 and two at 0.475/0.525, with every moving policy "
         "limited to --max-speed: fixed sensors (initial and optimal placement), Case 1 "
         "(period dxi/v_max), Case 2 as printed and reversed (saturated), the optimal "
-        "open-loop path and receding-horizon guidance; noise-free and over a Monte Carlo "
+        "open-loop path (from the initial positions and from the optimal placement) and "
+        "receding-horizon guidance; noise-free and over a Monte Carlo "
         "ensemble. Writes comparison.json, comparison.md and figures.",
     )
     cmp.add_argument("--out", type=Path, default=Path("comparison"), help="output directory")

@@ -8,7 +8,8 @@ policy the same speed limit `v_max` (`StudyConfig.max_speed`):
   `v_max` times the period it is held for (the jump itself stays instantaneous, as in
   the paper: an advantage to Case 1);
 - Case 2 as printed and reversed, the velocity saturated at `+-v_max`;
-- the optimal open-loop path and the receding-horizon law, `|v| <= v_max` by construction.
+- the optimal open-loop path (from the initial positions, and from the optimal placement)
+  and the receding-horizon law, `|v| <= v_max` by construction.
 
 The designs (placement, open-loop path) and the receding-horizon predictions use the
 reduced model of `StudyConfig.model_elements`; every policy is evaluated on the full
@@ -41,7 +42,16 @@ from .receding import plan
 from .sensors import admissible_bounds
 from .simulate import expected_error, simulate
 
-COMPARED = ("fixed", "fixed-optimal", "case1", "case2", "case2-reversed", "open-loop", "rhc")
+COMPARED = (
+    "fixed",
+    "fixed-optimal",
+    "case1",
+    "case2",
+    "case2-reversed",
+    "open-loop",
+    "open-loop-placed",
+    "rhc",
+)
 LABELS = {
     "fixed": "fixed, initial positions",
     "fixed-optimal": "fixed, optimal placement",
@@ -49,10 +59,17 @@ LABELS = {
     "case2": "Case 2 (3.16) as printed, |v| <= v_max",
     "case2-reversed": "Case 2 reversed, |v| <= v_max",
     "open-loop": "optimal open-loop path",
+    "open-loop-placed": "optimal open-loop path from the optimal placement",
     "rhc": "receding-horizon gradient guidance",
 }
 PAPER = POLICIES  # "the best of the paper's policies" is the best of these
-PREDICTABLE = ("fixed", "fixed-optimal", "open-loop", "rhc")  # motion ignores measurements
+PREDICTABLE = (
+    "fixed",
+    "fixed-optimal",
+    "open-loop",
+    "open-loop-placed",
+    "rhc",
+)  # motion ignores measurements
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,17 +132,25 @@ def design_scenarios(
     scenarios["fixed-optimal"] = eqx.tree_at(
         lambda s: s.sensors.positions, base, placement.positions
     )
-    path = optimal_path(
-        base,
-        max_speed=config.max_speed,
-        knots=settings.path_knots,
-        objective=objective,
-        iterations=settings.path_iterations,
-        learning_rate=settings.path_learning_rate,
-        model_elements=config.model_elements,
-        progress=lambda it: progress(it, "open-loop path"),
-    )
+
+    def best_path(start: Scenario, desc: str):
+        return optimal_path(
+            start,
+            max_speed=config.max_speed,
+            knots=settings.path_knots,
+            objective=objective,
+            iterations=settings.path_iterations,
+            learning_rate=settings.path_learning_rate,
+            model_elements=config.model_elements,
+            progress=lambda it: progress(it, desc),
+        )
+
+    path = best_path(base, "open-loop path")
     scenarios["open-loop"] = _with_policy(base, path.policy)
+    # Does motion still help once the sensors are placed optimally? The same design,
+    # started from the optimal placement (so it starts no worse than that placement).
+    placed_path = best_path(scenarios["fixed-optimal"], "open-loop path from the placement")
+    scenarios["open-loop-placed"] = _with_policy(scenarios["fixed-optimal"], placed_path.policy)
     # The receding-horizon path depends on P only: plan it once, then every run follows it.
     rhc_path = plan(_with_policy(base, make_policy("rhc", config)))
     scenarios["rhc"] = _with_policy(base, rhc_path)
@@ -140,6 +165,10 @@ def design_scenarios(
         "open_loop": {
             "history": np.asarray(path.history).tolist(),
             "knot_velocities": np.asarray(path.policy.knot_velocities).tolist(),
+        },
+        "open_loop_placed": {
+            "history": np.asarray(placed_path.history).tolist(),
+            "knot_velocities": np.asarray(placed_path.policy.knot_velocities).tolist(),
         },
         "rhc": {"knot_velocities": np.asarray(rhc_path.knot_velocities).tolist()},
     }

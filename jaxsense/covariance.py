@@ -26,14 +26,8 @@ from jaxtyping import Array, Float, Int
 from .fem import interpolate
 from .guidance import FixedGuidance, OpenLoopGuidance, RecedingHorizonGuidance
 from .observer import Observer
-from .problem import Scenario, SolverSettings
+from .problem import Scenario, SolverSettings, result_code
 
-_SOLVERS = {
-    "tsit5": diffrax.Tsit5,
-    "dopri5": diffrax.Dopri5,
-    "dopri8": diffrax.Dopri8,
-    "kvaerno5": diffrax.Kvaerno5,
-}
 PREDICTABLE = (FixedGuidance, OpenLoopGuidance, RecedingHorizonGuidance)
 
 
@@ -120,7 +114,7 @@ def predict(
         subs.append(diffrax.SubSaveAt(ts=ts, fn=summary))
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(observer.covariance_field),
-        _SOLVERS[settings.solver](),
+        settings.make_solver(),
         t0,
         t1,
         None,
@@ -133,5 +127,4 @@ def predict(
     )
     end = jax.tree.map(lambda a: a[-1], sol.ys[0])
     saved = sol.ys[1] if ts is not None else None
-    code = jnp.asarray(sol.result._value, dtype=jnp.int32)
-    return end, saved, (sol.stats["num_steps"], code)
+    return end, saved, (sol.stats["num_steps"], result_code(sol.result))

@@ -19,6 +19,7 @@ STYLES = {
     "case2-reversed": {"color": "tab:gray", "linestyle": "-."},
     "fixed-optimal": {"color": "tab:green", "linestyle": "-"},
     "open-loop": {"color": "tab:purple", "linestyle": "-"},
+    "open-loop-placed": {"color": "tab:brown", "linestyle": "-."},
     "rhc": {"color": "tab:orange", "linestyle": "--"},
 }
 
@@ -426,6 +427,11 @@ def figure_design_histories(summary: dict):
                 label="placement starts" if i == 0 else None,
             )
         ax.plot(designs["open_loop"]["history"], label="open-loop path", **STYLES["open-loop"])
+        ax.plot(
+            designs["open_loop_placed"]["history"],
+            label="open-loop path from the placement",
+            **STYLES["open-loop-placed"],
+        )
         ax.set_title(f"{title} ({designs['objective']})", fontsize="small")
         ax.set_xlabel("Adam iteration")
     axes[0, 0].set_ylabel("objective (design model)")

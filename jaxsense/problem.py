@@ -23,7 +23,19 @@ from .fem import Mesh
 from .guidance import AbstractGuidance, FixedGuidance
 from .sensors import AbstractShape, QuarticNoiseProfile, SmoothedBox, admissible_bounds
 
-SOLVERS = ("tsit5", "dopri5", "dopri8", "kvaerno5")
+_SOLVER_CLASSES = {
+    "tsit5": diffrax.Tsit5,
+    "dopri5": diffrax.Dopri5,
+    "dopri8": diffrax.Dopri8,
+    "kvaerno5": diffrax.Kvaerno5,
+}
+SOLVERS = tuple(_SOLVER_CLASSES)
+
+
+def result_code(result: diffrax.RESULTS) -> Array:
+    """diffrax's result as the integer users report (0: success)."""
+    # RESULTS has no public integer accessor.
+    return jnp.asarray(result._value, dtype=jnp.int32)
 
 
 def paper_initial_condition(xi: Array) -> Array:
@@ -198,6 +210,10 @@ class SolverSettings(eqx.Module):
                 raise ValueError(f"{name}={v!r} is invalid: need a value in (0, 1)")
         if not isinstance(self.max_steps, int | np.integer) or self.max_steps < 1:
             raise ValueError(f"max_steps={self.max_steps!r} is invalid: need an integer >= 1")
+
+    def make_solver(self) -> diffrax.AbstractSolver:
+        """The diffrax solver named by `solver`."""
+        return _SOLVER_CLASSES[self.solver]()
 
     def controller(self, policy: AbstractGuidance | None = None):
         """diffrax's PID controller; it steps onto the knots of an open-loop path, where

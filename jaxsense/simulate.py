@@ -18,15 +18,8 @@ from .covariance import ExpectedError, check_predictable, initial_second_moment,
 from .fem import interpolate
 from .guidance import RecedingHorizonGuidance, SwitchingGuidance
 from .observer import Observer, error_norm
-from .problem import Scenario, SolverSettings
+from .problem import Scenario, SolverSettings, result_code
 from .receding import plan
-
-_SOLVERS = {
-    "tsit5": diffrax.Tsit5,
-    "dopri5": diffrax.Dopri5,
-    "dopri8": diffrax.Dopri8,
-    "kvaerno5": diffrax.Kvaerno5,
-}
 
 
 class Trajectory(eqx.Module):
@@ -64,11 +57,6 @@ class Trajectory(eqx.Module):
 NONFINITE = -1  # Trajectory.result when the state became non-finite
 
 
-def _result_code(result) -> Array:
-    # diffrax's RESULTS has no public integer accessor; the code is what users report.
-    return jnp.asarray(result._value, dtype=jnp.int32)
-
-
 class _Solver(eqx.Module):
     """How one stretch `[t0, t1]` of the coupled system is integrated."""
 
@@ -80,7 +68,7 @@ class _Solver(eqx.Module):
     def __call__(self, t0, t1, y0, ts, max_steps: int):
         if self.brownian is None:
             terms = diffrax.ODETerm(self.observer.vector_field)
-            solver = _SOLVERS[self.settings.solver]()
+            solver = self.settings.make_solver()
             controller = self.settings.controller(self.observer.policy)
             dt0 = None
         else:
@@ -111,7 +99,7 @@ class _Solver(eqx.Module):
         stats = (
             sol.stats["num_steps"],
             sol.stats["num_rejected_steps"],
-            _result_code(sol.result),
+            result_code(sol.result),
         )
         return saved, end, stats
 

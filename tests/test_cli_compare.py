@@ -59,12 +59,12 @@ def test_compare_writes_the_table_and_figures(compared):
         for p, row in entry["policies"].items():
             assert row["vs_best_paper_policy"] == pytest.approx(values[p] / values[best])
         # the speed limit holds for every moving policy but Case 1 (which jumps)
-        for p in ("case2", "case2-reversed", "open-loop", "rhc"):
+        for p in ("case2", "case2-reversed", "open-loop", "open-loop-placed", "rhc"):
             paths = np.asarray(entry["policies"][p]["sensor_positions"])
             speed = np.abs(np.diff(paths, axis=0)) / np.diff(entry["policies"][p]["t"])[:, None]
             assert speed.max() <= 0.2 * (1 + 1e-9), p
         # without noise the expected error of a predictable policy is its realised error
-        for p in ("fixed", "fixed-optimal", "open-loop", "rhc"):
+        for p in ("fixed", "fixed-optimal", "open-loop", "open-loop-placed", "rhc"):
             row = entry["policies"][p]
             assert row["expected_integrated_error"] == pytest.approx(
                 row["integrated_squared_error"], rel=1e-7

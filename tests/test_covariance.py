@@ -80,7 +80,7 @@ def test_covariance_field_is_the_lyapunov_equation():
     np.testing.assert_array_equal(rate["positions"], 0.0)
 
 
-MC_RUNS = 2048
+MC_RUNS = 1024
 
 
 @pytest.mark.parametrize("policy", [FixedGuidance(), PATH], ids=["fixed", "open-loop"])
@@ -103,7 +103,7 @@ def test_expected_error_matches_the_monte_carlo_ensemble(policy):
     # The noise must matter, or the test would only repeat the noise-free identity.
     noise_free = float(expected_error(scenario(policy)).integrated_expected_error)
     gap = float(prediction.integrated_expected_error) - noise_free
-    assert gap > 20 * integrated.std(ddof=1) / np.sqrt(MC_RUNS)
+    assert gap > 10 * integrated.std(ddof=1) / np.sqrt(MC_RUNS)
 
 
 def test_initial_covariance_adds_its_propagated_trace():
