@@ -379,7 +379,9 @@ def plot_comparison_ratios(summary: dict, ax=None):
     ax.axhline(1.0, color="k", linewidth=0.8)
     ax.set_xticks(np.arange(len(groups)), [g for g, _ in groups])
     ax.set_ylabel("∫‖e‖²dt / best paper policy")
-    ax.legend(fontsize="small", ncol=2)
+    tallest = max(row["vs_best_paper_policy"] for _, e in groups for row in e["policies"].values())
+    ax.set_ylim(0.0, 1.45 * tallest)  # room for the legend above the bars
+    ax.legend(fontsize="small", ncol=3, loc="upper center")
     return bars
 
 
