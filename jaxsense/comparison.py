@@ -7,7 +7,8 @@ policy the same speed limit `v_max` (`StudyConfig.max_speed`):
 - Case 1 with the period `dxi / v_max`, so that no jump (at most `dxi`) is longer than
   `v_max` times the period it is held for (the jump itself stays instantaneous, as in
   the paper: an advantage to Case 1);
-- Case 2 as printed and reversed, the velocity saturated at `+-v_max`;
+- Case 2 as printed and reversed, the velocity saturated at `+-v_max`, and the reversed
+  law with its gain tuned (over `TUNED_GAINS`, noise-free) under that saturation;
 - the optimal open-loop path (from the initial positions, and from the optimal placement)
   and the receding-horizon law, `|v| <= v_max` by construction.
 
@@ -48,6 +49,7 @@ COMPARED = (
     "case1",
     "case2",
     "case2-reversed",
+    "case2-reversed-tuned",
     "open-loop",
     "open-loop-placed",
     "rhc",
@@ -58,11 +60,15 @@ LABELS = {
     "case1": "Case 1 (3.5), period dxi/v_max",
     "case2": "Case 2 (3.16) as printed, |v| <= v_max",
     "case2-reversed": "Case 2 reversed, |v| <= v_max",
+    "case2-reversed-tuned": "Case 2 reversed, gain tuned, |v| <= v_max",
     "open-loop": "optimal open-loop path",
     "open-loop-placed": "optimal open-loop path from the optimal placement",
     "rhc": "receding-horizon gradient guidance",
 }
-PAPER = POLICIES  # "the best of the paper's policies" is the best of these
+# "The best of the paper's policies" is the best of these: the paper's laws and the
+# reversed Case 2 with its gain tuned under the speed limit.
+PAPER = (*POLICIES, "case2-reversed-tuned")
+TUNED_GAINS = (1.0, 3.0, 10.0, 30.0, 100.0)
 PREDICTABLE = (
     "fixed",
     "fixed-optimal",
@@ -83,14 +89,41 @@ class DesignSettings:
     path_learning_rate: float = 0.1  # on u, v = v_max tanh(u)
 
 
-def paper_laws(config: StudyConfig) -> dict[str, AbstractGuidance]:
+def tune_reversed_case2(positions: Iterable[float], config: StudyConfig) -> dict[float, float]:
+    """Noise-free `∫ ||e||^2 dt` of the reversed Case 2 law saturated at `v_max`, for
+    every gain of `TUNED_GAINS` (on the full mesh).
+
+    Under a speed limit a larger gain brings the law closer to "full speed along the
+    gradient"; the best gain is the fair representative of the paper's idea.
+    """
+    base = make_scenario(list(positions), "fixed", config)
+    values = {}
+    for gain in TUNED_GAINS:
+        law = LyapunovGuidance(gain, reverse=True, max_speed=config.max_speed)
+        trajectory = simulate(_with_policy(base, law), throw=False)
+        check_success(trajectory, f"reversed Case 2 with gain {gain:g}")
+        values[gain] = float(trajectory.integrated_squared_error)
+    return values
+
+
+def paper_laws(config: StudyConfig, tuned_gain: float) -> dict[str, AbstractGuidance]:
     """The paper's policies under the speed limit (see the module docstring)."""
     return {
         "fixed": FixedGuidance(),
         "case1": SwitchingGuidance(config.half_width / config.max_speed, config.search_points),
         "case2": LyapunovGuidance(config.gamma, max_speed=config.max_speed),
         "case2-reversed": LyapunovGuidance(config.gamma, reverse=True, max_speed=config.max_speed),
+        "case2-reversed-tuned": LyapunovGuidance(
+            tuned_gain, reverse=True, max_speed=config.max_speed
+        ),
     }
+
+
+def knot_velocities_of(trajectory, knot_times: np.ndarray) -> np.ndarray:
+    """A finished run's sensor velocities at the knot times, `(m, knots)`."""
+    times = np.asarray(trajectory.times)
+    velocity = np.gradient(np.asarray(trajectory.sensor_positions), times, axis=0)
+    return np.stack([np.interp(knot_times, times, v) for v in velocity.T])
 
 
 def placement_starts(positions: Iterable[float], config: StudyConfig) -> np.ndarray:
@@ -113,12 +146,18 @@ def design_scenarios(
     settings: DesignSettings = DesignSettings(),
     *,
     noisy: bool,
+    tuning: dict[float, float],
     progress: Callable[[Iterable, str], Iterable] = lambda it, desc: it,
 ) -> tuple[dict[str, Scenario], dict]:
-    """One scenario per compared policy (designs solved here) and the design records."""
+    """One scenario per compared policy (designs solved here) and the design records.
+
+    `tuning` is `tune_reversed_case2`'s table; its best gain is used in both settings.
+    """
     positions = list(positions)
     base = make_scenario(positions, "fixed", config, noisy=noisy)
-    scenarios = {name: _with_policy(base, law) for name, law in paper_laws(config).items()}
+    tuned_gain = min(tuning, key=tuning.get)
+    laws = paper_laws(config, tuned_gain)
+    scenarios = {name: _with_policy(base, law) for name, law in laws.items()}
     objective = "expected" if noisy else "realised"
     placement = optimal_placement(
         base,
@@ -133,7 +172,7 @@ def design_scenarios(
         lambda s: s.sensors.positions, base, placement.positions
     )
 
-    def best_path(start: Scenario, desc: str):
+    def best_path(start: Scenario, desc: str, initial_velocities=None):
         return optimal_path(
             start,
             max_speed=config.max_speed,
@@ -142,10 +181,19 @@ def design_scenarios(
             iterations=settings.path_iterations,
             learning_rate=settings.path_learning_rate,
             model_elements=config.model_elements,
+            initial_velocities=initial_velocities,
             progress=lambda it: progress(it, desc),
         )
 
-    path = best_path(base, "open-loop path")
+    # The path objective is not convex: two starts, at rest and along the tuned Case 2
+    # path (its noise-free run on the design model), and the better result is kept.
+    knot_times = np.linspace(0.0, config.t_final, settings.path_knots)
+    model = eqx.tree_at(lambda s: s.noise, base.with_elements(config.model_elements), None)
+    case2_run = simulate(_with_policy(model, laws["case2-reversed-tuned"]))
+    starts = {"rest": None, "tuned Case 2 path": knot_velocities_of(case2_run, knot_times)}
+    paths = {name: best_path(base, f"open-loop path from {name}", v) for name, v in starts.items()}
+    chosen = min(paths, key=lambda name: float(paths[name].objective))
+    path = paths[chosen]
     scenarios["open-loop"] = _with_policy(base, path.policy)
     # Does motion still help once the sensors are placed optimally? The same design,
     # started from the optimal placement (so it starts no worse than that placement).
@@ -162,8 +210,11 @@ def design_scenarios(
             "histories": np.asarray(placement.histories).tolist(),
             "positions": np.asarray(placement.positions).tolist(),
         },
+        "case2_reversed_tuning": {f"{g:g}": v for g, v in tuning.items()},
+        "case2_reversed_tuned_gain": tuned_gain,
         "open_loop": {
-            "history": np.asarray(path.history).tolist(),
+            "histories": {name: np.asarray(p.history).tolist() for name, p in paths.items()},
+            "chosen_start": chosen,
             "knot_velocities": np.asarray(path.policy.knot_velocities).tolist(),
         },
         "open_loop_placed": {
@@ -194,11 +245,20 @@ def run_comparison(
     """
     settings_list = ["noise-free"] + (["noisy"] if noisy else [])
     out: dict = {}
+    tunings = {
+        layout: tune_reversed_case2(positions, config)
+        for layout, positions in progress(list(layouts.items()), "tuning Case 2")
+    }
     for setting in settings_list:
         out[setting] = {}
         for layout, positions in layouts.items():
             scenarios, records = design_scenarios(
-                positions, config, settings, noisy=setting == "noisy", progress=progress
+                positions,
+                config,
+                settings,
+                noisy=setting == "noisy",
+                tuning=tunings[layout],
+                progress=progress,
             )
             results = {}
             for name in progress(list(scenarios), f"{setting}, {layout}"):
@@ -282,8 +342,12 @@ def comparison_table(summary: dict) -> str:
     for setting, by_layout in summary["settings"].items():
         for layout, entry in by_layout.items():
             best = entry["best_paper_policy"]
+            gain = entry["designs"]["case2_reversed_tuned_gain"]
             lines += [
                 f"### {setting}, {layout} (best paper policy: {LABELS[best]})",
+                "",
+                f"Tuned reversed Case 2 gain: γ = {gain:g}; open-loop path started from "
+                f"{entry['designs']['open_loop']['chosen_start']}.",
                 "",
                 "| policy | ∫‖e‖²dt | vs best paper policy | paired difference | "
                 "predicted ∫tr(MP)dt |",

@@ -174,15 +174,17 @@ def optimal_path(
     iterations: int = 60,
     learning_rate: float = 0.1,
     model_elements: int | None = None,
+    initial_velocities: Float[Array, "m knots"] | None = None,
     progress: Callable[[Iterable], Iterable] = lambda it: it,
 ) -> PathResult:
     """Minimise the objective over open-loop paths from the scenario's initial positions.
 
     Each sensor's velocity is piecewise linear between `knots` knots uniformly spread over
     `[0, T]`, with knot values `max_speed * tanh(u)`; Adam works on `u` (`learning_rate`
-    in those units, cosine-decayed), starting from `u = 0` (sensors at rest, i.e. fixed
-    at the initial positions). The gradient runs through the whole diffrax solve. The
-    best iterate wins.
+    in those units, cosine-decayed). It starts from `initial_velocities` at the knots
+    (e.g. another policy's path; speeds within 1e-6 of the limit are pulled inside it so
+    that `u` is finite), or, by default, from rest: fixed sensors at the initial
+    positions. The gradient runs through the whole diffrax solve. The best iterate wins.
     """
     objective_of = objective_function(scenario, objective)
     _check_iterations(iterations, learning_rate)
@@ -196,7 +198,17 @@ def optimal_path(
         path = open_loop_path(controls, t_final, max_speed)
         return objective_of(eqx.tree_at(lambda s: s.policy, model, path))
 
-    controls = jnp.zeros((scenario.sensors.count, knots))
+    shape = (scenario.sensors.count, knots)
+    if initial_velocities is None:
+        controls = jnp.zeros(shape)
+    else:
+        if jnp.shape(initial_velocities) != shape:
+            raise ValueError(
+                f"initial_velocities has shape {jnp.shape(initial_velocities)}: need {shape} "
+                "(sensors, knots)"
+            )
+        ratio = jnp.clip(jnp.asarray(initial_velocities, float) / max_speed, -1 + 1e-6, 1 - 1e-6)
+        controls = jnp.arctanh(ratio)
     history, best = _descend(cost, controls, iterations, learning_rate, lambda u: u, progress)
     return PathResult(
         policy=open_loop_path(best, t_final, max_speed),

@@ -17,6 +17,7 @@ STYLES = {
     "case1": {"color": "tab:blue", "linestyle": "--"},
     "case2": {"color": "tab:red", "linestyle": ":"},
     "case2-reversed": {"color": "tab:gray", "linestyle": "-."},
+    "case2-reversed-tuned": {"color": "tab:olive", "linestyle": "-."},
     "fixed-optimal": {"color": "tab:green", "linestyle": "-"},
     "open-loop": {"color": "tab:purple", "linestyle": "-"},
     "open-loop-placed": {"color": "tab:brown", "linestyle": "-."},
@@ -428,7 +429,9 @@ def figure_design_histories(summary: dict):
                 alpha=0.5 + 0.2 * (i == 0),
                 label="placement starts" if i == 0 else None,
             )
-        ax.plot(designs["open_loop"]["history"], label="open-loop path", **STYLES["open-loop"])
+        for start, history in designs["open_loop"]["histories"].items():
+            style = dict(STYLES["open-loop"], linestyle="-" if start == "rest" else ":")
+            ax.plot(history, label=f"open-loop path from {start}", **style)
         ax.plot(
             designs["open_loop_placed"]["history"],
             label="open-loop path from the placement",

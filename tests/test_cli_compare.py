@@ -59,7 +59,8 @@ def test_compare_writes_the_table_and_figures(compared):
         for p, row in entry["policies"].items():
             assert row["vs_best_paper_policy"] == pytest.approx(values[p] / values[best])
         # the speed limit holds for every moving policy but Case 1 (which jumps)
-        for p in ("case2", "case2-reversed", "open-loop", "open-loop-placed", "rhc"):
+        moving = ("case2", "case2-reversed", "case2-reversed-tuned", "open-loop", "rhc")
+        for p in (*moving, "open-loop-placed"):
             paths = np.asarray(entry["policies"][p]["sensor_positions"])
             speed = np.abs(np.diff(paths, axis=0)) / np.diff(entry["policies"][p]["t"])[:, None]
             assert speed.max() <= 0.2 * (1 + 1e-9), p
