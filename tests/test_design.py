@@ -248,15 +248,6 @@ def test_receding_horizon_respects_speed_limit_and_admissibility(rhc_run):
     assert np.max(np.abs(np.asarray(path.knot_velocities))) <= V_MAX
 
 
-def test_receding_horizon_runs_under_vmap_like_single_runs(rhc_run):
-    base = scenario(RHC, noise=None)
-    batch = jnp.asarray([[0.12, 0.65], [0.4, 0.6]])
-    runs = jax.vmap(lambda p: simulate(with_positions(base, p)).integrated_squared_error)(batch)
-    single = simulate(with_positions(base, batch[1])).integrated_squared_error
-    np.testing.assert_allclose(runs[0], rhc_run.integrated_squared_error, rtol=1e-7)
-    np.testing.assert_allclose(runs[1], single, rtol=1e-7)  # batched solves round differently
-
-
 def test_noisy_receding_horizon_plans_do_not_read_the_measurements():
     # The plan depends on P only: two seeds give the same sensor path, different errors.
     noisy = scenario(RHC)
@@ -265,8 +256,9 @@ def test_noisy_receding_horizon_plans_do_not_read_the_measurements():
     assert not np.allclose(a.error_norms, b.error_norms)
 
 
-def test_receding_horizon_in_a_padded_sensor_count_sweep():
-    # Inactive slots neither sense nor move, and a member is its own single run.
+def test_receding_horizon_under_vmap_in_a_padded_sensor_count_sweep():
+    # sweep.run vmaps simulate over the members; inactive slots neither sense nor move,
+    # and each member is its own single run.
     from jaxsense import sweep
 
     tiny = RecedingHorizonGuidance(update_period=0.5, horizon_updates=2, iterations=2)
