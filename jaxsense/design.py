@@ -42,9 +42,45 @@ def objective_function(
     """`scenario -> J(scenario)` for `objective` in `OBJECTIVES` (validated here)."""
     if objective not in OBJECTIVES:
         raise ValueError(f"objective={objective!r} is invalid: choose one of {OBJECTIVES}")
+    return lambda s: _objective_value(objective, s)
+
+
+def _objective_value(objective: str, scenario: Scenario) -> Float[Array, ""]:
     if objective == "expected":
-        return lambda s: expected_error(s).integrated_expected_error
-    return lambda s: simulate(eqx.tree_at(lambda x: x.noise, s, None)).integrated_squared_error
+        return expected_error(scenario).integrated_expected_error
+    noise_free = eqx.tree_at(lambda x: x.noise, scenario, None)
+    return simulate(noise_free).integrated_squared_error
+
+
+# The costs are modules (their scenario a leaf), so that the jitted functions below are
+# compiled once per shape, not once per design: a fresh closure would recompile each time.
+class _PlacementCost(eqx.Module):
+    model: Scenario
+    objective: str = eqx.field(static=True)
+
+    def __call__(self, positions):
+        placed = eqx.tree_at(lambda s: s.sensors.positions, self.model, positions)
+        return _objective_value(self.objective, placed)
+
+
+class _PathCost(eqx.Module):
+    model: Scenario
+    objective: str = eqx.field(static=True)
+    max_speed: float = eqx.field(static=True)
+
+    def __call__(self, controls):
+        path = open_loop_path(controls, self.model.t_final, self.max_speed)
+        return _objective_value(self.objective, eqx.tree_at(lambda s: s.policy, self.model, path))
+
+
+@eqx.filter_jit
+def _value_and_grad(cost, params):
+    return jax.value_and_grad(cost)(params)
+
+
+@eqx.filter_jit
+def _value(cost, params):
+    return cost(params)
 
 
 def _check_iterations(iterations, learning_rate) -> None:
@@ -84,7 +120,7 @@ def optimal_placement(
     step (`learning_rate`, in units of length, decays to 0 on a cosine schedule), then a
     projection onto `[dxi, l - dxi]`. The best iterate of each start is kept.
     """
-    objective_of = objective_function(scenario, objective)
+    objective_function(scenario, objective)  # validates the name
     _check_iterations(iterations, learning_rate)
     starts = jnp.atleast_2d(jnp.asarray(starts, float))
     m = scenario.sensors.count
@@ -99,9 +135,7 @@ def optimal_placement(
             f"[{lower:g}, {upper:g}]"
         )
     model = eqx.tree_at(lambda s: s.policy, scenario.with_elements(model_elements), FixedGuidance())
-
-    def cost(positions):
-        return objective_of(eqx.tree_at(lambda s: s.sensors.positions, model, positions))
+    cost = _PlacementCost(model, objective)
 
     def project(positions):
         return optax.projections.projection_box(positions, lower, upper)
@@ -128,7 +162,6 @@ def _descend(cost, start, iterations, learning_rate, project, progress):
     steps in lockstep with its slowest member (measured 3x slower here).
     """
     optimizer = optax.adam(optax.cosine_decay_schedule(learning_rate, iterations))
-    value_and_grad = eqx.filter_jit(jax.value_and_grad(cost))
 
     @eqx.filter_jit
     def step(params, state, grads):
@@ -138,11 +171,11 @@ def _descend(cost, start, iterations, learning_rate, project, progress):
     params, state = start, optimizer.init(start)
     history, iterates = [], []
     for _ in progress(range(iterations)):
-        value, grads = value_and_grad(params)
+        value, grads = _value_and_grad(cost, params)
         history.append(value)
         iterates.append(params)
         params, state = step(params, state, grads)
-    history.append(eqx.filter_jit(cost)(params))
+    history.append(_value(cost, params))
     iterates.append(params)
     history = jnp.stack(history)
     return history, iterates[int(jnp.argmin(history))]
@@ -186,17 +219,13 @@ def optimal_path(
     that `u` is finite), or, by default, from rest: fixed sensors at the initial
     positions. The gradient runs through the whole diffrax solve. The best iterate wins.
     """
-    objective_of = objective_function(scenario, objective)
+    objective_function(scenario, objective)  # validates the name
     _check_iterations(iterations, learning_rate)
     _check_speed(max_speed)
     if not isinstance(knots, int | np.integer) or knots < 2:
         raise ValueError(f"knots={knots!r} is invalid: need an integer >= 2")
-    model = scenario.with_elements(model_elements)
     t_final = scenario.t_final
-
-    def cost(controls):
-        path = open_loop_path(controls, t_final, max_speed)
-        return objective_of(eqx.tree_at(lambda s: s.policy, model, path))
+    cost = _PathCost(scenario.with_elements(model_elements), objective, max_speed)
 
     shape = (scenario.sensors.count, knots)
     if initial_velocities is None:
