@@ -78,7 +78,8 @@ def main() -> None:
         results["meshes"][str(elements)] = entry
     coarse, fine = results["meshes"]["40"], results["meshes"]["80"]
     results["design_model_relative_difference"] = {
-        k: abs(coarse[k]["value"] - fine[k]["value"]) / fine[k]["value"] for k in coarse
+        k: abs(coarse[k]["value"] - fine[k]["value"]) / fine[k]["value"]
+        for k in ("realised", "expected")
     }
     results["expected_grad_time_ratio_80_over_40"] = (
         fine["expected"]["grad_time_s"] / coarse["expected"]["grad_time_s"]
