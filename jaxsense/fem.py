@@ -1,9 +1,12 @@
 """Piecewise-linear (P1) Galerkin discretisation of `[0, l]` with Dirichlet ends.
 
 The unknowns are the coefficients of the `n - 1` interior hat functions
-`phi_1 ... phi_{n-1}` of the paper's section 4. Every integral is a composite
-Gauss-Legendre rule with `quadrature_order` points per element (the paper used two),
-so the same rule integrates the constant matrices and the sensor-dependent ones.
+`phi_1 ... phi_{n-1}` of the paper's section 4. The constant matrices are integrated by a
+composite Gauss-Legendre rule with `quadrature_order` points per element (exact for
+them). The sensor-dependent integrals follow `sensor_rule`: `"exact"` (the default)
+integrates them piece by piece between the mesh nodes and the breakpoints of the shaping
+functions, exactly and smoothly in the sensor positions; `"gauss"` is the paper's
+composite rule, whose result is only piecewise smooth in the positions (NOTES item 5).
 """
 
 from __future__ import annotations
@@ -13,6 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
+
+SENSOR_RULES = ("exact", "gauss")
 
 
 class Mesh(eqx.Module):
@@ -24,8 +29,15 @@ class Mesh(eqx.Module):
     n_elements: int = eqx.field(static=True)
     length: float = eqx.field(static=True, default=1.0)
     quadrature_order: int = eqx.field(static=True, default=2)
+    sensor_rule: str = eqx.field(static=True, default="exact")
 
     def __check_init__(self):
+        if self.sensor_rule not in SENSOR_RULES:
+            raise ValueError(
+                f"sensor_rule={self.sensor_rule!r} is invalid: choose one of {SENSOR_RULES} "
+                "('exact': piecewise-exact on the supports; 'gauss': the paper's composite "
+                "rule with quadrature_order points per element)"
+            )
         if not isinstance(self.n_elements, int | np.integer) or self.n_elements < 2:
             raise ValueError(
                 f"n_elements={self.n_elements!r} is invalid: need an integer >= 2 "

@@ -18,8 +18,8 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._checks import check_scalar, float_leaf, is_concrete
-from .fem import Mesh, at_quadrature, evaluate
-from .sensors import AbstractShape, output_error, shapes_at_quadrature
+from .fem import Mesh, evaluate
+from .sensors import AbstractShape, output_error, seen_error_energy_rate
 
 
 class AbstractGuidance(eqx.Module):
@@ -177,15 +177,8 @@ class LyapunovGuidance(AbstractGuidance):
         return jnp.broadcast_to(jnp.asarray(self.weight(points)), points.shape)
 
     def velocity(self, mesh, shape, positions, error, *, t=0.0):
-        points, weights = mesh.quadrature()
-        c, dc_ds = jax.jvp(
-            lambda s: shapes_at_quadrature(mesh, shape, s),
-            (positions,),
-            (jnp.ones_like(positions),),
-        )
-        e = at_quadrature(mesh, error)
-        density = weights * self.weight_at(points) * e**2
-        rate = -2.0 * self.gamma * jnp.sum(dc_ds * c * density[None], axis=(1, 2))
+        seen = seen_error_energy_rate(mesh, shape, positions, error, self.weight_at)
+        rate = -2.0 * self.gamma * seen
         rate = -rate if self.reverse else rate
         if self.max_speed is None:
             return rate

@@ -40,7 +40,10 @@ from .sensors import (
     noise_input_vectors,
 )
 
-DENSE_LIMIT = 256  # unknowns up to which the dense M^-1 A is faster (measured)
+# Unknowns up to which the dense M^-1 A is faster for the adaptive solvers: at n = 80 the
+# two are equal within noise, from n = 160 on banded is clearly faster
+# (benchmarks/README.md, "Cost against n"). `SolverSettings.banded` overrides it.
+DENSE_LIMIT = 120
 
 
 def assemble_system_bands(mesh: Mesh, process: Process) -> Tridiagonal:
@@ -86,6 +89,8 @@ class Observer(eqx.Module):
         self.shape = scenario.sensors.shape
         self.noise_shape = scenario.sensors.noise_shape
         self.policy = scenario.policy
+        if banded is None:
+            banded = scenario.solver.banded
         self.banded = self.mesh.n_unknowns > DENSE_LIMIT if banded is None else banded
         self.mass = assemble_mass(self.mesh)
         self.system = assemble_system_bands(self.mesh, scenario.process)
@@ -144,6 +149,41 @@ class Observer(eqx.Module):
         out["positions"] = self.sensor_velocity(t, y["positions"], nominal_error)
         out["cost"] = error @ self.mass.matvec(error)
         return out
+
+    def error_field(self, t, y: dict, args) -> dict:
+        """Non-stiff part of the noise-free error system, for `y = {error, positions, cost}`.
+
+        `M E' = A E - Q(s) E`: the returned `error` rate is `-Q(s) E` *before* the mass
+        solve (the integrator propagates `A` exactly, see `integrators.StiffLinearTerm`).
+        The true state does not depend on the sensors, so it is not integrated here.
+        """
+        positions = self.admissible(y["positions"])
+        error = y["error"]
+        gain = apply_observer_gain(self.mesh, self.shape, positions, error, self.active)
+        return {
+            "error": -gain,
+            "positions": self.sensor_velocity(t, y["positions"], error),
+            "cost": error @ self.mass.matvec(error),
+        }
+
+    def covariance_rest(self, t, y: dict, args) -> dict:
+        """`covariance_field` without the constant part `F0 P + P F0^T` (`F0 = M^-1 A`),
+        for the integrating-factor solvers."""
+        p = y["covariance"]
+        positions = self.admissible(y["positions"])
+        gain = assemble_observer_gain(self.mesh, self.shape, positions, self.active)
+        h = -self.solve_mass(gain.matvec(p).T)
+        return {
+            "covariance": h + h.T + self.noise_intensity(positions),
+            "positions": self.sensor_velocity(t, y["positions"], jnp.zeros(p.shape[0], p.dtype)),
+            "cost": jnp.sum(self.mass.matvec(p).diagonal()),
+        }
+
+    def linear_term(self, leaf: str, form: str = "vector"):
+        """The constant stiff part as an `integrators.StiffLinearTerm`."""
+        from .integrators import StiffLinearTerm
+
+        return StiffLinearTerm.from_bands(self.mass, self.system, leaf, form)
 
     def sensor_velocity(
         self, t, positions: Float[Array, " m"], error: Float[Array, " n"]

@@ -10,6 +10,7 @@ section-4 values; where the paper is silent the choice is documented in
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import diffrax
@@ -29,7 +30,13 @@ _SOLVER_CLASSES = {
     "dopri8": diffrax.Dopri8,
     "kvaerno5": diffrax.Kvaerno5,
 }
-SOLVERS = tuple(_SOLVER_CLASSES)
+# Fixed-step exponential methods (jaxsense.integrators): solver class and its method.
+_FIXED_STEP = {
+    "etdrk4": ("ExponentialRK", "krogstad"),
+    "lawson4": ("LawsonRK", "rk4"),
+    "lawson3": ("LawsonRK", "rk3"),
+}
+SOLVERS = tuple(_FIXED_STEP) + tuple(_SOLVER_CLASSES)
 
 
 def result_code(result: diffrax.RESULTS) -> Array:
@@ -190,29 +197,64 @@ def _is_multiple(value: float, step: float) -> bool:
 
 
 class SolverSettings(eqx.Module):
-    """Time integration: a diffrax solver with PID step-size control (NOTES item 6).
+    """Time integration of the noise-free system (NOTES item 6).
 
-    The default, Tsit5 at `rtol = 1e-10, atol = 1e-12`, keeps the error norms within 1e-6
-    (relative) of a run with tenfold tighter tolerances; `tests/test_simulate.py` checks it.
+    `"etdrk4"` (the default) is Krogstad's exponential Runge-Kutta method
+    (`jaxsense.integrators.ExponentialRK`): the stiff linear part enters through the
+    `phi` functions of `h M^-1 A`, the sensor terms are integrated to fourth order, with
+    equal steps of at most `dt` that land on every save time and every knot of a planned
+    path. At the default `dt = 0.05` the error norms of the paper run lie within 1e-6
+    (relative; measured 1.6e-7) of Dopri8 at `rtol = 1e-12` (`benchmarks/work_precision.py`
+    measures it, `tests/test_integrators.py` checks it). `"lawson4"` and `"lawson3"` are
+    integrating-factor (Lawson) methods with the RK4 and Kutta tableaus: less accurate at
+    a given step, but the only ones that also integrate the covariance (`expected_error`).
+
+    The adaptive diffrax solvers (`"tsit5"`, `"dopri5"`, `"dopri8"`, `"kvaerno5"`) use PID
+    step-size control at `rtol`, `atol` on the full state/estimate system; `dt` is then
+    unused. With noise the SDE solver is always GeneralShARK at `noise.time_step`.
+
+    `banded` chooses how the constant operators are applied by the adaptive solvers:
+    `None` (automatic: banded above `BANDED_ABOVE` unknowns, the measured crossover),
+    `True` or `False`.
     """
 
-    solver: str = eqx.field(static=True, default="tsit5")
+    solver: str = eqx.field(static=True, default="etdrk4")
     rtol: float = eqx.field(static=True, default=1e-10)
     atol: float = eqx.field(static=True, default=1e-12)
     max_steps: int = eqx.field(static=True, default=200_000)
+    dt: float = eqx.field(static=True, default=0.05)
+    banded: bool | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
         if self.solver not in SOLVERS:
             raise ValueError(f"solver={self.solver!r} is invalid: choose one of {SOLVERS}")
         for name in ("rtol", "atol"):
             v = getattr(self, name)
-            if not np.isfinite(v) or not 0 < v < 1:
-                raise ValueError(f"{name}={v!r} is invalid: need a value in (0, 1)")
+            if not isinstance(v, int | float | np.floating) or not (
+                np.isfinite(v) and 1e-16 <= v < 1
+            ):
+                raise ValueError(f"{name}={v!r} is invalid: need a value in [1e-16, 1)")
         if not isinstance(self.max_steps, int | np.integer) or self.max_steps < 1:
             raise ValueError(f"max_steps={self.max_steps!r} is invalid: need an integer >= 1")
+        if not isinstance(self.dt, int | float | np.floating) or not (
+            np.isfinite(self.dt) and self.dt > 0
+        ):
+            raise ValueError(f"dt={self.dt!r} is invalid: need a finite step > 0")
+        if self.banded not in (None, True, False):
+            raise ValueError(f"banded={self.banded!r} is invalid: need None, True or False")
+
+    @property
+    def fixed_step(self) -> bool:
+        """True for the fixed-step integrating-factor methods."""
+        return self.solver in _FIXED_STEP
 
     def make_solver(self) -> diffrax.AbstractSolver:
         """The diffrax solver named by `solver`."""
+        if self.fixed_step:
+            from . import integrators
+
+            cls, method = _FIXED_STEP[self.solver]
+            return getattr(integrators, cls)(method)
         return _SOLVER_CLASSES[self.solver]()
 
     def controller(self, policy: AbstractGuidance | None = None):
@@ -224,9 +266,22 @@ class SolverSettings(eqx.Module):
             return pid
         return diffrax.ClipStepSizeController(pid, step_ts=knot_times())
 
+    def steps(self, duration: float, multiple: int = 1) -> int:
+        """Number of equal fixed steps over `duration`: a multiple of `multiple`, each at
+        most `dt` (the save times and knots then fall on steps)."""
+        blocks = max(1, math.ceil(duration / (multiple * self.dt) - 1e-9))
+        return blocks * multiple
+
     def tightened(self, factor: float = 10.0) -> SolverSettings:
-        """The same settings with both tolerances divided by `factor`."""
-        return SolverSettings(self.solver, self.rtol / factor, self.atol / factor, self.max_steps)
+        """The same settings with both tolerances and the fixed step divided by `factor`."""
+        return SolverSettings(
+            self.solver,
+            self.rtol / factor,
+            self.atol / factor,
+            self.max_steps,
+            self.dt / factor,
+            self.banded,
+        )
 
 
 class Scenario(eqx.Module):
@@ -313,5 +368,7 @@ class Scenario(eqx.Module):
         model for design or onboard prediction."""
         if n_elements is None or n_elements == self.mesh.n_elements:
             return self
-        mesh = Mesh(n_elements, self.mesh.length, self.mesh.quadrature_order)
+        mesh = Mesh(
+            n_elements, self.mesh.length, self.mesh.quadrature_order, self.mesh.sensor_rule
+        )
         return eqx.tree_at(lambda s: s.mesh, self, mesh)

@@ -9,6 +9,7 @@ gives `∂c/∂s` (the Case 2 law) and `∂Q/∂s` without hand derivation.
 from __future__ import annotations
 
 import abc
+import math
 
 import equinox as eqx
 import jax
@@ -21,9 +22,21 @@ from .fem import Mesh, Tridiagonal, assemble_weighted_mass, at_quadrature, load_
 
 
 class AbstractShape(eqx.Module):
-    """A shaping function `f(xi; s)` supported on `|xi - s| <= half_width`."""
+    """A shaping function `f(xi; s)` supported on `|xi - s| <= half_width`.
+
+    `breakpoints` are the offsets from the centre, as fractions of `half_width`, where the
+    shape is not a polynomial in `xi - s`: between them it must be one, so that the exact
+    support rule (`SupportRule`) integrates products of shapes and hats without error.
+    `support_bound` is a static upper bound of `half_width`; it sizes the window of
+    elements that the sensor terms visit (O(support) work per sensor instead of O(n)).
+    """
 
     half_width: eqx.AbstractVar[Float[ArrayLike, ""]]
+    support_bound: eqx.AbstractVar[float | None]
+
+    @property
+    def breakpoints(self) -> tuple[float, ...]:
+        return (-1.0, 1.0)
 
     @abc.abstractmethod
     def __call__(self, xi: Float[ArrayLike, "..."], center: Float[ArrayLike, "..."]) -> Array:
@@ -38,11 +51,23 @@ class SmoothedBox(AbstractShape):
     `xi_r`/`xi_l` cubic written once with `|xi - s|`; it is C¹ with zero slope at both ends.
     """
 
-    half_width: Float[ArrayLike, ""] = eqx.field(default=0.1, converter=float_leaf)
-    flat_fraction: float = eqx.field(static=True, default=0.6)
+    half_width: Float[ArrayLike, ""]
+    flat_fraction: float = eqx.field(static=True)
+    support_bound: float | None = eqx.field(static=True)
+
+    def __init__(self, half_width=0.1, flat_fraction: float = 0.6, support_bound=None):
+        self.half_width = float_leaf(half_width)
+        self.flat_fraction = flat_fraction
+        self.support_bound = _bound(half_width, support_bound)
+
+    @property
+    def breakpoints(self) -> tuple[float, ...]:
+        f = self.flat_fraction
+        return (-1.0, -f, f, 1.0)
 
     def __check_init__(self):
         check_scalar("half_width", self.half_width, positive=True)
+        _check_bound(self.half_width, self.support_bound)
         if not 0.0 <= self.flat_fraction < 1.0:
             raise ValueError(
                 f"flat_fraction={self.flat_fraction!r} is invalid: need 0 <= value < 1"
@@ -65,12 +90,20 @@ class QuarticNoiseProfile(AbstractShape):
     make `d` jump twice; they are not used.
     """
 
-    half_width: Float[ArrayLike, ""] = eqx.field(default=0.1, converter=float_leaf)
-    sigma_min: Float[ArrayLike, ""] = eqx.field(default=0.1, converter=float_leaf)
-    sigma_max: Float[ArrayLike, ""] = eqx.field(default=1.0, converter=float_leaf)
+    half_width: Float[ArrayLike, ""]
+    sigma_min: Float[ArrayLike, ""]
+    sigma_max: Float[ArrayLike, ""]
+    support_bound: float | None = eqx.field(static=True)
+
+    def __init__(self, half_width=0.1, sigma_min=0.1, sigma_max=1.0, support_bound=None):
+        self.half_width = float_leaf(half_width)
+        self.sigma_min = float_leaf(sigma_min)
+        self.sigma_max = float_leaf(sigma_max)
+        self.support_bound = _bound(half_width, support_bound)
 
     def __check_init__(self):
         check_scalar("half_width", self.half_width, positive=True)
+        _check_bound(self.half_width, self.support_bound)
         if is_concrete(self.sigma_min, self.sigma_max):
             lo, hi = float(self.sigma_min), float(self.sigma_max)
             if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 <= lo <= hi):
@@ -84,12 +117,151 @@ class QuarticNoiseProfile(AbstractShape):
         return self.sigma_min + (self.sigma_max - self.sigma_min) * (2.0 * r**2 - r**4)
 
 
+def _bound(half_width, support_bound) -> float | None:
+    # The window of a sensor's support must be a static size: by default the concrete
+    # half-width at construction (None when it is traced: the terms then visit every
+    # element).
+    if support_bound is not None:
+        return float(support_bound)
+    if is_concrete(half_width) and np.ndim(half_width) == 0:
+        return float(half_width)
+    return None
+
+
+def _check_bound(half_width, support_bound) -> None:
+    if support_bound is None:
+        return
+    if not (np.isfinite(support_bound) and support_bound > 0):
+        raise ValueError(
+            f"support_bound={support_bound!r} is invalid: need a finite value > 0 or None"
+        )
+    if is_concrete(half_width) and np.ndim(half_width) == 0:
+        if float(half_width) > support_bound * (1 + 1e-12):
+            raise ValueError(
+                f"half_width={float(half_width)} exceeds support_bound={support_bound}: the "
+                "sensor window would miss part of the support; rebuild the shape with a "
+                "larger support_bound (or None)"
+            )
+
+
 def shapes_at_quadrature(
     mesh: Mesh, shape: AbstractShape, positions: Float[Array, " m"]
 ) -> Float[Array, "m n_elements q"]:
     """`c(xi_q; s_k)` at every Gauss point for every sensor."""
     points, _ = mesh.quadrature()
     return shape(points[None], positions[:, None, None])
+
+
+SUPPORT_POINTS = 5  # Gauss points per piece: exact up to degree 9 (c^2 phi phi has 8)
+
+
+class SupportRule(eqx.Module):
+    """A quadrature rule on each sensor's support, exact for the sensor integrals.
+
+    Sensor `k` sees a window of `W` consecutive elements starting at `first[k]`. Every
+    element of the window is cut at the breakpoints of the shaping functions into pieces
+    on which the shapes and the hats are polynomials, and `SUPPORT_POINTS` Gauss points per
+    piece integrate their products exactly (`c^2 phi_i phi_j`: degree 8; `c d phi_i`: 8;
+    `∂(c^2)/∂s e^2`: 7). Pieces outside the support have zero length. The points move
+    continuously with `s_k`, so every sensor term is smooth in the positions, and the work
+    is O(m W), independent of `n` at a fixed support (`sensor_rule == "gauss"` does not use
+    it: the paper's composite rule over every element).
+
+    Arrays are `[m, W, pieces, SUPPORT_POINTS]`; `tau` is the point's coordinate in its
+    element, in [0, 1].
+    """
+
+    points: Float[Array, "m w p q"]
+    weights: Float[Array, "m w p q"]
+    tau: Float[Array, "m w p q"]
+    first: Array  # int, [m]: first element of each window
+
+    @property
+    def window(self) -> int:
+        return self.points.shape[1]
+
+    def at(self, mesh: Mesh, coefficients: Float[Array, " n_unknowns"]) -> Float[Array, "m w p q"]:
+        """Values of the Galerkin field `sum_i X_i phi_i` at the rule's points."""
+        zero = jnp.zeros(1, coefficients.dtype)
+        full = jnp.concatenate([zero, coefficients, zero])
+        nodal = jax.vmap(lambda f: jax.lax.dynamic_slice(full, (f,), (self.window + 1,)))(
+            self.first
+        )
+        left, right = nodal[:, :-1, None, None], nodal[:, 1:, None, None]
+        return left * (1.0 - self.tau) + right * self.tau
+
+    def nodal(self, values: Float[Array, "m w p q"]) -> Float[Array, "m w1"]:
+        """`∫ f_k phi_i` for the `W + 1` nodes of each window."""
+        wf = self.weights * values
+        left = jnp.sum(wf * (1.0 - self.tau), axis=(2, 3))
+        right = jnp.sum(wf * self.tau, axis=(2, 3))
+        zero = jnp.zeros_like(left[:, :1])
+        return jnp.concatenate([left, zero], axis=1) + jnp.concatenate([zero, right], axis=1)
+
+    def _place(self, mesh: Mesh, local: Float[Array, "m k"]) -> Float[Array, "m n1"]:
+        # Each window's values into a vector over all n + 1 nodes (both ends included).
+        zeros = jnp.zeros(mesh.n_elements + 1, local.dtype)
+        return jax.vmap(lambda v, f: jax.lax.dynamic_update_slice(zeros, v, (f,)))(
+            local, self.first
+        )
+
+    def loads(self, mesh: Mesh, values: Float[Array, "m w p q"]) -> Float[Array, "m n_unknowns"]:
+        """`∫ f_k phi_i` for every sensor separately."""
+        return self._place(mesh, self.nodal(values))[:, 1:-1]
+
+    def load(self, mesh: Mesh, values: Float[Array, "m w p q"]) -> Float[Array, " n_unknowns"]:
+        """`sum_k ∫ f_k phi_i` over the supports."""
+        return jnp.sum(self.loads(mesh, values), axis=0)
+
+    def bands(self, mesh: Mesh, values: Float[Array, "m w p q"]) -> Tridiagonal:
+        """Bands of `W_ij = sum_k ∫ f_k phi_i phi_j`."""
+        wf = self.weights * values
+        left = jnp.sum(wf * (1.0 - self.tau) ** 2, axis=(2, 3))
+        right = jnp.sum(wf * self.tau**2, axis=(2, 3))
+        cross = jnp.sum(wf * self.tau * (1.0 - self.tau), axis=(2, 3))
+        zero = jnp.zeros_like(left[:, :1])
+        diag = jnp.concatenate([left, zero], axis=1) + jnp.concatenate([zero, right], axis=1)
+        diag = jnp.sum(self._place(mesh, diag), axis=0)
+        # off[e] couples nodes e and e + 1 (element e); interior unknown i is node i + 1.
+        off = jnp.sum(self._place(mesh, jnp.concatenate([cross, zero], axis=1)), axis=0)
+        zero1 = jnp.zeros(1, wf.dtype)
+        return Tridiagonal(
+            jnp.concatenate([zero1, off[1:-2]]),
+            diag[1:-1],
+            jnp.concatenate([off[1:-2], zero1]),
+        )
+
+
+def support_window(mesh: Mesh, shape: AbstractShape) -> int:
+    """Number of elements a support can touch (static); all of them without a bound."""
+    if shape.support_bound is None:
+        return mesh.n_elements
+    return min(mesh.n_elements, math.ceil(2.0 * shape.support_bound / mesh.h - 1e-9) + 1)
+
+
+def support_rule(
+    mesh: Mesh, shape: AbstractShape, positions: Float[Array, " m"], *extra: AbstractShape
+) -> SupportRule:
+    """The exact rule on each sensor's support, cut at the breakpoints of `shape` and of
+    the `extra` shapes (which must share its support)."""
+    window = support_window(mesh, shape)
+    fractions = sorted({f for s in (shape, *extra) for f in s.breakpoints})
+    offsets = jnp.asarray(fractions, positions.dtype) * shape.half_width
+    tau, w = np.polynomial.legendre.leggauss(SUPPORT_POINTS)
+    n, h = mesh.n_elements, mesh.h
+
+    def one(s):
+        first = jnp.clip(jnp.floor((s - shape.half_width) / h), 0, n - window).astype(jnp.int32)
+        left = (first + jnp.arange(window)) * h  # [W] element left ends
+        cuts = s + offsets  # [P + 1]
+        lo = jnp.maximum(left[:, None], cuts[None, :-1])
+        hi = jnp.maximum(jnp.minimum(left[:, None] + h, cuts[None, 1:]), lo)
+        half = 0.5 * (hi - lo)
+        points = (0.5 * (lo + hi))[..., None] + half[..., None] * tau
+        weights = half[..., None] * w
+        return points, weights, (points - left[:, None, None]) / h, first
+
+    return SupportRule(*jax.vmap(one)(positions))
 
 
 def coverage(
@@ -109,6 +281,14 @@ def coverage(
     return jnp.sum(c2, axis=0)
 
 
+def _per_sensor(values: Float[Array, " m"]) -> Float[Array, "m 1 1 1"]:
+    return values[:, None, None, None]
+
+
+def _active(positions, active):
+    return jnp.ones_like(positions) if active is None else active.astype(positions.dtype)
+
+
 def assemble_observer_gain(
     mesh: Mesh,
     shape: AbstractShape,
@@ -116,7 +296,11 @@ def assemble_observer_gain(
     active: Float[Array, " m"] | None = None,
 ) -> Tridiagonal:
     """Bands of `Q(s)_ij = sum_k ∫ c(xi; s_k)^2 phi_i phi_j dxi`, the Galerkin `C*C`."""
-    return assemble_weighted_mass(mesh, coverage(mesh, shape, positions, active))
+    if mesh.sensor_rule == "gauss":
+        return assemble_weighted_mass(mesh, coverage(mesh, shape, positions, active))
+    rule = support_rule(mesh, shape, positions)
+    c2 = shape(rule.points, _per_sensor(positions)) ** 2 * _per_sensor(_active(positions, active))
+    return rule.bands(mesh, c2)
 
 
 def apply_observer_gain(
@@ -126,9 +310,16 @@ def apply_observer_gain(
     coefficients: Float[Array, " n_unknowns"],
     active: Float[Array, " m"] | None = None,
 ) -> Float[Array, " n_unknowns"]:
-    """`Q(s) E` without forming `Q`: the load vector of `sum_k c_k^2 e`, O(n m)."""
-    field = at_quadrature(mesh, coefficients)
-    return load_vector(mesh, coverage(mesh, shape, positions, active) * field)
+    """`Q(s) E` without forming `Q`: the load vector of `sum_k c_k^2 e`.
+
+    O(m support) with the exact rule, O(n q m) with the paper's Gauss rule.
+    """
+    if mesh.sensor_rule == "gauss":
+        field = at_quadrature(mesh, coefficients)
+        return load_vector(mesh, coverage(mesh, shape, positions, active) * field)
+    rule = support_rule(mesh, shape, positions)
+    c2 = shape(rule.points, _per_sensor(positions)) ** 2 * _per_sensor(_active(positions, active))
+    return rule.load(mesh, c2 * rule.at(mesh, coefficients))
 
 
 def noise_input_vectors(
@@ -141,10 +332,45 @@ def noise_input_vectors(
 
     The observer injects `sum_k row_k v_k(t)` (the term `L D v` of (3.6) with `L = C*`).
     """
-    points, _ = mesh.quadrature()
-    c = shape(points[None], positions[:, None, None])
-    d = noise_shape(points[None], positions[:, None, None])
-    return jax.vmap(lambda f: load_vector(mesh, f))(c * d)
+    if mesh.sensor_rule == "gauss":
+        points, _ = mesh.quadrature()
+        c = shape(points[None], positions[:, None, None])
+        d = noise_shape(points[None], positions[:, None, None])
+        return jax.vmap(lambda f: load_vector(mesh, f))(c * d)
+    rule = support_rule(mesh, shape, positions, noise_shape)
+    cd = shape(rule.points, _per_sensor(positions)) * noise_shape(
+        rule.points, _per_sensor(positions)
+    )
+    return rule.loads(mesh, cd)
+
+
+def seen_error_energy_rate(
+    mesh: Mesh,
+    shape: AbstractShape,
+    positions: Float[Array, " m"],
+    error: Float[Array, " n_unknowns"],
+    weight,
+) -> Float[Array, " m"]:
+    """`<∂C_k/∂s_k e, C_k e>_{L2,g} = ∫ g c_k ∂c_k/∂s_k e^2 dxi` for every sensor (3.16).
+
+    `∂c/∂s` at fixed `xi` comes from `jax.jvp` of the shaping function; `weight` is `g`
+    (a function of `xi`).
+    """
+    if mesh.sensor_rule == "gauss":
+        points, weights = mesh.quadrature()
+        c, dc_ds = jax.jvp(
+            lambda s: shapes_at_quadrature(mesh, shape, s),
+            (positions,),
+            (jnp.ones_like(positions),),
+        )
+        density = weights * weight(points) * at_quadrature(mesh, error) ** 2
+        return jnp.sum(dc_ds * c * density[None], axis=(1, 2))
+    rule = support_rule(mesh, shape, positions)
+    c, dc_ds = jax.jvp(
+        lambda s: shape(rule.points, _per_sensor(s)), (positions,), (jnp.ones_like(positions),)
+    )
+    e = rule.at(mesh, error)
+    return jnp.sum(rule.weights * weight(rule.points) * c * dc_ds * e**2, axis=(1, 2, 3))
 
 
 def output_error(

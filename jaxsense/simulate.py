@@ -6,6 +6,8 @@ the Lyapunov equation of the error's second moment (`covariance.py`).
 
 from __future__ import annotations
 
+import math
+
 import diffrax
 import equinox as eqx
 import jax
@@ -16,7 +18,7 @@ from jaxtyping import Array, Float, Int, PRNGKeyArray
 from .brownian import GridBrownianPath
 from .covariance import ExpectedError, check_predictable, initial_second_moment, predict
 from .fem import interpolate
-from .guidance import RecedingHorizonGuidance, SwitchingGuidance
+from .guidance import OpenLoopGuidance, RecedingHorizonGuidance, SwitchingGuidance
 from .observer import Observer, error_norm
 from .problem import Scenario, SolverSettings, result_code
 from .receding import plan
@@ -58,15 +60,35 @@ NONFINITE = -1  # Trajectory.result when the state became non-finite
 
 
 class _Solver(eqx.Module):
-    """How one stretch `[t0, t1]` of the coupled system is integrated."""
+    """How one stretch `[t0, t1]` of the coupled system is integrated.
+
+    Noise-free with a fixed-step solver (the default) the state is the error form
+    `{error, positions, cost}` and `steps` equal steps cover the stretch; otherwise it is
+    `{state, estimate, positions, cost}` (and `nominal` with noise).
+    """
 
     observer: Observer
     settings: SolverSettings
     brownian: GridBrownianPath | None
     throw: bool = eqx.field(static=True, default=True)
+    steps: int = eqx.field(static=True, default=0)
+
+    @property
+    def error_form(self) -> bool:
+        return self.brownian is None and self.settings.fixed_step
 
     def __call__(self, t0, t1, y0, ts, max_steps: int):
-        if self.brownian is None:
+        if self.error_form:
+            terms = diffrax.MultiTerm(
+                self.observer.linear_term("error"),
+                diffrax.ODETerm(self.observer.error_field),
+            )
+            solver = self.settings.make_solver()
+            controller = diffrax.ConstantStepSize()
+            # Empty stretches (Case 1 intervals past t_final) take no step.
+            dt0 = jnp.where(t1 > t0, (t1 - t0) / self.steps, 1.0)
+            max_steps = self.steps
+        elif self.brownian is None:
             terms = diffrax.ODETerm(self.observer.vector_field)
             solver = self.settings.make_solver()
             controller = self.settings.controller(self.observer.policy)
@@ -131,12 +153,16 @@ def simulate(
     With `throw=True` a solver failure (e.g. `max_steps` reached) raises; with
     `throw=False` it is reported in `Trajectory.result` (useful inside `vmap`).
     """
-    return _integrate_jit(scenario, key, brownian, throw, _interval_count(scenario))
+    return _integrate_jit(
+        scenario, key, brownian, throw, _interval_count(scenario), fixed_steps(scenario)
+    )
 
 
 def _simulate_eager(scenario, key=None, *, brownian=None, throw=True) -> Trajectory:
     """`simulate` without `jit` (debugging, and the jit-equivalence test)."""
-    return _integrate(scenario, key, brownian, throw, _interval_count(scenario))
+    return _integrate(
+        scenario, key, brownian, throw, _interval_count(scenario), fixed_steps(scenario)
+    )
 
 
 simulate.__wrapped__ = _simulate_eager
@@ -149,6 +175,62 @@ def _interval_count(scenario: Scenario) -> int:
     return 0
 
 
+def _concrete_float(value) -> float | None:
+    try:
+        return float(value)
+    except (TypeError, jax.errors.ConcretizationTypeError):
+        return None
+
+
+def _knot_multiple(policy, t_final: float) -> int:
+    # Steps per [0, t_final] must be a multiple of this for the knots of a planned path
+    # to fall on steps (1 when they cannot be read, e.g. traced under an outer jit).
+    if isinstance(policy, RecedingHorizonGuidance):
+        spacing, start = policy.update_period, 0.0
+    elif isinstance(policy, OpenLoopGuidance):
+        spacing, start = _concrete_float(policy.knot_spacing), _concrete_float(policy.start)
+        if spacing is None or start is None:
+            return 1
+    else:
+        return 1
+    for parts in range(1, 4097):
+        step = t_final / parts
+        on_grid = all(
+            abs(x / step - round(x / step)) < 1e-7 for x in (spacing, start)
+        )
+        if on_grid:
+            return parts
+    return 1
+
+
+def fixed_steps(scenario: Scenario) -> int:
+    """The number of equal steps of a fixed-step solve (static; 0 for adaptive solvers).
+
+    Over `[0, t_final]`: the fewest steps of at most `solver.dt` on which every save time
+    and every knot of a planned path falls. For Case 1 it is the number of steps of each
+    switching interval: at most `dt` each, and with the save times on steps whenever the
+    period is a multiple of the save spacing (a traced period: over the longest interval
+    it could have, `t_final`).
+    """
+    settings = scenario.solver
+    if scenario.noise is not None or not settings.fixed_step:
+        return 0
+    t_final = scenario.t_final
+    save_parts = scenario.num_saves - 1
+    policy = scenario.policy
+    if isinstance(policy, SwitchingGuidance):
+        period = _concrete_float(policy.switch_period)
+        if period is None or policy.max_switches is not None:
+            period = t_final if period is None else period
+        spacing = t_final / save_parts
+        ratio = period / spacing
+        if abs(ratio - round(ratio)) < 1e-7 and round(ratio) >= 1:
+            return settings.steps(period, round(ratio))
+        return settings.steps(period)
+    multiple = math.lcm(save_parts, _knot_multiple(policy, t_final))
+    return settings.steps(t_final, multiple)
+
+
 def _planned(scenario: Scenario) -> Scenario:
     # The receding-horizon law depends on the covariance only, so its path is planned
     # first (see RecedingHorizonGuidance) and then followed like any open-loop path.
@@ -157,7 +239,25 @@ def _planned(scenario: Scenario) -> Scenario:
     return scenario
 
 
-def _integrate(scenario, key, brownian, throw, intervals) -> Trajectory:
+def _true_states(observer: Observer, state0, num_saves: int, t_final: float):
+    """The noise-free true state at the save times: `X_j = exp(j dt F0) X_0`, exact.
+
+    It does not depend on the sensors, so batches that share the process and the initial
+    condition compute it once (under `vmap` it is not batched).
+    """
+    linear = observer.linear_term("state")
+    spacing = t_final / (num_saves - 1)
+    (propagator, _), = linear.exponentials(spacing, [1.0]).values()
+
+    def advance(x, _):
+        x = propagator @ x
+        return x, x
+
+    _, later = jax.lax.scan(advance, state0, None, length=num_saves - 1)
+    return jnp.concatenate([state0[None], later])
+
+
+def _integrate(scenario, key, brownian, throw, intervals, steps=0) -> Trajectory:
     scenario = _planned(scenario)
     observer = Observer(scenario)
     mesh = scenario.mesh
@@ -169,7 +269,13 @@ def _integrate(scenario, key, brownian, throw, intervals) -> Trajectory:
         "positions": scenario.sensors.positions,
         "cost": jnp.zeros((), dtype),
     }
-    if scenario.noise is None:
+    if steps:
+        if key is not None or brownian is not None:
+            raise ValueError("key or brownian was given but scenario.noise is None")
+        state0 = y0.pop("state")
+        y0 = {"error": state0 - y0.pop("estimate"), **y0}
+        max_steps = steps
+    elif scenario.noise is None:
         if key is not None or brownian is not None:
             raise ValueError("key or brownian was given but scenario.noise is None")
         max_steps = scenario.solver.max_steps
@@ -197,14 +303,17 @@ def _integrate(scenario, key, brownian, throw, intervals) -> Trajectory:
             )
         y0["nominal"] = y0["state"]
         max_steps = scenario.steps + 1
-    solve = _Solver(observer, scenario.solver, brownian, throw=throw)
+    solve = _Solver(observer, scenario.solver, brownian, throw=throw, steps=steps)
     policy = scenario.policy
     if isinstance(policy, SwitchingGuidance):
-        ys, final, (steps, rejected, result) = _simulate_switching(
+        ys, final, (taken, rejected, result) = _simulate_switching(
             scenario, observer, policy, solve, y0, ts, max_steps, intervals
         )
     else:
-        ys, final, (steps, rejected, result) = solve(0.0, scenario.t_final, y0, ts, max_steps)
+        ys, final, (taken, rejected, result) = solve(0.0, scenario.t_final, y0, ts, max_steps)
+    if solve.error_form:
+        states = _true_states(observer, state0, scenario.num_saves, scenario.t_final)
+        ys = {**ys, "state": states, "estimate": states - ys["error"]}
     errors = ys["state"] - ys["estimate"]
     norms = error_norm(observer.mass, errors)
     # A fixed step beyond the stability limit blows up without any solver error.
@@ -224,7 +333,7 @@ def _integrate(scenario, key, brownian, throw, intervals) -> Trajectory:
         sensor_positions=observer.admissible(ys["positions"]),
         error_norms=norms,
         integrated_squared_error=final["cost"],
-        num_steps=jnp.asarray(steps),
+        num_steps=jnp.asarray(taken),
         num_rejected_steps=jnp.asarray(rejected),
         result=result,
     )
@@ -256,7 +365,7 @@ def _simulate_switching(scenario, observer, policy, solve, y0, ts, max_steps, n_
     def interval(y, bounds_k):
         t0, t1 = bounds_k
         saved, end, stats = solve(t0, t1, y, jnp.clip(ts, t0, t1), max_steps)
-        error = end["state"] - end["estimate"]
+        error = end["error"] if solve.error_form else end["state"] - end["estimate"]
         jumped = policy.next_positions(
             scenario.mesh,
             sensors.shape,

@@ -1,0 +1,408 @@
+"""Structure-exploiting time stepping, written as diffrax solvers.
+
+The coupled systems of jaxsense have a constant, stiff linear part and a non-stiff,
+sensor-dependent rest. For the error of the observer with `L = C*`,
+
+    M E' = A E + r(t, E, s),      r = -Q(s) E        (rates O(1): c^2 <= 1),
+    s'   = v(t, E, s),            cost' = E^T M E,
+
+with `A = -a1 K - a2 G - a3 M` (eigenvalues down to `-12 a1 / h^2`, about -400 at n = 80),
+and for the error covariance `P' = F0 P + P F0^T + R(t, P, s)`, `F0 = M^-1 A`.
+
+`LawsonRK` is an integrating-factor ("Lawson") Runge-Kutta method: the linear part is
+propagated exactly by `exp(c h F0)`, and an explicit Runge-Kutta tableau integrates the
+rest in the transformed variable. Its step is limited by the accuracy of the non-stiff
+part only, not by the stiffness, and the same propagators act on vectors (`E -> exp(hF0)
+E`) and on covariances (`P -> exp(hF0) P exp(hF0)^T`), which is why one method serves
+`simulate`, the expected error and (later) Riccati equations. The step is fixed: the
+exponentials are computed once per solve in `init` (dense, `scipy`-style Pade via
+`jax.scipy.linalg.expm`), so the solve must use `diffrax.ConstantStepSize` with steps
+that land on every save time and every kink of the velocity (`simulate` chooses them).
+
+`StiffLinearTerm` carries the linear part; the rest is an ordinary `diffrax.ODETerm`:
+
+    terms = diffrax.MultiTerm(StiffLinearTerm(...), diffrax.ODETerm(rest))
+    diffrax.diffeqsolve(terms, LawsonRK("rk4"), ...)
+
+Both compose with `SaveAt`, `RecursiveCheckpointAdjoint`, `jit`, `vmap` and `grad` like
+diffrax's own solvers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import ClassVar
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .fem import Tridiagonal
+
+# Explicit Runge-Kutta tableaus (c, a, b) for the Lawson methods.
+TABLEAUS: dict[str, tuple[tuple[float, ...], tuple[tuple[float, ...], ...], tuple[float, ...]]] = {
+    # Kutta's third-order method.
+    "rk3": ((0.0, 0.5, 1.0), ((), (0.5,), (-1.0, 2.0)), (1 / 6, 2 / 3, 1 / 6)),
+    # The classical fourth-order method: its nodes need only exp(h F0 / 2) and exp(h F0).
+    "rk4": (
+        (0.0, 0.5, 0.5, 1.0),
+        ((), (0.5,), (0.0, 0.5), (0.0, 0.0, 1.0)),
+        (1 / 6, 1 / 3, 1 / 3, 1 / 6),
+    ),
+}
+ORDERS = {"rk3": 3, "rk4": 4}
+
+
+class StiffLinearTerm(diffrax.AbstractTerm):
+    """The constant linear part `M y' = A y` of one leaf (`leaf`) of the state.
+
+    `form="vector"`: that leaf is a vector `E` and the non-stiff rate of that leaf is
+    given *before* the mass solve (`M E' = A E + r`), so every propagated rate is one
+    product with `exp(c h F0) M^-1`. `form="lyapunov"`: the leaf is a symmetric matrix
+    `P`, the linear part is `P -> F0 P + P F0^T` and the non-stiff rate is given as it is.
+    Other leaves have no linear part.
+    """
+
+    generator: Float[Array, "n n"]  # F0 = M^-1 A
+    mass_inverse: Float[Array, "n n"]
+    leaf: str = eqx.field(static=True)
+    form: str = eqx.field(static=True, default="vector")
+
+    def __check_init__(self):
+        if self.form not in ("vector", "lyapunov"):
+            raise ValueError(f"form={self.form!r} is invalid: choose 'vector' or 'lyapunov'")
+
+    @classmethod
+    def from_bands(cls, mass: Tridiagonal, system: Tridiagonal, leaf: str, form="vector"):
+        """The term for `M y' = A y` from the bands of `M` and `A`."""
+        mass_inverse = jnp.linalg.inv(mass.to_dense())  # cond(M) <= 3: accurate
+        return cls(mass_inverse @ system.to_dense(), mass_inverse, leaf, form)
+
+    def vf(self, t, y, args):
+        """The linear rate alone (`F0 E`, or `F0 P + P F0^T`); other leaves zero."""
+        out = jax.tree.map(jnp.zeros_like, y)
+        x = y[self.leaf]
+        rate = self.generator @ x
+        out[self.leaf] = rate + rate.T if self.form == "lyapunov" else rate
+        return out
+
+    def contr(self, t0, t1, **kwargs):
+        return t1 - t0
+
+    def prod(self, vf, control):
+        return jax.tree.map(lambda v: control * v, vf)
+
+    def exponentials(self, dt, fractions) -> dict:
+        """`exp(c dt F0)` (and `exp(c dt F0) M^-1` for vectors) for each fraction `c`."""
+        out = {}
+        for c in fractions:
+            e = jnp.eye(self.generator.shape[0], dtype=self.generator.dtype)
+            if c != 0.0:
+                e = jax.scipy.linalg.expm((c * dt) * self.generator)
+            out[c] = (e, e @ self.mass_inverse if self.form == "vector" else None)
+        return out
+
+    def propagate(self, exps: dict, c: float, y: dict) -> dict:
+        """`y` carried by the linear flow over `c dt` (other leaves unchanged)."""
+        if c == 0.0:
+            return y
+        e, _ = exps[c]
+        x = y[self.leaf]
+        x = e @ x if self.form == "vector" else e @ x @ e.T
+        return {**y, self.leaf: x}
+
+    def propagate_rate(self, exps: dict, c: float, r: dict) -> dict:
+        """A non-stiff rate carried by the linear flow over `c dt`."""
+        if self.form == "lyapunov":
+            return self.propagate(exps, c, r)
+        _, g = exps[c]
+        return {**r, self.leaf: g @ r[self.leaf]}
+
+
+_SCALINGS = 16  # doublings available to phi_functions: ||Z||_1 up to 0.5 * 2^16
+_TAYLOR_TERMS = 14  # at ||X||_1 <= 1/2 the truncation is below 0.5^14 / 14! ~ 7e-16
+
+
+def phi_functions(z: Float[Array, "n n"]) -> tuple[Array, Array, Array, Array, Array]:
+    """`(phi_0(z / 2), ..., phi_3(z / 2)) ` and `phi_k(z)` for `k = 0 ... 3`, the functions of
+    exponential integrators: `phi_0 = exp`, `phi_{k+1}(z) = (phi_k(z) - 1/k!) / z`.
+
+    Scaling and doubling: a Taylor series at `x = z / 2^s` (`||x||_1 <= 1/2`), then `s`
+    doublings `phi(2x)` from `phi(x)`:
+
+        e(2x)    = e^2,                 phi1(2x) = (e phi1 + phi1) / 2,
+        phi2(2x) = (phi1^2 + 2 phi2) / 4,  phi3(2x) = (phi1 phi2 + 2 phi3 + phi2) / 8.
+
+    No inverse of `z` is formed, so a singular or near-singular `z` (a slow mode) is fine.
+    Returns `(half, full)`, each a tuple `(phi_0, ..., phi_3)`.
+    """
+    norm = jnp.max(jnp.sum(jnp.abs(z), axis=0))
+    s = jnp.ceil(jnp.log2(jnp.maximum(norm, 1e-300) / 0.5))
+    s = eqx.error_if(
+        s, s > _SCALINGS, "the step is too large for phi_functions: reduce SolverSettings.dt"
+    )
+    s = jnp.maximum(s, 0.0)
+    x = z / 2.0**s
+    powers = [jnp.eye(z.shape[0], dtype=z.dtype)]
+    for _ in range(_TAYLOR_TERMS - 1):
+        powers.append(powers[-1] @ x)
+    phis = tuple(sum(p / math.factorial(j + k) for j, p in enumerate(powers)) for k in range(4))
+
+    def double(ph):
+        e, p1, p2, p3 = ph
+        return (
+            e @ e,
+            0.5 * (e @ p1 + p1),
+            0.25 * (p1 @ p1 + 2 * p2),
+            0.125 * (p1 @ p2 + 2 * p3 + p2),
+        )
+
+    def body(carry, i):
+        ph, half = carry
+        nxt = double(ph)
+        keep = lambda a, b: jnp.where(i < s, a, b)  # noqa: E731
+        # `half` is the value one doubling before the last.
+        half = jax.tree.map(lambda h, p: jnp.where(i == s - 1, p, h), half, ph)
+        return (jax.tree.map(keep, nxt, ph), half), None
+
+    (full, half), _ = jax.lax.scan(body, (phis, phis), jnp.arange(_SCALINGS))
+    # With s = 0 no doubling ran: the half-step functions come from a direct series.
+    half = jax.lax.cond(s == 0, lambda: _taylor(z / 2.0), lambda: half)
+    return half, full
+
+
+def _taylor(x):
+    powers = [jnp.eye(x.shape[0], dtype=x.dtype)]
+    for _ in range(_TAYLOR_TERMS - 1):
+        powers.append(powers[-1] @ x)
+    return tuple(sum(p / math.factorial(j + k) for j, p in enumerate(powers)) for k in range(4))
+
+
+# Exponential Runge-Kutta methods in the convention of Hochbruck & Ostermann (Acta Numerica
+# 2010): Y_i = exp(c_i h F0) y_n + h sum_j a_ij(h F0) N_j, y_{n+1} = exp(h F0) y_n +
+# h sum_i b_i(h F0) N_i. A coefficient is a list of (node, k, weight): sum weight *
+# phi_k(node * h F0).
+_P = tuple[tuple[float, int, float], ...]
+EXPONENTIAL_METHODS: dict[
+    str, tuple[tuple[float, ...], tuple[tuple[_P, ...], ...], tuple[_P, ...]]
+] = {
+    # Krogstad's ETDRK4-B (J. Comput. Phys. 203, 2005): stiff order 3 (Hochbruck &
+    # Ostermann), measured order 4-5 on the paper run.
+    "krogstad": (
+        (0.0, 0.5, 0.5, 1.0),
+        (
+            (),
+            (((0.5, 1, 0.5),),),
+            (((0.5, 1, 0.5), (0.5, 2, -1.0)), ((0.5, 2, 1.0),)),
+            (((1.0, 1, 1.0), (1.0, 2, -2.0)), (), ((1.0, 2, 2.0),)),
+        ),
+        (
+            ((1.0, 1, 1.0), (1.0, 2, -3.0), (1.0, 3, 4.0)),
+            ((1.0, 2, 2.0), (1.0, 3, -4.0)),
+            ((1.0, 2, 2.0), (1.0, 3, -4.0)),
+            ((1.0, 2, -1.0), (1.0, 3, 4.0)),
+        ),
+    ),
+}
+
+
+def _unwrap(term) -> StiffLinearTerm:
+    # diffeqsolve wraps every term for the direction of time (forward only here).
+    while not isinstance(term, StiffLinearTerm):
+        term = term.term
+    return term
+
+
+def _axpy(scale, x: dict, y: dict) -> dict:
+    return jax.tree.map(lambda a, b: scale * a + b, x, y)
+
+
+class LawsonRK(diffrax.AbstractSolver):
+    """An integrating-factor (Lawson) Runge-Kutta method with fixed steps.
+
+    For `y' = F0 y + N(t, y)` and an explicit tableau `(c, a, b)`, one step of size `h` is
+
+        Y_i     = exp(c_i h F0) y_n + h sum_j a_ij exp((c_i - c_j) h F0) N(t_n + c_j h, Y_j),
+        y_{n+1} = exp(h F0) y_n + h sum_i b_i exp((1 - c_i) h F0) N(t_n + c_i h, Y_i),
+
+    exact for the linear part and of the tableau's order in the step for the rest
+    (`"rk4"`: 4, `"rk3"`: 3). `terms` is `MultiTerm(StiffLinearTerm, ODETerm)`. Every step must have
+    the size of the first one (use `diffrax.ConstantStepSize`); the step is checked at run
+    time. Dense output between steps is linear: make the save times fall on steps.
+    """
+
+    tableau: str = eqx.field(static=True, default="rk4")
+
+    term_structure: ClassVar = diffrax.MultiTerm[tuple[StiffLinearTerm, diffrax.AbstractTerm]]
+    interpolation_cls: ClassVar[Callable[..., diffrax.LocalLinearInterpolation]] = (
+        diffrax.LocalLinearInterpolation
+    )
+
+    def __check_init__(self):
+        if self.tableau not in TABLEAUS:
+            raise ValueError(
+                f"tableau={self.tableau!r} is invalid: choose one of {tuple(TABLEAUS)}"
+            )
+
+    def order(self, terms):
+        return ORDERS[self.tableau]
+
+    def _fractions(self) -> list[float]:
+        c, a, b = TABLEAUS[self.tableau]
+        needed = set(c) | {1.0}
+        needed |= {c[i] - c[j] for i, row in enumerate(a) for j, aij in enumerate(row) if aij}
+        needed |= {1.0 - ci for ci, bi in zip(c, b, strict=True) if bi}
+        return sorted(needed)
+
+    def init(self, terms, t0, t1, y0, args):
+        linear = _unwrap(terms.terms[0])
+        dt = t1 - t0
+        return dt, linear.exponentials(dt, self._fractions())
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        del made_jump
+        linear, rest = _unwrap(terms.terms[0]), terms.terms[1]
+        h0, exps = solver_state
+        c, a, b = TABLEAUS[self.tableau]
+        h = t1 - t0
+        # The propagators belong to the first step's size: refuse any other step.
+        h = eqx.error_if(
+            h,
+            jnp.abs(h - h0) > 1e-9 * jnp.abs(h0),
+            "LawsonRK needs equal steps: use diffrax.ConstantStepSize (and t1 - t0 a "
+            "whole multiple of dt0)",
+        )
+        carried = {}  # exp(c_i h F0) y_n, shared between stages with equal nodes
+
+        def at(ci):
+            if ci not in carried:
+                carried[ci] = linear.propagate(exps, ci, y0)
+            return carried[ci]
+
+        def combine(target, coefficients, rates):
+            # Group the rates by their propagation fraction: one product per fraction.
+            groups: dict[float, dict] = {}
+            for cj, coef, r in zip(c, coefficients, rates, strict=False):
+                if coef:
+                    scaled = jax.tree.map(lambda v, coef=coef: coef * v, r)
+                    frac = target - cj
+                    groups[frac] = (
+                        scaled if frac not in groups else _axpy(1.0, scaled, groups[frac])
+                    )
+            y = at(target)
+            for frac, r in groups.items():
+                y = _axpy(h, linear.propagate_rate(exps, frac, r), y)
+            return y
+
+        rates = []
+        for i, ci in enumerate(c):
+            stage = y0 if i == 0 else combine(ci, a[i], rates)
+            rates.append(rest.vf(t0 + ci * h, stage, args))
+        y1 = combine(1.0, b, rates)
+        return y1, None, dict(y0=y0, y1=y1), solver_state, diffrax.RESULTS.successful
+
+    def func(self, terms, t0, y0, args):
+        linear, rest = _unwrap(terms.terms[0]), terms.terms[1]
+        vf = rest.vf(t0, y0, args)
+        if linear.form == "vector":
+            vf = {**vf, linear.leaf: linear.mass_inverse @ vf[linear.leaf]}
+        return _axpy(1.0, linear.vf(t0, y0, args), vf)
+
+
+class ExponentialRK(diffrax.AbstractSolver):
+    """An exponential Runge-Kutta method with fixed steps, for `M E' = A E + r(t, y)`.
+
+    `method="krogstad"` is Krogstad's fourth-order ETDRK4-B. The coefficients
+    `a_ij(h F0) M^-1` and `b_i(h F0) M^-1` are dense matrices computed once per solve from
+    `phi_functions` (or taken from `StiffLinearTerm`'s cache for the same step), so a step
+    is four evaluations of the sensor terms and eleven matrix-vector products; for the
+    non-stiff leaves (positions, cost) the coefficients are their `h F0 -> 0` limits, the
+    classical RK4 tableau. Unlike the Lawson methods the linear part enters the
+    coefficients through `phi_k`, which removes the order reduction of integrating factors
+    on stiff problems (measured: 1.6e-7 against 8.8e-5 for Lawson RK4 at h = 0.05 on the
+    paper run). Vector form only (`StiffLinearTerm(form="vector")`).
+    """
+
+    method: str = eqx.field(static=True, default="krogstad")
+
+    term_structure: ClassVar = diffrax.MultiTerm[tuple[StiffLinearTerm, diffrax.AbstractTerm]]
+    interpolation_cls: ClassVar[Callable[..., diffrax.LocalLinearInterpolation]] = (
+        diffrax.LocalLinearInterpolation
+    )
+
+    def __check_init__(self):
+        if self.method not in EXPONENTIAL_METHODS:
+            raise ValueError(
+                f"method={self.method!r} is invalid: choose one of {tuple(EXPONENTIAL_METHODS)}"
+            )
+
+    def order(self, terms):
+        return 4
+
+    def init(self, terms, t0, t1, y0, args):
+        linear = _unwrap(terms.terms[0])
+        if linear.form != "vector":
+            raise ValueError("ExponentialRK integrates the vector form only: use LawsonRK")
+        dt = t1 - t0
+        return dt, exponential_coefficients(linear, dt, self.method)
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        del made_jump
+        linear, rest = _unwrap(terms.terms[0]), terms.terms[1]
+        h0, (propagators, a_mats, b_mats) = solver_state
+        c, a_spec, b_spec = EXPONENTIAL_METHODS[self.method]
+        h = t1 - t0
+        h = eqx.error_if(
+            h,
+            jnp.abs(h - h0) > 1e-9 * jnp.abs(h0),
+            "ExponentialRK needs equal steps: use diffrax.ConstantStepSize (and t1 - t0 a "
+            "whole multiple of dt0)",
+        )
+        leaf = linear.leaf
+
+        def stage(node, coefficient_rows, mats, rates):
+            y = {**y0, leaf: propagators[node] @ y0[leaf]} if node else y0
+            for spec, mat, r in zip(coefficient_rows, mats, rates, strict=False):
+                if not spec:
+                    continue
+                scalar = sum(w / math.factorial(k) for _, k, w in spec)
+                y = {
+                    name: value + h * (mat @ r[name] if name == leaf else scalar * r[name])
+                    for name, value in y.items()
+                }
+            return y
+
+        rates = [rest.vf(t0, y0, args)]
+        for i in range(1, len(c)):
+            y = stage(c[i], a_spec[i], a_mats[i], rates)
+            rates.append(rest.vf(t0 + c[i] * h, y, args))
+        y1 = stage(1.0, b_spec, b_mats, rates)
+        return y1, None, dict(y0=y0, y1=y1), solver_state, diffrax.RESULTS.successful
+
+    def func(self, terms, t0, y0, args):
+        linear, rest = _unwrap(terms.terms[0]), terms.terms[1]
+        vf = rest.vf(t0, y0, args)
+        vf = {**vf, linear.leaf: linear.mass_inverse @ vf[linear.leaf]}
+        return _axpy(1.0, linear.vf(t0, y0, args), vf)
+
+
+def exponential_coefficients(linear: StiffLinearTerm, dt, method: str = "krogstad"):
+    """The matrices of one step of `method` with step `dt`: propagators `exp(c dt F0)` by
+    node, and `a_ij(dt F0) M^-1`, `b_i(dt F0) M^-1` (None where a coefficient is zero)."""
+    c, a_spec, b_spec = EXPONENTIAL_METHODS[method]
+    half, full = phi_functions(dt * linear.generator)
+    table = {0.5: half, 1.0: full}
+
+    def matrix(spec):
+        if not spec:
+            return None
+        return sum(w * table[node][k] for node, k, w in spec) @ linear.mass_inverse
+
+    propagators = {node: table[node][0] for node in set(c) if node}
+    propagators[1.0] = full[0]
+    a_mats = tuple(tuple(matrix(spec) for spec in row) for row in a_spec)
+    b_mats = tuple(matrix(spec) for spec in b_spec)
+    return propagators, a_mats, b_mats
