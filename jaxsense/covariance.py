@@ -109,6 +109,11 @@ def predict(
         trace = jnp.sum(observer.mass.matvec(p).diagonal())
         return trace, observer.admissible(y["positions"])
 
+    if settings.fixed_step:
+        # The Lyapunov equation keeps the adaptive Tsit5 at the settings' tolerances: the
+        # exponential methods are written for vectors, and the integrating-factor
+        # (Lawson) form for matrices loses order on this stiff problem.
+        settings = SolverSettings("tsit5", settings.rtol, settings.atol, settings.max_steps)
     subs = [diffrax.SubSaveAt(t1=True)]
     if ts is not None:
         subs.append(diffrax.SubSaveAt(ts=ts, fn=summary))

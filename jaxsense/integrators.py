@@ -70,6 +70,8 @@ class StiffLinearTerm(diffrax.AbstractTerm):
     mass_inverse: Float[Array, "n n"]
     leaf: str = eqx.field(static=True)
     form: str = eqx.field(static=True, default="vector")
+    cached_step: Float[Array, ""] | None = None
+    cached_phis: tuple | None = None  # phi_functions(cached_step * F0)
 
     def __check_init__(self):
         if self.form not in ("vector", "lyapunov"):
@@ -95,12 +97,36 @@ class StiffLinearTerm(diffrax.AbstractTerm):
     def prod(self, vf, control):
         return jax.tree.map(lambda v: control * v, vf)
 
+    def with_step(self, dt) -> StiffLinearTerm:
+        """The same term with the `phi` functions of `dt F0` computed once: every solve
+        whose steps have that size reuses them (Case 1 intervals, receding horizons)."""
+        dt = jnp.asarray(dt, self.generator.dtype)
+        return eqx.tree_at(
+            lambda t: (t.cached_step, t.cached_phis),
+            self,
+            (dt, phi_functions(dt * self.generator)),
+            is_leaf=lambda x: x is None,
+        )
+
+    def phis(self, dt):
+        """`phi_functions(dt F0)`, from the cache when `dt` is its step."""
+        if self.cached_phis is None:
+            return phi_functions(dt * self.generator)
+        same = jnp.abs(dt - self.cached_step) <= 1e-12 * jnp.abs(self.cached_step)
+        return jax.lax.cond(
+            same, lambda: self.cached_phis, lambda: phi_functions(dt * self.generator)
+        )
+
     def exponentials(self, dt, fractions) -> dict:
         """`exp(c dt F0)` (and `exp(c dt F0) M^-1` for vectors) for each fraction `c`."""
+        half, full = self.phis(dt)
         out = {}
         for c in fractions:
-            e = jnp.eye(self.generator.shape[0], dtype=self.generator.dtype)
-            if c != 0.0:
+            if c == 0.0:
+                e = jnp.eye(self.generator.shape[0], dtype=self.generator.dtype)
+            elif c in (0.5, 1.0):
+                e = (half if c == 0.5 else full)[0]
+            else:
                 e = jax.scipy.linalg.expm((c * dt) * self.generator)
             out[c] = (e, e @ self.mass_inverse if self.form == "vector" else None)
         return out
@@ -393,7 +419,7 @@ def exponential_coefficients(linear: StiffLinearTerm, dt, method: str = "krogsta
     """The matrices of one step of `method` with step `dt`: propagators `exp(c dt F0)` by
     node, and `a_ij(dt F0) M^-1`, `b_i(dt F0) M^-1` (None where a coefficient is zero)."""
     c, a_spec, b_spec = EXPONENTIAL_METHODS[method]
-    half, full = phi_functions(dt * linear.generator)
+    half, full = linear.phis(dt)
     table = {0.5: half, 1.0: full}
 
     def matrix(spec):

@@ -53,6 +53,7 @@ class StudyConfig:
     sigma_max: float = 1.0  # d outside the support; not stated (unused without noise)
     elements: int = 80  # n, paper
     quadrature: int = 2  # Gauss points per element, paper
+    sensor_rule: str = "gauss"  # the paper's composite rule for the sensor integrals too
     t_final: float = 10.0  # not stated: 1.5 transport times l/a2
     saves: int = 201  # output resolution (every 0.05 s)
     gamma: float = 1.0  # Case 2 gain; not stated
@@ -138,7 +139,7 @@ def make_scenario(
             QuarticNoiseProfile(config.half_width, config.sigma_min, config.sigma_max),
         ),
         process=Process(config.diffusion, config.advection, config.decay),
-        mesh=Mesh(config.elements, config.length, config.quadrature),
+        mesh=Mesh(config.elements, config.length, config.quadrature, config.sensor_rule),
         policy=make_policy(policy, config),
         t_final=config.t_final,
         num_saves=config.saves,

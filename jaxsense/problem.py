@@ -368,7 +368,5 @@ class Scenario(eqx.Module):
         model for design or onboard prediction."""
         if n_elements is None or n_elements == self.mesh.n_elements:
             return self
-        mesh = Mesh(
-            n_elements, self.mesh.length, self.mesh.quadrature_order, self.mesh.sensor_rule
-        )
+        mesh = Mesh(n_elements, self.mesh.length, self.mesh.quadrature_order, self.mesh.sensor_rule)
         return eqx.tree_at(lambda s: s.mesh, self, mesh)

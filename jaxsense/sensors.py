@@ -184,9 +184,12 @@ class SupportRule(eqx.Module):
         """Values of the Galerkin field `sum_i X_i phi_i` at the rule's points."""
         zero = jnp.zeros(1, coefficients.dtype)
         full = jnp.concatenate([zero, coefficients, zero])
-        nodal = jax.vmap(lambda f: jax.lax.dynamic_slice(full, (f,), (self.window + 1,)))(
-            self.first
-        )
+        if self.window == mesh.n_elements:  # every element: no gather
+            nodal = jnp.broadcast_to(full, (self.first.shape[0], full.shape[0]))
+        else:
+            nodal = jax.vmap(lambda f: jax.lax.dynamic_slice(full, (f,), (self.window + 1,)))(
+                self.first
+            )
         left, right = nodal[:, :-1, None, None], nodal[:, 1:, None, None]
         return left * (1.0 - self.tau) + right * self.tau
 
@@ -200,6 +203,8 @@ class SupportRule(eqx.Module):
 
     def _place(self, mesh: Mesh, local: Float[Array, "m k"]) -> Float[Array, "m n1"]:
         # Each window's values into a vector over all n + 1 nodes (both ends included).
+        if self.window == mesh.n_elements:
+            return local
         zeros = jnp.zeros(mesh.n_elements + 1, local.dtype)
         return jax.vmap(lambda v, f: jax.lax.dynamic_update_slice(zeros, v, (f,)))(
             local, self.first

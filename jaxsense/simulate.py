@@ -72,6 +72,7 @@ class _Solver(eqx.Module):
     brownian: GridBrownianPath | None
     throw: bool = eqx.field(static=True, default=True)
     steps: int = eqx.field(static=True, default=0)
+    linear: object = None  # integrators.StiffLinearTerm of the error, with its step cached
 
     @property
     def error_form(self) -> bool:
@@ -79,10 +80,7 @@ class _Solver(eqx.Module):
 
     def __call__(self, t0, t1, y0, ts, max_steps: int):
         if self.error_form:
-            terms = diffrax.MultiTerm(
-                self.observer.linear_term("error"),
-                diffrax.ODETerm(self.observer.error_field),
-            )
+            terms = diffrax.MultiTerm(self.linear, diffrax.ODETerm(self.observer.error_field))
             solver = self.settings.make_solver()
             controller = diffrax.ConstantStepSize()
             # Empty stretches (Case 1 intervals past t_final) take no step.
@@ -158,6 +156,15 @@ def simulate(
     )
 
 
+def simulate_static(
+    scenario: Scenario, key=None, *, brownian=None, throw: bool = True, steps: int = 0
+) -> Trajectory:
+    """`simulate` with the fixed-step count given (for callers that trace the scenario,
+    e.g. `sweep.run` under `vmap`, where `fixed_steps` cannot read the values)."""
+    steps = steps if steps else fixed_steps(scenario)
+    return _integrate(scenario, key, brownian, throw, _interval_count(scenario), steps)
+
+
 def _simulate_eager(scenario, key=None, *, brownian=None, throw=True) -> Trajectory:
     """`simulate` without `jit` (debugging, and the jit-equivalence test)."""
     return _integrate(
@@ -195,9 +202,7 @@ def _knot_multiple(policy, t_final: float) -> int:
         return 1
     for parts in range(1, 4097):
         step = t_final / parts
-        on_grid = all(
-            abs(x / step - round(x / step)) < 1e-7 for x in (spacing, start)
-        )
+        on_grid = all(abs(x / step - round(x / step)) < 1e-7 for x in (spacing, start))
         if on_grid:
             return parts
     return 1
@@ -220,8 +225,7 @@ def fixed_steps(scenario: Scenario) -> int:
     policy = scenario.policy
     if isinstance(policy, SwitchingGuidance):
         period = _concrete_float(policy.switch_period)
-        if period is None or policy.max_switches is not None:
-            period = t_final if period is None else period
+        period = t_final if period is None else period
         spacing = t_final / save_parts
         ratio = period / spacing
         if abs(ratio - round(ratio)) < 1e-7 and round(ratio) >= 1:
@@ -247,7 +251,7 @@ def _true_states(observer: Observer, state0, num_saves: int, t_final: float):
     """
     linear = observer.linear_term("state")
     spacing = t_final / (num_saves - 1)
-    (propagator, _), = linear.exponentials(spacing, [1.0]).values()
+    ((propagator, _),) = linear.exponentials(spacing, [1.0]).values()
 
     def advance(x, _):
         x = propagator @ x
@@ -303,8 +307,14 @@ def _integrate(scenario, key, brownian, throw, intervals, steps=0) -> Trajectory
             )
         y0["nominal"] = y0["state"]
         max_steps = scenario.steps + 1
-    solve = _Solver(observer, scenario.solver, brownian, throw=throw, steps=steps)
     policy = scenario.policy
+    linear = None
+    if steps:
+        stretch = scenario.t_final
+        if isinstance(policy, SwitchingGuidance):
+            stretch = jnp.minimum(jnp.asarray(policy.switch_period, dtype), scenario.t_final)
+        linear = observer.linear_term("error").with_step(stretch / steps)
+    solve = _Solver(observer, scenario.solver, brownian, throw=throw, steps=steps, linear=linear)
     if isinstance(policy, SwitchingGuidance):
         ys, final, (taken, rejected, result) = _simulate_switching(
             scenario, observer, policy, solve, y0, ts, max_steps, intervals

@@ -22,7 +22,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from .guidance import SwitchingGuidance
 from .problem import Scenario
-from .simulate import Trajectory, simulate
+from .simulate import Trajectory, fixed_steps, simulate_static
 
 # The scenario leaf each named grid axis sets.
 AXES: dict[str, Callable[[Scenario], Array]] = {
@@ -184,31 +184,87 @@ def _replace(scenario: Scenario, **fields) -> Scenario:
     return Scenario(**values)
 
 
-def _run_one(scenario: Scenario, key) -> Trajectory:
-    return simulate(scenario, key, throw=False)
+def split_shared(batch: Scenario) -> tuple[Scenario, Scenario]:
+    """`(varying, shared)`: the leaves that differ between members keep their batch axis,
+    the others are taken once (so operators, propagators and the true state built from
+    them are computed once per batch, not once per member). `eqx.combine` joins them.
+    """
+
+    def varies(leaf) -> bool:
+        values = np.asarray(leaf)
+        return not np.all(values == values[:1])
+
+    mask = jax.tree.map(varies, batch)
+    if not any(jax.tree.leaves(mask)):  # identical members: batch the positions anyway
+        mask = eqx.tree_at(lambda s: s.sensors.positions, mask, True)
+    varying = eqx.filter(batch, mask)
+    shared = jax.tree.map(lambda leaf, v: None if v else leaf[0], batch, mask)
+    return varying, shared
 
 
-@eqx.filter_jit
-def run(batch: Scenario, keys: PRNGKeyArray | None = None) -> Trajectory:
-    """`simulate` every member of `batch` in one vmapped, compiled call.
+def _static_steps(batch: Scenario) -> int:
+    # The fixed-step count must be static: the largest any member needs (all members of
+    # a fixed-step batch then take the same steps, so vmap loses nothing to lockstep).
+    size = batch_size(batch)
+    return max(
+        fixed_steps(member(batch, i))
+        for i in sorted({0, size - 1, *range(0, size, max(1, size // 16))})
+    )
+
+
+MODES = ("auto", "vmap", "map")
+
+
+def run(
+    batch: Scenario,
+    keys: PRNGKeyArray | None = None,
+    *,
+    mode: str = "auto",
+    batch_size: int | None = None,
+) -> Trajectory:
+    """`simulate` every member of `batch` in one compiled call.
+
+    Only the leaves that vary between members are batched (`split_shared`). `mode`:
+
+    - `"vmap"`: one batched solve. Best when every member takes the same steps: the
+      fixed-step solvers (the default), and every noisy run.
+    - `"map"`: `jax.lax.map(..., batch_size=batch_size)`, members in sequence (or in
+      vmapped chunks of `batch_size`). Best for adaptive solvers, whose members take
+      different step counts: under `vmap` every member pays for the slowest one (measured
+      lockstep efficiency 0.5-0.9).
+    - `"auto"`: `"map"` for adaptive noise-free batches, `"vmap"` otherwise.
 
     `keys` (one per member) is required when the batch has noise. Failed members carry
     their code in `Trajectory.result`; the others are unaffected.
     """
-    if keys is None:
-        return jax.vmap(lambda s: _run_one(s, None))(batch)
-    return jax.vmap(_run_one)(batch, keys)
+    if mode not in MODES:
+        raise ValueError(f"mode={mode!r} is invalid: choose one of {MODES}")
+    if batch_size is not None and (not isinstance(batch_size, int) or batch_size < 1):
+        raise ValueError(f"batch_size={batch_size!r} is invalid: need an integer >= 1 or None")
+    if mode == "auto":
+        adaptive = batch.noise is None and not batch.solver.fixed_step
+        mode = "map" if adaptive else "vmap"
+    varying, shared = split_shared(batch)
+    steps = _static_steps(batch) if batch.noise is None else 0
+    return _run(varying, shared, keys, mode, batch_size, steps)
 
 
 @eqx.filter_jit
-def run_many(batches: Mapping[str, Scenario], keys: PRNGKeyArray | None = None) -> dict:
-    """Several batches (e.g. one per policy kind) in one compiled call."""
-    return {
-        name: jax.vmap(lambda s: _run_one(s, None))(b)
-        if keys is None
-        else jax.vmap(_run_one)(b, keys)
-        for name, b in batches.items()
-    }
+def _run(varying, shared, keys, mode, chunk, steps) -> Trajectory:
+    def one(args):
+        part, key = args
+        scenario = eqx.combine(part, shared)
+        return simulate_static(scenario, key, throw=False, steps=steps)
+
+    args = (varying, keys)
+    if mode == "vmap":
+        return jax.vmap(one)(args)
+    return jax.lax.map(one, args, batch_size=chunk)
+
+
+def run_many(batches: Mapping[str, Scenario], keys: PRNGKeyArray | None = None, **options) -> dict:
+    """Several batches (e.g. one per policy kind), each as `run` does it."""
+    return {name: run(b, keys, **options) for name, b in batches.items()}
 
 
 def device_mesh(devices: Sequence[jax.Device] | None = None) -> jax.sharding.Mesh:

@@ -6,7 +6,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsense import FixedGuidance, LyapunovGuidance, Mesh, Scenario, Sensors, simulate
+from jaxsense import (
+    FixedGuidance,
+    LyapunovGuidance,
+    Mesh,
+    Scenario,
+    Sensors,
+    SolverSettings,
+    simulate,
+)
 from jaxsense.covariance import initial_second_moment
 from jaxsense.guidance import OpenLoopGuidance, SwitchingGuidance
 from jaxsense.montecarlo import run_ensemble
@@ -38,7 +46,9 @@ def scenario(policy=FIXED, noise=None, positions=(0.35, 0.65)) -> Scenario:
 @pytest.mark.parametrize("policy", [FixedGuidance(), PATH], ids=["fixed", "open-loop"])
 def test_without_noise_the_expected_error_is_the_realised_error(policy):
     # P(0) = e0 e0^T and S = 0 give P(t) = e(t) e(t)^T: tr(M P) = ||e||^2 exactly.
-    run = simulate(scenario(policy))
+    # Both solves adaptive at rtol 1e-10 (simulate's default fixed-step method is
+    # accurate to ~1e-7 only, tests/test_integrators.py).
+    run = simulate(eqx.tree_at(lambda s: s.solver, scenario(policy), SolverSettings("tsit5")))
     expected = expected_error(scenario(policy))
     tolerance = {"rtol": 1e-8}  # two adaptive solves at rtol 1e-10
     np.testing.assert_allclose(

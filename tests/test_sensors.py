@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from jaxsense import (
+    LyapunovGuidance,
     Mesh,
     QuarticNoiseProfile,
     SmoothedBox,
@@ -156,7 +157,7 @@ def test_autodiff_dc_ds_matches_central_differences_and_the_hand_derivative():
     [([0.5], 80, 2), ([0.4567], 80, 2), ([0.3, 0.37], 80, 3), ([0.2, 0.55, 0.81], 50, 4)],
 )
 def test_observer_gain_matches_independent_quadrature(positions, n, order):
-    mesh = Mesh(n, quadrature_order=order)
+    mesh = Mesh(n, quadrature_order=order, sensor_rule="gauss")
     shape = SmoothedBox(0.1)
     q = np.asarray(assemble_observer_gain(mesh, shape, jnp.asarray(positions)).to_dense())
     expected = ref.observer_gain(n, 1.0, order, positions, 0.1)
@@ -177,7 +178,7 @@ def test_observer_gain_matches_independent_quadrature(positions, n, order):
 
 
 def observer_gain_error(n, s, order):
-    mesh = Mesh(n, quadrature_order=order)
+    mesh = Mesh(n, quadrature_order=order, sensor_rule="gauss")
     q = np.asarray(assemble_observer_gain(mesh, SmoothedBox(0.1), jnp.asarray([s])).to_dense())
     exact = ref.observer_gain_exact(n, 1.0, [s], 0.1)
     return np.abs(q - exact).max() / np.abs(exact).max()
@@ -205,7 +206,11 @@ def test_observer_gain_converges_algebraically_when_breakpoints_cut_elements():
     # 20 vs 40 points agree to ~2e-6 relative, not to rounding.
     shape, s = SmoothedBox(0.1), jnp.asarray([0.4567])
     q20, q40 = (
-        np.asarray(assemble_observer_gain(Mesh(80, quadrature_order=q), shape, s).to_dense())
+        np.asarray(
+            assemble_observer_gain(
+                Mesh(80, quadrature_order=q, sensor_rule="gauss"), shape, s
+            ).to_dense()
+        )
         for q in (20, 40)
     )
     assert np.abs(q20 - q40).max() / np.abs(q40).max() < 5e-6
@@ -224,8 +229,7 @@ def test_observer_gain_derivative_matches_central_differences():
     for k in range(2):
         e = jnp.zeros(2).at[k].set(step)
         fd = (dense_q(p0 + e) - dense_q(p0 - e)) / (2 * step)
-        # Q is piecewise polynomial in s (smooth unless a Gauss point crosses a
-        # breakpoint within ±step): truncation ~1e-12, rounding 1e-17 / 1e-6
+        # With the exact rule Q is smooth in s: truncation ~1e-12, rounding 1e-17 / 1e-6
         np.testing.assert_allclose(jac[..., k], fd, atol=1e-8)
         assert np.abs(jac[..., k]).max() > 0.1
     # sensor k only moves the rows and columns of the hats under its own support
@@ -239,7 +243,7 @@ def test_observer_gain_derivative_matches_central_differences():
 
 def test_noise_input_vectors_match_independent_quadrature():
     n, order, dxi = 60, 3, 0.1
-    mesh = Mesh(n, quadrature_order=order)
+    mesh = Mesh(n, quadrature_order=order, sensor_rule="gauss")
     shape, noise = SmoothedBox(dxi), QuarticNoiseProfile(dxi, 0.2, 1.5)
     positions = [0.33, 0.5, 0.71]
     rows = np.asarray(noise_input_vectors(mesh, shape, noise, jnp.asarray(positions)))
@@ -252,6 +256,97 @@ def test_noise_input_vectors_match_independent_quadrature():
             lambda x, s=s: ref.paper_box(x, s, dxi) * ref.noise_profile(x, s, dxi, 0.2, 1.5),
         )
         np.testing.assert_allclose(rows[k], expected, rtol=EXACT, atol=EXACT * expected.max())
+
+
+# ---------------------------------------------------------------- the exact support rule
+
+
+def piecewise_exact(n, positions, dxi, integrand):
+    """`∫ integrand(x, s_k)` against every hat, element by element, cut at every
+    breakpoint of `c` and `d`, 6 Gauss points per piece (independent of the library)."""
+    h = 1.0 / n
+    rows = []
+    for s in positions:
+        cuts = [s + f * dxi for f in (-1.0, -0.6, 0.6, 1.0)]
+        edges = np.unique(np.concatenate([np.arange(n + 1) * h, cuts]))
+        edges = edges[(edges >= s - dxi) & (edges <= s + dxi)]
+        tau, w = np.polynomial.legendre.leggauss(6)
+        a, b = edges[:-1, None], edges[1:, None]
+        x = (0.5 * (a + b) + 0.5 * (b - a) * tau[None, :]).ravel()
+        weights = (0.5 * (b - a) * w[None, :]).ravel()
+        rows.append(ref.hats(n, 1.0, x) @ (weights * integrand(x, s)))
+    return np.stack(rows)
+
+
+@pytest.mark.parametrize("positions", [[0.5], [0.4567], [0.1, 0.9], [0.2, 0.55, 0.8123]])
+def test_exact_rule_observer_gain_matches_independent_exact_integration(positions):
+    mesh = Mesh(80)  # sensor_rule="exact", the default
+    assert mesh.sensor_rule == "exact"
+    q = np.asarray(
+        assemble_observer_gain(mesh, SmoothedBox(0.1), jnp.asarray(positions)).to_dense()
+    )
+    expected = ref.observer_gain_exact(80, 1.0, positions, 0.1)
+    # both exact (degree-8 pieces, 5 and 6 Gauss points): rounding only
+    np.testing.assert_allclose(q, expected, rtol=0, atol=1e-15 * np.abs(expected).max() * 80)
+    e = np.random.default_rng(0).standard_normal(79)
+    applied = apply_observer_gain(mesh, SmoothedBox(0.1), jnp.asarray(positions), jnp.asarray(e))
+    np.testing.assert_allclose(applied, expected @ e, rtol=1e-12, atol=1e-15)
+
+
+def test_exact_rule_noise_inputs_and_case2_integrand_match_independent_integration():
+    n, dxi, positions = 80, 0.1, [0.33, 0.4567, 0.71]
+    mesh = Mesh(n)
+    shape, noise = SmoothedBox(dxi), QuarticNoiseProfile(dxi, 0.2, 1.5)
+    rows = np.asarray(noise_input_vectors(mesh, shape, noise, jnp.asarray(positions)))
+    expected = piecewise_exact(
+        n,
+        positions,
+        dxi,
+        lambda x, s: ref.paper_box(x, s, dxi) * ref.noise_profile(x, s, dxi, 0.2, 1.5),
+    )
+    np.testing.assert_allclose(rows, expected, rtol=0, atol=1e-14 * np.abs(expected).max())
+    # Case 2 (3.16) with gamma = 1: -2 ∫ c ∂c/∂s e^2, e piecewise linear.
+    e = np.sin(np.arange(1, n) * 0.3)
+    full = np.concatenate([[0.0], e, [0.0]])
+    grid = np.linspace(0.0, 1.0, n + 1)
+    seen = piecewise_exact(
+        n,
+        positions,
+        dxi,
+        lambda x, s: (
+            ref.paper_box(x, s, dxi) * ref.paper_box_ds(x, s, dxi) * np.interp(x, grid, full) ** 2
+        ),
+    ).sum(axis=1)  # the hats sum to 1 inside the domain
+    velocity = LyapunovGuidance(1.0).velocity(mesh, shape, jnp.asarray(positions), jnp.asarray(e))
+    np.testing.assert_allclose(velocity, -2.0 * seen, rtol=1e-12)
+
+
+def test_exact_rule_is_smooth_in_the_position_and_the_gauss_rule_is_not():
+    # Second differences of the Case 2 velocity along s, at spacing 1e-5: O(step^2 v'')
+    # for a smooth function (~1e-7 here), O(step) jumps of v' for a kinked one.
+    e = jnp.sin(jnp.arange(1, 80) * 0.3)
+    centres = jnp.linspace(0.3, 0.32, 2001)
+    law = LyapunovGuidance(1.0)
+
+    def second_differences(rule):
+        mesh = Mesh(80, sensor_rule=rule)
+        v = jax.vmap(lambda s: law.velocity(mesh, SmoothedBox(0.1), s[None], e)[0])(centres)
+        return np.abs(np.diff(np.asarray(v), 2)).max()
+
+    assert second_differences("exact") < 1e-6
+    assert second_differences("gauss") > 1e-5
+
+
+def test_exact_rule_visits_only_the_support_window():
+    from jaxsense.sensors import support_window
+
+    assert support_window(Mesh(80), SmoothedBox(0.1)) == 17  # ceil(0.2 / 0.0125) + 1
+    assert support_window(Mesh(8000), SmoothedBox(0.1)) == 1601
+    assert support_window(Mesh(80), SmoothedBox(0.1, support_bound=0.6)) == 80
+    with pytest.raises(ValueError, match="exceeds support_bound"):
+        SmoothedBox(0.2, support_bound=0.1)
+    with pytest.raises(ValueError, match="support_bound=-1"):
+        QuarticNoiseProfile(0.1, support_bound=-1.0)
 
 
 def test_output_error_is_c_e_plus_d_v():

@@ -1,0 +1,204 @@
+"""The exponential integrators: phi functions, convergence orders, the default's accuracy,
+gradients against central differences (also under vmap), and misuse."""
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.linalg
+
+from jaxsense import LyapunovGuidance, Scenario, Sensors, SolverSettings, simulate
+from jaxsense.integrators import LawsonRK, phi_functions
+from jaxsense.observer import Observer
+from jaxsense.simulate import fixed_steps
+
+T = 2.0  # short horizon: 40 steps of the default 0.05, saves every 0.05
+SAVES = 41
+CHECK = np.arange(20, 41, 20)  # t = 1, 2
+
+
+def paper_run(solver: SolverSettings, positions=(0.475, 0.525), gamma=1.0) -> Scenario:
+    return Scenario(
+        Sensors(jnp.asarray(positions)),
+        policy=LyapunovGuidance(gamma),
+        t_final=T,
+        num_saves=SAVES,
+        solver=solver,
+    )
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return simulate(paper_run(SolverSettings("dopri8", rtol=1e-13, atol=1e-15)))
+
+
+def deviation(run, reference) -> float:
+    got, want = np.asarray(run.error_norms)[CHECK], np.asarray(reference.error_norms)[CHECK]
+    return float(np.max(np.abs(got / want - 1.0)))
+
+
+def augmented_phis(z: np.ndarray) -> list[np.ndarray]:
+    """phi_0..phi_3 from one expm of the block matrix [[z, I, 0, 0], [0, 0, I, 0], ...]."""
+    n = z.shape[0]
+    block = np.zeros((4 * n, 4 * n))
+    block[:n, :n] = z
+    for i in range(3):
+        block[i * n : (i + 1) * n, (i + 1) * n : (i + 2) * n] = np.eye(n)
+    e = scipy.linalg.expm(block)
+    return [e[:n, k * n : (k + 1) * n] for k in range(4)]
+
+
+@pytest.mark.parametrize("scale", [0.0, 0.01, 0.05, 0.4])
+def test_phi_functions_match_scipy_block_exponential(scale):
+    # scale 0: z = 0 (phi_k = 1/k!, a singular z); 0.4: ||z||_1 ~ 150, seven doublings.
+    z = scale * np.asarray(Observer(paper_run(SolverSettings())).generator)
+    half, full = phi_functions(jnp.asarray(z))
+    for got, want in ((full, augmented_phis(z)), (half, augmented_phis(z / 2))):
+        for k in range(4):
+            # float64 scaling and squaring of a non-normal matrix: a few 1e-14
+            np.testing.assert_allclose(got[k], want[k], atol=1e-13 * np.abs(want[k]).max())
+
+
+def test_etdrk4_converges_at_fourth_order_and_the_default_meets_1e_6(reference):
+    steps = [0.05, 0.025, 0.0125]
+    errors = [deviation(simulate(paper_run(SolverSettings(dt=dt))), reference) for dt in steps]
+    slope = np.polyfit(np.log(steps), np.log(errors), 1)[0]
+    assert slope >= 3.5  # measured 4.6-4.9 (Krogstad: stiff order 3, classical 4)
+    default = simulate(paper_run(SolverSettings()))
+    assert deviation(default, reference) <= 1e-6  # measured 1.6e-7 at T = 10
+    assert int(default.num_steps) == 40
+
+
+@pytest.mark.slow
+def test_lawson_methods_converge_with_their_reduced_order(reference):
+    # Integrating factors lose order on this stiff problem (NOTES: ||h F0|| ~ 20):
+    # measured ~3 for RK4; both still converge, far less accurately than Krogstad.
+    for solver, lowest in (("lawson4", 2.5), ("lawson3", 2.0)):
+        steps = [0.025, 0.0125]
+        errors = [
+            deviation(simulate(paper_run(SolverSettings(solver, dt=dt))), reference) for dt in steps
+        ]
+        assert np.log(errors[0] / errors[1]) / np.log(2.0) >= lowest
+        assert errors[1] < 1e-4
+
+
+def test_adaptive_solvers_still_available_and_accurate(reference):
+    run = simulate(paper_run(SolverSettings("tsit5")))
+    assert deviation(run, reference) < 1e-8  # smooth sensor terms: the controller sees all
+
+
+def cost(gamma, positions, solver):
+    scenario = paper_run(solver)
+    scenario = eqx.tree_at(lambda s: s.policy.gamma, scenario, gamma)
+    scenario = eqx.tree_at(lambda s: s.sensors.positions, scenario, positions)
+    return simulate(scenario).integrated_squared_error
+
+
+@pytest.mark.parametrize("name", ["etdrk4", "lawson4"])
+def test_gradient_matches_central_differences(name):
+    # A fixed-step solution is a smooth function of the parameters (no step control), so
+    # its gradient is that of the discrete scheme: central differences at h = 1e-5 agree
+    # to truncation h^2 |f'''| and rounding 1e-16 / h.
+    solver = SolverSettings(name)
+    gamma, positions = jnp.asarray(1.0), jnp.asarray([0.475, 0.525])
+    d_gamma, d_pos = jax.grad(cost, argnums=(0, 1))(gamma, positions, solver)
+    h = 1e-5
+    fd_gamma = (cost(gamma + h, positions, solver) - cost(gamma - h, positions, solver)) / (2 * h)
+    np.testing.assert_allclose(d_gamma, fd_gamma, rtol=1e-6)
+    for k in range(2):
+        e = jnp.zeros(2).at[k].set(h)
+        fd = (cost(gamma, positions + e, solver) - cost(gamma, positions - e, solver)) / (2 * h)
+        np.testing.assert_allclose(d_pos[k], fd, rtol=1e-6)
+    assert abs(float(d_pos[0])) > 1e-4  # not trivially zero
+
+
+@pytest.mark.parametrize("name", ["etdrk4", "tsit5"])
+def test_batched_gradient_equals_member_by_member_gradients(name):
+    # vmap of grad through the solve: adaptive solves under vmap are a reported source of
+    # silently wrong gradients elsewhere; here every member must match its own gradient.
+    solver = SolverSettings(name)
+    starts = jnp.asarray([[0.475, 0.525], [0.3, 0.6], [0.42, 0.71]])
+    grad = jax.grad(cost, argnums=1)
+    batched = jax.vmap(lambda p: grad(jnp.asarray(1.0), p, solver))(starts)
+    looped = jnp.stack([grad(jnp.asarray(1.0), p, solver) for p in starts])
+    # fixed steps: the same float64 operations; adaptive: the batched step sequence is
+    # the slowest member's, so only solver tolerance (rtol 1e-10 on the state) remains
+    rtol = 1e-10 if name == "etdrk4" else 1e-5
+    np.testing.assert_allclose(batched, looped, rtol=rtol, atol=1e-14)
+
+
+def test_jit_equals_eager():
+    scenario = paper_run(SolverSettings())
+    jitted, eager = simulate(scenario), simulate.__wrapped__(scenario)
+    np.testing.assert_allclose(jitted.error_norms, eager.error_norms, rtol=1e-12)
+
+
+def test_steps_land_on_saves_and_knots():
+    from jaxsense.guidance import OpenLoopGuidance, SwitchingGuidance
+
+    base = paper_run(SolverSettings())
+    assert fixed_steps(base) == 40
+    assert fixed_steps(eqx.tree_at(lambda s: s.solver, base, SolverSettings(dt=0.02))) == 120
+    path = OpenLoopGuidance(jnp.zeros((2, 3)), 0.3, 0.1)  # knots at 0.1, 0.4, 0.7
+    assert fixed_steps(eqx.tree_at(lambda s: s.policy, base, path)) == 40  # 0.05 grid: on it
+    path = OpenLoopGuidance(jnp.zeros((2, 3)), 0.37, 0.0)
+    steps = fixed_steps(eqx.tree_at(lambda s: s.policy, base, path))
+    assert steps % 40 == 0 and abs(0.37 / (T / steps) - round(0.37 / (T / steps))) < 1e-7
+    case1 = eqx.tree_at(lambda s: s.policy, base, SwitchingGuidance(0.5))
+    assert fixed_steps(case1) == 10  # per interval: 0.5 / 0.05
+    assert fixed_steps(eqx.tree_at(lambda s: s.solver, base, SolverSettings("tsit5"))) == 0
+
+
+@pytest.mark.slow
+def test_lawson_integrates_the_lyapunov_form():
+    # P' = F0 P + P F0^T - (M^-1 Q P + P Q M^-1) for fixed sensors, against Tsit5 at 1e-12.
+    scenario = paper_run(SolverSettings())
+    observer = Observer(scenario)
+    positions = scenario.sensors.positions
+
+    def rest(t, y, args):
+        return observer.covariance_rest(t, {**y, "positions": positions, "cost": 0.0}, None)
+
+    e0 = jnp.sin(jnp.arange(1, 80) * 0.2)
+    p0 = {"covariance": jnp.outer(e0, e0), "positions": positions, "cost": jnp.zeros(())}
+    linear = observer.linear_term("covariance", "lyapunov")
+
+    def solve(solver, terms, dt0, controller):
+        sol = diffrax.diffeqsolve(
+            terms, solver, 0.0, 1.0, dt0, p0, stepsize_controller=controller, max_steps=100_000
+        )
+        return sol.ys["covariance"][-1]
+
+    terms = diffrax.MultiTerm(linear, diffrax.ODETerm(rest))
+    full = diffrax.ODETerm(lambda t, y, args: LawsonRK().func(terms, t, y, args))
+    want = solve(diffrax.Tsit5(), full, None, diffrax.PIDController(rtol=1e-12, atol=1e-14))
+    errors = [
+        float(jnp.abs(solve(LawsonRK(), terms, dt, diffrax.ConstantStepSize()) - want).max())
+        for dt in (0.05, 0.025)
+    ]
+    # Lawson's reduced order on the stiff Lyapunov form: measured 2.5 (3.0e-5 -> 5.1e-6 of
+    # max |P| = 0.13); the covariance therefore stays on the adaptive Tsit5 by default.
+    assert errors[1] < errors[0] / 4 and errors[1] < 1e-4 * float(jnp.abs(want).max())
+
+
+def test_unequal_steps_are_refused():
+    scenario = paper_run(SolverSettings())
+    observer = Observer(scenario)
+    terms = diffrax.MultiTerm(observer.linear_term("error"), diffrax.ODETerm(observer.error_field))
+    y0 = {"error": jnp.ones(79), "positions": scenario.sensors.positions, "cost": jnp.zeros(())}
+    with pytest.raises(Exception, match="equal steps"):
+        diffrax.diffeqsolve(
+            terms,
+            SolverSettings().make_solver(),
+            0.0,
+            1.0,
+            None,
+            y0,
+            stepsize_controller=diffrax.StepTo(ts=jnp.asarray([0.0, 0.1, 0.3, 1.0])),
+        )
+    with pytest.raises(ValueError, match="dt=-1"):
+        SolverSettings(dt=-1.0)
+    with pytest.raises(ValueError, match="solver='rk45'"):
+        SolverSettings("rk45")
