@@ -188,11 +188,11 @@ def phi_functions(z: Float[Array, "n n"]) -> tuple[Array, Array, Array, Array, A
 
     def body(carry, i):
         ph, half = carry
-        nxt = double(ph)
-        keep = lambda a, b: jnp.where(i < s, a, b)  # noqa: E731
-        # `half` is the value one doubling before the last.
-        half = jax.tree.map(lambda h, p: jnp.where(i == s - 1, p, h), half, ph)
-        return (jax.tree.map(keep, nxt, ph), half), None
+        # `half` is the value one doubling before the last. `cond`, not `where`: the
+        # doublings past `s` are skipped, not computed and discarded.
+        half = jax.lax.cond(i == s - 1, lambda: ph, lambda: half)
+        ph = jax.lax.cond(i < s, lambda: double(ph), lambda: ph)
+        return (ph, half), None
 
     (full, half), _ = jax.lax.scan(body, (phis, phis), jnp.arange(_SCALINGS))
     # With s = 0 no doubling ran: the half-step functions come from a direct series.

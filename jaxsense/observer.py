@@ -36,8 +36,8 @@ from .sensors import (
     admissible_bounds,
     apply_observer_gain,
     assemble_observer_gain,
-    coverage,
     noise_input_vectors,
+    seen_error_energy,
 )
 
 # Unknowns up to which the dense M^-1 A is faster for the adaptive solvers: at n = 80 the
@@ -293,6 +293,8 @@ def lyapunov_functional(
         process.diffusion * g * de**2
         + (process.diffusion * dg + process.advection * g) * e * de
         + process.decay * g * e**2
-        + g * coverage(mesh, shape, positions, active) * e**2
     )
-    return integrate(mesh, integrand)
+    # The sensor term by the mesh's sensor rule, like Q(s) in the vector field.
+    return integrate(mesh, integrand) + seen_error_energy(
+        mesh, shape, positions, error, weight, active
+    )

@@ -37,6 +37,9 @@ _FIXED_STEP = {
     "lawson3": ("LawsonRK", "rk3"),
 }
 SOLVERS = tuple(_FIXED_STEP) + tuple(_SOLVER_CLASSES)
+# Unknowns up to which the exponential methods' dense phi matrices are allowed (each is
+# n^2 floats; about 15 are alive at once: 0.5 GB at this limit).
+FIXED_STEP_LIMIT = 2048
 
 
 def result_code(result: diffrax.RESULTS) -> Array:
@@ -230,10 +233,8 @@ class SolverSettings(eqx.Module):
             raise ValueError(f"solver={self.solver!r} is invalid: choose one of {SOLVERS}")
         for name in ("rtol", "atol"):
             v = getattr(self, name)
-            if not isinstance(v, int | float | np.floating) or not (
-                np.isfinite(v) and 1e-16 <= v < 1
-            ):
-                raise ValueError(f"{name}={v!r} is invalid: need a value in [1e-16, 1)")
+            if not np.isfinite(v) or not 0 < v < 1:
+                raise ValueError(f"{name}={v!r} is invalid: need a value in (0, 1)")
         if not isinstance(self.max_steps, int | np.integer) or self.max_steps < 1:
             raise ValueError(f"max_steps={self.max_steps!r} is invalid: need an integer >= 1")
         if not isinstance(self.dt, int | float | np.floating) or not (
@@ -309,6 +310,13 @@ class Scenario(eqx.Module):
             raise ValueError(f"t_final={self.t_final!r} is invalid: need a finite value > 0")
         if not isinstance(self.num_saves, int | np.integer) or self.num_saves < 2:
             raise ValueError(f"num_saves={self.num_saves!r} is invalid: need an integer >= 2")
+        if self.solver.fixed_step and self.mesh.n_unknowns > FIXED_STEP_LIMIT:
+            raise ValueError(
+                f"solver={self.solver.solver!r} is invalid with n_elements="
+                f"{self.mesh.n_elements}: the exponential methods hold dense n x n phi "
+                f"matrices, allowed up to {FIXED_STEP_LIMIT} unknowns; above that choose "
+                "SolverSettings('tsit5') or 'kvaerno5' (banded operators, O(n) a step)"
+            )
         length = self.mesh.length
         hw = _concrete(self.sensors.shape.half_width)
         if hw is not None and not float(hw) < length / 2:

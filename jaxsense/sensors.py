@@ -349,6 +349,24 @@ def noise_input_vectors(
     return rule.loads(mesh, cd)
 
 
+def seen_error_energy(
+    mesh: Mesh,
+    shape: AbstractShape,
+    positions: Float[Array, " m"],
+    error: Float[Array, " n_unknowns"],
+    weight,
+    active: Float[Array, " m"] | None = None,
+) -> Float[Array, ""]:
+    """`sum_k ∫ g c_k^2 e^2 dxi`, the error energy the sensors see (`g`: `weight(xi)`)."""
+    if mesh.sensor_rule == "gauss":
+        points, weights = mesh.quadrature()
+        e = at_quadrature(mesh, error)
+        return jnp.sum(weights * weight(points) * coverage(mesh, shape, positions, active) * e**2)
+    rule = support_rule(mesh, shape, positions)
+    c2 = shape(rule.points, _per_sensor(positions)) ** 2 * _per_sensor(_active(positions, active))
+    return jnp.sum(rule.weights * weight(rule.points) * c2 * rule.at(mesh, error) ** 2)
+
+
 def seen_error_energy_rate(
     mesh: Mesh,
     shape: AbstractShape,

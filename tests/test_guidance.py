@@ -31,7 +31,7 @@ def seen_energy(n, order, s, coefficients, weight):
 @pytest.mark.parametrize("order", [2, 3])
 def test_lyapunov_velocity_is_minus_gamma_times_gradient_of_seen_energy(order, weighted):
     n = 80
-    mesh = Mesh(n, quadrature_order=order)
+    mesh = Mesh(n, quadrature_order=order, sensor_rule="gauss")  # as the reference
     shape = SmoothedBox(DXI)
     weight = (lambda x: 1.0 + x**2) if weighted else None
     g = (lambda x: 1.0 + x**2) if weighted else np.ones_like

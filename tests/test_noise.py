@@ -40,6 +40,7 @@ from jaxsense import (
     Process,
     Scenario,
     Sensors,
+    SolverSettings,
     SwitchingGuidance,
     simulate,
 )
@@ -50,7 +51,10 @@ from jaxsense.simulate import NONFINITE
 Z = scipy.stats.norm.isf(0.5e-6)  # ~ 4.9: two-sided probability 1e-6 per bound
 
 N_ELEMENTS = 20
-MESH = Mesh(N_ELEMENTS)
+# The noise model's references (and the pre-noise code) use the paper's Gauss rule and
+# the adaptive Tsit5 for the noise-free runs; the default engine is tested elsewhere.
+MESH = Mesh(N_ELEMENTS, sensor_rule="gauss")
+NOISE_FREE_SOLVER = SolverSettings("tsit5")
 T_FINAL = 2.0
 SAVES = 9  # every 0.25
 POSITIONS = (0.45, 0.55)
@@ -76,6 +80,7 @@ def make_scenario(policy: str, noise: Noise | None = None, positions=POSITIONS) 
         t_final=T_FINAL,
         num_saves=SAVES,
         noise=noise,
+        solver=NOISE_FREE_SOLVER,
     )
 
 
@@ -171,10 +176,11 @@ def test_noise_free_run_is_unchanged_by_the_noise_code(policy):
     again = simulate(
         Scenario(
             Sensors(list(POSITIONS)),
-            mesh=Mesh(N_ELEMENTS),
+            mesh=MESH,
             policy=POLICIES[policy],
             t_final=T_FINAL,
             num_saves=SAVES,
+            solver=NOISE_FREE_SOLVER,
         )
     )
     for a, b in zip(leaves(first), leaves(again), strict=True):

@@ -35,6 +35,12 @@ NODES = np.arange(1, N) / N
 PROCESS = Process()
 A1, A2, A3 = (float(PROCESS.diffusion), float(PROCESS.advection), float(PROCESS.decay))
 MASS, STIFFNESS, ADVECTION, SYSTEM = ref.system_matrices(N, 1.0, A1, A2, A3)
+# The references below use the paper's two-point Gauss rule and compare at 1e-8 or
+# tighter: they run the adaptive Tsit5 (rtol 1e-10) on that rule. The default engine
+# (ETDRK4, exact sensor rule) is checked against them at its own accuracy where noted,
+# and in tests/test_integrators.py.
+GAUSS = Mesh(N, sensor_rule="gauss")
+TIGHT = SolverSettings("tsit5")
 
 
 def initial_error():
@@ -77,7 +83,8 @@ def paper_run(policy_name, tightened=False):
 
 @pytest.mark.parametrize("positions", [[0.5], [0.475, 0.525], [0.2, 0.8]])
 def test_fixed_sensors_match_the_matrix_exponential(positions):
-    scenario = Scenario(Sensors(positions), t_final=6.0, num_saves=13)
+    default = Scenario(Sensors(positions), t_final=6.0, num_saves=13)
+    scenario = eqx.tree_at(lambda s: s.solver, default, TIGHT)
     trajectory = simulate(scenario)
     mesh = scenario.mesh
     mass = np.asarray(assemble_mass(mesh).to_dense())
@@ -89,6 +96,8 @@ def test_fixed_sensors_match_the_matrix_exponential(positions):
     expected = np.array([l2_norm(scipy.linalg.expm(t * gen) @ e0) for t in trajectory.times])
     # Tsit5 at rtol 1e-10 / atol 1e-12 on states of size <= 1; the norm falls to ~1e-2
     np.testing.assert_allclose(trajectory.error_norms, expected, rtol=1e-8)
+    # the default ETDRK4 at dt = 0.05 (measured 2e-7 on [0, 10])
+    np.testing.assert_allclose(simulate(default).error_norms, expected, rtol=1e-6)
     np.testing.assert_array_equal(
         trajectory.sensor_positions, np.broadcast_to(positions, (13, len(positions)))
     )
@@ -146,9 +155,11 @@ def test_case1_matches_an_independent_switched_solution(positions):
     t_final, period, num_saves = 2.0, 0.25, 17  # saves on multiples of 1/8: exact floats
     scenario = Scenario(
         Sensors(positions),
+        mesh=GAUSS,
         policy=SwitchingGuidance(period),
         t_final=t_final,
         num_saves=num_saves,
+        solver=TIGHT,
     )
     trajectory = simulate(scenario)
     times, errors, paths = case1_reference(positions, t_final, period, num_saves)
@@ -199,9 +210,11 @@ def test_case2_matches_an_independent_scipy_solution(positions, reverse):
     t_final, num_saves = 2.0, 11
     scenario = Scenario(
         Sensors(positions),
+        mesh=GAUSS,
         policy=LyapunovGuidance(1.0, reverse=reverse),
         t_final=t_final,
         num_saves=num_saves,
+        solver=TIGHT,
     )
     trajectory = simulate(scenario)
     gamma = -1.0 if reverse else 1.0
@@ -401,7 +414,7 @@ def test_lyapunov_functional_with_unit_weight_is_a_quadratic_form():
 
 def test_lyapunov_functional_with_a_weight_matches_its_integrated_form():
     # V = a1 ∫ g e'^2 + ∫ (a1 g' + a2 g) e e' + a3 ∫ g e^2 + ∫ g sum c^2 e^2, g = 1 + xi.
-    mesh = Mesh(N)
+    mesh = GAUSS  # the reference integrates every term with the two-point rule
     policy = LyapunovGuidance(weight=lambda x: 1.0 + x)
     shape = Scenario(Sensors([0.5])).sensors.shape
     positions = jnp.array([0.45])
@@ -463,7 +476,7 @@ def test_solver_failure_is_reported(policy):
         policy=policy,
         t_final=1.0,
         num_saves=5,
-        solver=SolverSettings(max_steps=10),
+        solver=SolverSettings("tsit5", max_steps=10),  # fixed-step solvers take no max_steps
     )
     trajectory = simulate(scenario, throw=False)
     assert int(trajectory.result) != 0

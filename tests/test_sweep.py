@@ -381,7 +381,7 @@ def test_failing_member_does_not_sink_the_batch():
     base = eqx.tree_at(
         lambda s: s.solver,
         paper.make_scenario([0.5], "fixed", CFG),
-        SolverSettings(max_steps=MAX_STEPS),
+        SolverSettings("tsit5", max_steps=MAX_STEPS),  # fixed-step solvers take no max_steps
     )
     batch, _ = sweep.grid(base, {"diffusion": DIFFUSIONS})
     runs = sweep.run(batch)
