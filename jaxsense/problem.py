@@ -206,9 +206,12 @@ class SolverSettings(eqx.Module):
     (`jaxsense.integrators.ExponentialRK`): the stiff linear part enters through the
     `phi` functions of `h M^-1 A`, the sensor terms are integrated to fourth order, with
     equal steps of at most `dt` that land on every save time and every knot of a planned
-    path. At the default `dt = 0.05` the error norms of the paper run lie within 1e-6
-    (relative; measured 1.6e-7) of Dopri8 at `rtol = 1e-12` (`benchmarks/work_precision.py`
-    measures it, `tests/test_integrators.py` checks it). `"lawson4"` and `"lawson3"` are
+    path. At the default `dt = 0.025` the error norms of the paper run lie within 1e-6
+    (relative; measured 6e-9) of Dopri8 at `rtol = 1e-12`, and every policy of the paper
+    study within 1e-6 of a run at `dt / 10` (`benchmarks/work_precision.py` measures it,
+    `tests/test_integrators.py` and `tests/test_simulate.py` check it). `dt = 0.05` is
+    twice as fast and still 1.6e-7 on the paper run, but 1.3e-6 for Case 1 with period 0.1
+    and 3.4e-6 for the reversed two-sensor Case 2. `"lawson4"` and `"lawson3"` are
     integrating-factor (Lawson) methods with the RK4 and Kutta tableaus: less accurate at
     a given step, but the only ones that also integrate the covariance (`expected_error`).
 
@@ -225,7 +228,7 @@ class SolverSettings(eqx.Module):
     rtol: float = eqx.field(static=True, default=1e-10)
     atol: float = eqx.field(static=True, default=1e-12)
     max_steps: int = eqx.field(static=True, default=200_000)
-    dt: float = eqx.field(static=True, default=0.05)
+    dt: float = eqx.field(static=True, default=0.025)
     banded: bool | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):

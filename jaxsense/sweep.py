@@ -215,6 +215,18 @@ def _static_steps(batch: Scenario) -> int:
 MODES = ("auto", "vmap", "map")
 
 
+def _is_sharded(batch: Scenario) -> bool:
+    def split(leaf) -> bool:
+        sharding = getattr(leaf, "sharding", None)
+        return (
+            sharding is not None
+            and len(sharding.device_set) > 1
+            and not sharding.is_fully_replicated
+        )
+
+    return any(split(leaf) for leaf in jax.tree.leaves(batch))
+
+
 def run(
     batch: Scenario,
     keys: PRNGKeyArray | None = None,
@@ -232,7 +244,8 @@ def run(
       vmapped chunks of `batch_size`). Best for adaptive solvers, whose members take
       different step counts: under `vmap` every member pays for the slowest one (measured
       lockstep efficiency 0.5-0.9).
-    - `"auto"`: `"map"` for adaptive noise-free batches, `"vmap"` otherwise.
+    - `"auto"`: `"map"` for adaptive noise-free batches, `"vmap"` otherwise and for a
+      batch placed on several devices by `shard` (each device runs its own members).
 
     `keys` (one per member) is required when the batch has noise. Failed members carry
     their code in `Trajectory.result`; the others are unaffected.
@@ -243,7 +256,7 @@ def run(
         raise ValueError(f"batch_size={batch_size!r} is invalid: need an integer >= 1 or None")
     if mode == "auto":
         adaptive = batch.noise is None and not batch.solver.fixed_step
-        mode = "map" if adaptive else "vmap"
+        mode = "map" if adaptive and not _is_sharded(batch) else "vmap"
     varying, shared = split_shared(batch)
     steps = _static_steps(batch) if batch.noise is None else 0
     return _run(varying, shared, keys, mode, batch_size, steps)

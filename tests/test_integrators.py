@@ -14,7 +14,7 @@ from jaxsense.integrators import LawsonRK, phi_functions
 from jaxsense.observer import Observer
 from jaxsense.simulate import fixed_steps
 
-T = 2.0  # short horizon: 40 steps of the default 0.05, saves every 0.05
+T = 2.0  # short horizon: 80 steps of the default 0.025, saves every 0.05
 SAVES = 41
 CHECK = np.arange(20, 41, 20)  # t = 1, 2
 
@@ -67,8 +67,8 @@ def test_etdrk4_converges_at_fourth_order_and_the_default_meets_1e_6(reference):
     slope = np.polyfit(np.log(steps), np.log(errors), 1)[0]
     assert slope >= 3.5  # measured 4.6-4.9 (Krogstad: stiff order 3, classical 4)
     default = simulate(paper_run(SolverSettings()))
-    assert deviation(default, reference) <= 1e-6  # measured 1.6e-7 at T = 10
-    assert int(default.num_steps) == 40
+    assert deviation(default, reference) <= 1e-6  # measured 6e-9 at T = 10
+    assert int(default.num_steps) == 80
 
 
 @pytest.mark.slow
@@ -139,15 +139,16 @@ def test_steps_land_on_saves_and_knots():
     from jaxsense.guidance import OpenLoopGuidance, SwitchingGuidance
 
     base = paper_run(SolverSettings())
-    assert fixed_steps(base) == 40
+    assert fixed_steps(base) == 80
     assert fixed_steps(eqx.tree_at(lambda s: s.solver, base, SolverSettings(dt=0.02))) == 120
+    assert fixed_steps(eqx.tree_at(lambda s: s.solver, base, SolverSettings(dt=0.05))) == 40
     path = OpenLoopGuidance(jnp.zeros((2, 3)), 0.3, 0.1)  # knots at 0.1, 0.4, 0.7
-    assert fixed_steps(eqx.tree_at(lambda s: s.policy, base, path)) == 40  # 0.05 grid: on it
+    assert fixed_steps(eqx.tree_at(lambda s: s.policy, base, path)) == 80  # on the grid
     path = OpenLoopGuidance(jnp.zeros((2, 3)), 0.37, 0.0)
     steps = fixed_steps(eqx.tree_at(lambda s: s.policy, base, path))
-    assert steps % 40 == 0 and abs(0.37 / (T / steps) - round(0.37 / (T / steps))) < 1e-7
+    assert steps % 40 == 0 and T / steps <= 0.025 and abs(0.37 / (T / steps) - round(0.37 / (T / steps))) < 1e-7
     case1 = eqx.tree_at(lambda s: s.policy, base, SwitchingGuidance(0.5))
-    assert fixed_steps(case1) == 10  # per interval: 0.5 / 0.05
+    assert fixed_steps(case1) == 20  # per interval: 0.5 / 0.025
     assert fixed_steps(eqx.tree_at(lambda s: s.solver, base, SolverSettings("tsit5"))) == 0
 
 

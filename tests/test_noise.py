@@ -548,7 +548,7 @@ def test_strong_order(policy):
         dt = DT_REF * factor
         scenario = Scenario(
             Sensors(jnp.asarray([0.5])),
-            mesh=Mesh(8),
+            mesh=Mesh(8, sensor_rule="gauss"),  # as measured for the noise study
             policy=POLICIES[policy],
             t_final=1.0,
             num_saves=2,
