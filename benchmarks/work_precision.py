@@ -81,8 +81,9 @@ TSIT5_GAUSS_RTOLS = (1e-8, 1e-9, 1e-10)
 SCIPY_RTOLS = (1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11)
 SCIPY_METHODS = (("LSODA", "exact"), ("LSODA", None), ("RK45", None))
 BATCH = 1024
+DEFAULT_DT = js.SolverSettings().dt  # the public API's fixed step
 FINE_BATCH = 256
-FINE_BATCH_DTS = (0.025, 0.0125)
+FINE_BATCH_DTS = (0.05, 0.0125)  # around the default step (0.025)
 if QUICK:
     DTS = (0.05, 0.025)
     TSIT5_RTOLS = (1e-6, 1e-10)
@@ -90,7 +91,7 @@ if QUICK:
     SCIPY_RTOLS = (1e-6, 1e-10)
     BATCH = 64
     FINE_BATCH = 16
-    FINE_BATCH_DTS = (0.025,)
+    FINE_BATCH_DTS = (0.05,)
 
 
 def log(*args):
@@ -374,15 +375,17 @@ def batch_curves(ref_paper) -> list[dict]:
     start = time.perf_counter()
     refs_members = member_references(members, grid)
     log(f"member references: {time.perf_counter() - start:.1f} s")
-    base = make_scenario()  # the public default (etdrk4, dt = 0.05)
+    base = make_scenario()  # the public default (etdrk4, dt = DEFAULT_DT)
     points = []
     run = timed_batch(vmap_runner(base), jnp.asarray(grid), timed_calls=1)
-    points.append(batch_point("vmap", BATCH, 0.05, run, grid, members, refs_members, ref_paper))
+    points.append(
+        batch_point("vmap", BATCH, DEFAULT_DT, run, grid, members, refs_members, ref_paper)
+    )
     start = time.perf_counter()
     batch, _ = sweep.grid(base, {"positions": grid.tolist()})
     build = time.perf_counter() - start
     run = timed_batch(library_runner, batch, timed_calls=1)
-    entry = batch_point("library", BATCH, 0.05, run, grid, members, refs_members, ref_paper)
+    entry = batch_point("library", BATCH, DEFAULT_DT, run, grid, members, refs_members, ref_paper)
     entry["sweep_grid_build_s (not timed)"] = build
     points.append(entry)
     del batch
@@ -414,7 +417,7 @@ def summary(points: list[dict]) -> dict:
         for p in points
         if p["curve"].startswith("jaxsense etdrk4 batch")
         and p["batch"] == BATCH
-        and p["setting"]["dt"] == 0.05
+        and p["setting"]["dt"] == DEFAULT_DT
     ]
     best_batch = min(batch, key=lambda p: p["seconds"]) if batch else None
     scipy_ok = [
@@ -424,7 +427,9 @@ def summary(points: list[dict]) -> dict:
     ]
     strongest = min(scipy_ok, key=lambda p: p["seconds"]) if scipy_ok else None
     out = {
-        "public_default": "js.simulate(scenario), no SolverSettings (etdrk4, dt 0.05, exact rule)",
+        "public_default": (
+            f"js.simulate(scenario), no SolverSettings (etdrk4, dt {DEFAULT_DT:g}, exact rule)"
+        ),
         "default_accuracy": default["accuracy"],
         "default_single_s": default["seconds"],
         "default_num_steps": default["num_steps"],
@@ -495,7 +500,8 @@ def label_for(curve: str, pts: list[dict]) -> str:
     if "dt" in s and "batch" in s:
         sizes = sorted({p["batch"] for p in pts}, reverse=True)
         finest = min(p["setting"]["dt"] for p in pts)
-        return f"{curve}, batch {' / '.join(map(str, sizes))}, dt 0.05 … {finest:g}"
+        coarsest = max(p["setting"]["dt"] for p in pts)
+        return f"{curve}, batch {' / '.join(map(str, sizes))}, dt {coarsest:g} … {finest:g}"
     if "dt" in s:
         dts = [p["setting"]["dt"] for p in pts]
         return f"{curve}, dt {max(dts):g} … {min(dts):g}"
@@ -530,7 +536,7 @@ def plot(report: dict, path: Path) -> None:
         mec="black",
         ms=22,
         zorder=5,
-        label="public default: js.simulate(scenario) (etdrk4, dt 0.05)",
+        label=f"public default: js.simulate(scenario) (etdrk4, dt {DEFAULT_DT:g})",
     )
     ax.annotate(
         f"default\n{default['seconds'] * 1e3:.0f} ms, x = {default['accuracy']:.1e}",

@@ -30,6 +30,7 @@ diffrax's own solvers.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from typing import ClassVar
@@ -72,6 +73,8 @@ class StiffLinearTerm(diffrax.AbstractTerm):
     form: str = eqx.field(static=True, default="vector")
     cached_step: Float[Array, ""] | None = None
     cached_phis: tuple | None = None  # phi_functions(cached_step * F0)
+    cached_coefficients: tuple | None = None  # exponential_coefficients at cached_step
+    cached_method: str | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
         if self.form not in ("vector", "lyapunov"):
@@ -97,24 +100,43 @@ class StiffLinearTerm(diffrax.AbstractTerm):
     def prod(self, vf, control):
         return jax.tree.map(lambda v: control * v, vf)
 
-    def with_step(self, dt) -> StiffLinearTerm:
-        """The same term with the `phi` functions of `dt F0` computed once: every solve
-        whose steps have that size reuses them (Case 1 intervals, receding horizons)."""
+    def with_step(self, dt, method: str | None = None) -> StiffLinearTerm:
+        """The same term with the `phi` functions of `dt F0` (and, given an
+        `ExponentialRK` method, its step matrices) computed once: every solve whose steps
+        have that size reuses them (Case 1 intervals, receding horizons)."""
         dt = jnp.asarray(dt, self.generator.dtype)
-        return eqx.tree_at(
-            lambda t: (t.cached_step, t.cached_phis),
-            self,
-            (dt, phi_functions(dt * self.generator)),
-            is_leaf=lambda x: x is None,
+        cached = dataclasses.replace(
+            self, cached_step=dt, cached_phis=phi_functions(dt * self.generator)
+        )
+        if method is None:
+            return cached
+        return dataclasses.replace(
+            cached,
+            cached_coefficients=exponential_coefficients(cached, dt, method),
+            cached_method=method,
+        )
+
+    def _same_step(self, dt):
+        return jnp.abs(dt - self.cached_step) <= 1e-12 * jnp.abs(self.cached_step)
+
+    def coefficients(self, dt, method: str):
+        """`exponential_coefficients(self, dt, method)`, from the cache when it matches."""
+        if self.cached_coefficients is None or self.cached_method != method:
+            return exponential_coefficients(self, dt, method)
+        return jax.lax.cond(
+            self._same_step(dt),
+            lambda: self.cached_coefficients,
+            lambda: exponential_coefficients(self, dt, method),
         )
 
     def phis(self, dt):
         """`phi_functions(dt F0)`, from the cache when `dt` is its step."""
         if self.cached_phis is None:
             return phi_functions(dt * self.generator)
-        same = jnp.abs(dt - self.cached_step) <= 1e-12 * jnp.abs(self.cached_step)
         return jax.lax.cond(
-            same, lambda: self.cached_phis, lambda: phi_functions(dt * self.generator)
+            self._same_step(dt),
+            lambda: self.cached_phis,
+            lambda: phi_functions(dt * self.generator),
         )
 
     def exponentials(self, dt, fractions) -> dict:
@@ -373,7 +395,7 @@ class ExponentialRK(diffrax.AbstractSolver):
         if linear.form != "vector":
             raise ValueError("ExponentialRK integrates the vector form only: use LawsonRK")
         dt = t1 - t0
-        return dt, exponential_coefficients(linear, dt, self.method)
+        return dt, linear.coefficients(dt, self.method)
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         del made_jump

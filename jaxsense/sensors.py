@@ -158,48 +158,61 @@ SUPPORT_POINTS = 5  # Gauss points per piece: exact up to degree 9 (c^2 phi phi 
 class SupportRule(eqx.Module):
     """A quadrature rule on each sensor's support, exact for the sensor integrals.
 
-    Sensor `k` sees a window of `W` consecutive elements starting at `first[k]`. Every
-    element of the window is cut at the breakpoints of the shaping functions into pieces
-    on which the shapes and the hats are polynomials, and `SUPPORT_POINTS` Gauss points per
-    piece integrate their products exactly (`c^2 phi_i phi_j`: degree 8; `c d phi_i`: 8;
-    `∂(c^2)/∂s e^2`: 7). Pieces outside the support have zero length. The points move
-    continuously with `s_k`, so every sensor term is smooth in the positions, and the work
-    is O(m W), independent of `n` at a fixed support (`sensor_rule == "gauss"` does not use
-    it: the paper's composite rule over every element).
+    Sensor `k` sees a window of `W` consecutive elements starting at `first[k]`. Its
+    support is cut at the window's nodes and at the breakpoints of the shaping functions
+    into `W + B - 1` pieces (`B` breakpoints; some of zero length) on which the shapes and
+    the hats are polynomials, and `SUPPORT_POINTS` Gauss points per piece integrate their
+    products exactly (`c^2 phi_i phi_j`: degree 8; `c d phi_i`: 8; `∂(c^2)/∂s e^2`: 7).
+    The points move continuously with `s_k`, so every sensor term is smooth in the
+    positions, and the work is O(m W), independent of `n` at a fixed support
+    (`sensor_rule == "gauss"` does not use it: the paper's composite rule over every
+    element).
 
-    Arrays are `[m, W, pieces, SUPPORT_POINTS]`; `tau` is the point's coordinate in its
-    element, in [0, 1].
+    Arrays are `[m, pieces, SUPPORT_POINTS]`; `local[k, j]` is the window element
+    (0 ... W-1) that holds piece `j`, and `tau` a point's coordinate in it, in [0, 1].
     """
 
-    points: Float[Array, "m w p q"]
-    weights: Float[Array, "m w p q"]
-    tau: Float[Array, "m w p q"]
+    points: Float[Array, "m s q"]
+    weights: Float[Array, "m s q"]
+    tau: Float[Array, "m s q"]
+    local: Array  # int, [m, s]
     first: Array  # int, [m]: first element of each window
+    window: int = eqx.field(static=True)
 
-    @property
-    def window(self) -> int:
-        return self.points.shape[1]
-
-    def at(self, mesh: Mesh, coefficients: Float[Array, " n_unknowns"]) -> Float[Array, "m w p q"]:
+    def at(self, mesh: Mesh, coefficients: Float[Array, " n_unknowns"]) -> Float[Array, "m s q"]:
         """Values of the Galerkin field `sum_i X_i phi_i` at the rule's points."""
         zero = jnp.zeros(1, coefficients.dtype)
         full = jnp.concatenate([zero, coefficients, zero])
-        if self.window == mesh.n_elements:  # every element: no gather
+        if self.window == mesh.n_elements:  # every element: no dynamic slice
             nodal = jnp.broadcast_to(full, (self.first.shape[0], full.shape[0]))
         else:
             nodal = jax.vmap(lambda f: jax.lax.dynamic_slice(full, (f,), (self.window + 1,)))(
                 self.first
             )
-        left, right = nodal[:, :-1, None, None], nodal[:, 1:, None, None]
+        owner = self._owner(nodal.dtype)
+        left = jnp.einsum("msw,mw->ms", owner, nodal[:, :-1])[..., None]
+        right = jnp.einsum("msw,mw->ms", owner, nodal[:, 1:])[..., None]
         return left * (1.0 - self.tau) + right * self.tau
 
-    def nodal(self, values: Float[Array, "m w p q"]) -> Float[Array, "m w1"]:
-        """`∫ f_k phi_i` for the `W + 1` nodes of each window."""
-        wf = self.weights * values
-        left = jnp.sum(wf * (1.0 - self.tau), axis=(2, 3))
-        right = jnp.sum(wf * self.tau, axis=(2, 3))
+    def _owner(self, dtype) -> Float[Array, "m s w"]:
+        # One-hot map from pieces to window elements: small dense products are faster
+        # than gathers and scatters here, batched or not.
+        return (self.local[..., None] == jnp.arange(self.window)).astype(dtype)
+
+    def _to_nodes(self, at_left, at_right) -> Float[Array, "m w1"]:
+        # Piece sums onto the window's W + 1 nodes (left and right node of each piece).
+        owner = self._owner(at_left.dtype)
+        left = jnp.einsum("msw,ms->mw", owner, at_left)
+        right = jnp.einsum("msw,ms->mw", owner, at_right)
         zero = jnp.zeros_like(left[:, :1])
         return jnp.concatenate([left, zero], axis=1) + jnp.concatenate([zero, right], axis=1)
+
+    def nodal(self, values: Float[Array, "m s q"]) -> Float[Array, "m w1"]:
+        """`∫ f_k phi_i` for the `W + 1` nodes of each window."""
+        wf = self.weights * values
+        return self._to_nodes(
+            jnp.sum(wf * (1.0 - self.tau), axis=2), jnp.sum(wf * self.tau, axis=2)
+        )
 
     def _place(self, mesh: Mesh, local: Float[Array, "m k"]) -> Float[Array, "m n1"]:
         # Each window's values into a vector over all n + 1 nodes (both ends included).
@@ -210,25 +223,26 @@ class SupportRule(eqx.Module):
             local, self.first
         )
 
-    def loads(self, mesh: Mesh, values: Float[Array, "m w p q"]) -> Float[Array, "m n_unknowns"]:
+    def loads(self, mesh: Mesh, values: Float[Array, "m s q"]) -> Float[Array, "m n_unknowns"]:
         """`∫ f_k phi_i` for every sensor separately."""
         return self._place(mesh, self.nodal(values))[:, 1:-1]
 
-    def load(self, mesh: Mesh, values: Float[Array, "m w p q"]) -> Float[Array, " n_unknowns"]:
+    def load(self, mesh: Mesh, values: Float[Array, "m s q"]) -> Float[Array, " n_unknowns"]:
         """`sum_k ∫ f_k phi_i` over the supports."""
         return jnp.sum(self.loads(mesh, values), axis=0)
 
-    def bands(self, mesh: Mesh, values: Float[Array, "m w p q"]) -> Tridiagonal:
+    def bands(self, mesh: Mesh, values: Float[Array, "m s q"]) -> Tridiagonal:
         """Bands of `W_ij = sum_k ∫ f_k phi_i phi_j`."""
         wf = self.weights * values
-        left = jnp.sum(wf * (1.0 - self.tau) ** 2, axis=(2, 3))
-        right = jnp.sum(wf * self.tau**2, axis=(2, 3))
-        cross = jnp.sum(wf * self.tau * (1.0 - self.tau), axis=(2, 3))
-        zero = jnp.zeros_like(left[:, :1])
-        diag = jnp.concatenate([left, zero], axis=1) + jnp.concatenate([zero, right], axis=1)
-        diag = jnp.sum(self._place(mesh, diag), axis=0)
+        diag = self._to_nodes(
+            jnp.sum(wf * (1.0 - self.tau) ** 2, axis=2), jnp.sum(wf * self.tau**2, axis=2)
+        )
+        cross = jnp.sum(wf * self.tau * (1.0 - self.tau), axis=2)
         # off[e] couples nodes e and e + 1 (element e); interior unknown i is node i + 1.
-        off = jnp.sum(self._place(mesh, jnp.concatenate([cross, zero], axis=1)), axis=0)
+        off = jnp.einsum("msw,ms->mw", self._owner(cross.dtype), cross)
+        off = jnp.concatenate([off, jnp.zeros_like(off[:, :1])], axis=1)
+        diag = jnp.sum(self._place(mesh, diag), axis=0)
+        off = jnp.sum(self._place(mesh, off), axis=0)
         zero1 = jnp.zeros(1, wf.dtype)
         return Tridiagonal(
             jnp.concatenate([zero1, off[1:-2]]),
@@ -252,21 +266,36 @@ def support_rule(
     window = support_window(mesh, shape)
     fractions = sorted({f for s in (shape, *extra) for f in s.breakpoints})
     offsets = jnp.asarray(fractions, positions.dtype) * shape.half_width
+    nb = len(fractions)
     tau, w = np.polynomial.legendre.leggauss(SUPPORT_POINTS)
     n, h = mesh.n_elements, mesh.h
+    # The k-th smallest of the union of two sorted lists A (the window's nodes) and B
+    # (the breakpoints) is min over j of max(A[k - j], B[j - 1]) (A[-1] = B[-1] = -inf,
+    # A[W + 1] = +inf): a merge without a sort, and continuous in the positions.
+    k = np.arange(window + 1 + nb)[:, None]
+    j = np.arange(nb + 1)[None, :]
+    ia = k - j
 
     def one(s):
-        first = jnp.clip(jnp.floor((s - shape.half_width) / h), 0, n - window).astype(jnp.int32)
-        left = (first + jnp.arange(window)) * h  # [W] element left ends
-        cuts = s + offsets  # [P + 1]
-        lo = jnp.maximum(left[:, None], cuts[None, :-1])
-        hi = jnp.maximum(jnp.minimum(left[:, None] + h, cuts[None, 1:]), lo)
-        half = 0.5 * (hi - lo)
-        points = (0.5 * (lo + hi))[..., None] + half[..., None] * tau
-        weights = half[..., None] * w
-        return points, weights, (points - left[:, None, None]) / h, first
+        lo, hi = s - shape.half_width, s + shape.half_width
+        first = jnp.clip(jnp.floor(lo / h), 0, n - window).astype(jnp.int32)
+        nodes = (first + jnp.arange(window + 1)) * h
+        breaks = s + offsets
+        from_a = jnp.where(ia < 0, -jnp.inf, nodes[np.clip(ia, 0, window)])
+        from_a = jnp.where(ia > window, jnp.inf, from_a)
+        from_b = jnp.where(j == 0, -jnp.inf, breaks[np.clip(j - 1, 0, nb - 1)])
+        cuts = jnp.min(jnp.maximum(from_a, from_b), axis=1)
+        cuts = jnp.clip(cuts, jnp.maximum(lo, 0.0), jnp.minimum(hi, mesh.length))
+        a, b = cuts[:-1], cuts[1:]
+        half = 0.5 * (b - a)
+        mid = 0.5 * (a + b)
+        local = jnp.clip(jnp.floor(mid / h) - first, 0, window - 1).astype(jnp.int32)
+        points = mid[:, None] + half[:, None] * tau
+        left = (first + local) * h
+        return points, half[:, None] * w, (points - left[:, None]) / h, local, first
 
-    return SupportRule(*jax.vmap(one)(positions))
+    points, weights, taus, local, first = jax.vmap(one)(positions)
+    return SupportRule(points, weights, taus, local, first, window)
 
 
 def coverage(
@@ -286,8 +315,8 @@ def coverage(
     return jnp.sum(c2, axis=0)
 
 
-def _per_sensor(values: Float[Array, " m"]) -> Float[Array, "m 1 1 1"]:
-    return values[:, None, None, None]
+def _per_sensor(values: Float[Array, " m"]) -> Float[Array, "m 1 1"]:
+    return values[:, None, None]
 
 
 def _active(positions, active):
@@ -393,7 +422,7 @@ def seen_error_energy_rate(
         lambda s: shape(rule.points, _per_sensor(s)), (positions,), (jnp.ones_like(positions),)
     )
     e = rule.at(mesh, error)
-    return jnp.sum(rule.weights * weight(rule.points) * c * dc_ds * e**2, axis=(1, 2, 3))
+    return jnp.sum(rule.weights * weight(rule.points) * c * dc_ds * e**2, axis=(1, 2))
 
 
 def output_error(

@@ -313,7 +313,8 @@ def _integrate(scenario, key, brownian, throw, intervals, steps=0) -> Trajectory
         stretch = scenario.t_final
         if isinstance(policy, SwitchingGuidance):
             stretch = jnp.minimum(jnp.asarray(policy.switch_period, dtype), scenario.t_final)
-        linear = observer.linear_term("error").with_step(stretch / steps)
+        method = getattr(scenario.solver.make_solver(), "method", None)
+        linear = observer.linear_term("error").with_step(stretch / steps, method)
     solve = _Solver(observer, scenario.solver, brownian, throw=throw, steps=steps, linear=linear)
     if isinstance(policy, SwitchingGuidance):
         ys, final, (taken, rejected, result) = _simulate_switching(
