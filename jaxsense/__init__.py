@@ -11,6 +11,7 @@ from .fem import (
     interpolate,
 )
 from .guidance import AbstractGuidance, FixedGuidance, LyapunovGuidance, SwitchingGuidance
+from .integrators import ExponentialRK, LawsonRK, StiffLinearTerm, phi_functions
 from .observer import Observer, assemble_system, error_norm, lyapunov_functional
 from .problem import (
     Process,
@@ -37,6 +38,9 @@ __version__ = "0.1.0"
 __all__ = [
     "AbstractGuidance",
     "AbstractShape",
+    "ExponentialRK",
+    "LawsonRK",
+    "StiffLinearTerm",
     "FixedGuidance",
     "LyapunovGuidance",
     "Mesh",
@@ -65,6 +69,7 @@ __all__ = [
     "noise_input_vectors",
     "output_error",
     "paper_initial_condition",
+    "phi_functions",
     "simulate",
     "zero_field",
 ]

@@ -9,20 +9,26 @@ sensor-dependent rest. For the error of the observer with `L = C*`,
 with `A = -a1 K - a2 G - a3 M` (eigenvalues down to `-12 a1 / h^2`, about -400 at n = 80),
 and for the error covariance `P' = F0 P + P F0^T + R(t, P, s)`, `F0 = M^-1 A`.
 
-`LawsonRK` is an integrating-factor ("Lawson") Runge-Kutta method: the linear part is
-propagated exactly by `exp(c h F0)`, and an explicit Runge-Kutta tableau integrates the
-rest in the transformed variable. Its step is limited by the accuracy of the non-stiff
-part only, not by the stiffness, and the same propagators act on vectors (`E -> exp(hF0)
-E`) and on covariances (`P -> exp(hF0) P exp(hF0)^T`), which is why one method serves
-`simulate`, the expected error and (later) Riccati equations. The step is fixed: the
-exponentials are computed once per solve in `init` (dense, `scipy`-style Pade via
-`jax.scipy.linalg.expm`), so the solve must use `diffrax.ConstantStepSize` with steps
-that land on every save time and every kink of the velocity (`simulate` chooses them).
+Both methods here propagate the linear part exactly and integrate the rest to fourth
+order, so their step is limited by the accuracy of the sensor terms, not by the stiffness:
 
-`StiffLinearTerm` carries the linear part; the rest is an ordinary `diffrax.ODETerm`:
+- `ExponentialRK` (Krogstad's ETDRK4-B, the default of `simulate`) brings the linear part in
+  through the `phi` functions of `h F0` (`phi_functions`: Taylor series, scaling and
+  doubling), which keeps its order on this stiff problem (measured ~4.9). Vectors only.
+- `LawsonRK` is an integrating-factor ("Lawson") method: an explicit tableau in the
+  variable `exp(-t F0) y`. It needs only exponentials, which act on vectors
+  (`E -> exp(h F0) E`) and on covariances (`P -> exp(h F0) P exp(h F0)^T`) alike, but it
+  loses order on stiff problems (measured ~3 for RK4 here, 2.5 on the covariance).
+
+The steps are fixed and equal: the matrices of a step are computed once per solve in
+`init` (or once per scenario, `StiffLinearTerm.with_step`), so a solve must use
+`diffrax.ConstantStepSize` with steps that land on every save time and every kink of the
+velocity (`simulate.fixed_steps` chooses them). `StiffLinearTerm` carries the linear part;
+the rest is an ordinary `diffrax.ODETerm`:
 
     terms = diffrax.MultiTerm(StiffLinearTerm(...), diffrax.ODETerm(rest))
-    diffrax.diffeqsolve(terms, LawsonRK("rk4"), ...)
+    diffrax.diffeqsolve(terms, ExponentialRK(), t0, t1, dt0, y0,
+                        stepsize_controller=diffrax.ConstantStepSize())
 
 Both compose with `SaveAt`, `RecursiveCheckpointAdjoint`, `jit`, `vmap` and `grad` like
 diffrax's own solvers.

@@ -30,6 +30,7 @@ from .fem import (
     slope_per_element,
 )
 from .guidance import AbstractGuidance, LyapunovGuidance
+from .integrators import StiffLinearTerm
 from .problem import Process, Scenario
 from .sensors import (
     AbstractShape,
@@ -181,8 +182,6 @@ class Observer(eqx.Module):
 
     def linear_term(self, leaf: str, form: str = "vector"):
         """The constant stiff part as an `integrators.StiffLinearTerm`."""
-        from .integrators import StiffLinearTerm
-
         return StiffLinearTerm.from_bands(self.mass, self.system, leaf, form)
 
     def sensor_velocity(

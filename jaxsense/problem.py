@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
+from . import integrators
 from ._checks import check_scalar, float_leaf, is_concrete
 from .fem import Mesh
 from .guidance import AbstractGuidance, FixedGuidance
@@ -255,8 +256,6 @@ class SolverSettings(eqx.Module):
     def make_solver(self) -> diffrax.AbstractSolver:
         """The diffrax solver named by `solver`."""
         if self.fixed_step:
-            from . import integrators
-
             cls, method = _FIXED_STEP[self.solver]
             return getattr(integrators, cls)(method)
         return _SOLVER_CLASSES[self.solver]()

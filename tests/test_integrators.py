@@ -114,6 +114,20 @@ def test_gradient_matches_central_differences(name):
     assert abs(float(d_pos[0])) > 1e-4  # not trivially zero
 
 
+def test_gradient_through_the_phi_functions_matches_central_differences():
+    # The diffusion a1 enters M^-1 A, hence every phi matrix: the gradient goes through
+    # the scaling-and-doubling loop (lax.cond inside lax.scan).
+    def loss(a1):
+        scenario = eqx.tree_at(lambda s: s.process.diffusion, paper_run(SolverSettings()), a1)
+        return simulate(scenario).integrated_squared_error
+
+    a1, h = jnp.asarray(5e-3), 1e-7
+    grad = jax.grad(loss)(a1)
+    fd = (loss(a1 + h) - loss(a1 - h)) / (2 * h)
+    np.testing.assert_allclose(grad, fd, rtol=1e-5)  # FD truncation and rounding ~1e-8
+    assert abs(float(grad)) > 1e-2
+
+
 @pytest.mark.parametrize("name", ["etdrk4", "tsit5"])
 def test_batched_gradient_equals_member_by_member_gradients(name):
     # vmap of grad through the solve: adaptive solves under vmap are a reported source of
