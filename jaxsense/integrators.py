@@ -406,8 +406,9 @@ class ExponentialRK(diffrax.AbstractSolver):
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         del made_jump
         linear, rest = _unwrap(terms.terms[0]), terms.terms[1]
-        h0, (propagators, a_mats, b_mats) = solver_state
+        h0, (node_stack, source_stacks) = solver_state
         c, a_spec, b_spec = EXPONENTIAL_METHODS[self.method]
+        nodes, targets = _plan(self.method)
         h = t1 - t0
         h = eqx.error_if(
             h,
@@ -416,24 +417,25 @@ class ExponentialRK(diffrax.AbstractSolver):
             "whole multiple of dt0)",
         )
         leaf = linear.leaf
-
-        def stage(node, coefficient_rows, mats, rates):
-            y = {**y0, leaf: propagators[node] @ y0[leaf]} if node else y0
-            for spec, mat, r in zip(coefficient_rows, mats, rates, strict=False):
-                if not spec:
-                    continue
-                scalar = sum(w / math.factorial(k) for _, k, w in spec)
-                y = {
-                    name: value + h * (mat @ r[name] if name == leaf else scalar * r[name])
-                    for name, value in y.items()
-                }
-            return y
-
-        rates = [rest.vf(t0, y0, args)]
-        for i in range(1, len(c)):
-            y = stage(c[i], a_spec[i], a_mats[i], rates)
-            rates.append(rest.vf(t0 + c[i] * h, y, args))
-        y1 = stage(1.0, b_spec, b_mats, rates)
+        stages = len(c)
+        specs = [*a_spec, b_spec]  # row `stages` is the update
+        # One product per source vector: y0 by every propagator, each rate by every
+        # coefficient matrix it enters (stacked, so a batch makes a few large GEMMs).
+        carried = dict(zip(nodes, _split(node_stack @ y0[leaf], len(nodes)), strict=True))
+        parts: dict[int, list] = {i: [] for i in range(1, stages + 1)}
+        rates = []
+        for i in range(stages):
+            if i == 0:
+                y = y0
+            else:
+                node = c[i] if i < stages else 1.0
+                y = _stage(y0, leaf, carried[node], parts[i], specs[i], rates, h)
+            r = rest.vf(t0 + c[i] * h, y, args)
+            rates.append(r)
+            products = _split(source_stacks[i] @ r[leaf], len(targets[i]))
+            for target, product in zip(targets[i], products, strict=True):
+                parts[target].append(product)
+        y1 = _stage(y0, leaf, carried[1.0], parts[stages], specs[stages], rates, h)
         return y1, None, dict(y0=y0, y1=y1), solver_state, diffrax.RESULTS.successful
 
     def func(self, terms, t0, y0, args):
@@ -443,20 +445,54 @@ class ExponentialRK(diffrax.AbstractSolver):
         return _axpy(1.0, linear.vf(t0, y0, args), vf)
 
 
-def exponential_coefficients(linear: StiffLinearTerm, dt, method: str = "krogstad"):
-    """The matrices of one step of `method` with step `dt`: propagators `exp(c dt F0)` by
-    node, and `a_ij(dt F0) M^-1`, `b_i(dt F0) M^-1` (None where a coefficient is zero)."""
+def _plan(method: str) -> tuple[tuple[float, ...], tuple[tuple[int, ...], ...]]:
+    """The static layout of a step: the nonzero nodes, and for each stage's rate the rows
+    (stages, and `len(c)` for the update) whose coefficient is nonzero."""
     c, a_spec, b_spec = EXPONENTIAL_METHODS[method]
+    specs = [*a_spec, b_spec]
+    nodes = tuple(sorted({node for node in c if node} | {1.0}))
+    targets = tuple(
+        tuple(i for i in range(j + 1, len(specs)) if j < len(specs[i]) and specs[i][j])
+        for j in range(len(c))
+    )
+    return nodes, targets
+
+
+def _split(stacked, parts: int):
+    return list(stacked.reshape(parts, -1))
+
+
+def _stage(y0, leaf, carried, products, spec_row, rates, h):
+    # Y = exp(c h F0) y0 + h sum_j a_ij(h F0) M^-1 r_j; other leaves by the RK4 limit.
+    y = {leaf: carried + h * sum(products)} if products else {leaf: carried}
+    for name, value in y0.items():
+        if name == leaf:
+            continue
+        for spec, r in zip(spec_row, rates, strict=False):
+            if spec:
+                value = value + h * sum(w / math.factorial(k) for _, k, w in spec) * r[name]
+        y[name] = value
+    return y
+
+
+def exponential_coefficients(linear: StiffLinearTerm, dt, method: str = "krogstad"):
+    """The matrices of one step of `method` with step `dt`, stacked as `_plan` lays them
+    out: `[exp(c dt F0) for c in nodes]`, and for each stage's rate the matrices
+    `a_ij(dt F0) M^-1` (and `b_j(dt F0) M^-1`) it is multiplied by."""
+    c, a_spec, b_spec = EXPONENTIAL_METHODS[method]
+    specs = [*a_spec, b_spec]
+    nodes, targets = _plan(method)
     half, full = linear.phis(dt)
     table = {0.5: half, 1.0: full}
 
     def matrix(spec):
-        if not spec:
-            return None
         return sum(w * table[node][k] for node, k, w in spec) @ linear.mass_inverse
 
-    propagators = {node: table[node][0] for node in set(c) if node}
-    propagators[1.0] = full[0]
-    a_mats = tuple(tuple(matrix(spec) for spec in row) for row in a_spec)
-    b_mats = tuple(matrix(spec) for spec in b_spec)
-    return propagators, a_mats, b_mats
+    node_stack = jnp.concatenate([table[node][0] for node in nodes])
+    source_stacks = tuple(
+        jnp.concatenate([matrix(specs[i][j]) for i in targets[j]])
+        if targets[j]
+        else jnp.zeros((0, linear.generator.shape[0]), linear.generator.dtype)
+        for j in range(len(c))
+    )
+    return node_stack, source_stacks
