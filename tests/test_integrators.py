@@ -160,7 +160,8 @@ def test_steps_land_on_saves_and_knots():
     assert fixed_steps(eqx.tree_at(lambda s: s.policy, base, path)) == 80  # on the grid
     path = OpenLoopGuidance(jnp.zeros((2, 3)), 0.37, 0.0)
     steps = fixed_steps(eqx.tree_at(lambda s: s.policy, base, path))
-    assert steps % 40 == 0 and T / steps <= 0.025 and abs(0.37 / (T / steps) - round(0.37 / (T / steps))) < 1e-7
+    step = T / steps
+    assert steps % 40 == 0 and step <= 0.025 and abs(0.37 / step - round(0.37 / step)) < 1e-7
     case1 = eqx.tree_at(lambda s: s.policy, base, SwitchingGuidance(0.5))
     assert fixed_steps(case1) == 20  # per interval: 0.5 / 0.025
     assert fixed_steps(eqx.tree_at(lambda s: s.solver, base, SolverSettings("tsit5"))) == 0
