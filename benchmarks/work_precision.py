@@ -584,6 +584,54 @@ def plot(report: dict, path: Path) -> None:
 # ------------------------------------------------------------------------------ main
 
 
+def cost_ratios() -> dict:
+    """Gradient and expected-error objective against a forward simulate, in this run.
+
+    Gradient: `jax.grad` of `∫‖e‖²` in gamma and both initial positions (default solver).
+    Expected error: `expected_error` (the covariance equation) with q = r = 1e-3, against
+    the noise-free default `simulate` of the same scenario. Medians of 5 warm runs.
+    """
+    from jaxsense.problem import Noise
+    from jaxsense.simulate import expected_error
+
+    base = make_scenario()
+
+    def cost(gamma, positions):
+        s = eqx.tree_at(lambda s: s.policy.gamma, base, gamma)
+        s = eqx.tree_at(lambda s: s.sensors.positions, s, positions)
+        return js.simulate(s).integrated_squared_error
+
+    args = (jnp.asarray(1.0), jnp.asarray([0.475, 0.525]))
+    forward, gradient = jax.jit(cost), jax.jit(jax.grad(cost, argnums=(0, 1)))
+    noisy = eqx.tree_at(lambda s: s.noise, base, Noise(1e-3, 1e-3), is_leaf=lambda x: x is None)
+    fixed = eqx.tree_at(lambda s: s.policy, noisy, js.FixedGuidance())
+
+    def median(fn, *a, repeats=5):
+        jax.block_until_ready(fn(*a))
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            jax.block_until_ready(fn(*a))
+            times.append(time.perf_counter() - start)
+        return float(np.median(times))
+
+    t_forward = median(forward, *args)
+    t_gradient = median(gradient, *args)
+    t_expected = median(lambda: expected_error(fixed).integrated_expected_error, repeats=3)
+    noise_free = eqx.tree_at(lambda s: s.noise, fixed, None)
+    t_simulate = median(lambda: js.simulate(noise_free).integrated_squared_error)
+    out = {
+        "forward_s": t_forward,
+        "gradient_s": t_gradient,
+        "gradient_over_forward": t_gradient / t_forward,
+        "expected_error_fixed_sensors_s": t_expected,
+        "simulate_fixed_sensors_s": t_simulate,
+        "expected_error_over_simulate": t_expected / t_simulate,
+    }
+    log(f"cost ratios: {out}")
+    return out
+
+
 def main() -> dict:
     json_path = RESULTS / f"{NAME}.json"
     png_path = RESULTS / f"{NAME}.png"
@@ -620,6 +668,8 @@ def main() -> dict:
     log("batches")
     report["points"] += batch_curves(refs["exact"]["_trajectory"].error_norms)
     report["summary"] = summary(report["points"])
+    log("gradient and expected-error costs")
+    report["cost_ratios"] = cost_ratios()
     report["load_average_end"] = load()
     write_json(report, json_path)
     plot(report, png_path)

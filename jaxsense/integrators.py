@@ -263,6 +263,16 @@ EXPONENTIAL_METHODS: dict[
 }
 
 
+def _equal_step(h, h0, solver: str):
+    # A step's matrices belong to the first step's size: refuse any other step.
+    return eqx.error_if(
+        h,
+        jnp.abs(h - h0) > 1e-9 * jnp.abs(h0),
+        f"{solver} needs equal steps: use diffrax.ConstantStepSize (and t1 - t0 a whole "
+        "multiple of dt0)",
+    )
+
+
 def _unwrap(term) -> StiffLinearTerm:
     # diffeqsolve wraps every term for the direction of time (forward only here).
     while not isinstance(term, StiffLinearTerm):
@@ -322,13 +332,7 @@ class LawsonRK(diffrax.AbstractSolver):
         h0, exps = solver_state
         c, a, b = TABLEAUS[self.tableau]
         h = t1 - t0
-        # The propagators belong to the first step's size: refuse any other step.
-        h = eqx.error_if(
-            h,
-            jnp.abs(h - h0) > 1e-9 * jnp.abs(h0),
-            "LawsonRK needs equal steps: use diffrax.ConstantStepSize (and t1 - t0 a "
-            "whole multiple of dt0)",
-        )
+        h = _equal_step(h, h0, "LawsonRK")
         carried = {}  # exp(c_i h F0) y_n, shared between stages with equal nodes
 
         def at(ci):
@@ -410,12 +414,7 @@ class ExponentialRK(diffrax.AbstractSolver):
         c, a_spec, b_spec = EXPONENTIAL_METHODS[self.method]
         nodes, targets = _plan(self.method)
         h = t1 - t0
-        h = eqx.error_if(
-            h,
-            jnp.abs(h - h0) > 1e-9 * jnp.abs(h0),
-            "ExponentialRK needs equal steps: use diffrax.ConstantStepSize (and t1 - t0 a "
-            "whole multiple of dt0)",
-        )
+        h = _equal_step(h, h0, "ExponentialRK")
         leaf = linear.leaf
         stages = len(c)
         specs = [*a_spec, b_spec]  # row `stages` is the update

@@ -182,6 +182,8 @@ class Observer(eqx.Module):
 
     def linear_term(self, leaf: str, form: str = "vector"):
         """The constant stiff part as an `integrators.StiffLinearTerm`."""
+        if self.generator is not None:  # dense path: M^-1 and M^-1 A are already here
+            return StiffLinearTerm(self.generator, self.mass_inverse, leaf, form)
         return StiffLinearTerm.from_bands(self.mass, self.system, leaf, form)
 
     def sensor_velocity(

@@ -319,6 +319,12 @@ def _per_sensor(values: Float[Array, " m"]) -> Float[Array, "m 1 1"]:
     return values[:, None, None]
 
 
+def _coverage_on(rule: SupportRule, shape, positions, active) -> Float[Array, "m s q"]:
+    # c_k^2 at the rule's points, zero for inactive slots.
+    c = shape(rule.points, _per_sensor(positions))
+    return c**2 * _per_sensor(_active(positions, active))
+
+
 def _active(positions, active):
     return jnp.ones_like(positions) if active is None else active.astype(positions.dtype)
 
@@ -333,7 +339,7 @@ def assemble_observer_gain(
     if mesh.sensor_rule == "gauss":
         return assemble_weighted_mass(mesh, coverage(mesh, shape, positions, active))
     rule = support_rule(mesh, shape, positions)
-    c2 = shape(rule.points, _per_sensor(positions)) ** 2 * _per_sensor(_active(positions, active))
+    c2 = _coverage_on(rule, shape, positions, active)
     return rule.bands(mesh, c2)
 
 
@@ -352,7 +358,7 @@ def apply_observer_gain(
         field = at_quadrature(mesh, coefficients)
         return load_vector(mesh, coverage(mesh, shape, positions, active) * field)
     rule = support_rule(mesh, shape, positions)
-    c2 = shape(rule.points, _per_sensor(positions)) ** 2 * _per_sensor(_active(positions, active))
+    c2 = _coverage_on(rule, shape, positions, active)
     return rule.load(mesh, c2 * rule.at(mesh, coefficients))
 
 
@@ -392,7 +398,7 @@ def seen_error_energy(
         e = at_quadrature(mesh, error)
         return jnp.sum(weights * weight(points) * coverage(mesh, shape, positions, active) * e**2)
     rule = support_rule(mesh, shape, positions)
-    c2 = shape(rule.points, _per_sensor(positions)) ** 2 * _per_sensor(_active(positions, active))
+    c2 = _coverage_on(rule, shape, positions, active)
     return jnp.sum(rule.weights * weight(rule.points) * c2 * rule.at(mesh, error) ** 2)
 
 
