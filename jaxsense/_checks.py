@@ -41,3 +41,28 @@ def check_scalar(name: str, value, *, positive: bool = False, nonnegative: bool 
     if not ok:
         allowed = "> 0" if positive else ">= 0" if nonnegative else ""
         raise ValueError(f"{name}={value!r} is invalid: need a finite scalar {allowed}".rstrip())
+
+
+def machine_memory() -> int:
+    """Physical memory of this machine in bytes (16 GiB when the system does not say)."""
+    import os
+
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 16 * 2**30
+
+
+# A run may plan to use at most this fraction of the machine's memory: XLA needs room for
+# temporaries beyond the arrays `Scenario.memory_estimate` counts.
+MEMORY_FRACTION = 0.5
+
+
+def check_memory(what: str, estimate: int, remedy: str) -> None:
+    """Raise `ValueError` when `estimate` bytes exceed `MEMORY_FRACTION` of the machine."""
+    limit = MEMORY_FRACTION * machine_memory()
+    if estimate > limit:
+        raise ValueError(
+            f"{what} needs about {estimate / 2**30:.3g} GiB, more than {MEMORY_FRACTION:.0%} "
+            f"of this machine's {machine_memory() / 2**30:.3g} GiB: {remedy}"
+        )

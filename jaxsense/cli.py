@@ -15,6 +15,7 @@ from pathlib import Path
 import jax
 
 from . import __version__
+from ._io import save_npz, write_text
 from .comparison import DesignSettings
 from .paper import GUIDANCE_POLICIES, POLICIES, SENSOR_LAYOUTS, StudyConfig
 
@@ -87,7 +88,7 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--quadrature",
-        type=_int_at_least(1),
+        type=_int_at_least(2),
         default=d.quadrature,
         help="Gauss-Legendre points per element for every integral",
     )
@@ -405,12 +406,28 @@ def _refuse_overwrite(paths, force: bool) -> None:
         )
 
 
+def _prepare_output(out: Path, names, force: bool, option: str = "--out") -> None:
+    """Before any compute: `out` must be a writable directory (or creatable), and none of
+    the files `names` in it may be overwritten without `--force`."""
+    from ._io import check_writable_directory
+
+    check_writable_directory(option, out)
+    _refuse_overwrite([out / name for name in names], force)
+
+
+def _save_figures(out: Path, figures: dict) -> None:
+    from ._io import save_figure
+
+    for name, fig in figures.items():
+        save_figure(out / name, fig)
+
+
 def _simulate(args) -> int:
     from .paper import check_success, make_scenario
     from .simulate import simulate
 
     if args.output is not None:
-        _refuse_overwrite([args.output], args.force)
+        _prepare_output(args.output.parent, [args.output.name], args.force, "--output")
     config = _config(args)
     noisy = config.process_noise > 0 or config.measurement_noise > 0
     scenario = make_scenario(args.sensors, args.policy, config, noisy=noisy)
@@ -446,8 +463,7 @@ def _simulate(args) -> int:
     if args.output is None:
         print(text)
     else:
-        args.output.parent.mkdir(parents=True, exist_ok=True)
-        args.output.write_text(text + "\n")
+        write_text(args.output, text + "\n")
     return 0
 
 
@@ -474,16 +490,13 @@ MONTECARLO_FILES = (
 
 
 def _montecarlo(args) -> int:
-    import matplotlib.pyplot as plt
     import numpy as np
     from tqdm import tqdm
 
     from . import montecarlo, paper, plot
 
     out: Path = args.out
-    if out.exists() and not out.is_dir():
-        raise FileExistsError(f"--out={out} exists and is not a directory")
-    _refuse_overwrite([out / name for name in MONTECARLO_FILES], args.force)
+    _prepare_output(out, MONTECARLO_FILES, args.force)
     config = _config(args)
     if config.process_noise == 0 and config.measurement_noise == 0:
         raise ValueError("--process-noise and --measurement-noise are both 0: nothing is random")
@@ -491,6 +504,8 @@ def _montecarlo(args) -> int:
         policy: paper.make_scenario(args.sensors, policy, config, noisy=True)
         for policy in args.policy
     }
+    for scenario in scenarios.values():
+        montecarlo.check_ensemble(scenario, args.runs, args.chunk_size)
     start = time.perf_counter()
     stats = {}
     for policy, scenario in scenarios.items():
@@ -529,12 +544,12 @@ def _montecarlo(args) -> int:
         "statistics": paper.summarise_noisy({layout: stats})[layout],
         "wall_time_s": wall,
     }
-    (out / "montecarlo.json").write_text(json.dumps(payload, indent=1) + "\n")
+    write_text(out / "montecarlo.json", json.dumps(payload, indent=1) + "\n")
     arrays = {"times": np.asarray(next(iter(stats.values())).times)}
     for policy, st in stats.items():
         for name in montecarlo.PROFILE_FIELDS:
             arrays[f"{policy}/{name}"] = np.asarray(getattr(st, name))
-    np.savez(out / "montecarlo.npz", **arrays)
+    save_npz(out / "montecarlo.npz", arrays)
     figures = {
         "montecarlo_error.png": plot.figure_noisy_error_norms({layout: stats}),
         "montecarlo_paths.png": plot.figure_noisy_paths(
@@ -543,9 +558,7 @@ def _montecarlo(args) -> int:
             "Sensor paths under noise (mean, 5-95 % band)",
         ),
     }
-    for name, fig in figures.items():
-        fig.savefig(out / name, dpi=120)
-        plt.close(fig)
+    _save_figures(out, figures)
     print(
         f"wrote {', '.join(MONTECARLO_FILES)} to {out}: {args.runs} runs per policy, "
         f"{len(stats)} policies in {wall:.0f} s"
@@ -557,15 +570,12 @@ SWEEP_FILES = ("sweep.json", "sweep.npz", "sweep_sensor_count.png", "sweep_gains
 
 
 def _sweep(args) -> int:
-    import matplotlib.pyplot as plt
     import numpy as np
 
     from . import paper, plot, sweep
 
     out: Path = args.out
-    if out.exists() and not out.is_dir():
-        raise FileExistsError(f"--out={out} exists and is not a directory")
-    _refuse_overwrite([out / name for name in SWEEP_FILES], args.force)
+    _prepare_output(out, SWEEP_FILES, args.force)
     config = _config(args)
     if config.length - 2 * config.half_width <= 0:
         raise ValueError(f"--half-width={config.half_width} leaves no admissible position")
@@ -639,7 +649,7 @@ def _sweep(args) -> int:
             "final_error_l2": numbers["final_error_l2"][pick].tolist(),
             "integrated_squared_error": numbers["integrated_squared_error"][pick].tolist(),
         }
-    np.savez(out / "sweep.npz", **arrays)
+    save_npz(out / "sweep.npz", arrays)
     payload = {
         "config": {
             "policies": list(args.policy),
@@ -656,13 +666,11 @@ def _sweep(args) -> int:
         "compiled_calls": 1,
         "wall_time_s": wall,
     }
-    (out / "sweep.json").write_text(json.dumps(payload, indent=1) + "\n")
+    write_text(out / "sweep.json", json.dumps(payload, indent=1) + "\n")
     figures = {"sweep_sensor_count.png": plot.figure_sensor_count(count_table)}
     if gain_table:
         figures["sweep_gains.png"] = plot.figure_gain_sweep(gain_table)
-    for name, fig in figures.items():
-        fig.savefig(out / name, dpi=120)
-        plt.close(fig)
+    _save_figures(out, figures)
     total = sum(sizes.values())
     print(
         f"swept {total} members ({', '.join(f'{p}: {n}' for p, n in sizes.items())}) in one "
@@ -673,17 +681,16 @@ def _sweep(args) -> int:
 
 
 def _reproduce(args) -> int:
-    import matplotlib.pyplot as plt
     from tqdm import tqdm
 
     from . import paper, plot
 
     out: Path = args.out
-    if out.exists() and not out.is_dir():
-        raise FileExistsError(f"--out={out} exists and is not a directory")
-    names = REPRODUCTION_FILES + (NOISY_FILES if args.noise else ())
-    _refuse_overwrite([out / name for name in names], args.force)
+    _prepare_output(out, REPRODUCTION_FILES + (NOISY_FILES if args.noise else ()), args.force)
     config = _config(args)
+    paper.check_config(
+        config, SENSOR_LAYOUTS.values(), POLICIES, noisy=args.noise, runs=config.runs
+    )
 
     def progress(items, desc):
         return tqdm(items, desc=desc, unit="run", disable=args.no_progress, file=sys.stderr)
@@ -738,9 +745,7 @@ def _reproduce(args) -> int:
         "fig_case2_direction.png": plot.figure_case2_direction(velocity_map, one),
         "fig_quadrature.png": plot.figure_quadrature(quadrature, velocity_map),
     }
-    for name, fig in figures.items():
-        fig.savefig(out / name, dpi=120)
-        plt.close(fig)
+    _save_figures(out, figures)
     if args.noise:
         noisy = paper.run_noisy_study(config, progress=lambda it: progress(it, "noisy study"))
         summary["noisy"] = {
@@ -757,13 +762,11 @@ def _reproduce(args) -> int:
                 noisy, ["case2", "case2-reversed"], "Noisy Figure 4.5: Case 2 sensor paths"
             ),
         }
-        for name, fig in noisy_figures.items():
-            fig.savefig(out / name, dpi=120)
-            plt.close(fig)
+        _save_figures(out, noisy_figures)
         figures.update(noisy_figures)
     summary["wall_time_s"] = time.perf_counter() - start
     summary["versions"] = {"jax": jax.__version__, "jaxsense": __version__}
-    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    write_text(out / "summary.json", json.dumps(summary, indent=1) + "\n")
     print(
         f"wrote {len(figures)} figures and summary.json to {out} in {summary['wall_time_s']:.0f} s"
     )
@@ -784,14 +787,19 @@ def _compare(args) -> int:
     import matplotlib.pyplot as plt
     from tqdm import tqdm
 
-    from . import comparison, plot
+    from . import comparison, paper, plot
 
     out: Path = args.out
-    if out.exists() and not out.is_dir():
-        raise FileExistsError(f"--out={out} exists and is not a directory")
     names = [n for n in COMPARISON_FILES if not (args.no_noise and n == "comparison_noisy.png")]
-    _refuse_overwrite([out / name for name in names], args.force)
+    _prepare_output(out, names, args.force)
     config = _config(args)
+    paper.check_config(
+        config,
+        [SENSOR_LAYOUTS[name] for name in args.layout],
+        GUIDANCE_POLICIES,
+        noisy=not args.no_noise,
+        runs=config.runs,
+    )
     settings = DesignSettings(
         placement_iterations=args.placement_iterations, path_iterations=args.path_iterations
     )
@@ -820,13 +828,11 @@ def _compare(args) -> int:
     ratios.tight_layout()
     figures["comparison_ratios.png"] = ratios
     figures["comparison_designs.png"] = plot.figure_design_histories(summary)
-    for name, fig in figures.items():
-        fig.savefig(out / name, dpi=120)
-        plt.close(fig)
+    _save_figures(out, figures)
     summary["wall_time_s"] = time.perf_counter() - start
     summary["versions"] = {"jax": jax.__version__, "jaxsense": __version__}
-    (out / "comparison.json").write_text(json.dumps(summary, indent=1) + "\n")
-    (out / "comparison.md").write_text(comparison.comparison_table(summary))
+    write_text(out / "comparison.json", json.dumps(summary, indent=1) + "\n")
+    write_text(out / "comparison.md", comparison.comparison_table(summary))
     print(comparison.comparison_table(summary))
     print(
         f"wrote comparison.json, comparison.md and {len(figures)} figures to {out} in "

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from ._checks import check_memory
 from .problem import Scenario
 from .simulate import simulate
 
@@ -98,6 +99,18 @@ def _batch(scenario: Scenario, keys: Array) -> tuple[Array, ...]:
     return jax.vmap(one)(keys)
 
 
+def check_ensemble(scenario: Scenario, runs: int, chunk_size: int = 64) -> None:
+    """Raise `ValueError` when an ensemble would not fit in this machine's memory: each
+    chunk holds `chunk_size` runs, and the result keeps every run's error norms and paths."""
+    size = min(chunk_size, runs)
+    check_memory(
+        f"an ensemble of {runs} runs in chunks of {size}",
+        size * (scenario.memory_estimate() + scenario.trajectory_bytes())
+        + 8 * runs * scenario.num_saves * (scenario.sensors.count + 1),
+        "reduce the chunk size, the runs or the saves",
+    )
+
+
 def run_ensemble(
     scenario: Scenario,
     *,
@@ -117,8 +130,9 @@ def run_ensemble(
         raise ValueError(f"runs={runs!r} is invalid: need an integer >= 1")
     if not isinstance(chunk_size, int | np.integer) or chunk_size < 1:
         raise ValueError(f"chunk_size={chunk_size!r} is invalid: need an integer >= 1")
-    keys = run_keys(seed, runs)
+    check_ensemble(scenario, runs, chunk_size)
     size = min(chunk_size, runs)
+    keys = run_keys(seed, runs)
     parts = []
     for start in progress(range(0, runs, size)):
         chunk = keys[start : start + size]

@@ -31,7 +31,7 @@ from .fem import (
 )
 from .guidance import AbstractGuidance, LyapunovGuidance
 from .integrators import StiffLinearTerm
-from .problem import Process, Scenario
+from .problem import DENSE_LIMIT, Process, Scenario
 from .sensors import (
     AbstractShape,
     admissible_bounds,
@@ -40,11 +40,6 @@ from .sensors import (
     noise_input_vectors,
     seen_error_energy,
 )
-
-# Unknowns up to which the dense M^-1 A is faster for the adaptive solvers: at n = 80 the
-# two are equal within noise, from n = 160 on banded is clearly faster
-# (benchmarks/README.md, "Cost against n"). `SolverSettings.banded` overrides it.
-DENSE_LIMIT = 120
 
 
 def assemble_system_bands(mesh: Mesh, process: Process) -> Tridiagonal:

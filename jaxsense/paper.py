@@ -21,7 +21,7 @@ from .guidance import (
     RecedingHorizonGuidance,
     SwitchingGuidance,
 )
-from .montecarlo import EnsembleStatistics, run_ensemble, statistics
+from .montecarlo import EnsembleStatistics, check_ensemble, run_ensemble, statistics
 from .observer import lyapunov_functional
 from .problem import Noise, Process, Scenario, Sensors, SolverSettings
 from .sensors import QuarticNoiseProfile, SmoothedBox
@@ -146,6 +146,26 @@ def make_scenario(
         solver=SolverSettings(config.solver, config.rtol, config.atol),
         noise=make_noise(config) if noisy else None,
     )
+
+
+def check_config(
+    config: StudyConfig,
+    layouts: Iterable[Iterable[float]],
+    policies: Iterable[str],
+    *,
+    noisy: bool = False,
+    runs: int | None = None,
+) -> None:
+    """Build every scenario a study of `config` would run (cheap: nothing is solved), so
+    that a bad value, or a size that would not fit in memory, is reported before any
+    compute. With `runs`, the Monte Carlo ensembles of the noisy scenarios are checked too."""
+    for positions in layouts:
+        for policy in policies:
+            make_scenario(positions, policy, config)
+            if noisy:
+                scenario = make_scenario(positions, policy, config, noisy=True)
+                if runs is not None:
+                    check_ensemble(scenario, runs)
 
 
 def check_success(trajectory: Trajectory, what: str) -> None:

@@ -20,6 +20,7 @@ import numpy as np
 from jax.sharding import AxisType, NamedSharding, PartitionSpec
 from jaxtyping import Array, Float, PRNGKeyArray
 
+from ._checks import check_memory
 from .guidance import SwitchingGuidance
 from .problem import Scenario
 from .simulate import Trajectory, fixed_steps, simulate_static
@@ -90,6 +91,9 @@ def batch_size(batch: Scenario) -> int:
     return int(jax.tree.leaves(batch)[0].shape[0])
 
 
+batch_size_of = batch_size  # for `run`, whose argument `batch_size` hides the function
+
+
 def member(batch: Scenario, index: int) -> Scenario:
     """Member `index` of a batch, as an ordinary scenario."""
     return jax.tree.map(lambda leaf: leaf[index], batch)
@@ -116,6 +120,18 @@ def grid(
     for name, values in axes.items():
         if len(values) == 0:
             raise ValueError(f"axis {name!r} has no values")
+    if max_sensors is not None and (
+        not isinstance(max_sensors, int | np.integer) or max_sensors < 1
+    ):
+        raise ValueError(f"max_sensors={max_sensors!r} is invalid: need an integer >= 1")
+    count = (max_sensors or 1) * math.prod(len(values) for values in axes.values())
+    slots = max_sensors or base.sensors.count
+    per_member = 8 * base.num_saves * (3 * base.mesh.n_unknowns + slots + 1)
+    check_memory(
+        f"a grid of {count} members with {slots} sensor slots",
+        count * per_member,
+        "reduce max_sensors, the axis values or num_saves",
+    )
     if max_sensors is None:
         bases = [(None, base)]
     else:
@@ -257,6 +273,13 @@ def run(
     if mode == "auto":
         adaptive = batch.noise is None and not batch.solver.fixed_step
         mode = "map" if adaptive and not _is_sharded(batch) else "vmap"
+    members = batch_size_of(batch)
+    at_once = members if mode == "vmap" else min(members, batch_size or 1)
+    check_memory(
+        f"sweep.run of {members} members ({at_once} at once)",
+        at_once * batch.memory_estimate() + members * batch.trajectory_bytes(),
+        "pass mode='map' with a smaller batch_size, or split the batch",
+    )
     varying, shared = split_shared(batch)
     steps = _static_steps(batch) if batch.noise is None else 0
     return _run(varying, shared, keys, mode, batch_size, steps)

@@ -1,4 +1,5 @@
-"""The command line end to end: JSON schema, files written, overwrite refusal, bad input."""
+"""The command line end to end: JSON schema, files written, overwrite refusal (bad input:
+test_bad_input.py)."""
 
 import json
 import subprocess
@@ -79,34 +80,6 @@ def test_simulate_output_file_and_refusal(tmp_path, capsys):
     assert target.read_text() == first
     assert main(["simulate", *SHORT, "--policy", "case2", "--output", str(target), "--force"]) == 0
     assert json.loads(target.read_text())["config"]["policy"] == "case2"
-
-
-@pytest.mark.parametrize(
-    ("args", "needle"),
-    [
-        (["--sensors", "0.05"], "positions"),
-        (["--sensors", "1.5"], "outside"),
-        (["--gamma", "-1"], "gamma"),
-        (["--t-final", "0"], "--t-final"),
-        (["--t-final", "nan"], "--t-final"),
-        (["--elements", "1"], "--elements"),
-        (["--quadrature", "1"], "quadrature"),
-        (["--half-width", "0.6"], "half_width"),
-        (["--policy", "case3"], "--policy"),
-        (["--search-points", "4"], "search_points"),
-        (["--switch-period", "-0.1"], "--switch-period"),
-        (["--diffusion", "0"], "--diffusion"),
-        (["--sensors"], "--sensors"),
-    ],
-)
-def test_bad_arguments_exit_with_one_line(args, needle):
-    result = run_cli("simulate", *SHORT, *args)
-    assert result.returncode == 2
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1, result.stderr
-    assert needle in lines[0]
-    assert "Traceback" not in result.stderr
-    assert result.stdout == ""
 
 
 def test_help_lists_every_option_with_default():

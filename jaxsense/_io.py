@@ -1,0 +1,79 @@
+"""Result files: written atomically, and outputs checked for writability before any compute.
+
+A result file is first written to a temporary file in its own directory and then renamed
+over the target (`os.replace` is atomic on POSIX within one file system), so an
+interrupted run leaves either the old file or the new one, never a truncated one.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import tempfile
+from pathlib import Path
+
+
+def write_bytes(path: Path, data: bytes) -> None:
+    """Write `data` to `path` atomically (temporary file in the same directory, renamed)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "wb") as file:
+            file.write(data)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def write_text(path: Path, text: str) -> None:
+    """`write_bytes` of UTF-8 text."""
+    write_bytes(path, text.encode())
+
+
+def save_npz(path: Path, arrays: dict) -> None:
+    """`numpy.savez` to `path`, atomically."""
+    import numpy as np
+
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    write_bytes(path, buffer.getvalue())
+
+
+def save_figure(path: Path, figure, dpi: int = 120) -> None:
+    """`figure.savefig` to a PNG at `path`, atomically, and close the figure."""
+    import matplotlib.pyplot as plt
+
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=dpi)
+    plt.close(figure)
+    write_bytes(path, buffer.getvalue())
+
+
+def check_writable_directory(name: str, directory: Path) -> None:
+    """Raise `ValueError` unless `directory` is, or can be created as, a writable directory.
+
+    Checked before computing, so that a run is never done only to fail at the write.
+    """
+    directory = Path(directory)
+    if directory.exists() and not directory.is_dir():
+        raise ValueError(f"{name}={directory} is invalid: it exists and is not a directory")
+    existing = directory
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ValueError(f"{name}={directory} is invalid: {existing} is not a directory")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ValueError(f"{name}={directory} is invalid: {existing} is not writable")
+    # os.access trusts the permission bits; a read-only or virtual file system (e.g. /proc)
+    # can still refuse, so try to create a file where the results will go.
+    try:
+        with tempfile.TemporaryFile(dir=existing):
+            pass
+    except OSError as err:
+        raise ValueError(
+            f"{name}={directory} is invalid: cannot create files in {existing} ({err.strerror})"
+        ) from None

@@ -1,0 +1,137 @@
+"""Bad input is refused before any compute, by every subcommand, with one line naming it.
+
+Each case runs `jaxsense.cli.main` in-process with `diffrax.diffeqsolve` replaced by a
+function that fails the test: a refusal must come before the first solve. The 3 s bound
+is the issue's "within 3 s of start" (a solve of the paper run alone compiles for longer).
+"""
+
+import subprocess
+import sys
+import time
+
+import diffrax
+import pytest
+
+from jaxsense.cli import main
+
+SHORT = ["--t-final", "1", "--saves", "11"]
+NOISY = ["--process-noise", "1e-3"]
+
+CASES = [
+    # simulate: ranges of the model
+    (["simulate", "--elements", "1"], "--elements"),
+    (["simulate", "--quadrature", "1"], "--quadrature"),
+    (["simulate", "--saves", "1"], "--saves"),
+    (["simulate", "--t-final", "0"], "--t-final"),
+    (["simulate", "--t-final", "inf"], "--t-final"),
+    (["simulate", "--t-final", "nan"], "--t-final"),
+    (["simulate", "--sensors", "0.05"], "positions"),
+    (["simulate", "--sensors", "1.5"], "outside"),
+    (["simulate", "--sensors"], "--sensors"),
+    (["simulate", "--half-width", "0.6"], "half_width"),
+    (["simulate", "--half-width", "-0.1"], "--half-width"),
+    (["simulate", "--diffusion", "0"], "--diffusion"),
+    (["simulate", "--advection", "nan"], "--advection"),
+    (["simulate", "--gamma", "-1"], "gamma"),
+    (["simulate", "--gamma", "nan"], "--gamma"),
+    (["simulate", "--search-points", "2"], "--search-points"),
+    (["simulate", "--search-points", "4"], "search_points"),
+    (["simulate", "--switch-period", "-0.1"], "--switch-period"),
+    (["simulate", "--policy", "case3"], "--policy"),
+    (["simulate", "--solver", "euler"], "--solver"),
+    (["simulate", "--max-speed", "0"], "--max-speed"),
+    (["simulate", "--model-elements", "1"], "--model-elements"),
+    (["simulate", "--seed", "abc"], "--seed"),
+    # tolerances float64 cannot deliver
+    (["simulate", "--rtol", "1e-20"], "rtol"),
+    (["simulate", "--rtol", "2"], "rtol"),
+    (["simulate", "--atol", "-1"], "--atol"),
+    # noise
+    (["simulate", "--process-noise", "-1"], "--process-noise"),
+    (["simulate", *NOISY, "--noise-step", "0"], "--noise-step"),
+    (["simulate", *NOISY, "--noise-step", "0.003"], "time_step"),
+    (["simulate", *NOISY, "--policy", "case1", "--sample-window", "1"], "sample_window"),
+    # sizes that would exhaust memory, refused with the estimate
+    (["simulate", "--elements", "100000000"], "GiB"),
+    (["simulate", "--saves", "1000000000"], "GiB"),
+    (["simulate", "--policy", "case1", "--switch-period", "1e-9"], "GiB"),
+    # outputs that cannot be written, refused before computing
+    (["simulate", "--output", "/proc/x.json"], "--output"),
+    (["simulate", "--output", "/dev/null/x.json"], "--output"),
+    # montecarlo
+    (["montecarlo", "--runs", "1"], "--runs"),
+    (["montecarlo", "--chunk-size", "0"], "--chunk-size"),
+    (["montecarlo", "--runs", "100000000"], "GiB"),
+    (["montecarlo", "--process-noise", "0", "--measurement-noise", "0"], "nothing is random"),
+    (["montecarlo", "--policy", "case4"], "--policy"),
+    (["montecarlo", "--out", "/proc/mc"], "--out"),
+    # sweep
+    (["sweep", "--max-sensors", "0"], "--max-sensors"),
+    (["sweep", "--max-sensors", "100000"], "GiB"),
+    (["sweep", "--gammas", "-1"], "--gammas"),
+    (["sweep", "--switch-periods", "0"], "--switch-periods"),
+    (["sweep", "--half-width", "0.5"], "--half-width"),
+    (["sweep", "--out", "/proc/sw"], "--out"),
+    # reproduce
+    (["reproduce", "--runs", "1"], "--runs"),
+    (["reproduce", "--out", "/proc/rep"], "--out"),
+    (["reproduce", "--elements", "100000000"], "GiB"),
+    (["reproduce", "--noise", "--runs", "100000000"], "GiB"),
+    (["reproduce", "--switch-period", "1e-9"], "GiB"),
+    # compare
+    (["compare", "--model-elements", "100"], "--model-elements"),
+    (["compare", "--placement-iterations", "0"], "--placement-iterations"),
+    (["compare", "--layout", "three sensors"], "--layout"),
+    (["compare", "--out", "/proc/cmp"], "--out"),
+    (["compare", "--runs", "100000000"], "GiB"),
+    # no subcommand
+    ([], "command"),
+]
+
+
+@pytest.fixture
+def no_solves(monkeypatch):
+    def refuse(*args, **kwargs):
+        raise AssertionError("a solve started before the bad input was refused")
+
+    monkeypatch.setattr(diffrax, "diffeqsolve", refuse)
+
+
+def test_enough_cases():
+    assert len(CASES) >= 40
+
+
+@pytest.mark.parametrize(("args", "needle"), CASES, ids=[" ".join(a) for a, _ in CASES])
+def test_refused_before_compute_with_one_line(
+    args, needle, tmp_path, monkeypatch, capsys, no_solves
+):
+    monkeypatch.chdir(tmp_path)  # default output directories land here
+    start = time.perf_counter()
+    try:
+        code = main(args)
+    except SystemExit as exit_:  # argparse's refusals
+        code = exit_.code
+    elapsed = time.perf_counter() - start
+    captured = capsys.readouterr()
+    assert code == 2, captured.err
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    assert needle in lines[0], lines[0]
+    assert "Traceback" not in captured.err
+    assert captured.out == ""
+    assert elapsed < 3.0
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_a_refusal_from_a_fresh_process_has_no_traceback(tmp_path):
+    # The in-process cases above share one interpreter; this is what a user's shell sees.
+    result = subprocess.run(
+        [sys.executable, "-m", "jaxsense", "simulate", "--rtol", "1e-20"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1 and "rtol=1e-20 is invalid" in result.stderr
+    assert "Traceback" not in result.stderr and result.stdout == ""
