@@ -26,7 +26,8 @@ from jaxtyping import Array, Float, Int
 from .fem import interpolate
 from .guidance import FixedGuidance, OpenLoopGuidance, RecedingHorizonGuidance
 from .observer import Observer
-from .problem import Scenario, SolverSettings, result_code
+from .problem import Scenario, SolverSettings
+from .results import result_code
 
 PREDICTABLE = (FixedGuidance, OpenLoopGuidance, RecedingHorizonGuidance)
 

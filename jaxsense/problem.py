@@ -20,9 +20,10 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from . import integrators
-from ._checks import check_scalar, float_leaf, is_concrete
+from ._checks import check_memory, check_scalar, float_leaf, is_concrete
 from .fem import Mesh
 from .guidance import AbstractGuidance, FixedGuidance
+from .results import result_code  # noqa: F401  (re-exported: its old home)
 from .sensors import AbstractShape, QuarticNoiseProfile, SmoothedBox, admissible_bounds
 
 _SOLVER_CLASSES = {
@@ -41,12 +42,13 @@ SOLVERS = tuple(_FIXED_STEP) + tuple(_SOLVER_CLASSES)
 # Unknowns up to which the exponential methods' dense phi matrices are allowed (each is
 # n^2 floats; about 15 are alive at once: 0.5 GB at this limit).
 FIXED_STEP_LIMIT = 2048
-
-
-def result_code(result: diffrax.RESULTS) -> Array:
-    """diffrax's result as the integer users report (0: success)."""
-    # RESULTS has no public integer accessor.
-    return jnp.asarray(result._value, dtype=jnp.int32)
+# Unknowns up to which the dense M^-1 A is faster for the adaptive solvers: at n = 80 the
+# two are equal within noise, from n = 160 on banded is clearly faster
+# (benchmarks/README.md, "Cost against n"). `SolverSettings.banded` overrides it.
+DENSE_LIMIT = 120
+# The tightest relative tolerance accepted: ~50 float64 epsilons (2.2e-16 each), the most an
+# error estimate built from differences of stage values can resolve.
+RTOL_FLOOR = 1e-14
 
 
 def paper_initial_condition(xi: Array) -> Array:
@@ -195,6 +197,22 @@ class Noise(eqx.Module):
             )
 
 
+def _interval_count(scenario) -> int:
+    # Case 1 intervals, or 0 for policies that do not switch (or cannot say: traced period).
+    intervals = getattr(scenario.policy, "intervals", None)
+    if intervals is None:
+        return 0
+    try:
+        return intervals(scenario.t_final)
+    except ValueError:
+        return 0
+
+
+def _intervals_text(scenario) -> str:
+    count = _interval_count(scenario)
+    return f", {count} switching intervals" if count else ""
+
+
 def _is_multiple(value: float, step: float) -> bool:
     ratio = value / step
     return round(ratio) >= 1 and abs(ratio - round(ratio)) < 1e-9 * max(1.0, ratio)
@@ -221,7 +239,7 @@ class SolverSettings(eqx.Module):
     unused. With noise the SDE solver is always GeneralShARK at `noise.time_step`.
 
     `banded` chooses how the constant operators are applied by the adaptive solvers:
-    `None` (automatic: banded above `BANDED_ABOVE` unknowns, the measured crossover),
+    `None` (automatic: banded above `DENSE_LIMIT` unknowns, the measured crossover),
     `True` or `False`.
     """
 
@@ -237,8 +255,13 @@ class SolverSettings(eqx.Module):
             raise ValueError(f"solver={self.solver!r} is invalid: choose one of {SOLVERS}")
         for name in ("rtol", "atol"):
             v = getattr(self, name)
-            if not np.isfinite(v) or not 0 < v < 1:
+            if not isinstance(v, int | float | np.floating) or not (np.isfinite(v) and 0 < v < 1):
                 raise ValueError(f"{name}={v!r} is invalid: need a value in (0, 1)")
+        if self.rtol < RTOL_FLOOR:
+            raise ValueError(
+                f"rtol={self.rtol!r} is invalid: need rtol >= {RTOL_FLOOR:g}; float64 resolves "
+                "relative changes of 2.2e-16 only, so no solver can meet a tighter tolerance"
+            )
         if not isinstance(self.max_steps, int | np.integer) or self.max_steps < 1:
             raise ValueError(f"max_steps={self.max_steps!r} is invalid: need an integer >= 1")
         if not isinstance(self.dt, int | float | np.floating) or not (
@@ -364,6 +387,33 @@ class Scenario(eqx.Module):
                     f"noise.sample_window={self.noise.sample_window!r} is invalid: it may not "
                     f"exceed switch_period={period!r}"
                 )
+        check_memory(
+            f"this scenario (n_elements={self.mesh.n_elements}, num_saves={self.num_saves}"
+            f"{_intervals_text(self)})",
+            self.memory_estimate(),
+            "reduce n_elements, num_saves or the number of switching intervals",
+        )
+
+    def memory_estimate(self) -> int:
+        """Bytes held by the largest arrays of one run (a lower bound of its peak).
+
+        Counted: the saved states (true, estimate, nominal, error), Case 1's saves of
+        every interval (the scan keeps `intervals x num_saves` of them before picking),
+        the Brownian path of a noisy run and the constant operators (dense `n x n` up to
+        `observer.DENSE_LIMIT` unknowns or with a fixed-step solver, banded otherwise).
+        """
+        n, m = self.mesh.n_unknowns, self.sensors.count
+        row = 4 * n + 2 * m + 1
+        saves = self.num_saves * row * max(1, _interval_count(self))
+        noise = 0 if self.noise is None else (self.steps + 1) * (1 + m)
+        dense = self.solver.fixed_step or n <= DENSE_LIMIT
+        operators = 16 * n * n if dense else 16 * n
+        return 8 * (saves + noise + operators)
+
+    def trajectory_bytes(self) -> int:
+        """Bytes of the `Trajectory` one run returns (states, estimates, nominal, positions)."""
+        n, m = self.mesh.n_unknowns, self.sensors.count
+        return 8 * self.num_saves * (3 * n + m + 1)
 
     @property
     def steps(self) -> int:

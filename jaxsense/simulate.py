@@ -20,8 +20,9 @@ from .covariance import ExpectedError, check_predictable, initial_second_moment,
 from .fem import interpolate
 from .guidance import OpenLoopGuidance, RecedingHorizonGuidance, SwitchingGuidance
 from .observer import Observer, error_norm
-from .problem import Scenario, SolverSettings, result_code
+from .problem import Scenario, SolverSettings
 from .receding import plan
+from .results import Result, result_code
 
 
 class Trajectory(eqx.Module):
@@ -56,7 +57,7 @@ class Trajectory(eqx.Module):
         return self.result == 0
 
 
-NONFINITE = -1  # Trajectory.result when the state became non-finite
+NONFINITE = int(Result.NONFINITE_STATE)  # Trajectory.result when the state became non-finite
 
 
 class _Solver(eqx.Module):
@@ -77,6 +78,15 @@ class _Solver(eqx.Module):
     @property
     def error_form(self) -> bool:
         return self.brownian is None and self.settings.fixed_step
+
+    def adjoint(self, max_steps: int) -> diffrax.RecursiveCheckpointAdjoint:
+        # A fixed-step solve knows its step count: with a checkpoint at every step the
+        # backward pass replays no step (memory: one small state per step). diffrax's
+        # default, ~sqrt(2 max_steps) checkpoints, replays each step about once more:
+        # measured 0.253 s against 0.217 s for the paper run's gradient.
+        if self.error_form:
+            return diffrax.RecursiveCheckpointAdjoint(checkpoints=max_steps)
+        return diffrax.RecursiveCheckpointAdjoint()
 
     def __call__(self, t0, t1, y0, ts, max_steps: int):
         if self.error_form:
@@ -110,7 +120,7 @@ class _Solver(eqx.Module):
             y0,
             saveat=diffrax.SaveAt(ts=ts, t1=True),
             stepsize_controller=controller,
-            adjoint=diffrax.RecursiveCheckpointAdjoint(),
+            adjoint=self.adjoint(max_steps),
             max_steps=max_steps,
             throw=self.throw,
         )

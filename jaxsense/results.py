@@ -1,0 +1,72 @@
+"""`Result`: the outcome code of a solve, as reported in `Trajectory.result` and in JSON.
+
+The integers are a contract with users' scripts and saved results; they equal diffrax
+0.7's codes for the outcomes diffrax reports, plus `NONFINITE_STATE` (-1), set by
+jaxsense when a fixed-step run blew up without any solver error. The code is computed
+from diffrax's public comparisons (`result == diffrax.RESULTS.<name>`), never from its
+private representation.
+"""
+
+from __future__ import annotations
+
+import enum
+
+import diffrax
+import jax.numpy as jnp
+from jaxtyping import Array, Int
+
+
+class Result(enum.IntEnum):
+    """Outcome of a solve. `Result(code).message` says what it means and what to try."""
+
+    NONFINITE_STATE = -1
+    SUCCESSFUL = 0
+    MAX_STEPS_REACHED = 1
+    SINGULAR = 2
+    BREAKDOWN = 3
+    STAGNATION = 4
+    CONLIM = 5
+    NONFINITE_INPUT = 6
+    NONLINEAR_MAX_STEPS_REACHED = 7
+    NONLINEAR_DIVERGENCE = 8
+    NONFINITE = 9
+    DT_MIN_REACHED = 10
+    EVENT_OCCURRED = 11
+    MAX_STEPS_REJECTED = 12
+    INTERNAL_ERROR = 13
+
+    @property
+    def message(self) -> str:
+        return _MESSAGES.get(self, "") or _diffrax_message(self)
+
+
+_MESSAGES = {
+    Result.NONFINITE_STATE: "the state became non-finite without a solver error: a fixed step "
+    "beyond the stability limit; reduce noise.time_step or SolverSettings.dt",
+    Result.SUCCESSFUL: "the solve succeeded",
+    Result.MAX_STEPS_REACHED: "the solver reached max_steps: raise SolverSettings.max_steps "
+    "or loosen rtol/atol",
+}
+# diffrax's outcomes, by their public names; anything diffrax adds later maps to
+# INTERNAL_ERROR rather than to a wrong code.
+_DIFFRAX_NAMES = {
+    result: result.name.lower()
+    for result in Result
+    if result not in (Result.NONFINITE_STATE, Result.SUCCESSFUL)
+}
+
+
+def _diffrax_message(result: Result) -> str:
+    item = getattr(diffrax.RESULTS, _DIFFRAX_NAMES[result], None)
+    return "" if item is None else str(diffrax.RESULTS[item]).strip()
+
+
+def result_code(result: diffrax.RESULTS) -> Int[Array, ""]:
+    """diffrax's outcome as a `Result` integer (traceable: works under `jit` and `vmap`)."""
+    code = jnp.asarray(int(Result.INTERNAL_ERROR), jnp.int32)
+    code = jnp.where(result == diffrax.RESULTS.successful, 0, code)
+    for value, name in _DIFFRAX_NAMES.items():
+        item = getattr(diffrax.RESULTS, name, None)
+        if item is not None:
+            code = jnp.where(result == item, int(value), code)
+    return code
