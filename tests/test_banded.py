@@ -222,6 +222,7 @@ def recompiled(scenario):
     )
 
 
+@pytest.mark.slow
 def test_large_run_banded_equals_dense(monkeypatch):
     scenario = paper.make_scenario([0.4, 0.6], "case2", LARGE)
     assert Observer(scenario).banded  # automatically, above DENSE_LIMIT unknowns

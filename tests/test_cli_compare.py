@@ -41,6 +41,7 @@ def compared(tmp_path_factory):
     return out, done
 
 
+@pytest.mark.slow
 def test_compare_writes_the_table_and_figures(compared):
     out, done = compared
     for name in COMPARISON_FILES:
@@ -74,6 +75,7 @@ def test_compare_writes_the_table_and_figures(compared):
     assert "wrote comparison.json" in done.stdout
 
 
+@pytest.mark.slow
 def test_compare_refuses_to_overwrite(compared):
     out, _ = compared
     done = run_cli("compare", "--out", str(out), "--no-noise", *TINY)
@@ -90,6 +92,7 @@ def test_compare_refuses_a_design_model_finer_than_the_mesh(tmp_path):
     assert not (tmp_path / "c").exists()
 
 
+@pytest.mark.slow
 def test_simulate_with_the_receding_horizon_policy(tmp_path):
     output = tmp_path / "rhc.json"
     done = run_cli(

@@ -43,6 +43,7 @@ def scenario(policy=FIXED, noise=None, positions=(0.35, 0.65)) -> Scenario:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy", [FixedGuidance(), PATH], ids=["fixed", "open-loop"])
 def test_without_noise_the_expected_error_is_the_realised_error(policy):
     # P(0) = e0 e0^T and S = 0 give P(t) = e(t) e(t)^T: tr(M P) = ||e||^2 exactly.
@@ -93,6 +94,7 @@ def test_covariance_field_is_the_lyapunov_equation():
 MC_RUNS = 1024
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy", [FixedGuidance(), PATH], ids=["fixed", "open-loop"])
 def test_expected_error_matches_the_monte_carlo_ensemble(policy):
     noisy = scenario(policy, NOISE)
@@ -116,6 +118,7 @@ def test_expected_error_matches_the_monte_carlo_ensemble(policy):
     assert gap > 10 * integrated.std(ddof=1) / np.sqrt(MC_RUNS)
 
 
+@pytest.mark.slow
 def test_initial_covariance_adds_its_propagated_trace():
     # Linearity: P0 = e0 e0^T + Sigma0 adds the expected error of Sigma0 alone.
     n = MESH.n_unknowns

@@ -110,6 +110,7 @@ def test_receding_horizon_velocity_is_not_called_directly():
 # ----------------------------------------------------------------- objectives
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("objective", ["expected", "realised"])
 def test_path_objective_gradient_matches_central_differences(objective):
     base = scenario()
@@ -129,6 +130,7 @@ def test_path_objective_gradient_matches_central_differences(objective):
     assert abs(float(central)) > 1e-4  # the objective does depend on the path
 
 
+@pytest.mark.slow
 def test_placement_objective_gradient_matches_central_differences():
     cost = objective_function(scenario(), "realised")
     x = jnp.asarray([0.35, 0.65])
@@ -161,6 +163,7 @@ def placement():
     return optimal_placement(scenario(), STARTS, iterations=12, learning_rate=0.05)
 
 
+@pytest.mark.slow
 def test_placement_reduces_the_objective_from_every_start(placement):
     h = np.asarray(placement.histories)
     assert h.shape == (3, 13)
@@ -168,6 +171,7 @@ def test_placement_reduces_the_objective_from_every_start(placement):
     assert float(placement.objective) == pytest.approx(float(np.min(placement.final_objectives)))
 
 
+@pytest.mark.slow
 def test_placement_is_admissible_and_no_worse_than_the_initial_one(placement):
     p = np.asarray(placement.final_positions)
     assert np.all((p >= LOWER - 1e-12) & (p <= UPPER + 1e-12))
@@ -177,6 +181,7 @@ def test_placement_is_admissible_and_no_worse_than_the_initial_one(placement):
     np.testing.assert_allclose(optimal.integrated_expected_error, placement.objective, rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_placement_on_a_reduced_model():
     result = optimal_placement(
         scenario(),
@@ -218,6 +223,7 @@ def speeds(positions, times) -> np.ndarray:
     return np.abs(np.diff(np.asarray(positions), axis=0)) / np.diff(np.asarray(times))[:, None]
 
 
+@pytest.mark.slow
 def test_optimal_path_reduces_the_objective_and_respects_the_speed_limit():
     result = optimal_path(scenario(), max_speed=V_MAX, knots=5, iterations=10, learning_rate=0.3)
     assert float(result.objective) < float(result.history[0])
@@ -238,6 +244,7 @@ def rhc_run():
     return simulate(scenario(RHC, positions=(0.12, 0.65), noise=None))
 
 
+@pytest.mark.slow
 def test_receding_horizon_respects_speed_limit_and_admissibility(rhc_run):
     p = np.asarray(rhc_run.sensor_positions)
     assert np.all((p >= LOWER - 1e-12) & (p <= UPPER + 1e-12))
@@ -248,6 +255,7 @@ def test_receding_horizon_respects_speed_limit_and_admissibility(rhc_run):
     assert np.max(np.abs(np.asarray(path.knot_velocities))) <= V_MAX
 
 
+@pytest.mark.slow
 def test_noisy_receding_horizon_plans_do_not_read_the_measurements():
     # The plan depends on P only: two seeds give the same sensor path, different errors.
     noisy = scenario(RHC)
@@ -256,6 +264,7 @@ def test_noisy_receding_horizon_plans_do_not_read_the_measurements():
     assert not np.allclose(a.error_norms, b.error_norms)
 
 
+@pytest.mark.slow
 def test_receding_horizon_under_vmap_in_a_padded_sensor_count_sweep():
     # sweep.run vmaps simulate over the members; inactive slots neither sense nor move,
     # and each member is its own single run.

@@ -96,6 +96,7 @@ def cost(gamma, positions, solver):
     return simulate(scenario).integrated_squared_error
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["etdrk4", "lawson4"])
 def test_gradient_matches_central_differences(name):
     # A fixed-step solution is a smooth function of the parameters (no step control), so
@@ -114,6 +115,7 @@ def test_gradient_matches_central_differences(name):
     assert abs(float(d_pos[0])) > 1e-4  # not trivially zero
 
 
+@pytest.mark.slow
 def test_gradient_through_the_phi_functions_matches_central_differences():
     # The diffusion a1 enters M^-1 A, hence every phi matrix: the gradient goes through
     # the scaling-and-doubling loop (lax.cond inside lax.scan).
@@ -128,6 +130,7 @@ def test_gradient_through_the_phi_functions_matches_central_differences():
     assert abs(float(grad)) > 1e-2
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["etdrk4", "tsit5"])
 def test_batched_gradient_equals_member_by_member_gradients(name):
     # vmap of grad through the solve: adaptive solves under vmap are a reported source of
@@ -143,6 +146,7 @@ def test_batched_gradient_equals_member_by_member_gradients(name):
     np.testing.assert_allclose(batched, looped, rtol=rtol, atol=1e-14)
 
 
+@pytest.mark.slow
 def test_jit_equals_eager():
     scenario = paper_run(SolverSettings())
     jitted, eager = simulate(scenario), simulate.__wrapped__(scenario)
@@ -199,6 +203,7 @@ def test_lawson_integrates_the_lyapunov_form():
     assert errors[1] < errors[0] / 4 and errors[1] < 1e-4 * float(jnp.abs(want).max())
 
 
+@pytest.mark.slow
 def test_unequal_steps_are_refused():
     scenario = paper_run(SolverSettings())
     observer = Observer(scenario)

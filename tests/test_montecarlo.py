@@ -41,6 +41,7 @@ def assert_same_ensemble(a: Ensemble, b: Ensemble) -> None:
         np.testing.assert_allclose(getattr(a, name), getattr(b, name), **ROUNDING, err_msg=name)
 
 
+@pytest.mark.slow
 def test_ensemble_does_not_depend_on_chunk_size():
     seen = []
 
@@ -220,6 +221,7 @@ def within(checks: dict) -> bool:
     return all(lo < ratio < hi for ratio, lo, hi in checks.values())
 
 
+@pytest.mark.slow
 def test_standard_error_shrinks_like_one_over_sqrt_runs():
     scenario = Scenario(
         Sensors(jnp.asarray([0.5])),
@@ -246,6 +248,7 @@ def test_standard_error_shrinks_like_one_over_sqrt_runs():
     assert not within(standard_error_checks(repeated, float(repeated.std(ddof=1))))
 
 
+@pytest.mark.slow
 def test_case1_ensemble_runs_and_matches_single_runs():
     """Case 1 inside the jitted ensemble: the switching period must stay static there.
 

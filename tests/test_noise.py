@@ -230,6 +230,7 @@ _COMPARED = (
 )
 
 
+@pytest.mark.slow
 def test_noise_free_run_matches_the_pre_noise_code(tmp_path):
     """The noise-free path still gives the core study's results.
 
@@ -333,6 +334,7 @@ def discrepancy(a, b) -> float:
     return float(np.max(np.abs(all_fields(a) - all_fields(b))))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy", list(POLICIES))
 def test_zero_intensities_are_the_deterministic_solution(policy):
     coarse = noisy_run(policy, 0.0, 0.0, seed=0)
@@ -365,7 +367,9 @@ def test_zero_intensities_are_the_deterministic_solution(policy):
 # ----------------------------------------------------------------- seeds
 
 
-@pytest.mark.parametrize("policy", list(POLICIES))
+@pytest.mark.parametrize(
+    "policy", [pytest.param(p, marks=pytest.mark.slow) if p == "case1" else p for p in POLICIES]
+)
 def test_same_seed_same_run_different_seed_different_run(policy):
     a = noisy_run(policy, 1e-2, 1e-2, seed=3)
     b = simulate(make_scenario(policy, noise(1e-2, 1e-2)), jax.random.key(3))
@@ -381,7 +385,9 @@ def test_same_seed_same_run_different_seed_different_run(policy):
         assert np.all(np.asarray(a.sensor_positions[1:] != c.sensor_positions[1:]))
 
 
-@pytest.mark.parametrize("policy", list(POLICIES))
+@pytest.mark.parametrize(
+    "policy", [pytest.param(p, marks=pytest.mark.slow) if p == "case1" else p for p in POLICIES]
+)
 def test_nominal_states_are_the_noise_free_solution(policy):
     noisy = noisy_run(policy, 1e-2, 1e-2, seed=3)
     zero = noisy_run(policy, 0.0, 0.0, seed=0)
@@ -398,6 +404,7 @@ def test_nominal_states_are_the_noise_free_solution(policy):
     assert float(np.max(np.abs(noisy.states - noisy.nominal_states))) > 100 * d
 
 
+@pytest.mark.slow
 def test_a_fixed_step_beyond_stability_is_reported():
     # Mesh(20): M^-1 A has eigenvalues down to about -22, far outside the explicit
     # stability region at dt = 0.25; over 160 steps the state overflows to inf
@@ -495,6 +502,7 @@ def check_moments(samples, mean, covariance, label):
     return worst
 
 
+@pytest.mark.slow
 def test_open_loop_state_mean_and_covariance():
     times, states, _ = law_ensemble()
     np.testing.assert_array_equal(states[:, 0], np.broadcast_to(states[0, 0], states[:, 0].shape))
@@ -508,6 +516,7 @@ def test_open_loop_state_mean_and_covariance():
     print("state: largest |z|", worst)
 
 
+@pytest.mark.slow
 def test_observer_error_mean_and_covariance_fixed_sensors():
     times, states, estimates = law_ensemble()
     errors = states - estimates

@@ -81,6 +81,7 @@ def paper_run(policy_name, tightened=False):
 # ---------------------------------------------------------------- fixed sensors
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("positions", [[0.5], [0.475, 0.525], [0.2, 0.8]])
 def test_fixed_sensors_match_the_matrix_exponential(positions):
     default = Scenario(Sensors(positions), t_final=6.0, num_saves=13)
@@ -234,6 +235,7 @@ def test_case2_matches_an_independent_scipy_solution(positions, reverse):
 # ---------------------------------------------------------------- the paper's runs
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy", list(POLICIES))
 def test_error_decays_under_every_policy(policy):
     _, trajectory = paper_run(policy)
@@ -307,6 +309,7 @@ def test_vector_field_under_jit_equals_eager(policy):
         assert np.all(np.abs(np.asarray(eager["positions"])) > 0)
 
 
+@pytest.mark.slow
 def test_simulate_equals_its_unjitted_body():
     scenario = Scenario(Sensors([0.5]), policy=LyapunovGuidance(), t_final=0.5, num_saves=5)
     jitted = simulate(scenario)
@@ -316,6 +319,7 @@ def test_simulate_equals_its_unjitted_body():
     np.testing.assert_allclose(eager.sensor_positions, jitted.sensor_positions, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_vmap_over_initial_positions_equals_a_loop():
     base = Scenario(Sensors([0.5]), policy=LyapunovGuidance(), t_final=1.0, num_saves=6)
     starts = jnp.array([[0.3], [0.5], [0.62]])
@@ -454,6 +458,7 @@ def test_lyapunov_functional_decreases_along_the_default_case2_run():
     assert values[-1] < 1e-3 * values[0]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "policy, rise", [("fixed", 1e-5), ("case2_reversed", 1e-4), ("case1", 1e-3)]
 )
@@ -469,6 +474,7 @@ def test_lyapunov_functional_is_not_monotone_under_the_other_policies(policy, ri
 # ---------------------------------------------------------------- solver failure
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy", [FixedGuidance(), SwitchingGuidance(0.25)])
 def test_solver_failure_is_reported(policy):
     scenario = Scenario(

@@ -106,11 +106,8 @@ def count_runs(count_batches):
 # --- members equal single runs ----------------------------------------------------------
 
 
-@pytest.mark.parametrize(
-    "policy",
-    # Case 1 compiles three more scan-over-solves: 15-30 s depending on load
-    [pytest.param(p, marks=pytest.mark.slow) if p == "case1" else p for p in POLICIES],
-)
+@pytest.mark.slow  # Case 1 compiles three more scan-over-solves: 15-30 s depending on load
+@pytest.mark.parametrize("policy", list(POLICIES))
 def test_members_equal_single_runs(count_batches, count_runs, policy):
     batch, runs = count_batches[policy], count_runs[policy]
     same_slots, fewer_slots = TOLERANCES[policy]
@@ -154,7 +151,7 @@ def padded_scenario(policy):
     return plain, eqx.tree_at(lambda s: s.sensors, plain, sensors)
 
 
-@pytest.mark.parametrize("policy", ["case1", "case2"])
+@pytest.mark.parametrize("policy", [pytest.param("case1", marks=pytest.mark.slow), "case2"])
 def test_inactive_slots_have_no_effect_and_never_move(policy):
     plain, padded = padded_scenario(policy)
     want, got = simulate(plain), simulate(padded)
@@ -289,6 +286,7 @@ def test_grid_errors():
         sweep.grid(base, max_sensors=1, placements=[[0.05]])
 
 
+@pytest.mark.slow
 def test_grid_over_switch_period_equals_single_runs():
     periods = [0.25, 0.5]
     base = paper.make_scenario([0.5], "case1", CFG)
