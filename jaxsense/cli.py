@@ -423,8 +423,8 @@ def _save_figures(out: Path, figures: dict) -> None:
 
 
 def _simulate(args) -> int:
+    from ._simulate import simulate
     from .paper import check_success, make_scenario
-    from .simulate import simulate
 
     if args.output is not None:
         _prepare_output(args.output.parent, [args.output.name], args.force, "--output")

@@ -27,6 +27,7 @@ from collections.abc import Callable, Iterable
 import equinox as eqx
 import numpy as np
 
+from ._simulate import expected_error, simulate
 from .design import optimal_path, optimal_placement
 from .guidance import AbstractGuidance, FixedGuidance, LyapunovGuidance, SwitchingGuidance
 from .montecarlo import run_ensemble, statistics
@@ -41,7 +42,6 @@ from .paper import (
 from .problem import Scenario
 from .receding import plan
 from .sensors import admissible_bounds
-from .simulate import expected_error, simulate
 
 COMPARED = (
     "fixed",

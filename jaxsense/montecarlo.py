@@ -15,8 +15,8 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from ._checks import check_memory
+from ._simulate import simulate
 from .problem import Scenario
-from .simulate import simulate
 
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 # The statistics of EnsembleStatistics over time, and its scalar ones.

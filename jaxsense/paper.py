@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._simulate import Trajectory, simulate
 from .fem import Mesh, evaluate
 from .guidance import (
     AbstractGuidance,
@@ -25,7 +26,6 @@ from .montecarlo import EnsembleStatistics, check_ensemble, run_ensemble, statis
 from .observer import lyapunov_functional
 from .problem import Noise, Process, Scenario, Sensors, SolverSettings
 from .sensors import QuarticNoiseProfile, SmoothedBox
-from .simulate import Trajectory, simulate
 
 POLICIES = ("fixed", "case1", "case2", "case2-reversed")  # the paper's study
 GUIDANCE_POLICIES = (*POLICIES, "rhc")  # every policy a scenario can be given by name
