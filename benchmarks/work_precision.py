@@ -591,8 +591,8 @@ def cost_ratios() -> dict:
     Expected error: `expected_error` (the covariance equation) with q = r = 1e-3, against
     the noise-free default `simulate` of the same scenario. Medians of 5 warm runs.
     """
+    from jaxsense import expected_error
     from jaxsense.problem import Noise
-    from jaxsense.simulate import expected_error
 
     base = make_scenario()
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -489,6 +490,11 @@ MONTECARLO_FILES = (
 )
 
 
+# Finished chunks of a long run, kept in the output directory until the run completes;
+# the same command run again resumes from them.
+PARTS = ".parts"
+
+
 def _montecarlo(args) -> int:
     import numpy as np
     from tqdm import tqdm
@@ -528,6 +534,7 @@ def _montecarlo(args) -> int:
             seed=config.seed,
             chunk_size=args.chunk_size,
             progress=progress,
+            parts=out / PARTS / policy,
         )
         chunks.close()
         stats[policy] = montecarlo.statistics(ensemble)
@@ -559,6 +566,7 @@ def _montecarlo(args) -> int:
         ),
     }
     _save_figures(out, figures)
+    shutil.rmtree(out / PARTS, ignore_errors=True)
     print(
         f"wrote {', '.join(MONTECARLO_FILES)} to {out}: {args.runs} runs per policy, "
         f"{len(stats)} policies in {wall:.0f} s"
@@ -858,6 +866,16 @@ def main(argv: list[str] | None = None) -> int:
     except RuntimeError as err:
         print(f"jaxsense {args.command}: error: {err}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        out = getattr(args, "out", None)
+        kept = out is not None and (out / PARTS).is_dir()
+        where = (
+            f"finished parts are kept in {out / PARTS}; run the same command again to resume"
+            if kept
+            else "no partial results were kept"
+        )
+        print(f"jaxsense {args.command}: interrupted: {where}", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -6,7 +6,11 @@ every run is reproducible on its own and an ensemble does not depend on the chun
 
 from __future__ import annotations
 
+import hashlib
+import os
+import re
 from collections.abc import Callable, Iterable
+from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -15,6 +19,7 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from ._checks import check_memory
+from ._io import save_npz
 from ._simulate import simulate
 from .problem import Scenario
 
@@ -118,11 +123,18 @@ def run_ensemble(
     seed: int = 0,
     chunk_size: int = 64,
     progress: Callable[[Iterable], Iterable] = lambda it: it,
+    parts: str | os.PathLike | None = None,
 ) -> Ensemble:
     """`runs` noisy simulations of `scenario`, vmapped in chunks of `chunk_size`.
 
     Every chunk has the same size (the last is padded and trimmed), so the batch is
     compiled once. A run whose solver fails is kept with its `result` code.
+
+    With `parts` (a directory), every finished chunk is kept there as it completes, and
+    a later call with the same scenario, runs, seed and chunk size loads those chunks
+    instead of running them again: an interrupted ensemble resumes, and the result is
+    identical bit for bit to an uninterrupted one (the same keys through the same
+    compiled batch). Chunks of a different ensemble are never reused.
     """
     if scenario.noise is None:
         raise ValueError("scenario.noise is None: a Monte Carlo ensemble needs noise")
@@ -133,15 +145,53 @@ def run_ensemble(
     check_ensemble(scenario, runs, chunk_size)
     size = min(chunk_size, runs)
     keys = run_keys(seed, runs)
-    parts = []
+    store = None if parts is None else _ChunkStore(Path(parts), scenario, runs, seed, size)
+    done = []
     for start in progress(range(0, runs, size)):
-        chunk = keys[start : start + size]
-        valid = chunk.shape[0]
-        if valid < size:
-            chunk = jnp.concatenate([chunk, keys[: size - valid]])
-        parts.append([a[:valid] for a in _batch(scenario, chunk)])
-    columns = [jnp.concatenate(column) for column in zip(*parts, strict=True)]
+        kept = None if store is None else store.load(start)
+        if kept is None:
+            chunk = keys[start : start + size]
+            valid = chunk.shape[0]
+            if valid < size:
+                chunk = jnp.concatenate([chunk, keys[: size - valid]])
+            kept = [np.asarray(a[:valid]) for a in _batch(scenario, chunk)]
+            if store is not None:
+                store.save(start, kept)
+        done.append(kept)
+    columns = [jnp.asarray(np.concatenate(column)) for column in zip(*done, strict=True)]
     return Ensemble(scenario.save_times(), *columns)
+
+
+class _ChunkStore:
+    """Finished chunks of one ensemble in a directory, under a fingerprint of everything
+    that determines them (the scenario's leaves and structure, runs, seed, chunk size)."""
+
+    def __init__(self, directory: Path, scenario: Scenario, runs: int, seed: int, size: int):
+        digest = hashlib.sha256()
+        leaves, treedef = jax.tree.flatten(scenario)
+        # The structure holds the static fields; functions print with their address.
+        structure = re.sub(r" at 0x[0-9a-f]+", "", str(treedef))
+        digest.update(f"{structure}|{runs}|{seed}|{size}".encode())
+        for leaf in leaves:
+            if eqx.is_array_like(leaf):
+                digest.update(np.asarray(leaf).tobytes())
+            else:  # e.g. an initial condition: by name (a repr would hold its address)
+                name = getattr(leaf, "__qualname__", type(leaf).__qualname__)
+                digest.update(f"{getattr(leaf, '__module__', '')}.{name}".encode())
+        self.directory = directory / digest.hexdigest()[:16]
+
+    def _path(self, start: int) -> Path:
+        return self.directory / f"runs_{start:09d}.npz"
+
+    def load(self, start: int):
+        path = self._path(start)
+        if not path.exists():
+            return None
+        with np.load(path) as stored:
+            return [stored[name] for name in _FIELDS]
+
+    def save(self, start: int, arrays) -> None:
+        save_npz(self._path(start), dict(zip(_FIELDS, arrays, strict=True)))
 
 
 def statistics(ensemble: Ensemble, quantiles: Iterable[float] = QUANTILES) -> EnsembleStatistics:

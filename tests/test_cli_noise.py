@@ -201,3 +201,36 @@ def test_simulate_noise_argument_errors(capsys, args, message):
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
+
+
+@pytest.mark.slow
+def test_an_interrupted_montecarlo_resumes_to_the_same_files(tmp_path, monkeypatch, capsys):
+    # Interrupt in-process after one chunk (as Ctrl-C would), resume in a fresh process,
+    # and compare with an uninterrupted run: the NPZ arrays are identical bit for bit.
+    import jaxsense.montecarlo as montecarlo
+
+    args = [*MC_ARGS[:-3], "fixed", "--no-progress"]  # one policy, 2 chunks of 2 runs
+    batch, calls = montecarlo._batch, []
+
+    def interrupt_second(*a):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return batch(*a)
+
+    monkeypatch.setattr(montecarlo, "_batch", interrupt_second)
+    out = tmp_path / "resumed"
+    assert main([*args, "--out", str(out)]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted" in err and "resume" in err and "Traceback" not in err
+    assert not (out / "montecarlo.npz").exists()
+    monkeypatch.undo()
+
+    resumed = run_cli(*args, "--out", str(out))
+    assert resumed.returncode == 0, resumed.stderr
+    assert not (out / ".parts").exists()  # removed once the run completed
+    assert main([*args, "--out", str(tmp_path / "whole")]) == 0
+    with np.load(out / "montecarlo.npz") as a, np.load(tmp_path / "whole" / "montecarlo.npz") as b:
+        assert sorted(a.files) == sorted(b.files)
+        for name in a.files:
+            np.testing.assert_array_equal(a[name], b[name], err_msg=name)

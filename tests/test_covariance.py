@@ -13,6 +13,7 @@ from jaxsense import (
     Scenario,
     Sensors,
     SolverSettings,
+    expected_error,
     simulate,
 )
 from jaxsense.covariance import initial_second_moment
@@ -20,7 +21,6 @@ from jaxsense.guidance import OpenLoopGuidance, SwitchingGuidance
 from jaxsense.montecarlo import run_ensemble
 from jaxsense.observer import Observer
 from jaxsense.problem import Noise
-from jaxsense.simulate import expected_error
 
 # Gauss points exact for the quartic Q(s) entries on the flat part; 16 elements keep the
 # n x n equation cheap while leaving the sensor support a few elements wide.

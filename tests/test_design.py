@@ -6,7 +6,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsense import FixedGuidance, LyapunovGuidance, Mesh, Scenario, Sensors, simulate
+from jaxsense import (
+    FixedGuidance,
+    LyapunovGuidance,
+    Mesh,
+    Scenario,
+    Sensors,
+    expected_error,
+    simulate,
+)
 from jaxsense.design import (
     objective_function,
     open_loop_path,
@@ -16,7 +24,6 @@ from jaxsense.design import (
 from jaxsense.guidance import OpenLoopGuidance, RecedingHorizonGuidance
 from jaxsense.problem import Noise
 from jaxsense.receding import plan
-from jaxsense.simulate import expected_error
 
 MESH = Mesh(16, quadrature_order=4)
 NOISE = Noise(0.05, 0.05, time_step=0.005)

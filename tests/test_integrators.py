@@ -9,10 +9,9 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from jaxsense import LyapunovGuidance, Scenario, Sensors, SolverSettings, simulate
+from jaxsense import LyapunovGuidance, Scenario, Sensors, SolverSettings, fixed_steps, simulate
 from jaxsense.integrators import LawsonRK, phi_functions
 from jaxsense.observer import Observer
-from jaxsense.simulate import fixed_steps
 
 T = 2.0  # short horizon: 80 steps of the default 0.025, saves every 0.05
 SAVES = 41

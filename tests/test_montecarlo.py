@@ -273,3 +273,36 @@ def test_case1_ensemble_runs_and_matches_single_runs():
     # the noisy output moves the sensors, and differently in different runs
     final = np.asarray(ensemble.sensor_positions[:, -1, 0])
     assert np.ptp(final) > 0
+
+
+def test_an_interrupted_ensemble_resumes_bit_for_bit(tmp_path, monkeypatch):
+    import jaxsense.montecarlo as montecarlo
+
+    def stop_after(count):
+        def progress(starts):
+            for index, start in enumerate(starts):
+                if index == count:
+                    raise KeyboardInterrupt
+                yield start
+
+        return progress
+
+    with pytest.raises(KeyboardInterrupt):
+        run_ensemble(
+            SMALL, runs=RUNS, seed=SEED, chunk_size=2, progress=stop_after(2), parts=tmp_path
+        )
+    assert len(list(tmp_path.rglob("*.npz"))) == 2  # the two finished chunks were kept
+
+    computed = []
+    batch = montecarlo._batch
+    monkeypatch.setattr(montecarlo, "_batch", lambda *a: computed.append(1) or batch(*a))
+    resumed = run_ensemble(SMALL, runs=RUNS, seed=SEED, chunk_size=2, parts=tmp_path)
+    assert len(computed) == 1  # only the third chunk ran again
+    uninterrupted = run_ensemble(SMALL, runs=RUNS, seed=SEED, chunk_size=2)
+    for name in ("error_norms", "sensor_positions", "integrated_squared_error", "result"):
+        np.testing.assert_array_equal(getattr(resumed, name), getattr(uninterrupted, name))
+
+    # another seed is another ensemble: nothing of the first is reused
+    computed.clear()
+    run_ensemble(SMALL, runs=RUNS, seed=SEED + 1, chunk_size=2, parts=tmp_path)
+    assert len(computed) == 3

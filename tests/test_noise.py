@@ -38,6 +38,7 @@ from jaxsense import (
     Mesh,
     Observer,
     Process,
+    Result,
     Scenario,
     Sensors,
     SolverSettings,
@@ -46,7 +47,6 @@ from jaxsense import (
 )
 from jaxsense.brownian import GridBrownianPath
 from jaxsense.problem import Noise
-from jaxsense.simulate import NONFINITE
 
 Z = scipy.stats.norm.isf(0.5e-6)  # ~ 4.9: two-sided probability 1e-6 per bound
 
@@ -416,7 +416,7 @@ def test_a_fixed_step_beyond_stability_is_reported():
         noise=Noise(1e-2, 1e-2, time_step=0.25, sample_window=0.25),
     )
     tr = simulate(scenario, jax.random.key(0), throw=False)
-    assert int(tr.result) == NONFINITE and not bool(tr.succeeded)
+    assert int(tr.result) == Result.NONFINITE_STATE and not bool(tr.succeeded)
     assert not np.all(np.isfinite(np.asarray(tr.error_norms)))
     with pytest.raises(eqx.EquinoxRuntimeError, match="the state became non-finite"):
         simulate(scenario, jax.random.key(0))
