@@ -386,7 +386,7 @@ def test_same_seed_same_run_different_seed_different_run(policy):
 
 
 @pytest.mark.parametrize(
-    "policy", [pytest.param(p, marks=pytest.mark.slow) if p == "case1" else p for p in POLICIES]
+    "policy", [p if p == "fixed" else pytest.param(p, marks=pytest.mark.slow) for p in POLICIES]
 )
 def test_nominal_states_are_the_noise_free_solution(policy):
     noisy = noisy_run(policy, 1e-2, 1e-2, seed=3)

@@ -278,7 +278,15 @@ def piecewise_exact(n, positions, dxi, integrand):
     return np.stack(rows)
 
 
-@pytest.mark.parametrize("positions", [[0.5], [0.4567], [0.1, 0.9], [0.2, 0.55, 0.8123]])
+@pytest.mark.parametrize(
+    "positions",
+    [
+        [0.2, 0.55, 0.8123],
+        pytest.param([0.5], marks=pytest.mark.slow),
+        pytest.param([0.4567], marks=pytest.mark.slow),
+        pytest.param([0.1, 0.9], marks=pytest.mark.slow),
+    ],
+)
 def test_exact_rule_observer_gain_matches_independent_exact_integration(positions):
     mesh = Mesh(80)  # sensor_rule="exact", the default
     assert mesh.sensor_rule == "exact"

@@ -294,7 +294,14 @@ def random_state(m, seed):
     }
 
 
-@pytest.mark.parametrize("policy", ["fixed", "case2", "case2_reversed"])
+@pytest.mark.parametrize(
+    "policy",
+    [
+        "case2",
+        pytest.param("fixed", marks=pytest.mark.slow),
+        pytest.param("case2_reversed", marks=pytest.mark.slow),
+    ],
+)
 def test_vector_field_under_jit_equals_eager(policy):
     scenario = Scenario(Sensors([0.3, 0.6]), policy=POLICIES[policy])
     observer = Observer(scenario)

@@ -304,6 +304,7 @@ def test_grid_over_switch_period_equals_single_runs():
     assert relative(runs.sensor_positions[0], runs.sensor_positions[1]) > 1e-3
 
 
+@pytest.mark.slow
 def test_grid_over_gamma_equals_single_runs():
     gammas = [0.5, 2.0]
     base = paper.make_scenario([0.5], "case2", CFG)
