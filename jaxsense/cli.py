@@ -216,6 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run the section-4 study (one sensor at 0.5; two at 0.475 and 0.525; "
         "fixed, Case 1, Case 2 and the reversed-sign Case 2) with the paper's values and "
         "documented defaults; write fig4_1.png ... fig4_5.png, fig2_1.png, "
+        "fig_space_time_*.png (e(xi, t) with the sensor tracks), "
         "fig_case2_direction.png, fig_quadrature.png and summary.json.",
     )
     rep.add_argument(
@@ -477,6 +478,8 @@ REPRODUCTION_FILES = (
     "fig4_5.png",
     "fig_case2_direction.png",
     "fig_quadrature.png",
+    "fig_space_time_one_sensor.png",
+    "fig_space_time_two_sensors.png",
     "summary.json",
 )
 
@@ -752,6 +755,12 @@ def _reproduce(args) -> int:
         "fig4_5.png": plot.figure_4_5(results),
         "fig_case2_direction.png": plot.figure_case2_direction(velocity_map, one),
         "fig_quadrature.png": plot.figure_quadrature(quadrature, velocity_map),
+        **{
+            f"fig_space_time_{layout.replace(' ', '_')}.png": plot.figure_space_time(
+                by_policy, layout
+            )
+            for layout, by_policy in results.items()
+        },
     }
     _save_figures(out, figures)
     if args.noise:

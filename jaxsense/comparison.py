@@ -344,12 +344,12 @@ def comparison_table(summary: dict) -> str:
             best = entry["best_paper_policy"]
             gain = entry["designs"]["case2_reversed_tuned_gain"]
             lines += [
-                f"### {setting}, {layout} (best paper policy: {LABELS[best]})",
+                f"### {setting}, {layout} (best paper-derived policy: {LABELS[best]})",
                 "",
                 f"Tuned reversed Case 2 gain: γ = {gain:g}; open-loop path started from "
                 f"{entry['designs']['open_loop']['chosen_start']}.",
                 "",
-                "| policy | ∫‖e‖²dt | vs best paper policy | paired difference | "
+                "| policy | ∫‖e‖²dt | vs best paper-derived policy | paired difference | "
                 "predicted ∫tr(MP)dt |",
                 "|---|---|---|---|---|",
             ]

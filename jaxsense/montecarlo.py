@@ -54,7 +54,9 @@ class EnsembleStatistics(eqx.Module):
     """Mean, standard deviation and quantiles of `||e(t)||` and of the sensor paths.
 
     Statistics are over the runs that succeeded; `failures` counts the others.
-    `*_standard_error` is the standard deviation divided by `sqrt(runs)`.
+    `*_standard_error` is the standard deviation divided by `sqrt(runs)`. The per-run
+    `integrated_squared_error_runs` and `error_runs` (run `i` of every policy of a study
+    sees the same noise) give paired differences between policies.
     """
 
     times: Float[Array, " k"]
@@ -70,6 +72,7 @@ class EnsembleStatistics(eqx.Module):
     integrated_squared_error_mean: Float[Array, ""]
     integrated_squared_error_std: Float[Array, ""]
     integrated_squared_error_runs: Float[Array, " runs"]  # per run, NaN where failed
+    error_runs: Float[Array, "runs k"]  # ||e(t)|| of every run, NaN rows where failed
 
     @property
     def error_standard_error(self) -> Float[Array, " k"]:
@@ -219,4 +222,5 @@ def statistics(ensemble: Ensemble, quantiles: Iterable[float] = QUANTILES) -> En
         integrated_squared_error_runs=np.where(
             ok, np.asarray(ensemble.integrated_squared_error), np.nan
         ),
+        error_runs=np.where(ok[:, None], np.asarray(ensemble.error_norms), np.nan),
     )

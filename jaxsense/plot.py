@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.colors import LogNorm
 
 from .paper import POLICY_LABELS, SENSOR_LAYOUTS, profiles
 
@@ -25,10 +26,35 @@ STYLES = {
 }
 
 
+# Two-sided 95 % normal quantile: the confidence bands of Monte Carlo means.
+Z95 = 1.959963984540054
+
+
 def _axes(ax):
     if ax is None:
         _, ax = plt.subplots()
     return ax
+
+
+def _legend_below(fig, axes, ncol: int = 3) -> None:
+    """One legend for the whole figure, under its axes, so that it covers no data; then
+    lay the figure out around it."""
+    entries: dict = {}
+    for ax in np.ravel(axes):
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            if not label.startswith("_"):
+                entries.setdefault(label, handle)
+    ncol = max(1, min(ncol, len(entries)))
+    rows = -(-len(entries) // ncol)
+    fig.legend(
+        list(entries.values()),
+        list(entries),
+        loc="lower center",
+        ncol=ncol,
+        frameon=False,
+        fontsize="small",
+    )
+    fig.tight_layout(rect=(0.0, (0.1 + 0.24 * rows) / fig.get_figheight(), 1.0, 1.0))
 
 
 def plot_field(points, values, ax=None, **kwargs):
@@ -39,21 +65,24 @@ def plot_field(points, values, ax=None, **kwargs):
     return line
 
 
-def plot_error_norms(by_policy: dict, ax=None):
-    """`||e(t)||` for each policy of one sensor layout (Figure 4.2)."""
+def plot_error_norms(by_policy: dict, ax=None, *, log: bool = False, legend: bool = True):
+    """`||e(t)||` for each policy of one sensor layout (Figure 4.2); `log`: semilog axes."""
     ax = _axes(ax)
     lines = []
     for policy, run in by_policy.items():
         tr = run["trajectory"]
         (line,) = ax.plot(tr.times, tr.error_norms, label=POLICY_LABELS[policy], **STYLES[policy])
         lines.append(line)
+    if log:
+        ax.set_yscale("log")
     ax.set_xlabel("t")
     ax.set_ylabel(r"$\|e(t)\|_{L_2}$")
-    ax.legend()
+    if legend:
+        ax.legend()
     return lines
 
 
-def plot_sensor_paths(by_policy: dict, policies, ax=None):
+def plot_sensor_paths(by_policy: dict, policies, ax=None, *, legend: bool = True):
     """Sensor positions against time; the fixed sensors as solid lines (Figures 4.4, 4.5)."""
     ax = _axes(ax)
     lines = []
@@ -73,7 +102,8 @@ def plot_sensor_paths(by_policy: dict, policies, ax=None):
             lines.append(line)
     ax.set_xlabel("t")
     ax.set_ylabel(r"sensor position $\xi^s(t)$")
-    ax.legend()
+    if legend:
+        ax.legend()
     return lines
 
 
@@ -128,20 +158,22 @@ def figure_2_1(sensors, centre: float, length: float = 1.0):
         label=r"$d$ times box (enters $y$)",
     )
     axes[1].set_title(r"(b) noise shaping $d$ (continuous reading)")
-    for ax in axes:
-        ax.legend()
-    fig.tight_layout()
+    _legend_below(fig, axes, ncol=4)
     return fig
 
 
 def figure_4_2(results):
-    """Error norms, fixed vs Case 1 vs Case 2, one and two sensors."""
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
-    for ax, (layout, by_policy) in zip(axes, results.items(), strict=True):
-        plot_error_norms(by_policy, ax)
-        ax.set_title(f"{layout}: initial positions {list(SENSOR_LAYOUTS[layout])}")
+    """Error norms, fixed vs Case 1 vs Case 2, one and two sensors; linear axes as in the
+    paper (top) and semilog axes (bottom), where the late decay is visible."""
+    fig, axes = plt.subplots(2, len(results), figsize=(11, 7.5), sharex=True, squeeze=False)
+    for column, (layout, by_policy) in enumerate(results.items()):
+        plot_error_norms(by_policy, axes[0, column], legend=False)
+        plot_error_norms(by_policy, axes[1, column], log=True, legend=False)
+        axes[0, column].set_title(f"{layout}: initial positions {list(SENSOR_LAYOUTS[layout])}")
+        axes[0, column].set_xlabel("")
+    axes[1, 0].set_ylabel(r"$\|e(t)\|_{L_2}$ (log scale)")
     fig.suptitle("Figure 4.2: evolution of state error norms")
-    fig.tight_layout()
+    _legend_below(fig, axes, ncol=4)
     return fig
 
 
@@ -165,19 +197,19 @@ def figure_4_3(results, times):
             ax.set_xlabel(r"$\xi$")
             ax.axhline(0.0, color="0.8", linewidth=0.5)
         axes[row, 0].set_ylabel(r"$e(t,\xi)$")
-    axes[0, -1].legend(fontsize="small")
     fig.suptitle("Figure 4.3: spatial distribution of the error at different times")
-    fig.tight_layout()
+    _legend_below(fig, axes, ncol=4)
     return fig
 
 
 def _figure_paths(results, policies, title):
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
     for ax, (layout, by_policy) in zip(axes, results.items(), strict=True):
-        plot_sensor_paths(by_policy, ["fixed", *[p for p in policies if p in by_policy]], ax)
+        chosen = ["fixed", *[p for p in policies if p in by_policy]]
+        plot_sensor_paths(by_policy, chosen, ax, legend=False)
         ax.set_title(layout)
     fig.suptitle(title)
-    fig.tight_layout()
+    _legend_below(fig, axes)
     return fig
 
 
@@ -258,30 +290,58 @@ def _band_indices(stats):
     return levels.index(min(levels)), levels.index(max(levels))
 
 
+def _paired_difference(runs, baseline):
+    """Mean and 95 % half-width of `runs - baseline` over the runs both completed."""
+    diff = np.asarray(runs) - np.asarray(baseline)
+    diff = diff[np.all(np.isfinite(diff), axis=tuple(range(1, diff.ndim)))]
+    half = Z95 * diff.std(0, ddof=1) / np.sqrt(len(diff)) if len(diff) > 1 else 0 * diff[0]
+    return diff.mean(0), half
+
+
 def figure_noisy_error_norms(stats: dict):
-    """Noisy analogue of Figure 4.2: mean `||e(t)||` with its 5-95 % band per policy."""
+    """Noisy analogue of Figure 4.2, for every layout: the mean `||e(t)||` of each policy
+    with the 95 % confidence band of the mean (top, semilog) and the paired difference to
+    fixed sensors, run by run on the same noise, with its 95 % confidence band (bottom;
+    below 0: better than fixed sensors)."""
+    paired = all("fixed" in by_policy for by_policy in stats.values())
+    rows = 2 if paired else 1
     fig, axes = plt.subplots(
-        1, len(stats), figsize=(max(8.0, 5.5 * len(stats)), 4), sharey=True, squeeze=False
+        rows,
+        len(stats),
+        figsize=(max(8.0, 5.5 * len(stats)), 3.6 * rows + 0.8),
+        sharex=True,
+        squeeze=False,
     )
-    for ax, (layout, by_policy) in zip(axes[0], stats.items(), strict=True):
+    for column, (layout, by_policy) in enumerate(stats.items()):
+        top = axes[0, column]
         for policy, st in by_policy.items():
-            lo, hi = _band_indices(st)
+            half = Z95 * np.asarray(st.error_standard_error)
+            mean = np.asarray(st.error_mean)
             plot_band(
-                st.times,
-                st.error_mean,
-                st.error_quantiles[lo],
-                st.error_quantiles[hi],
-                label=POLICY_LABELS[policy],
-                ax=ax,
+                st.times, mean, mean - half, mean + half, POLICY_LABELS[policy], top,
                 **STYLES[policy],
-            )
+            )  # fmt: skip
+        top.set_yscale("log")
         runs = next(iter(by_policy.values())).runs
-        ax.set_title(f"{layout} ({runs} runs; mean, 5-95 % band)")
-        ax.set_xlabel("t")
-        ax.set_ylabel(r"$\|e(t)\|_{L_2}$")
-        ax.legend()
+        top.set_title(f"{layout} ({runs} runs): mean, 95 % confidence band")
+        top.set_ylabel(r"mean $\|e(t)\|_{L_2}$")
+        if paired:
+            bottom = axes[1, column]
+            fixed = by_policy["fixed"].error_runs
+            for policy, st in by_policy.items():
+                if policy == "fixed":
+                    continue
+                mean, half = _paired_difference(st.error_runs, fixed)
+                plot_band(
+                    st.times, mean, mean - half, mean + half, POLICY_LABELS[policy], bottom,
+                    **STYLES[policy],
+                )  # fmt: skip
+            bottom.axhline(0.0, **STYLES["fixed"], linewidth=0.8)
+            bottom.set_title("paired difference to fixed sensors (same noise)")
+            bottom.set_ylabel(r"$\|e\| - \|e_{fixed}\|$")
+        axes[-1, column].set_xlabel("t")
     fig.suptitle("Noisy Figure 4.2: state error norms under noise")
-    fig.tight_layout()
+    _legend_below(fig, axes, ncol=4)
     return fig
 
 
@@ -306,12 +366,11 @@ def figure_noisy_paths(stats: dict, policies, title: str):
                     ax=ax,
                     **STYLES[policy],
                 )
-        ax.set_title(layout)
+        ax.set_title(f"{layout}: mean, 5-95 % band")
         ax.set_xlabel("t")
         ax.set_ylabel(r"sensor position $\xi^s(t)$")
-        ax.legend()
     fig.suptitle(title)
-    fig.tight_layout()
+    _legend_below(fig, axes)
     return fig
 
 
@@ -359,9 +418,20 @@ def figure_gain_sweep(table: dict):
     return fig
 
 
+def _ratio_half_width(entry: dict, name: str) -> float:
+    paired = entry["policies"][name].get("paired_difference_vs_best_paper_policy")
+    if paired is None:
+        return 0.0
+    best = entry["policies"][entry["best_paper_policy"]]["integrated_squared_error"]
+    return Z95 * paired["standard_error"] / best
+
+
 def plot_comparison_ratios(summary: dict, ax=None):
-    """Each compared policy's time-integrated error over the best paper policy's, for
-    every setting and layout of `comparison.summarise_comparison` (1 = as good)."""
+    """Each compared policy's time-integrated error over the best paper-derived policy's
+    (the paper's laws and the reversed Case 2 with its gain tuned), for every setting and
+    layout of `comparison.summarise_comparison` (1 = as good). With noise, the error bars
+    are the 95 % confidence interval of the paired difference (same noise for every
+    policy) divided by the best policy's mean."""
     ax = _axes(ax)
     groups = [
         (f"{setting}\n{layout}", entry)
@@ -373,16 +443,24 @@ def plot_comparison_ratios(summary: dict, ax=None):
     bars = []
     for i, name in enumerate(names):
         ratios = [entry["policies"][name]["vs_best_paper_policy"] for _, entry in groups]
+        errors = [_ratio_half_width(entry, name) for _, entry in groups]
         x = np.arange(len(groups)) + (i - (len(names) - 1) / 2) * width
         bars.append(
-            ax.bar(x, ratios, width, label=summary["labels"][name], color=STYLES[name]["color"])
+            ax.bar(
+                x,
+                ratios,
+                width,
+                yerr=errors if any(errors) else None,  # noise-free: exact, no bars
+                capsize=2,
+                label=summary["labels"][name],
+                color=STYLES[name]["color"],
+                error_kw={"linewidth": 0.8},
+            )
         )
     ax.axhline(1.0, color="k", linewidth=0.8)
     ax.set_xticks(np.arange(len(groups)), [g for g, _ in groups])
-    ax.set_ylabel("∫‖e‖²dt / best paper policy")
-    tallest = max(row["vs_best_paper_policy"] for _, e in groups for row in e["policies"].values())
-    ax.set_ylim(0.0, 1.45 * tallest)  # room for the legend above the bars
-    ax.legend(fontsize="small", ncol=3, loc="upper center")
+    ax.set_ylabel("∫‖e‖²dt / best paper-derived policy")
+    ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     return bars
 
 
@@ -399,17 +477,13 @@ def figure_comparison(summary: dict, setting: str):
             paths = np.asarray(row["sensor_positions"])
             drawstyle = "steps-post" if name == "case1" else "default"
             for k in range(paths.shape[1]):
-                axes[1, column].plot(
-                    t, paths[:, k], drawstyle=drawstyle, label=None if k else name, **style
-                )
+                axes[1, column].plot(t, paths[:, k], drawstyle=drawstyle, **style)
         mean = "mean " if setting == "noisy" else ""
         axes[0, column].set_title(f"{layout}, {setting}")
         axes[0, column].set_ylabel(rf"{mean}$\|e(t)\|_{{L_2}}$")
         axes[1, column].set_ylabel(f"{mean}sensor position")
         axes[1, column].set_xlabel("t")
-    axes[0, 0].legend(fontsize="small")
-    axes[1, 0].legend(fontsize="small")
-    fig.tight_layout()
+    _legend_below(fig, axes)
     return fig
 
 
@@ -442,4 +516,38 @@ def figure_design_histories(summary: dict):
     axes[0, 0].set_ylabel("objective (design model)")
     axes[0, 0].legend(fontsize="small")
     fig.tight_layout()
+    return fig
+
+
+def figure_space_time(by_policy: dict, layout: str):
+    """`|e(xi, t)|` of every policy of one layout as an image, its sensor tracks drawn
+    over it (log colour scale over four decades below the peak, so that the late, small
+    error stays visible; the colours are shared by the panels)."""
+    names = list(by_policy)
+    fig, axes = plt.subplots(
+        1, len(names), figsize=(3.4 * len(names) + 1.2, 4.4), sharey=True, squeeze=False
+    )
+    images = {}
+    for name in names:
+        sc, tr = by_policy[name]["scenario"], by_policy[name]["trajectory"]
+        points = np.linspace(0.0, sc.mesh.length, 201)
+        images[name] = (sc, tr, profiles(sc, tr, np.asarray(tr.times), points), points)
+    peak = max(float(np.max(np.abs(e))) for _, _, e, _ in images.values())
+    norm = LogNorm(vmin=1e-4 * peak, vmax=peak, clip=True)
+    for ax, name in zip(axes[0], names, strict=True):
+        sc, tr, errors, points = images[name]
+        times = np.asarray(tr.times)
+        image = ax.pcolormesh(
+            points, times, np.abs(errors), cmap="viridis", norm=norm, shading="auto"
+        )
+        paths = np.asarray(tr.sensor_positions)
+        drawstyle = "steps-post" if name == "case1" else "default"
+        for k in range(paths.shape[1]):
+            ax.plot(paths[:, k], times, color="w", linewidth=1.4, drawstyle=drawstyle)
+        ax.set_title(POLICY_LABELS[name], fontsize="small")
+        ax.set_xlabel(r"$\xi$")
+    axes[0, 0].set_ylabel("t")
+    fig.suptitle(f"Error |e(ξ, t)| and sensor tracks (white), {layout}")
+    fig.tight_layout(rect=(0.0, 0.0, 0.92, 1.0))
+    fig.colorbar(image, cax=fig.add_axes((0.935, 0.14, 0.012, 0.72)), label=r"$|e(\xi, t)|$")
     return fig

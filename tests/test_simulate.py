@@ -496,3 +496,31 @@ def test_solver_failure_is_reported(policy):
     assert not bool(trajectory.succeeded)
     with pytest.raises(RuntimeError, match="maximum number of solver steps"):
         simulate(scenario, throw=True)
+
+
+@pytest.mark.parametrize("velocity", [0.3, -0.3])
+def test_a_sensor_driven_into_a_bound_stops_on_it(velocity, monkeypatch):
+    # Trajectory.sensor_positions are clipped into [dxi, l - dxi], so a bound check on
+    # them cannot fail. With the clip removed, the integrated coordinate shows the motion
+    # itself: the velocity projection of Observer.sensor_velocity stops it, within the
+    # one step that straddles the bound (measured overshoot 0.00125 = 0.3 * dt / 6; the
+    # sensors sense at the clipped position, on the bound).
+    from jaxsense import OpenLoopGuidance
+
+    monkeypatch.setattr(Observer, "admissible", lambda self, positions: positions)
+    scenario = Scenario(
+        Sensors(jnp.asarray([0.5])),
+        mesh=Mesh(14),  # a shape no other test compiles: the patched method is traced
+        policy=OpenLoopGuidance(jnp.asarray([[velocity]]), knot_spacing=1.0),
+        t_final=3.0,
+        num_saves=31,
+    )
+    tr = simulate(scenario)
+    t, p = np.asarray(tr.times), np.asarray(tr.sensor_positions[:, 0])
+    bound, dt = (0.9 if velocity > 0 else 0.1), scenario.solver.dt
+    arrival = 0.4 / abs(velocity)
+    moving, parked = t <= arrival - 0.05, t >= arrival + 0.05
+    np.testing.assert_allclose(p[moving], 0.5 + velocity * t[moving], atol=1e-9)
+    past = np.sign(velocity) * (p[parked] - bound)
+    assert np.all((past >= 0) & (past <= abs(velocity) * dt))  # stopped within one step
+    assert np.ptp(p[parked]) < 1e-12  # and stays there
