@@ -48,6 +48,13 @@ def _finite_float(text: str) -> float:
     return value
 
 
+def _nonnegative_float(text: str) -> float:
+    value = _finite_float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is negative")
+    return value
+
+
 def _int_at_least(lowest: int):
     def parse(text: str) -> int:
         value = int(text)
@@ -58,147 +65,58 @@ def _int_at_least(lowest: int):
     return parse
 
 
+MODEL_OPTIONS = (
+    "t_final", "gamma", "switch_period", "search_points", "elements", "quadrature", "saves",
+    "half_width", "diffusion", "advection", "decay", "solver", "rtol", "atol", "max_speed",
+    "model_elements",
+)  # fmt: skip
+NOISE_OPTIONS = ("process_noise", "measurement_noise", "noise_step", "sample_window", "seed")
+_KINDS = {
+    "positive": _positive_float,
+    "finite": _finite_float,
+    "nonnegative": _nonnegative_float,
+}
+
+
+def _add_config_option(p: argparse.ArgumentParser, name: str, default=None, help=None) -> None:
+    """`--name` from the `StudyConfig` field `name`: its type, range, default and help."""
+    meta = {f.name: f.metadata for f in dataclasses.fields(StudyConfig)}[name]
+    kind = meta["kind"]
+    options: dict = {
+        "default": getattr(DEFAULTS, name) if default is None else default,
+        "help": meta["help"] if help is None else help,
+    }
+    if kind == "choice":
+        options["choices"] = meta["choices"]
+    elif kind == "integer":
+        options["type"] = int if meta["minimum"] is None else _int_at_least(meta["minimum"])
+    else:
+        options["type"] = _KINDS[kind]
+    p.add_argument(f"--{name.replace('_', '-')}", **options)
+
+
 def _add_model_options(p: argparse.ArgumentParser) -> None:
-    d = DEFAULTS
-    p.add_argument(
-        "--t-final",
-        type=_positive_float,
-        default=d.t_final,
-        help="final time T (not stated in the paper)",
-    )
-    p.add_argument(
-        "--gamma", type=_finite_float, default=d.gamma, help="Case 2 gain gamma >= 0 of (3.16)"
-    )
-    p.add_argument(
-        "--switch-period",
-        type=_positive_float,
-        default=d.switch_period,
-        help="Case 1 switching period dt of (3.5)",
-    )
-    p.add_argument(
-        "--search-points",
-        type=_int_at_least(3),
-        default=d.search_points,
-        help="Case 1 argmax grid: odd number of candidates over the support",
-    )
-    p.add_argument(
-        "--elements",
-        type=_int_at_least(2),
-        default=d.elements,
-        help="number n of P1 elements (n - 1 unknowns)",
-    )
-    p.add_argument(
-        "--quadrature",
-        type=_int_at_least(2),
-        default=d.quadrature,
-        help="Gauss-Legendre points per element for every integral",
-    )
-    p.add_argument(
-        "--saves",
-        type=_int_at_least(2),
-        default=d.saves,
-        help="number K of uniform save times from 0 to T inclusive",
-    )
-    p.add_argument(
-        "--half-width", type=_positive_float, default=d.half_width, help="sensor half-support dxi"
-    )
-    p.add_argument("--diffusion", type=_positive_float, default=d.diffusion, help="a1")
-    p.add_argument("--advection", type=_finite_float, default=d.advection, help="a2")
-    p.add_argument("--decay", type=_finite_float, default=d.decay, help="a3")
-    p.add_argument(
-        "--solver",
-        choices=("tsit5", "dopri5", "dopri8", "kvaerno5"),
-        default=d.solver,
-        help="diffrax solver",
-    )
-    p.add_argument("--rtol", type=_positive_float, default=d.rtol, help="relative tolerance")
-    p.add_argument("--atol", type=_positive_float, default=d.atol, help="absolute tolerance")
-    p.add_argument(
-        "--max-speed",
-        type=_positive_float,
-        default=d.max_speed,
-        help="speed limit v_max of the rhc policy (and of every moving policy in compare)",
-    )
-    p.add_argument(
-        "--model-elements",
-        type=_int_at_least(2),
-        default=d.model_elements,
-        help="elements of the reduced model that rhc predicts with and compare designs on",
-    )
+    for name in MODEL_OPTIONS:
+        _add_config_option(p, name)
 
 
 def _add_noise_options(p: argparse.ArgumentParser, *, noisy_by_default: bool) -> None:
-    d = DEFAULTS
-    q = d.process_noise if noisy_by_default else 0.0
-    r = d.measurement_noise if noisy_by_default else 0.0
-    p.add_argument(
-        "--process-noise",
-        type=_nonnegative_float,
-        default=q,
-        help="intensity q of the process noise b1 w(t), b1 = 1"
-        + ("" if noisy_by_default else " (0 and 0: noise-free)"),
-    )
-    p.add_argument(
-        "--measurement-noise",
-        type=_nonnegative_float,
-        default=r,
-        help="intensity r of each sensor's noise v_k(t)",
-    )
-    p.add_argument(
-        "--noise-step",
-        type=_positive_float,
-        default=d.noise_step,
-        help="fixed step of the SDE solver (GeneralShARK)",
-    )
-    p.add_argument(
-        "--sample-window",
-        type=_positive_float,
-        default=d.sample_window,
-        help="Case 1: window over which a sensor averages its noisy output",
-    )
-    p.add_argument("--seed", type=int, default=d.seed, help="integer seed of the noise")
-
-
-def _nonnegative_float(text: str) -> float:
-    value = _finite_float(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} is negative")
-    return value
+    for name in NOISE_OPTIONS:
+        if name in ("process_noise", "measurement_noise") and not noisy_by_default:
+            meta = {f.name: f.metadata for f in dataclasses.fields(StudyConfig)}[name]
+            _add_config_option(p, name, default=0.0, help=meta["help"] + " (0 and 0: noise-free)")
+        else:
+            _add_config_option(p, name)
 
 
 def _config(args) -> StudyConfig:
-    noise = {
-        name: getattr(args, name)
-        for name in (
-            "process_noise",
-            "measurement_noise",
-            "noise_step",
-            "sample_window",
-            "seed",
-            "runs",
-        )
-        if hasattr(args, name)
+    """The `StudyConfig` of the parsed options (the others keep their defaults)."""
+    given = {
+        f.name: getattr(args, f.name)
+        for f in dataclasses.fields(StudyConfig)
+        if hasattr(args, f.name)
     }
-    return dataclasses.replace(
-        DEFAULTS,
-        **noise,
-        t_final=args.t_final,
-        gamma=args.gamma,
-        switch_period=args.switch_period,
-        search_points=args.search_points,
-        elements=args.elements,
-        quadrature=args.quadrature,
-        saves=args.saves,
-        half_width=args.half_width,
-        diffusion=args.diffusion,
-        advection=args.advection,
-        decay=args.decay,
-        solver=args.solver,
-        rtol=args.rtol,
-        atol=args.atol,
-        max_speed=args.max_speed,
-        model_elements=args.model_elements,
-    )
+    return dataclasses.replace(DEFAULTS, **given)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -233,12 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="also run the noisy variant of the study (Monte Carlo; writes "
         "fig4_2_noisy.png, fig4_4_noisy.png, fig4_5_noisy.png)",
     )
-    rep.add_argument(
-        "--runs",
-        type=_int_at_least(2),
-        default=64,
-        help="Monte Carlo runs per policy and layout for --noise",
-    )
+    _add_config_option(rep, "runs", help="Monte Carlo runs per policy and layout for --noise")
     _add_model_options(rep)
     _add_noise_options(rep, noisy_by_default=True)
     rep.set_defaults(func=_reproduce)
@@ -265,9 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=list(SENSOR_LAYOUTS),
         help="sensor layouts to compare (the paper's two)",
     )
-    cmp.add_argument(
-        "--runs", type=_int_at_least(2), default=DEFAULTS.runs, help="Monte Carlo runs"
-    )
+    _add_config_option(cmp, "runs", help="Monte Carlo runs per policy and layout")
     cmp.add_argument(
         "--placement-iterations",
         type=_int_at_least(1),
@@ -337,9 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="initial sensor centres in [dxi, l - dxi]",
     )
-    mc.add_argument(
-        "--runs", type=_int_at_least(2), default=DEFAULTS.runs, help="number R of runs per policy"
-    )
+    _add_config_option(mc, "runs", help="number R of runs per policy")
     mc.add_argument(
         "--chunk-size",
         type=_int_at_least(1),

@@ -124,3 +124,29 @@ def test_reproduce_writes_every_file_and_refuses_overwrite(tmp_path):
     again = run_cli("reproduce", "--out", str(out), "--t-final", "2", "--saves", "41")
     assert again.returncode == 2 and "refusing to overwrite" in again.stderr
     assert (out / "summary.json").stat().st_mtime_ns == stamp
+
+
+def test_every_option_default_is_the_study_config_default():
+    # One source of defaults: the options are generated from StudyConfig's fields, so
+    # the command line and the Python API cannot drift apart.
+    import argparse
+    import dataclasses
+
+    from jaxsense.cli import build_parser
+    from jaxsense.paper import StudyConfig
+
+    defaults = StudyConfig()
+    fields = {f.name for f in dataclasses.fields(StudyConfig)}
+    parser = build_parser()
+    subparsers = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    checked = 0
+    for command, sub in subparsers.choices.items():
+        for action in sub._actions:
+            if action.dest not in fields:
+                continue
+            expected = getattr(defaults, action.dest)
+            if command == "simulate" and action.dest in ("process_noise", "measurement_noise"):
+                expected = 0.0  # simulate is noise-free unless asked
+            assert action.default == expected, (command, action.dest)
+            checked += 1
+    assert checked >= 5 * 16  # every model option of every subcommand
