@@ -19,11 +19,3 @@ def _release_compiled_programs():
     # share no compiled programs, so the cache is dropped after each.
     yield
     jax.clear_caches()
-
-
-def pytest_collection_modifyitems(config, items):
-    # Notebooks run end to end (minutes): they belong to the slow tier, which CI runs
-    # after the README's test command (`python -m pytest -m slow`).
-    for item in items:
-        if item.path.suffix == ".ipynb":
-            item.add_marker(pytest.mark.slow)

@@ -15,11 +15,6 @@ one bound with probability 1e-6.
 """
 
 import functools
-import json
-import os
-import shutil
-import subprocess
-import sys
 import textwrap
 from pathlib import Path
 
@@ -231,48 +226,19 @@ _COMPARED = (
 
 
 @pytest.mark.slow
-def test_noise_free_run_matches_the_pre_noise_code(tmp_path):
+def test_noise_free_run_matches_the_pre_noise_code():
     """The noise-free path still gives the core study's results.
 
-    Bitwise equality held until the banded-operator refactor reassociated a few sums.
-    Fixed sensors and Case 1 (smooth right-hand sides) still agree to round-off
-    (measured 4e-16). Case 2's velocity has kinks where quadrature points cross the
-    shaping function's breakpoints, so a round-off change moves its adaptive step
-    sequence (366 vs 370 steps) and the runs then agree to solver accuracy (measured
-    7e-8, against the 1e-6 bar of the tolerance study).
+    The reference is stored: `tests/data/pre_noise_reference.npz` was written by
+    `_PRE_NOISE_SCRIPT` on the package of commit `PRE_NOISE_COMMIT` (`git archive
+    537015c jaxsense`), so the test needs no git history. Bitwise equality held until the
+    banded-operator refactor reassociated a few sums. Fixed sensors and Case 1 (smooth
+    right-hand sides) still agree to round-off (measured 4e-16). Case 2's velocity has
+    kinks where quadrature points cross the shaping function's breakpoints, so a
+    round-off change moves its adaptive step sequence (366 vs 370 steps) and the runs then
+    agree to solver accuracy (measured 7e-8, against the 1e-6 bar of the tolerance study).
     """
-    root = Path(__file__).resolve().parents[1]
-    git = shutil.which("git")
-    if git is None:
-        pytest.skip("git is not available")
-    archive = subprocess.run(
-        [git, "-C", str(root), "archive", PRE_NOISE_COMMIT, "jaxsense"], capture_output=True
-    )
-    if archive.returncode != 0:
-        pytest.skip(f"commit {PRE_NOISE_COMMIT} is not in this checkout")
-    old = tmp_path / "old"
-    old.mkdir()
-    subprocess.run(["tar", "-x", "-C", str(old)], input=archive.stdout, check=True)
-    (tmp_path / "script.py").write_text(_PRE_NOISE_SCRIPT)
-    config = {
-        "positions": list(POSITIONS),
-        "elements": N_ELEMENTS,
-        "t_final": T_FINAL,
-        "saves": SAVES,
-        "switch_period": SWITCH_PERIOD,
-        "search_points": SEARCH_POINTS,
-        "gamma": GAMMA,
-        "fields": list(_COMPARED),
-    }
-    out = tmp_path / "old.npz"
-    done = subprocess.run(
-        [sys.executable, str(tmp_path / "script.py"), str(out), str(old), json.dumps(config)],
-        env={**os.environ, "PYTHONPATH": str(old)},
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert done.returncode == 0, done.stderr
+    out = Path(__file__).resolve().parent / "data" / "pre_noise_reference.npz"
     before = np.load(out)
     for policy in POLICIES:
         now = adaptive_run(policy)
