@@ -673,7 +673,9 @@ def _reproduce(args) -> int:
     }
     _save_figures(out, figures)
     if args.noise:
-        noisy = paper.run_noisy_study(config, progress=lambda it: progress(it, "noisy study"))
+        noisy = paper.run_noisy_study(
+            config, progress=lambda it: progress(it, "noisy study"), parts=out / PARTS
+        )
         summary["noisy"] = {
             "runs": config.runs,
             "seed": config.seed,
@@ -693,6 +695,7 @@ def _reproduce(args) -> int:
     summary["wall_time_s"] = time.perf_counter() - start
     summary["versions"] = {"jax": jax.__version__, "jaxsense": __version__}
     write_text(out / "summary.json", json.dumps(summary, indent=1) + "\n")
+    shutil.rmtree(out / PARTS, ignore_errors=True)
     print(
         f"wrote {len(figures)} figures and summary.json to {out} in {summary['wall_time_s']:.0f} s"
     )
@@ -741,7 +744,12 @@ def _compare(args) -> int:
     start = time.perf_counter()
     layouts = {name: SENSOR_LAYOUTS[name] for name in args.layout}
     results = comparison.run_comparison(
-        config, settings, layouts=layouts, noisy=not args.no_noise, progress=progress
+        config,
+        settings,
+        layouts=layouts,
+        noisy=not args.no_noise,
+        progress=progress,
+        parts=out / PARTS,
     )
     summary = comparison.summarise_comparison(config, results)
     summary["design_settings"] = dataclasses.asdict(settings)
@@ -759,6 +767,7 @@ def _compare(args) -> int:
     summary["versions"] = {"jax": jax.__version__, "jaxsense": __version__}
     write_text(out / "comparison.json", json.dumps(summary, indent=1) + "\n")
     write_text(out / "comparison.md", comparison.comparison_table(summary))
+    shutil.rmtree(out / PARTS, ignore_errors=True)
     print(comparison.comparison_table(summary))
     print(
         f"wrote comparison.json, comparison.md and {len(figures)} figures to {out} in "

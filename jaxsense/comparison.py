@@ -22,7 +22,9 @@ across policies, so paired differences are reported.
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Callable, Iterable
+from pathlib import Path
 
 import equinox as eqx
 import numpy as np
@@ -236,12 +238,16 @@ def run_comparison(
     layouts: dict[str, tuple[float, ...]] = SENSOR_LAYOUTS,
     noisy: bool = True,
     progress: Callable[[Iterable, str], Iterable] = lambda it, desc: it,
+    parts: str | os.PathLike | None = None,
 ) -> dict:
     """Design and evaluate every compared policy for every layout, noise-free and noisy.
 
     Returns, per setting (`"noise-free"`, `"noisy"`) and layout, the scenarios, design
     records and results: the trajectory (noise-free) or ensemble statistics (noisy),
     and for the policies that ignore the measurements the expected error `tr(M P)`.
+    With `parts` (a directory) the Monte Carlo ensembles keep their finished chunks
+    there and a rerun resumes them (`run_ensemble(parts=...)`); the designs are
+    recomputed (deterministic, so the resumed ensembles are the same ones).
     """
     settings_list = ["noise-free"] + (["noisy"] if noisy else [])
     out: dict = {}
@@ -268,7 +274,12 @@ def run_comparison(
                     check_success(trajectory, f"{name}, {layout}")
                     results[name] = {"trajectory": trajectory}
                 else:
-                    ensemble = run_ensemble(scenario, runs=config.runs, seed=config.seed)
+                    ensemble = run_ensemble(
+                        scenario,
+                        runs=config.runs,
+                        seed=config.seed,
+                        parts=None if parts is None else Path(parts) / layout / name,
+                    )
                     results[name] = {"statistics": statistics(ensemble)}
                 if name in PREDICTABLE:
                     results[name]["expected"] = expected_error(scenario)

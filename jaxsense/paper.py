@@ -7,7 +7,9 @@ here, and `docs/reproduction.md` gives the reason for each.
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Callable, Iterable
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -389,13 +391,23 @@ def run_noisy_study(
     *,
     policies: Iterable[str] = POLICIES,
     progress: Callable[[Iterable], Iterable] = lambda it: it,
+    parts: str | os.PathLike | None = None,
 ) -> dict[str, dict[str, EnsembleStatistics]]:
-    """Monte Carlo statistics of every policy for both layouts, with the config's noise."""
+    """Monte Carlo statistics of every policy for both layouts, with the config's noise.
+
+    With `parts` (a directory) every ensemble keeps its finished chunks there and a rerun
+    resumes them, bit for bit (`run_ensemble(parts=...)`).
+    """
     runs = [(layout, policy) for layout in SENSOR_LAYOUTS for policy in policies]
     out: dict = {layout: {} for layout in SENSOR_LAYOUTS}
     for layout, policy in progress(runs):
         scenario = make_scenario(SENSOR_LAYOUTS[layout], policy, config, noisy=True)
-        ensemble = run_ensemble(scenario, runs=config.runs, seed=config.seed)
+        ensemble = run_ensemble(
+            scenario,
+            runs=config.runs,
+            seed=config.seed,
+            parts=None if parts is None else Path(parts) / layout / policy,
+        )
         out[layout][policy] = statistics(ensemble)
     return out
 

@@ -50,3 +50,26 @@ def test_lyapunov_functional_never_increases_along_the_printed_law(study):
         reversed_run = by_policy["case2-reversed"]
         v_reversed = paper.lyapunov_along(reversed_run["scenario"], reversed_run["trajectory"])
         assert np.any(np.diff(v_reversed) > 0)
+
+
+def test_the_noisy_study_keeps_its_ensembles_and_resumes_them(tmp_path, monkeypatch):
+    import dataclasses
+
+    import jaxsense.montecarlo as montecarlo
+
+    config = dataclasses.replace(
+        paper.StudyConfig(), elements=8, t_final=0.5, saves=6, noise_step=0.01, runs=4
+    )
+    first = paper.run_noisy_study(config, policies=("fixed",), parts=tmp_path)
+    kept = sorted(p.relative_to(tmp_path).parts[:2] for p in tmp_path.rglob("*.npz"))
+    assert kept == [("one sensor", "fixed"), ("two sensors", "fixed")]
+
+    computed = []
+    batch = montecarlo._batch
+    monkeypatch.setattr(montecarlo, "_batch", lambda *a: computed.append(1) or batch(*a))
+    again = paper.run_noisy_study(config, policies=("fixed",), parts=tmp_path)
+    assert computed == []  # everything came from the kept parts
+    for layout in first:
+        np.testing.assert_array_equal(
+            again[layout]["fixed"].error_runs, first[layout]["fixed"].error_runs
+        )
