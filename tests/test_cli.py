@@ -150,3 +150,47 @@ def test_every_option_default_is_the_study_config_default():
             assert action.default == expected, (command, action.dest)
             checked += 1
     assert checked >= 5 * 16  # every model option of every subcommand
+
+
+OPTION_CASES = [
+    ("case2", ["--gamma", "3"]),
+    ("case1", ["--search-points", "51"]),
+    ("case1", ["--switch-period", "0.25"]),
+    ("fixed", ["--half-width", "0.15"]),
+    ("fixed", ["--diffusion", "0.01"]),
+    ("fixed", ["--advection", "0.3"]),
+    ("fixed", ["--decay", "0.1"]),
+    ("fixed", ["--elements", "40"]),
+    ("case2", ["--quadrature", "3"]),
+    ("case2", ["--solver", "dopri5"]),
+    ("case2", ["--rtol", "1e-7"]),
+    ("case2", ["--atol", "1e-7"]),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("policy", "option"), OPTION_CASES, ids=[o[0] for _, o in OPTION_CASES])
+def test_each_option_takes_effect_as_the_library_predicts(policy, option, capsys):
+    # The CLI's output with the option equals the library's run of the scenario with that
+    # parameter, and differs from the run without it (in the error norms, or for the
+    # solver options at least in the steps taken).
+    import dataclasses
+
+    import jaxsense as js
+    from jaxsense import paper
+
+    base = ["simulate", "--policy", policy, *SHORT]
+    assert main(base) == 0
+    default = json.loads(capsys.readouterr().out)
+    assert main([*base, *option]) == 0
+    changed = json.loads(capsys.readouterr().out)
+
+    name = option[0][2:].replace("-", "_")
+    value = type(getattr(paper.StudyConfig(), name))(option[1])
+    config = dataclasses.replace(paper.StudyConfig(), t_final=1.0, saves=11, **{name: value})
+    predicted = js.simulate(paper.make_scenario([0.5], policy, config))
+    np.testing.assert_allclose(changed["error_l2"], predicted.error_norms, rtol=1e-12, atol=0)
+    assert changed["config"][name] == value
+    moved = np.max(np.abs(np.subtract(changed["error_l2"], default["error_l2"])))
+    steps = changed["solver"]["num_steps"] != default["solver"]["num_steps"]
+    assert moved > 1e-9 or (name in ("solver", "rtol", "atol") and steps), (moved, steps)

@@ -52,6 +52,7 @@ def test_lyapunov_functional_never_increases_along_the_printed_law(study):
         assert np.any(np.diff(v_reversed) > 0)
 
 
+@pytest.mark.slow
 def test_the_noisy_study_keeps_its_ensembles_and_resumes_them(tmp_path, monkeypatch):
     import dataclasses
 
