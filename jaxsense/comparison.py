@@ -43,6 +43,7 @@ from .paper import (
 )
 from .problem import Scenario
 from .receding import plan
+from .report import paired_difference
 from .sensors import admissible_bounds
 
 COMPARED = (
@@ -331,12 +332,8 @@ def summarise_comparison(config: StudyConfig, comparison: dict) -> dict:
                     row["integrated_squared_error"] / rows[best]["integrated_squared_error"]
                 )
                 if runs:
-                    diff = runs[name] - runs[best]
-                    diff = diff[np.isfinite(diff)]
-                    row["paired_difference_vs_best_paper_policy"] = {
-                        "mean": float(diff.mean()),
-                        "standard_error": float(diff.std(ddof=1) / np.sqrt(diff.size)),
-                    }
+                    paired = paired_difference(runs[name], runs[best])
+                    row["paired_difference_vs_best_paper_policy"] = paired.as_dict()
             summary["settings"][setting][layout] = {
                 "initial_positions": list(SENSOR_LAYOUTS.get(layout, ())),
                 "best_paper_policy": best,

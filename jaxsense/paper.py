@@ -27,6 +27,7 @@ from .guidance import (
 from .montecarlo import EnsembleStatistics, check_ensemble, run_ensemble, statistics
 from .observer import lyapunov_functional
 from .problem import SOLVERS, Noise, Process, Scenario, Sensors, SolverSettings
+from .report import paired_difference
 from .sensors import QuarticNoiseProfile, SmoothedBox
 
 POLICIES = ("fixed", "case1", "case2", "case2-reversed")  # the paper's study
@@ -425,21 +426,13 @@ def summarise_noisy(stats: dict[str, dict[str, EnsembleStatistics]]) -> dict:
         for policy, st in by_policy.items():
             mean = float(st.integrated_squared_error_mean)
             sem = float(st.integrated_squared_error_std) / np.sqrt(st.runs - st.failures)
-            records[policy]["integrated_squared_error_standard_error"] = sem
+            records[policy]["integrated_squared_error_standard_error"] = sem  # ddof=1
             if baseline is not None:
                 records[policy]["integrated_squared_error_mean_vs_fixed"] = mean / baseline
-                # Every policy sees the same noise paths (same seeds), so the paired
-                # difference to fixed sensors is far more precise than the two means.
-                diff = np.asarray(st.integrated_squared_error_runs) - np.asarray(
-                    by_policy["fixed"].integrated_squared_error_runs
-                )
-                diff = diff[np.isfinite(diff)]
-                records[policy]["paired_difference_vs_fixed"] = {
-                    "mean": float(diff.mean()),
-                    "standard_error": float(diff.std(ddof=1) / np.sqrt(diff.size))
-                    if diff.size > 1
-                    else 0.0,
-                }
+                records[policy]["paired_difference_vs_fixed"] = paired_difference(
+                    st.integrated_squared_error_runs,
+                    by_policy["fixed"].integrated_squared_error_runs,
+                ).as_dict()
         summary[layout] = {
             "policies": records,
             "ranking_by_mean_integrated_squared_error": sorted(

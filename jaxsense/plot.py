@@ -12,6 +12,7 @@ import numpy as np
 from matplotlib.colors import LogNorm
 
 from .paper import POLICY_LABELS, SENSOR_LAYOUTS, profiles
+from .report import paired_difference
 
 STYLES = {
     "fixed": {"color": "k", "linestyle": "-"},
@@ -290,14 +291,6 @@ def _band_indices(stats):
     return levels.index(min(levels)), levels.index(max(levels))
 
 
-def _paired_difference(runs, baseline):
-    """Mean and 95 % half-width of `runs - baseline` over the runs both completed."""
-    diff = np.asarray(runs) - np.asarray(baseline)
-    diff = diff[np.all(np.isfinite(diff), axis=tuple(range(1, diff.ndim)))]
-    half = Z95 * diff.std(0, ddof=1) / np.sqrt(len(diff)) if len(diff) > 1 else 0 * diff[0]
-    return diff.mean(0), half
-
-
 def figure_noisy_error_norms(stats: dict):
     """Noisy analogue of Figure 4.2, for every layout: the mean `||e(t)||` of each policy
     with the 95 % confidence band of the mean (top, semilog) and the paired difference to
@@ -331,7 +324,8 @@ def figure_noisy_error_norms(stats: dict):
             for policy, st in by_policy.items():
                 if policy == "fixed":
                     continue
-                mean, half = _paired_difference(st.error_runs, fixed)
+                paired = paired_difference(st.error_runs, fixed)
+                mean, half = paired.mean, Z95 * paired.standard_error
                 plot_band(
                     st.times, mean, mean - half, mean + half, POLICY_LABELS[policy], bottom,
                     **STYLES[policy],

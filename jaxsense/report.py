@@ -1,0 +1,42 @@
+"""Statistics that the summaries, tables and figures share, written once.
+
+Every policy of a study sees the same noise in run `i` (the same seed), so differences
+between policies are taken run by run (paired): far more precise than the difference of
+two means. Runs that failed carry NaN and are left out of a pair.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+
+class PairedDifference(NamedTuple):
+    """Mean of `runs - baseline` over the runs both completed, its standard error, and
+    how many runs that is. For per-run time series the first two are series too."""
+
+    mean: np.ndarray
+    standard_error: np.ndarray
+    runs: int
+
+    def as_dict(self) -> dict:
+        """JSON-ready (scalar differences)."""
+        return {"mean": float(self.mean), "standard_error": float(self.standard_error)}
+
+
+def standard_error(values: np.ndarray) -> np.ndarray:
+    """Standard error of the mean over axis 0 (sample standard deviation / sqrt(n)); 0 for
+    a single value."""
+    values = np.asarray(values)
+    if len(values) < 2:
+        return np.zeros(values.shape[1:])
+    return values.std(0, ddof=1) / np.sqrt(len(values))
+
+
+def paired_difference(runs: np.ndarray, baseline: np.ndarray) -> PairedDifference:
+    """`runs - baseline`, run by run (axis 0), over the runs finite in both."""
+    diff = np.asarray(runs, dtype=float) - np.asarray(baseline, dtype=float)
+    finite = np.all(np.isfinite(diff.reshape(len(diff), -1)), axis=1)
+    diff = diff[finite]
+    return PairedDifference(diff.mean(0), standard_error(diff), int(finite.sum()))
