@@ -2,17 +2,16 @@
 
 Every name a user needs is importable from `jaxsense` itself. The public modules
 `jaxsense.plot`, `jaxsense.paper`, `jaxsense.sweep`, `jaxsense.montecarlo`,
-`jaxsense.design` and `jaxsense.comparison` group the figures, the paper's study, batches,
-ensembles, designs and the fair comparison; everything else is implementation.
+`jaxsense.design`, `jaxsense.comparison`, `jaxsense.results` and `jaxsense.report` group the
+figures, the paper's study, batches, ensembles, designs, the fair comparison, result codes
+and shared statistics; the modules whose names start with `_` are implementation.
 """
 
 import sys as _sys
 
-from . import _simulate
-from ._simulate import Trajectory, expected_error, fixed_steps, simulate, simulate_static
-from .covariance import ExpectedError
-from .design import PathResult, PlacementResult, objective_function, optimal_path, optimal_placement
-from .fem import (
+from . import _simulate  # noqa: F401  (first: it imports the implementation modules)
+from ._covariance import ExpectedError
+from ._fem import (
     Mesh,
     Tridiagonal,
     assemble_advection,
@@ -22,7 +21,7 @@ from .fem import (
     evaluate,
     interpolate,
 )
-from .guidance import (
+from ._guidance import (
     AbstractGuidance,
     FixedGuidance,
     LyapunovGuidance,
@@ -30,10 +29,9 @@ from .guidance import (
     RecedingHorizonGuidance,
     SwitchingGuidance,
 )
-from .integrators import ExponentialRK, LawsonRK, StiffLinearTerm, phi_functions
-from .montecarlo import Ensemble, EnsembleStatistics, run_ensemble
-from .observer import Observer, assemble_system, error_norm, lyapunov_functional
-from .problem import (
+from ._integrators import ExponentialRK, LawsonRK, StiffLinearTerm, phi_functions
+from ._observer import Observer, assemble_system, error_norm, lyapunov_functional
+from ._problem import (
     Noise,
     Process,
     Scenario,
@@ -42,9 +40,8 @@ from .problem import (
     paper_initial_condition,
     zero_field,
 )
-from .receding import plan
-from .results import Result
-from .sensors import (
+from ._receding import plan
+from ._sensors import (
     AbstractShape,
     QuarticNoiseProfile,
     SmoothedBox,
@@ -54,13 +51,25 @@ from .sensors import (
     noise_input_vectors,
     output_error,
 )
+from ._simulate import Trajectory, expected_error, fixed_steps, simulate, simulate_static
+from .design import PathResult, PlacementResult, objective_function, optimal_path, optimal_placement
+from .montecarlo import Ensemble, EnsembleStatistics, run_ensemble
+from .results import Result
 
 __version__ = "0.1.0"
 
-# The module that defines `simulate` was `jaxsense.simulate`, the same name as the
-# function. It is now `jaxsense._simulate`; `from jaxsense.simulate import ...` keeps
-# working through this alias, while the attribute `jaxsense.simulate` is the function.
-_sys.modules[f"{__name__}.simulate"] = _simulate
+# The implementation modules are private (`jaxsense._fem`, ...). Their old public names
+# stay importable as aliases, so that users' `from jaxsense.problem import Noise` keeps
+# working. `jaxsense.simulate` was also the name of the function: the alias makes
+# `from jaxsense.simulate import ...` work while the attribute stays the function.
+for _name in (
+    "brownian", "covariance", "fem", "guidance", "integrators", "observer", "problem",
+    "receding", "sensors", "simulate",
+):  # fmt: skip
+    _sys.modules[f"{__name__}.{_name}"] = _sys.modules[f"{__name__}._{_name}"]
+    if _name != "simulate":  # (the function)
+        globals()[_name] = _sys.modules[f"{__name__}._{_name}"]
+del _name
 
 __all__ = [
     "AbstractGuidance",

@@ -1,7 +1,7 @@
 """The solves: `simulate(scenario) -> Trajectory`, `expected_error(scenario) -> ExpectedError`.
 
 `simulate` integrates one realisation of the coupled system; `expected_error` integrates
-the Lyapunov equation of the error's second moment (`covariance.py`).
+the Lyapunov equation of the error's second moment (`_covariance.py`).
 """
 
 from __future__ import annotations
@@ -15,13 +15,13 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int, PRNGKeyArray
 
-from .brownian import GridBrownianPath
-from .covariance import ExpectedError, check_predictable, initial_second_moment, predict
-from .fem import interpolate
-from .guidance import OpenLoopGuidance, RecedingHorizonGuidance, SwitchingGuidance
-from .observer import Observer, error_norm
-from .problem import Scenario, SolverSettings
-from .receding import plan
+from ._brownian import GridBrownianPath
+from ._covariance import ExpectedError, check_predictable, initial_second_moment, predict
+from ._fem import interpolate
+from ._guidance import OpenLoopGuidance, RecedingHorizonGuidance, SwitchingGuidance
+from ._observer import Observer, error_norm
+from ._problem import Scenario, SolverSettings
+from ._receding import plan
 from .results import Result, result_code
 
 

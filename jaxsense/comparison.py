@@ -29,9 +29,12 @@ from pathlib import Path
 import equinox as eqx
 import numpy as np
 
+from ._guidance import AbstractGuidance, FixedGuidance, LyapunovGuidance, SwitchingGuidance
+from ._problem import Scenario
+from ._receding import plan
+from ._sensors import admissible_bounds
 from ._simulate import expected_error, simulate
 from .design import optimal_path, optimal_placement
-from .guidance import AbstractGuidance, FixedGuidance, LyapunovGuidance, SwitchingGuidance
 from .montecarlo import run_ensemble, statistics
 from .paper import (
     POLICIES,
@@ -41,10 +44,7 @@ from .paper import (
     make_policy,
     make_scenario,
 )
-from .problem import Scenario
-from .receding import plan
 from .report import paired_difference
-from .sensors import admissible_bounds
 
 COMPARED = (
     "fixed",

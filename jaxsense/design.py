@@ -28,10 +28,10 @@ import numpy as np
 import optax
 from jaxtyping import Array, Float
 
+from ._guidance import FixedGuidance, OpenLoopGuidance, _check_speed
+from ._problem import Scenario
+from ._sensors import admissible_bounds
 from ._simulate import expected_error, simulate
-from .guidance import FixedGuidance, OpenLoopGuidance, _check_speed
-from .problem import Scenario
-from .sensors import admissible_bounds
 
 OBJECTIVES = ("expected", "realised")
 

@@ -20,8 +20,8 @@ from jaxtyping import Array, Float, Int
 
 from ._checks import check_memory
 from ._io import save_npz
+from ._problem import Scenario
 from ._simulate import simulate
-from .problem import Scenario
 
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 # The statistics of EnsembleStatistics over time, and its scalar ones.

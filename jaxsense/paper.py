@@ -15,20 +15,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._simulate import Trajectory, simulate
-from .fem import Mesh, evaluate
-from .guidance import (
+from ._fem import Mesh, evaluate
+from ._guidance import (
     AbstractGuidance,
     FixedGuidance,
     LyapunovGuidance,
     RecedingHorizonGuidance,
     SwitchingGuidance,
 )
+from ._observer import lyapunov_functional
+from ._problem import SOLVERS, Noise, Process, Scenario, Sensors, SolverSettings
+from ._sensors import QuarticNoiseProfile, SmoothedBox
+from ._simulate import Trajectory, simulate
 from .montecarlo import EnsembleStatistics, check_ensemble, run_ensemble, statistics
-from .observer import lyapunov_functional
-from .problem import SOLVERS, Noise, Process, Scenario, Sensors, SolverSettings
 from .report import paired_difference
-from .sensors import QuarticNoiseProfile, SmoothedBox
 
 POLICIES = ("fixed", "case1", "case2", "case2-reversed")  # the paper's study
 GUIDANCE_POLICIES = (*POLICIES, "rhc")  # every policy a scenario can be given by name

@@ -21,9 +21,9 @@ from jax.sharding import AxisType, NamedSharding, PartitionSpec
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._checks import check_memory
+from ._guidance import SwitchingGuidance
+from ._problem import Scenario
 from ._simulate import Trajectory, fixed_steps, simulate_static
-from .guidance import SwitchingGuidance
-from .problem import Scenario
 
 # The scenario leaf each named grid axis sets.
 AXES: dict[str, Callable[[Scenario], Array]] = {

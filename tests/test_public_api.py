@@ -27,11 +27,22 @@ def test_every_name_in_all_is_importable_and_simulate_is_the_function():
     assert callable(jaxsense.simulate) and jaxsense.simulate.__name__ == "simulate"
 
 
-def test_the_old_module_path_of_simulate_still_imports():
-    # Users' scripts wrote `from jaxsense.simulate import expected_error` (README alias).
+def test_the_old_module_paths_still_import():
+    # Users' scripts wrote `from jaxsense.simulate import expected_error` and
+    # `from jaxsense.problem import Noise` before the modules became private (README).
+    import importlib
+
+    from jaxsense.problem import Noise
     from jaxsense.simulate import Trajectory, expected_error
 
     assert expected_error is jaxsense.expected_error and Trajectory is jaxsense.Trajectory
+    assert Noise is jaxsense.Noise
+    for name in ("brownian", "covariance", "fem", "guidance", "integrators", "observer",
+                 "problem", "receding", "sensors", "simulate"):  # fmt: skip
+        old = importlib.import_module(f"jaxsense.{name}")
+        assert old is importlib.import_module(f"jaxsense._{name}"), name
+    assert jaxsense.problem is importlib.import_module("jaxsense._problem")
+    assert callable(jaxsense.simulate)  # still the function, not the module
 
 
 def _notebook_code():

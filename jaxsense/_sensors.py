@@ -18,7 +18,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._checks import check_scalar, float_leaf, is_concrete
-from .fem import Mesh, Tridiagonal, assemble_weighted_mass, at_quadrature, load_vector
+from ._fem import Mesh, Tridiagonal, assemble_weighted_mass, at_quadrature, load_vector
 
 
 class AbstractShape(eqx.Module):

@@ -18,8 +18,8 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._checks import check_scalar, float_leaf, is_concrete
-from .fem import Mesh, evaluate
-from .sensors import AbstractShape, output_error, seen_error_energy_rate
+from ._fem import Mesh, evaluate
+from ._sensors import AbstractShape, output_error, seen_error_energy_rate
 
 
 class AbstractGuidance(eqx.Module):
@@ -270,7 +270,7 @@ class RecedingHorizonGuidance(AbstractGuidance):
 
     With the fixed gain `L = C*` the covariance `P` does not depend on the measurements,
     so the whole closed loop can be (and is) computed before the sensors move:
-    `jaxsense.receding.plan` returns the resulting `OpenLoopGuidance`, and `simulate` and
+    `jaxsense.plan` returns the resulting `OpenLoopGuidance`, and `simulate` and
     `expected_error` use it. A vehicle running this law online would make the same
     decisions at the same instants.
     """
@@ -305,5 +305,5 @@ class RecedingHorizonGuidance(AbstractGuidance):
     def velocity(self, mesh, shape, positions, error, *, t=0.0):
         raise TypeError(
             "RecedingHorizonGuidance moves the sensors along the path its planner builds: "
-            "use jaxsense.receding.plan(scenario), or simulate/expected_error, which call it"
+            "use jaxsense.plan(scenario), or simulate/expected_error, which call it"
         )

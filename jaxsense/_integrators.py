@@ -47,7 +47,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .fem import Tridiagonal
+from ._fem import Tridiagonal
 
 # Explicit Runge-Kutta tableaus (c, a, b) for the Lawson methods.
 TABLEAUS: dict[str, tuple[tuple[float, ...], tuple[tuple[float, ...], ...], tuple[float, ...]]] = {

@@ -14,10 +14,10 @@ import jax.numpy as jnp
 import optax
 from jaxtyping import Array, Float
 
-from .covariance import initial_second_moment, predict
-from .guidance import FixedGuidance, OpenLoopGuidance, RecedingHorizonGuidance
-from .observer import Observer
-from .problem import Scenario
+from ._covariance import initial_second_moment, predict
+from ._guidance import FixedGuidance, OpenLoopGuidance, RecedingHorizonGuidance
+from ._observer import Observer
+from ._problem import Scenario
 
 
 def plan(

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import lineax as lx
 from jaxtyping import Array, Float
 
-from .fem import (
+from ._fem import (
     Mesh,
     Tridiagonal,
     assemble_advection,
@@ -29,10 +29,10 @@ from .fem import (
     load_vector,
     slope_per_element,
 )
-from .guidance import AbstractGuidance, LyapunovGuidance
-from .integrators import StiffLinearTerm
-from .problem import DENSE_LIMIT, Process, Scenario
-from .sensors import (
+from ._guidance import AbstractGuidance, LyapunovGuidance
+from ._integrators import StiffLinearTerm
+from ._problem import DENSE_LIMIT, Process, Scenario
+from ._sensors import (
     AbstractShape,
     admissible_bounds,
     apply_observer_gain,

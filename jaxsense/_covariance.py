@@ -23,10 +23,10 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
-from .fem import interpolate
-from .guidance import FixedGuidance, OpenLoopGuidance, RecedingHorizonGuidance
-from .observer import Observer
-from .problem import Scenario, SolverSettings
+from ._fem import interpolate
+from ._guidance import FixedGuidance, OpenLoopGuidance, RecedingHorizonGuidance
+from ._observer import Observer
+from ._problem import Scenario, SolverSettings
 from .results import result_code
 
 PREDICTABLE = (FixedGuidance, OpenLoopGuidance, RecedingHorizonGuidance)

@@ -19,12 +19,12 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
-from . import integrators
+from . import _integrators as integrators
 from ._checks import check_memory, check_scalar, float_leaf, is_concrete
-from .fem import Mesh
-from .guidance import AbstractGuidance, FixedGuidance
+from ._fem import Mesh
+from ._guidance import AbstractGuidance, FixedGuidance
+from ._sensors import AbstractShape, QuarticNoiseProfile, SmoothedBox, admissible_bounds
 from .results import result_code  # noqa: F401  (re-exported: its old home)
-from .sensors import AbstractShape, QuarticNoiseProfile, SmoothedBox, admissible_bounds
 
 _SOLVER_CLASSES = {
     "tsit5": diffrax.Tsit5,
@@ -32,7 +32,7 @@ _SOLVER_CLASSES = {
     "dopri8": diffrax.Dopri8,
     "kvaerno5": diffrax.Kvaerno5,
 }
-# Fixed-step exponential methods (jaxsense.integrators): solver class and its method.
+# Fixed-step exponential methods (jaxsense.ExponentialRK, LawsonRK): solver class and its method.
 _FIXED_STEP = {
     "etdrk4": ("ExponentialRK", "krogstad"),
     "lawson4": ("LawsonRK", "rk4"),
@@ -222,7 +222,7 @@ class SolverSettings(eqx.Module):
     """Time integration of the noise-free system (NOTES item 6).
 
     `"etdrk4"` (the default) is Krogstad's exponential Runge-Kutta method
-    (`jaxsense.integrators.ExponentialRK`): the stiff linear part enters through the
+    (`jaxsense.ExponentialRK`): the stiff linear part enters through the
     `phi` functions of `h M^-1 A`, the sensor terms are integrated to fourth order, with
     equal steps of at most `dt` that land on every save time and every knot of a planned
     path. At the default `dt = 0.025` the error norms of the paper run lie within 1e-6
