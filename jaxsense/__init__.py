@@ -22,7 +22,10 @@ from ._fem import (
     interpolate,
 )
 from ._guidance import (
+    AbstractContinuousGuidance,
     AbstractGuidance,
+    AbstractPlannedGuidance,
+    AbstractSwitchedGuidance,
     FixedGuidance,
     LyapunovGuidance,
     OpenLoopGuidance,
@@ -72,6 +75,9 @@ for _name in (
 del _name
 
 __all__ = [
+    "AbstractContinuousGuidance",
+    "AbstractPlannedGuidance",
+    "AbstractSwitchedGuidance",
     "AbstractGuidance",
     "AbstractShape",
     "Ensemble",

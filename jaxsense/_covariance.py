@@ -24,11 +24,18 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
 from ._fem import interpolate
-from ._guidance import FixedGuidance, OpenLoopGuidance, RecedingHorizonGuidance
+from ._guidance import (
+    AbstractSwitchedGuidance,
+    FixedGuidance,
+    OpenLoopGuidance,
+    RecedingHorizonGuidance,
+)
 from ._observer import Observer
 from ._problem import Scenario, SolverSettings
 from .results import result_code
 
+# The built-in laws whose motion does not read the measurements (kept for callers; the
+# check itself asks the policy: `reads_measurements`).
 PREDICTABLE = (FixedGuidance, OpenLoopGuidance, RecedingHorizonGuidance)
 
 
@@ -74,12 +81,14 @@ def initial_second_moment(
 
 def check_predictable(scenario: Scenario) -> None:
     """Refuse a policy whose motion reads the measurements: `P` would not be exact."""
-    if not isinstance(scenario.policy, PREDICTABLE):
+    policy = scenario.policy
+    if policy.reads_measurements or isinstance(policy, AbstractSwitchedGuidance):
         raise ValueError(
-            f"policy={type(scenario.policy).__name__} is invalid for the expected error: its "
+            f"policy={type(policy).__name__} is invalid for the expected error: its "
             "motion depends on the measured error, so P' = F P + P F^T + S does not hold; "
-            "need FixedGuidance, OpenLoopGuidance or RecedingHorizonGuidance (use the Monte "
-            "Carlo ensemble for the others)"
+            "need a policy with reads_measurements = False, such as FixedGuidance, "
+            "OpenLoopGuidance or RecedingHorizonGuidance (use the Monte Carlo ensemble for "
+            "the others)"
         )
 
 

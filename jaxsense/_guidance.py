@@ -1,8 +1,20 @@
 """Sensor guidance policies: fixed, Case 1 (3.5), Case 2 (3.16), open loop, receding horizon.
 
-A policy is a small pytree of its parameters plus the rule that moves the sensors. The
-continuous laws give a velocity `ds/dt`; the switching law gives the next positions at its
-switching instants. The solver (`simulate.py`) decides how to integrate each kind.
+A policy is a small pytree of its parameters plus the rule that moves the sensors, and it
+is one of three kinds, which is all that the solves, sweeps and the comparison look at:
+
+- `AbstractContinuousGuidance`: a velocity law `ds/dt = v(t, s, ebar)`, integrated with
+  the state (fixed sensors, Case 2, open-loop paths);
+- `AbstractSwitchedGuidance`: positions held on intervals of `switch_period` and jumping at
+  the switching instants (Case 1), a switched system solved interval by interval;
+- `AbstractPlannedGuidance`: a law whose motion is planned before the solve and then
+  followed as a continuous law (receding horizon; the planning itself is the design
+  layer's, `_receding.plan`).
+
+`reads_measurements` says whether the motion depends on the measured error (then the
+expected-error equation does not hold for it). A new law subclasses one kind; the solvers
+need no change. To offer it by name (CLI, paper study, comparison) add it to
+`paper.make_policy` and `paper.POLICY_LABELS`, and give it a style in `plot.STYLES`.
 """
 
 from __future__ import annotations
@@ -10,6 +22,7 @@ from __future__ import annotations
 import abc
 import math
 from collections.abc import Callable
+from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -23,7 +36,18 @@ from ._sensors import AbstractShape, output_error, seen_error_energy_rate
 
 
 class AbstractGuidance(eqx.Module):
-    """A rule for moving the sensors from what the observer knows."""
+    """A rule for moving the sensors from what the observer knows (subclass a kind below).
+
+    A direct subclass that only defines `velocity` is treated as a continuous law, as
+    before the kinds existed.
+    """
+
+    # Does the motion depend on the measured error? (True unless a law says otherwise.)
+    reads_measurements: ClassVar[bool] = True
+
+
+class AbstractContinuousGuidance(AbstractGuidance):
+    """A velocity law, integrated with the state and the estimate."""
 
     @abc.abstractmethod
     def velocity(
@@ -35,17 +59,60 @@ class AbstractGuidance(eqx.Module):
         *,
         t: Float[ArrayLike, ""] = 0.0,
     ) -> Float[Array, " m"]:
-        """Continuous part of the law: `ds/dt` at time `t` given the positions and `ebar`."""
+        """`ds/dt` at time `t` given the positions and `ebar`."""
+
+    def knot_times(self) -> Float[Array, " k"] | None:
+        """Times where the velocity has kinks in `t` (the solvers step onto them), or None."""
+        return None
 
 
-class FixedGuidance(AbstractGuidance):
+class AbstractSwitchedGuidance(AbstractGuidance):
+    """Positions constant on each interval of `switch_period`, jumping at its ends."""
+
+    switch_period: eqx.AbstractVar[Float[ArrayLike, ""] | float]
+
+    @abc.abstractmethod
+    def intervals(self, t_final: float) -> int:
+        """Number of constant-position intervals in `[0, t_final]` (static)."""
+
+    @abc.abstractmethod
+    def next_positions(
+        self,
+        mesh: Mesh,
+        shape: AbstractShape,
+        noise_shape: AbstractShape | None,
+        positions: Float[Array, " m"],
+        error: Float[Array, " n_unknowns"],
+        bounds: tuple[Array, Array],
+        measured_noise: Float[Array, " m"] | None = None,
+    ) -> Float[Array, " m"]:
+        """Positions after the jump at the end of an interval."""
+
+
+class AbstractPlannedGuidance(AbstractGuidance):
+    """A law planned before the solve: `planned(scenario)` is the continuous law (an
+    open-loop path) that the sensors then follow."""
+
+    @abc.abstractmethod
+    def planned(self, scenario) -> AbstractContinuousGuidance:
+        """The continuous law this policy amounts to for `scenario`."""
+
+    def knot_grid(self, t_final: float) -> Float[Array, " k"] | None:
+        """Where the planned law will have kinks (known before planning, so that a
+        fixed-step solve can place its steps on them), or None."""
+        return None
+
+
+class FixedGuidance(AbstractContinuousGuidance):
     """Immobile sensors: the baseline of every figure in section 4."""
+
+    reads_measurements: ClassVar[bool] = False
 
     def velocity(self, mesh, shape, positions, error, *, t=0.0):
         return jnp.zeros_like(positions)
 
 
-class SwitchingGuidance(AbstractGuidance):
+class SwitchingGuidance(AbstractSwitchedGuidance):
     """Case 1 (3.5): every `switch_period`, jump to the largest output error in the support.
 
     At each instant `t_k = k * switch_period` (`k >= 1`; the sensors hold their initial
@@ -94,6 +161,8 @@ class SwitchingGuidance(AbstractGuidance):
             )
 
     def velocity(self, mesh, shape, positions, error, *, t=0.0):
+        """Zero: between its switching instants the sensors stand still (kept for callers
+        that ask every policy for a velocity)."""
         return jnp.zeros_like(positions)
 
     def intervals(self, t_final: float) -> int:
@@ -141,7 +210,7 @@ class SwitchingGuidance(AbstractGuidance):
         return jax.vmap(one)(positions, noise)
 
 
-class LyapunovGuidance(AbstractGuidance):
+class LyapunovGuidance(AbstractContinuousGuidance):
     """Case 2 (3.16): `ds_i/dt = -2 gamma < ∂C_i/∂s_i ebar, C_i ebar >_{L2,g}`.
 
     `∂c/∂s` comes from `jax.jvp` of the shaping function. With `gamma > 0` this is the law
@@ -196,7 +265,7 @@ def _check_speed(value, *, allow_none: bool = False, name: str = "max_speed") ->
         raise ValueError(f"{name}={value!r} is invalid: need {allowed}")
 
 
-class OpenLoopGuidance(AbstractGuidance):
+class OpenLoopGuidance(AbstractContinuousGuidance):
     """A planned path: each sensor's velocity is piecewise linear in time between knots.
 
     Knot `j` sits at `start + j * knot_spacing` and carries the velocities
@@ -212,6 +281,7 @@ class OpenLoopGuidance(AbstractGuidance):
     knot_spacing: Float[ArrayLike, ""] = eqx.field(converter=float_leaf)
     start: Float[ArrayLike, ""] = eqx.field(default=0.0, converter=float_leaf)
     max_speed: float | None = eqx.field(static=True, default=None)
+    reads_measurements: ClassVar[bool] = False
 
     def __check_init__(self):
         check_scalar("knot_spacing", self.knot_spacing, positive=True)
@@ -236,7 +306,8 @@ class OpenLoopGuidance(AbstractGuidance):
         return self.knot_velocities.shape[1]
 
     def knot_times(self) -> Float[Array, " k"]:
-        """Where the velocity has its kinks; the solvers step onto them."""
+        """Where the velocity has its kinks; the solvers step onto them (also under `jit`,
+        where the fixed-step placement falls back to steps of at most `dt`)."""
         return self.start + self.knot_spacing * jnp.arange(self.knots)
 
     def velocity(self, mesh, shape, positions, error, *, t=0.0):
@@ -253,7 +324,7 @@ class OpenLoopGuidance(AbstractGuidance):
         return jnp.clip(rate, -self.max_speed, self.max_speed)
 
 
-class RecedingHorizonGuidance(AbstractGuidance):
+class RecedingHorizonGuidance(AbstractPlannedGuidance):
     """Receding-horizon gradient guidance on the predicted expected error.
 
     Every `update_period` `dt` (at `t_k = k dt`) the sensors plan their velocities over
@@ -281,6 +352,8 @@ class RecedingHorizonGuidance(AbstractGuidance):
     iterations: int = eqx.field(static=True, default=10)
     learning_rate: float = eqx.field(static=True, default=0.1)
     model_elements: int | None = eqx.field(static=True, default=None)
+    # The plan reads the covariance P, which the fixed gain makes measurement-free.
+    reads_measurements: ClassVar[bool] = False
 
     def __check_init__(self):
         _check_speed(self.max_speed)
@@ -301,6 +374,16 @@ class RecedingHorizonGuidance(AbstractGuidance):
     def updates(self, t_final: float) -> int:
         """Number of planning instants in `[0, t_final)` (static)."""
         return max(1, math.ceil(t_final / self.update_period - 1e-9))
+
+    def knot_grid(self, t_final: float) -> np.ndarray:
+        """The planning instants `k * update_period`: the knots of the planned path."""
+        return self.update_period * np.arange(self.updates(t_final) + 1)
+
+    def planned(self, scenario) -> OpenLoopGuidance:
+        """The open-loop path of the whole closed loop (`jaxsense.plan`)."""
+        from ._receding import plan  # the design layer (optax), imported when planning
+
+        return plan(scenario)
 
     def velocity(self, mesh, shape, positions, error, *, t=0.0):
         raise TypeError(

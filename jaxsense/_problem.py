@@ -22,7 +22,12 @@ from jaxtyping import Array, ArrayLike, Bool, Float
 from . import _integrators as integrators
 from ._checks import check_memory, check_scalar, float_leaf, is_concrete
 from ._fem import Mesh
-from ._guidance import AbstractGuidance, FixedGuidance
+from ._guidance import (
+    AbstractContinuousGuidance,
+    AbstractGuidance,
+    AbstractSwitchedGuidance,
+    FixedGuidance,
+)
 from ._sensors import AbstractShape, QuarticNoiseProfile, SmoothedBox, admissible_bounds
 from .results import result_code  # noqa: F401  (re-exported: its old home)
 
@@ -199,11 +204,10 @@ class Noise(eqx.Module):
 
 def _interval_count(scenario) -> int:
     # Case 1 intervals, or 0 for policies that do not switch (or cannot say: traced period).
-    intervals = getattr(scenario.policy, "intervals", None)
-    if intervals is None:
+    if not isinstance(scenario.policy, AbstractSwitchedGuidance):
         return 0
     try:
-        return intervals(scenario.t_final)
+        return scenario.policy.intervals(scenario.t_final)
     except ValueError:
         return 0
 
@@ -287,10 +291,12 @@ class SolverSettings(eqx.Module):
         """diffrax's PID controller; it steps onto the knots of an open-loop path, where
         the velocity has kinks (else the gradients would be accurate to ~1e-3 only)."""
         pid = diffrax.PIDController(rtol=self.rtol, atol=self.atol)
-        knot_times = getattr(policy, "knot_times", None)
-        if knot_times is None:
+        if not isinstance(policy, AbstractContinuousGuidance):
             return pid
-        return diffrax.ClipStepSizeController(pid, step_ts=knot_times())
+        knots = policy.knot_times()
+        if knots is None:
+            return pid
+        return diffrax.ClipStepSizeController(pid, step_ts=knots)
 
     def steps(self, duration: float, multiple: int = 1) -> int:
         """Number of equal fixed steps over `duration`: a multiple of `multiple`, each at
@@ -374,7 +380,8 @@ class Scenario(eqx.Module):
                     f"t_final={self.t_final!r} is invalid with noise: need a whole multiple "
                     f"of noise.time_step={step!r}"
                 )
-            period = getattr(self.policy, "switch_period", None)
+            switched = isinstance(self.policy, AbstractSwitchedGuidance)
+            period = self.policy.switch_period if switched else None
             period = None if period is None else _concrete(period)
             period = None if period is None else float(period)
             if period is not None and not _is_multiple(period, step):

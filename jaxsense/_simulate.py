@@ -18,10 +18,13 @@ from jaxtyping import Array, Float, Int, PRNGKeyArray
 from ._brownian import GridBrownianPath
 from ._covariance import ExpectedError, check_predictable, initial_second_moment, predict
 from ._fem import interpolate
-from ._guidance import OpenLoopGuidance, RecedingHorizonGuidance, SwitchingGuidance
+from ._guidance import (
+    AbstractContinuousGuidance,
+    AbstractPlannedGuidance,
+    AbstractSwitchedGuidance,
+)
 from ._observer import Observer, error_norm
 from ._problem import Scenario, SolverSettings
-from ._receding import plan
 from .results import Result, result_code
 
 
@@ -187,7 +190,7 @@ simulate.__wrapped__ = _simulate_eager
 
 def _interval_count(scenario: Scenario) -> int:
     # Static: the number of Case 1 intervals fixes the shape of the scan.
-    if isinstance(scenario.policy, SwitchingGuidance):
+    if isinstance(scenario.policy, AbstractSwitchedGuidance):
         return scenario.policy.intervals(scenario.t_final)
     return 0
 
@@ -202,18 +205,21 @@ def _concrete_float(value) -> float | None:
 def _knot_multiple(policy, t_final: float) -> int:
     # Steps per [0, t_final] must be a multiple of this for the knots of a planned path
     # to fall on steps (1 when they cannot be read, e.g. traced under an outer jit).
-    if isinstance(policy, RecedingHorizonGuidance):
-        spacing, start = policy.update_period, 0.0
-    elif isinstance(policy, OpenLoopGuidance):
-        spacing, start = _concrete_float(policy.knot_spacing), _concrete_float(policy.start)
-        if spacing is None or start is None:
-            return 1
+    if isinstance(policy, AbstractPlannedGuidance):
+        knots = policy.knot_grid(t_final)
+    elif isinstance(policy, AbstractContinuousGuidance):
+        knots = policy.knot_times()
     else:
+        knots = None
+    if knots is None:
+        return 1
+    try:
+        knots = np.asarray(knots, dtype=float)
+    except (TypeError, jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
         return 1
     for parts in range(1, 4097):
-        step = t_final / parts
-        on_grid = all(abs(x / step - round(x / step)) < 1e-7 for x in (spacing, start))
-        if on_grid:
+        ratio = knots / (t_final / parts)
+        if np.all(np.abs(ratio - np.round(ratio)) < 1e-7):
             return parts
     return 1
 
@@ -233,7 +239,7 @@ def fixed_steps(scenario: Scenario) -> int:
     t_final = scenario.t_final
     save_parts = scenario.num_saves - 1
     policy = scenario.policy
-    if isinstance(policy, SwitchingGuidance):
+    if isinstance(policy, AbstractSwitchedGuidance):
         period = _concrete_float(policy.switch_period)
         period = t_final if period is None else period
         spacing = t_final / save_parts
@@ -246,10 +252,10 @@ def fixed_steps(scenario: Scenario) -> int:
 
 
 def _planned(scenario: Scenario) -> Scenario:
-    # The receding-horizon law depends on the covariance only, so its path is planned
-    # first (see RecedingHorizonGuidance) and then followed like any open-loop path.
-    if isinstance(scenario.policy, RecedingHorizonGuidance):
-        return eqx.tree_at(lambda s: s.policy, scenario, plan(scenario))
+    # A planned law (receding horizon: it depends on the covariance only) is planned
+    # first and then followed like any continuous law.
+    if isinstance(scenario.policy, AbstractPlannedGuidance):
+        return eqx.tree_at(lambda s: s.policy, scenario, scenario.policy.planned(scenario))
     return scenario
 
 
@@ -321,12 +327,12 @@ def _integrate(scenario, key, brownian, throw, intervals, steps=0) -> Trajectory
     linear = None
     if steps:
         stretch = scenario.t_final
-        if isinstance(policy, SwitchingGuidance):
+        if isinstance(policy, AbstractSwitchedGuidance):
             stretch = jnp.minimum(jnp.asarray(policy.switch_period, dtype), scenario.t_final)
         method = getattr(scenario.solver.make_solver(), "method", None)
         linear = observer.linear_term("error").with_step(stretch / steps, method)
     solve = _Solver(observer, scenario.solver, brownian, throw=throw, steps=steps, linear=linear)
-    if isinstance(policy, SwitchingGuidance):
+    if isinstance(policy, AbstractSwitchedGuidance):
         ys, final, (taken, rejected, result) = _simulate_switching(
             scenario, observer, policy, solve, y0, ts, max_steps, intervals
         )

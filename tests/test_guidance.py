@@ -169,3 +169,35 @@ def test_gamma_is_validated(gamma):
 def test_weight_must_be_callable():
     with pytest.raises(ValueError, match=r"weight=2.0 is invalid: need a function"):
         LyapunovGuidance(1.0, weight=2.0)
+
+
+def test_a_new_law_needs_only_its_kind():
+    # A law written outside the library: subclass a kind, and simulate, expected_error
+    # (when the law does not read the measurements) and sweeps handle it unchanged.
+    from typing import ClassVar
+
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from jaxsense import AbstractContinuousGuidance, Scenario, Sensors, expected_error, simulate
+
+    class Drift(AbstractContinuousGuidance):
+        speed: float = 0.1
+        reads_measurements: ClassVar[bool] = False
+
+        def velocity(self, mesh, shape, positions, error, *, t=0.0):
+            return jnp.full_like(positions, self.speed)
+
+    scenario = Scenario(
+        Sensors(jnp.asarray([0.3])), mesh=Mesh(12), policy=Drift(), t_final=1.0, num_saves=11
+    )
+    run = simulate(scenario)
+    np.testing.assert_allclose(run.sensor_positions[:, 0], 0.3 + 0.1 * run.times, atol=1e-9)
+    expected = expected_error(scenario)  # predictable: the motion ignores the measurements
+    np.testing.assert_allclose(expected.sensor_positions, run.sensor_positions, atol=1e-9)
+
+    class Chasing(Drift):
+        reads_measurements: ClassVar[bool] = True
+
+    with pytest.raises(ValueError, match="policy=Chasing is invalid for the expected error"):
+        expected_error(eqx.tree_at(lambda s: s.policy, scenario, Chasing()))
