@@ -490,7 +490,6 @@ SWEEP_FILES = ("sweep.json", "sweep.npz", "sweep_sensor_count.png", "sweep_gains
 
 
 def _sweep(args) -> int:
-    import numpy as np
 
     from . import paper, plot, sweep
 
@@ -523,52 +522,20 @@ def _sweep(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     arrays, members, count_table, gain_table = {}, {}, {}, {}
     for policy, tr in trajectories.items():
-        n = sizes[policy]
-        numbers = {k: v[:n] for k, v in sweep.summarise(tr).items()}
-        arrays[f"{policy}/times"] = np.asarray(tr.times[0])
-        arrays[f"{policy}/error_l2"] = np.asarray(tr.error_norms[:n])
-        arrays[f"{policy}/sensor_positions"] = np.asarray(tr.sensor_positions[:n])
-        for name, values in numbers.items():
-            arrays[f"{policy}/{name}"] = values
-        for name, values in coords[policy].items():
-            arrays[f"{policy}/coord_{name}"] = np.asarray(values)
-        members[policy] = [
-            {
-                **{name: coords[policy][name][i] for name in coords[policy]},
-                **{name: numbers[name][i].item() for name in numbers},
-            }
-            for i in range(n)
-        ]
-        failed = [m for m in members[policy] if m["result"] != 0]
+        gain = gains[policy]
+        default = None if gain is None else getattr(config, gain)
+        tables = sweep.tabulate(policy, tr, coords[policy], sizes[policy], gain, default)
+        arrays.update(tables.arrays)
+        members[policy] = tables.members
+        count_table[policy] = tables.sensor_count
+        if tables.gains is not None:
+            gain_table[policy] = tables.gains
+        failed = [m for m in tables.members if m["result"] != 0]
         if failed:
             print(
                 f"jaxsense sweep: warning: {len(failed)} {policy} member(s) failed: {failed}",
                 file=sys.stderr,
             )
-        counts = np.asarray(coords[policy]["sensors"])
-        gain = gains[policy]
-        if gain is None:
-            pick = np.ones(n, bool)
-        else:
-            default = getattr(config, gain)
-            values = np.asarray(coords[policy][gain])
-            chosen = values[np.argmin(np.abs(values - default))]
-            pick = values == chosen
-            gain_table[policy] = {
-                "gain": gain,
-                "values": sorted(set(values.tolist())),
-                "by_sensors": {
-                    int(m): [
-                        numbers["integrated_squared_error"][i] for i in np.flatnonzero(counts == m)
-                    ]
-                    for m in sorted(set(counts.tolist()))
-                },
-            }
-        count_table[policy] = {
-            "sensors": counts[pick].tolist(),
-            "final_error_l2": numbers["final_error_l2"][pick].tolist(),
-            "integrated_squared_error": numbers["integrated_squared_error"][pick].tolist(),
-        }
     save_npz(out / "sweep.npz", arrays)
     payload = {
         "config": {
@@ -624,33 +591,7 @@ def _reproduce(args) -> int:
     sensitivity = paper.sensitivity_study(
         config, progress=lambda it: progress(it, "sensitivity study")
     )
-    reference = quadrature[max(quadrature)]
-    extra = {
-        "quadrature_study": {
-            "policy": "case2",
-            "positions": list(paper.SENSOR_LAYOUTS["one sensor"]),
-            "orders": {
-                str(order): {
-                    "integrated_squared_error": float(tr.integrated_squared_error),
-                    "max_abs_error_l2_difference_vs_highest": float(
-                        abs(tr.error_norms - reference.error_norms).max()
-                    ),
-                    "max_abs_position_difference_vs_highest": float(
-                        abs(tr.sensor_positions - reference.sensor_positions).max()
-                    ),
-                    "final_position": float(tr.sensor_positions[-1, 0]),
-                }
-                for order, tr in quadrature.items()
-            },
-        },
-        "case2_velocity_map_t0": {
-            "centres": velocity_map["centres"].tolist(),
-            "velocity_printed_by_quadrature": {
-                str(order): v.tolist() for order, v in velocity_map["velocity_printed"].items()
-            },
-        },
-        "sensitivity_integrated_squared_error_vs_fixed": sensitivity,
-    }
+    extra = paper.summarise_diagnostics(quadrature, velocity_map, sensitivity)
     summary = paper.summarise(config, results, extra)
 
     out.mkdir(parents=True, exist_ok=True)

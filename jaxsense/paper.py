@@ -413,6 +413,38 @@ def run_noisy_study(
     return out
 
 
+def summarise_diagnostics(quadrature: dict, velocity_map: dict, sensitivity: dict) -> dict:
+    """JSON-ready records of the diagnostic studies (`quadrature_study`,
+    `case2_velocity_map`, `sensitivity_study`) for `summary.json`."""
+    reference = quadrature[max(quadrature)]
+    return {
+        "quadrature_study": {
+            "policy": "case2",
+            "positions": list(SENSOR_LAYOUTS["one sensor"]),
+            "orders": {
+                str(order): {
+                    "integrated_squared_error": float(tr.integrated_squared_error),
+                    "max_abs_error_l2_difference_vs_highest": float(
+                        abs(tr.error_norms - reference.error_norms).max()
+                    ),
+                    "max_abs_position_difference_vs_highest": float(
+                        abs(tr.sensor_positions - reference.sensor_positions).max()
+                    ),
+                    "final_position": float(tr.sensor_positions[-1, 0]),
+                }
+                for order, tr in quadrature.items()
+            },
+        },
+        "case2_velocity_map_t0": {
+            "centres": velocity_map["centres"].tolist(),
+            "velocity_printed_by_quadrature": {
+                str(order): v.tolist() for order, v in velocity_map["velocity_printed"].items()
+            },
+        },
+        "sensitivity_integrated_squared_error_vs_fixed": sensitivity,
+    }
+
+
 def summarise_noisy(stats: dict[str, dict[str, EnsembleStatistics]]) -> dict:
     """JSON-ready noisy statistics with the ranking by mean time-integrated error."""
     summary = {}

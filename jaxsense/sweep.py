@@ -12,6 +12,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Callable, Mapping, Sequence
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -350,3 +351,65 @@ def summarise(trajectories: Trajectory) -> dict[str, Float[np.ndarray, "..."]]:
         "result": np.asarray(trajectories.result),
         "num_steps": np.asarray(trajectories.num_steps),
     }
+
+
+class SweepTables(NamedTuple):
+    """What `jaxsense sweep` writes for one policy's batch: the NPZ arrays (keys
+    `policy/...`), one JSON record per member, the sensor-count table at the default gain,
+    and the gain table (None without a gain axis)."""
+
+    arrays: dict
+    members: list
+    sensor_count: dict
+    gains: dict | None
+
+
+def tabulate(
+    policy: str,
+    trajectories: Trajectory,
+    coords: dict[str, list],
+    size: int,
+    gain: str | None = None,
+    default: float | None = None,
+) -> SweepTables:
+    """The tables of a `grid(..., max_sensors=...)` batch's run (its first `size` members,
+    padding dropped). With a `gain` axis, the sensor-count table is taken at the grid
+    value nearest `default`."""
+    numbers = {k: v[:size] for k, v in summarise(trajectories).items()}
+    arrays = {
+        f"{policy}/times": np.asarray(trajectories.times[0]),
+        f"{policy}/error_l2": np.asarray(trajectories.error_norms[:size]),
+        f"{policy}/sensor_positions": np.asarray(trajectories.sensor_positions[:size]),
+        **{f"{policy}/{name}": values for name, values in numbers.items()},
+        **{f"{policy}/coord_{name}": np.asarray(values) for name, values in coords.items()},
+    }
+    members = [
+        {
+            **{name: coords[name][i] for name in coords},
+            **{name: numbers[name][i].item() for name in numbers},
+        }
+        for i in range(size)
+    ]
+    counts = np.asarray(coords["sensors"])
+    gains = None
+    if gain is None:
+        pick = np.ones(size, bool)
+    else:
+        values = np.asarray(coords[gain])
+        pick = values == values[np.argmin(np.abs(values - default))]
+        gains = {
+            "gain": gain,
+            "values": sorted(set(values.tolist())),
+            "by_sensors": {
+                int(m): [
+                    numbers["integrated_squared_error"][i] for i in np.flatnonzero(counts == m)
+                ]
+                for m in sorted(set(counts.tolist()))
+            },
+        }
+    sensor_count = {
+        "sensors": counts[pick].tolist(),
+        "final_error_l2": numbers["final_error_l2"][pick].tolist(),
+        "integrated_squared_error": numbers["integrated_squared_error"][pick].tolist(),
+    }
+    return SweepTables(arrays, members, sensor_count, gains)
