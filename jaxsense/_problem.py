@@ -21,6 +21,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float
 
 from . import _integrators as integrators
 from ._checks import check_memory, check_scalar, float_leaf, is_concrete
+from ._defaults import SOLVERS as _SOLVER_NAMES
 from ._fem import Mesh
 from ._guidance import (
     AbstractContinuousGuidance,
@@ -44,6 +45,7 @@ _FIXED_STEP = {
     "lawson3": ("LawsonRK", "rk3"),
 }
 SOLVERS = tuple(_FIXED_STEP) + tuple(_SOLVER_CLASSES)
+assert SOLVERS == _SOLVER_NAMES, "jaxsense._defaults.SOLVERS lists the same solvers"
 # Unknowns up to which the exponential methods' dense phi matrices are allowed (each is
 # n^2 floats; about 15 are alive at once: 0.5 GB at this limit).
 FIXED_STEP_LIMIT = 2048

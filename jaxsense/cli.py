@@ -13,12 +13,9 @@ import sys
 import time
 from pathlib import Path
 
-import jax
-
 from . import __version__
+from ._defaults import GUIDANCE_POLICIES, POLICIES, SENSOR_LAYOUTS, DesignSettings, StudyConfig
 from ._io import save_npz, write_text
-from .comparison import DesignSettings
-from .paper import GUIDANCE_POLICIES, POLICIES, SENSOR_LAYOUTS, StudyConfig
 
 DEFAULTS = StudyConfig()
 
@@ -334,6 +331,8 @@ def _save_figures(out: Path, figures: dict) -> None:
 
 
 def _simulate(args) -> int:
+    import jax
+
     from ._simulate import simulate
     from .paper import check_success, make_scenario
 
@@ -490,6 +489,7 @@ SWEEP_FILES = ("sweep.json", "sweep.npz", "sweep_sensor_count.png", "sweep_gains
 
 
 def _sweep(args) -> int:
+    import jax
 
     from . import paper, plot, sweep
 
@@ -568,6 +568,7 @@ def _sweep(args) -> int:
 
 
 def _reproduce(args) -> int:
+    import jax
     from tqdm import tqdm
 
     from . import paper, plot
@@ -654,6 +655,7 @@ COMPARISON_FILES = (
 
 
 def _compare(args) -> int:
+    import jax
     import matplotlib.pyplot as plt
     from tqdm import tqdm
 
@@ -718,14 +720,17 @@ def _compare(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # The arguments are parsed before JAX is imported: --help and argument errors answer
+    # at once.
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    import jax
+    import matplotlib
+
     # Float64 before any array exists: the estimation errors reach 1e-4 of their initial
     # value and the gradient checks need double precision.
     jax.config.update("jax_enable_x64", True)
-    import matplotlib
-
     matplotlib.use("Agg")
-    parser = build_parser()
-    args = parser.parse_args(argv)
     try:
         return args.func(args)
     except (ValueError, FileExistsError) as err:

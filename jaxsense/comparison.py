@@ -21,7 +21,6 @@ across policies, so paired differences are reported.
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -29,6 +28,7 @@ from pathlib import Path
 import equinox as eqx
 import numpy as np
 
+from ._defaults import DesignSettings
 from ._guidance import AbstractGuidance, FixedGuidance, LyapunovGuidance, SwitchingGuidance
 from ._problem import Scenario
 from ._receding import plan
@@ -79,17 +79,6 @@ PREDICTABLE = (
     "open-loop-placed",
     "rhc",
 )  # motion ignores measurements
-
-
-@dataclasses.dataclass(frozen=True)
-class DesignSettings:
-    """Optimiser settings of the designs (not in the paper)."""
-
-    placement_iterations: int = 25
-    placement_learning_rate: float = 0.01  # in units of length
-    path_knots: int = 21  # one velocity knot every T/20 = 0.5 s
-    path_iterations: int = 40
-    path_learning_rate: float = 0.1  # on u, v = v_max tanh(u)
 
 
 def tune_reversed_case2(positions: Iterable[float], config: StudyConfig) -> dict[float, float]:
