@@ -411,7 +411,8 @@ class Scenario(eqx.Module):
         the Brownian path of a noisy run and the constant operators (dense `n x n` up to
         `observer.DENSE_LIMIT` unknowns or with a fixed-step solver, banded otherwise).
         """
-        n, m = self.mesh.n_unknowns, self.sensors.count
+        # (the last axis: also right for a batch, whose leaves carry a leading axis)
+        n, m = self.mesh.n_unknowns, self.sensors.positions.shape[-1]
         row = 4 * n + 2 * m + 1
         saves = self.num_saves * row * max(1, _interval_count(self))
         noise = 0 if self.noise is None else (self.steps + 1) * (1 + m)
@@ -421,7 +422,8 @@ class Scenario(eqx.Module):
 
     def trajectory_bytes(self) -> int:
         """Bytes of the `Trajectory` one run returns (states, estimates, nominal, positions)."""
-        n, m = self.mesh.n_unknowns, self.sensors.count
+        # (the last axis: also right for a batch, whose leaves carry a leading axis)
+        n, m = self.mesh.n_unknowns, self.sensors.positions.shape[-1]
         return 8 * self.num_saves * (3 * n + m + 1)
 
     @property

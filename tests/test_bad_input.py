@@ -10,6 +10,7 @@ import sys
 import time
 
 import diffrax
+import numpy as np
 import pytest
 
 from jaxsense.cli import main
@@ -135,3 +136,15 @@ def test_a_refusal_from_a_fresh_process_has_no_traceback(tmp_path):
     assert result.returncode == 2
     assert result.stderr.count("\n") == 1 and "rtol=1e-20 is invalid" in result.stderr
     assert "Traceback" not in result.stderr and result.stdout == ""
+
+
+def test_a_large_sweep_is_not_refused_for_its_member_count():
+    # The memory estimate of a batch counts sensor slots on the last axis, not members.
+    import jax.numpy as jnp
+
+    from jaxsense import Mesh, Scenario, Sensors, sweep
+
+    base = Scenario(Sensors(jnp.asarray([0.5])), mesh=Mesh(8), t_final=0.5, num_saves=3)
+    batch, _ = sweep.grid(base, {"positions": [[p] for p in np.linspace(0.2, 0.8, 50)]})
+    per_member = base.memory_estimate() + base.trajectory_bytes()
+    assert batch.memory_estimate() + batch.trajectory_bytes() == per_member
