@@ -437,14 +437,15 @@ def plot_comparison_ratios(summary: dict, ax=None):
     bars = []
     for i, name in enumerate(names):
         ratios = [entry["policies"][name]["vs_best_paper_policy"] for _, entry in groups]
-        errors = [_ratio_half_width(entry, name) for _, entry in groups]
+        # NaN draws no bar: noise-free ratios are exact
+        errors = [_ratio_half_width(entry, name) or np.nan for _, entry in groups]
         x = np.arange(len(groups)) + (i - (len(names) - 1) / 2) * width
         bars.append(
             ax.bar(
                 x,
                 ratios,
                 width,
-                yerr=errors if any(errors) else None,  # noise-free: exact, no bars
+                yerr=None if np.all(np.isnan(errors)) else errors,
                 capsize=2,
                 label=summary["labels"][name],
                 color=STYLES[name]["color"],
