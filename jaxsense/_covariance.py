@@ -26,17 +26,10 @@ from jaxtyping import Array, Float, Int
 from ._fem import interpolate
 from ._guidance import (
     AbstractSwitchedGuidance,
-    FixedGuidance,
-    OpenLoopGuidance,
-    RecedingHorizonGuidance,
 )
 from ._observer import Observer
 from ._problem import Scenario, SolverSettings
 from .results import result_code
-
-# The built-in laws whose motion does not read the measurements (kept for callers; the
-# check itself asks the policy: `reads_measurements`).
-PREDICTABLE = (FixedGuidance, OpenLoopGuidance, RecedingHorizonGuidance)
 
 
 class ExpectedError(eqx.Module):

@@ -84,9 +84,10 @@ class AbstractSwitchedGuidance(AbstractGuidance):
         positions: Float[Array, " m"],
         error: Float[Array, " n_unknowns"],
         bounds: tuple[Array, Array],
-        measured_noise: Float[Array, " m"] | None = None,
+        noise: Float[ArrayLike, " m"] = 0.0,
     ) -> Float[Array, " m"]:
-        """Positions after the jump at the end of an interval."""
+        """Positions after the jump at the end of an interval (`noise`: each sensor's
+        measured output noise over its last sample window)."""
 
 
 class AbstractPlannedGuidance(AbstractGuidance):

@@ -75,9 +75,12 @@ _KINDS = {
 }
 
 
+_OPTION_META = {f.name: f.metadata for f in dataclasses.fields(StudyConfig)}
+
+
 def _add_config_option(p: argparse.ArgumentParser, name: str, default=None, help=None) -> None:
     """`--name` from the `StudyConfig` field `name`: its type, range, default and help."""
-    meta = {f.name: f.metadata for f in dataclasses.fields(StudyConfig)}[name]
+    meta = _OPTION_META[name]
     kind = meta["kind"]
     options: dict = {
         "default": getattr(DEFAULTS, name) if default is None else default,
@@ -100,19 +103,15 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
 def _add_noise_options(p: argparse.ArgumentParser, *, noisy_by_default: bool) -> None:
     for name in NOISE_OPTIONS:
         if name in ("process_noise", "measurement_noise") and not noisy_by_default:
-            meta = {f.name: f.metadata for f in dataclasses.fields(StudyConfig)}[name]
-            _add_config_option(p, name, default=0.0, help=meta["help"] + " (0 and 0: noise-free)")
+            help = _OPTION_META[name]["help"] + " (0 and 0: noise-free)"
+            _add_config_option(p, name, default=0.0, help=help)
         else:
             _add_config_option(p, name)
 
 
 def _config(args) -> StudyConfig:
     """The `StudyConfig` of the parsed options (the others keep their defaults)."""
-    given = {
-        f.name: getattr(args, f.name)
-        for f in dataclasses.fields(StudyConfig)
-        if hasattr(args, f.name)
-    }
+    given = {name: getattr(args, name) for name in _OPTION_META if hasattr(args, name)}
     return dataclasses.replace(DEFAULTS, **given)
 
 
