@@ -509,8 +509,7 @@ def figure_design_histories(summary: dict):
         ax.set_title(f"{title} ({designs['objective']})", fontsize="small")
         ax.set_xlabel("Adam iteration")
     axes[0, 0].set_ylabel("objective (design model)")
-    axes[0, 0].legend(fontsize="small")
-    fig.tight_layout()
+    _legend_below(fig, axes, ncol=4)
     return fig
 
 
