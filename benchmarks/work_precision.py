@@ -65,6 +65,7 @@ import scipy_baseline  # noqa: E402
 RESULTS = Path(__file__).parent / "results"
 QUICK = "--quick" in sys.argv
 PLOT_ONLY = "--plot-only" in sys.argv
+COST_RATIOS_ONLY = "--cost-ratios" in sys.argv  # only cost_ratios(): results/cost_ratios.json
 NAME = "work_precision_quick" if QUICK else "work_precision"
 STARTED = time.perf_counter()
 
@@ -615,18 +616,36 @@ def cost_ratios() -> dict:
             times.append(time.perf_counter() - start)
         return float(np.median(times))
 
+    def expected(positions, solver=None):
+        s = eqx.tree_at(lambda s: s.sensors.positions, fixed, positions)
+        if solver is not None:
+            s = eqx.tree_at(lambda s: s.solver, s, js.SolverSettings(solver))
+        return expected_error(s).integrated_expected_error
+
+    def realised(positions):
+        s = eqx.tree_at(lambda s: s.sensors.positions, fixed, positions)
+        return js.simulate(eqx.tree_at(lambda s: s.noise, s, None)).integrated_squared_error
+
+    positions = args[1]
     t_forward = median(forward, *args)
     t_gradient = median(gradient, *args)
-    t_expected = median(lambda: expected_error(fixed).integrated_expected_error, repeats=3)
-    noise_free = eqx.tree_at(lambda s: s.noise, fixed, None)
-    t_simulate = median(lambda: js.simulate(noise_free).integrated_squared_error)
+    t_simulate = median(jax.jit(realised), positions)
+    # The default (fixed-step, modal) covariance solve, its gradient in both positions,
+    # and the previous engine (Tsit5 in the nodal basis) in the same run.
+    t_expected = median(jax.jit(expected), positions)
+    t_expected_grad = median(jax.jit(jax.grad(expected)), positions)
+    t_expected_tsit5 = median(jax.jit(lambda p: expected(p, "tsit5")), positions, repeats=3)
     out = {
         "forward_s": t_forward,
         "gradient_s": t_gradient,
         "gradient_over_forward": t_gradient / t_forward,
-        "expected_error_fixed_sensors_s": t_expected,
         "simulate_fixed_sensors_s": t_simulate,
+        "expected_error_fixed_sensors_s": t_expected,
         "expected_error_over_simulate": t_expected / t_simulate,
+        "expected_error_gradient_s": t_expected_grad,
+        "expected_error_gradient_over_forward": t_expected_grad / t_expected,
+        "expected_error_tsit5_s": t_expected_tsit5,
+        "expected_error_tsit5_over_simulate": t_expected_tsit5 / t_simulate,
     }
     log(f"cost ratios: {out}")
     return out
@@ -635,6 +654,12 @@ def cost_ratios() -> dict:
 def main() -> dict:
     json_path = RESULTS / f"{NAME}.json"
     png_path = RESULTS / f"{NAME}.png"
+    if COST_RATIOS_ONLY:
+        out = {"what": "cost_ratios() of work_precision.py alone (--cost-ratios)"}
+        out |= {"date": time.strftime("%Y-%m-%d"), "machine": machine()}
+        out |= {"load_average_1min": os.getloadavg()[0], **cost_ratios()}
+        (RESULTS / "cost_ratios.json").write_text(json.dumps(out, indent=1) + "\n")
+        return out
     if PLOT_ONLY:
         plot(json.loads(json_path.read_text()), png_path)
         return {}

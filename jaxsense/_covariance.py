@@ -24,11 +24,11 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
 from ._fem import interpolate
-from ._guidance import (
-    AbstractSwitchedGuidance,
-)
+from ._guidance import AbstractSwitchedGuidance
+from ._integrators import DiagonalExponentialRK, DiagonalLinearTerm
 from ._observer import Observer
 from ._problem import Scenario, SolverSettings
+from ._sensors import noise_input_vectors, project_observer_gain
 from .results import result_code
 
 
@@ -85,6 +85,86 @@ def check_predictable(scenario: Scenario) -> None:
         )
 
 
+class ModalBasis(eqx.Module):
+    """The diffusion modes: `M`-orthonormal eigenvectors `V` of the symmetric part of `A`.
+
+    `A = A_s + A_k` with `A_s = -a1 K - a3 M` symmetric (the stiff part: eigenvalues of
+    `M^-1 A_s` down to `-12 a1 / h^2`) and `A_k = -a2 G` skew (advection, rates up to
+    `sqrt(3) a2 / h`, ~21 at the paper's n = 80: non-stiff at the default step).
+    With `A_s V = M V diag(lambda)`, `V^T M V = I` and `P = V P~ V^T`, the Lyapunov
+    equation becomes
+
+        P~' = (lambda_i + lambda_j) P~_ij + (B P~ + P~ B^T) + S~,
+        B = V^T (A_k - Q(s)) V,   S~ = V^T M S(s) M V,   tr(M P) = tr(P~),
+
+    whose stiff part is element-wise (exact in `DiagonalExponentialRK`) and whose rest
+    costs two `n x n` products per evaluation. `V` is as well conditioned as `M`
+    (`cond(V) = sqrt(cond(M)) <= sqrt(3)`), which the eigenvectors of the whole,
+    non-normal `M^-1 A` are not: their condition number grows like `exp(a2 l / (2 a1))`
+    (measured 8.5e5 at the paper's values), and a solve in that basis lost ~1e-6.
+    """
+
+    eigenvalues: Float[Array, " n"]
+    vectors: Float[Array, "n n"]
+    advection: Float[Array, "n n"]  # V^T A_k V
+
+    def __init__(self, observer: Observer):
+        mass = observer.mass.to_dense()
+        system = observer.system.to_dense()
+        chol = jnp.linalg.cholesky(mass)
+        half = jax.scipy.linalg.solve_triangular(chol, 0.5 * (system + system.T), lower=True)
+        reduced = jax.scipy.linalg.solve_triangular(chol, half.T, lower=True)
+        eigenvalues, y = jnp.linalg.eigh(0.5 * (reduced + reduced.T))
+        self.eigenvalues = eigenvalues
+        self.vectors = jax.scipy.linalg.solve_triangular(chol.T, y, lower=False)
+        self.advection = self.vectors.T @ (0.5 * (system - system.T)) @ self.vectors
+
+    def to_modal(self, p: Float[Array, "n n"], mass) -> Float[Array, "n n"]:
+        """`P~ = V^-1 P V^-T` with `V^-1 = V^T M`."""
+        left = self.vectors.T @ mass.matvec(p.T).T  # V^T M P
+        return mass.matvec(left) @ self.vectors  # (V^T M P) M V
+
+    def from_modal(self, p: Float[Array, "n n"]) -> Float[Array, "n n"]:
+        return self.vectors @ p @ self.vectors.T
+
+
+class _ModalRest(eqx.Module):
+    """The non-stiff rest of the Lyapunov equation in the modal basis (see `ModalBasis`)."""
+
+    observer: Observer
+    basis: ModalBasis
+    process_column: Float[Array, " n"]  # V^T M (M^-1 B1 sqrt(q)) = V^T B1 sqrt(q)
+
+    def __init__(self, observer: Observer, basis: ModalBasis):
+        self.observer = observer
+        self.basis = basis
+        self.process_column = basis.vectors.T @ observer.mass.matvec(observer.process_input)
+
+    def __call__(self, t, y: dict, args) -> dict:
+        observer = self.observer
+        vectors = self.basis.vectors
+        p = y["covariance"]
+        positions = observer.admissible(y["positions"])
+        gain = project_observer_gain(
+            observer.mesh, observer.shape, positions, vectors, observer.active
+        )
+        # The barrier keeps XLA from fusing the sum into the product below, a fused CPU
+        # loop measured several times slower than a plain matrix product.
+        coupling = jax.lax.optimization_barrier(self.basis.advection - gain)
+        h = coupling @ p
+        # Channel k enters as sqrt(r) M^-1 n_k; in the modal basis V^-1 M^-1 = V^T.
+        rows = noise_input_vectors(observer.mesh, observer.shape, observer.noise_shape, positions)
+        channels = observer.measurement_scale * (observer.active[:, None] * rows) @ vectors
+        columns = jnp.concatenate([self.process_column[None], channels])
+        return {
+            "covariance": columns.T @ columns + h + h.T,
+            "positions": observer.sensor_velocity(
+                t, y["positions"], jnp.zeros(p.shape[0], p.dtype)
+            ),
+            "cost": jnp.trace(p),
+        }
+
+
 def predict(
     observer: Observer,
     settings: SolverSettings,
@@ -94,13 +174,25 @@ def predict(
     positions: Float[Array, " m"],
     ts: Float[Array, " k"] | None = None,
     *,
+    steps: int = 0,
+    basis: ModalBasis | None = None,
     throw: bool = True,
 ):
     """Integrate `(P, s, ∫ tr(M P))` from `t0` to `t1` under `observer.policy`.
 
-    Returns the state at `t1` (a dict), `(tr(M P), s)` at `ts` (or `None`) and the
-    solver's `(num_steps, result)`.
+    With fixed-step settings (the default `etdrk4`, and the Lawson methods) the equation is
+    solved in the eigenbasis of `F0` (`ModalBasis`; pass `basis` to reuse one) by
+    `DiagonalExponentialRK` with `steps` equal steps, which must put every time of `ts`
+    and every knot of the path on a step (`covariance_steps`); adaptive settings run their
+    own solver in the nodal basis. Returns the state at `t1` (a dict, `P` in the nodal
+    basis), `(tr(M P), s)` at `ts` (or `None`) and the solver's `(num_steps, result)`.
     """
+    if settings.fixed_step:
+        if steps < 1:
+            raise ValueError(f"steps={steps!r} is invalid: a fixed-step solve needs steps >= 1")
+        return _predict_modal(
+            observer, settings, t0, t1, covariance, positions, ts, steps, basis, throw
+        )
     y0 = {
         "covariance": covariance,
         "positions": positions,
@@ -112,11 +204,6 @@ def predict(
         trace = jnp.sum(observer.mass.matvec(p).diagonal())
         return trace, observer.admissible(y["positions"])
 
-    if settings.fixed_step:
-        # The Lyapunov equation keeps the adaptive Tsit5 at the settings' tolerances: the
-        # exponential methods are written for vectors, and the integrating-factor
-        # (Lawson) form for matrices loses order on this stiff problem.
-        settings = SolverSettings("tsit5", settings.rtol, settings.atol, settings.max_steps)
     subs = [diffrax.SubSaveAt(t1=True)]
     if ts is not None:
         subs.append(diffrax.SubSaveAt(ts=ts, fn=summary))
@@ -134,5 +221,44 @@ def predict(
         throw=throw,
     )
     end = jax.tree.map(lambda a: a[-1], sol.ys[0])
+    saved = sol.ys[1] if ts is not None else None
+    return end, saved, (sol.stats["num_steps"], result_code(sol.result))
+
+
+def _predict_modal(observer, settings, t0, t1, covariance, positions, ts, steps, basis, throw):
+    basis = ModalBasis(observer) if basis is None else basis
+    rest = _ModalRest(observer, basis)
+    y0 = {
+        "covariance": basis.to_modal(covariance, observer.mass),
+        "positions": positions,
+        "cost": jnp.zeros((), covariance.dtype),
+    }
+    lam = basis.eigenvalues
+    dt = (t1 - t0) / steps
+    linear = DiagonalLinearTerm(lam[:, None] + lam[None, :], "covariance").with_step(dt)
+    terms = diffrax.MultiTerm(linear, diffrax.ODETerm(rest))
+
+    def summary(t, y, args):
+        return jnp.trace(y["covariance"]), observer.admissible(y["positions"])
+
+    subs = [diffrax.SubSaveAt(t1=True)]
+    if ts is not None:
+        subs.append(diffrax.SubSaveAt(ts=ts, fn=summary))
+    # Every step is a checkpoint: fixed steps are cheap to store and never replayed.
+    sol = diffrax.diffeqsolve(
+        terms,
+        DiagonalExponentialRK(),
+        t0,
+        t1,
+        dt,
+        y0,
+        saveat=diffrax.SaveAt(subs=subs),
+        stepsize_controller=diffrax.ConstantStepSize(),
+        adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=steps),
+        max_steps=steps,
+        throw=throw,
+    )
+    end = jax.tree.map(lambda a: a[-1], sol.ys[0])
+    end = {**end, "covariance": basis.from_modal(end["covariance"])}
     saved = sol.ys[1] if ts is not None else None
     return end, saved, (sol.stats["num_steps"], result_code(sol.result))

@@ -15,6 +15,9 @@ order, so their step is limited by the accuracy of the sensor terms, not by the 
 - `ExponentialRK` (Krogstad's ETDRK4-B, the default of `simulate`) brings the linear part in
   through the `phi` functions of `h F0` (`phi_functions`: Taylor series, scaling and
   doubling), which keeps its order on this stiff problem (measured ~4.9). Vectors only.
+- `DiagonalExponentialRK` is the same ETDRK4-B for a linear part that acts element by
+  element (`DiagonalLinearTerm`): the covariance in the diffusion modes
+  (`_covariance.ModalBasis`), where `phi_k` are numbers per entry (`phi_scalars`).
 - `LawsonRK` is an integrating-factor ("Lawson") method: an explicit tableau in the
   variable `exp(-t F0) y`. It needs only exponentials, which act on vectors
   (`E -> exp(h F0) E`) and on covariances (`P -> exp(h F0) P exp(h F0)^T`) alike, but it
@@ -273,9 +276,9 @@ def _equal_step(h, h0, solver: str):
     )
 
 
-def _unwrap(term) -> StiffLinearTerm:
+def _unwrap(term):
     # diffeqsolve wraps every term for the direction of time (forward only here).
-    while not isinstance(term, StiffLinearTerm):
+    while not isinstance(term, StiffLinearTerm | DiagonalLinearTerm):
         term = term.term
     return term
 
@@ -495,3 +498,134 @@ def exponential_coefficients(linear: StiffLinearTerm, dt, method: str = "krogsta
         for j in range(len(c))
     )
     return node_stack, source_stacks
+
+
+def phi_scalars(z: Float[Array, "..."]) -> tuple[Array, Array, Array, Array]:
+    """`(phi_0(z), ..., phi_3(z))` element by element (see `phi_functions`).
+
+    A Taylor series below `|z| = 1` (18 terms: truncation below 1/18! ~ 2e-16), the
+    recurrence `phi_{k+1} = (phi_k - 1/k!) / z` above, where it loses at most a digit.
+    """
+    small = jnp.abs(z) < 1.0
+    near = jnp.where(small, z, 0.0)
+    far = jnp.where(small, 1.0, z)  # keeps both branches finite (and their gradients)
+    taylor = []
+    for k in range(4):
+        term = jnp.full_like(z, 1.0 / math.factorial(k + 17))
+        for j in range(16, -1, -1):  # Horner: sum_j near^j / (j + k)!
+            term = term * near + 1.0 / math.factorial(j + k)
+        taylor.append(term)
+    recurrence = [jnp.exp(far)]
+    for k in range(3):
+        recurrence.append((recurrence[-1] - 1.0 / math.factorial(k)) / far)
+    return tuple(jnp.where(small, t, r) for t, r in zip(taylor, recurrence, strict=True))
+
+
+class DiagonalLinearTerm(diffrax.AbstractTerm):
+    """A constant linear part that acts element by element on one leaf: `y' = rates * y`.
+
+    This is what a diagonalisable operator becomes in its eigenbasis: for the covariance,
+    `P -> F0 P + P F0^T` is `P~_ij -> (lambda_i + lambda_j) P~_ij` in the eigenvectors of
+    `F0` (`_covariance.ModalBasis`). Other leaves have no linear part.
+    """
+
+    rates: Float[Array, "..."]
+    leaf: str = eqx.field(static=True)
+    cached_step: Float[Array, ""] | None = None
+    cached_coefficients: tuple | None = None  # coefficients(cached_step, "krogstad")
+
+    def vf(self, t, y, args):
+        out = jax.tree.map(jnp.zeros_like, y)
+        out[self.leaf] = self.rates * y[self.leaf]
+        return out
+
+    def with_step(self, dt) -> DiagonalLinearTerm:
+        """The same term with the step's coefficients computed once, outside the time loop
+        (in the solver state they would be carried, and copied, through every step)."""
+        dt = jnp.asarray(dt, self.rates.dtype)
+        return dataclasses.replace(self, cached_step=dt, cached_coefficients=self.coefficients(dt))
+
+    def contr(self, t0, t1, **kwargs):
+        return t1 - t0
+
+    def prod(self, vf, control):
+        return jax.tree.map(lambda v: control * v, vf)
+
+    def coefficients(self, dt, method: str = "krogstad"):
+        """`(exp(c dt rates) for c in nodes)` and, per stage and update row, the arrays
+        `a_ij(dt rates)` (`None` where the tableau has a zero), as `_plan` lays them out."""
+        c, a_spec, b_spec = EXPONENTIAL_METHODS[method]
+        nodes, _ = _plan(method)
+        table = {node: phi_scalars((node * dt) * self.rates) for node in nodes}
+
+        def coefficient(spec):
+            return sum(w * table[node][k] for node, k, w in spec) if spec else None
+
+        rows = tuple(tuple(coefficient(spec) for spec in row) for row in (*a_spec, b_spec))
+        return tuple(table[node][0] for node in nodes), rows
+
+
+class DiagonalExponentialRK(diffrax.AbstractSolver):
+    """`ExponentialRK` for a linear part that is diagonal (`DiagonalLinearTerm`).
+
+    The same tableau (`method="krogstad"`: ETDRK4-B), but every `phi_k(h lambda)` is a
+    number per entry, so the coefficients cost O(size) to compute and a step adds only
+    element-wise products to the four evaluations of the rest: for the `n x n` covariance
+    it is the whole point of the eigenbasis, whose `phi` functions would otherwise be
+    `n^2 x n^2` operators. Fixed, equal steps (`diffrax.ConstantStepSize`) as for
+    `ExponentialRK`; the step may be traced (the coefficients are recomputed per solve).
+    """
+
+    method: str = eqx.field(static=True, default="krogstad")
+
+    term_structure: ClassVar = diffrax.MultiTerm[tuple[DiagonalLinearTerm, diffrax.AbstractTerm]]
+    interpolation_cls: ClassVar[Callable[..., diffrax.LocalLinearInterpolation]] = (
+        diffrax.LocalLinearInterpolation
+    )
+
+    def __check_init__(self):
+        if self.method not in EXPONENTIAL_METHODS:
+            raise ValueError(
+                f"method={self.method!r} is invalid: choose one of {tuple(EXPONENTIAL_METHODS)}"
+            )
+
+    def order(self, terms):
+        return 4
+
+    def init(self, terms, t0, t1, y0, args):
+        linear = _unwrap(terms.terms[0])
+        if linear.cached_coefficients is not None and self.method == "krogstad":
+            return linear.cached_step, None
+        return t1 - t0, linear.coefficients(t1 - t0, self.method)
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        del made_jump
+        linear, rest = _unwrap(terms.terms[0]), terms.terms[1]
+        h0, coefficients = solver_state
+        exponentials, rows = linear.cached_coefficients if coefficients is None else coefficients
+        c, a_spec, b_spec = EXPONENTIAL_METHODS[self.method]
+        nodes, _ = _plan(self.method)
+        carried = dict(zip(nodes, exponentials, strict=True))
+        h = _equal_step(t1 - t0, h0, "DiagonalExponentialRK")
+        leaf = linear.leaf
+        specs = [*a_spec, b_spec]
+        rates = []
+
+        def stage(i, node):
+            products = [
+                coef * r[leaf] for coef, r in zip(rows[i], rates, strict=False) if coef is not None
+            ]
+            return _stage(y0, leaf, carried[node] * y0[leaf], products, specs[i], rates, h)
+
+        for i, ci in enumerate(c):
+            # The barrier materialises the stage: without it XLA fuses the element-wise
+            # combination into the matrix products of the rest, whose fused CPU loops
+            # were measured 4x slower than a plain GEMM.
+            y = y0 if i == 0 else jax.lax.optimization_barrier(stage(i, ci))
+            rates.append(rest.vf(t0 + ci * h, y, args))
+        y1 = stage(len(c), 1.0)
+        return y1, None, dict(y0=y0, y1=y1), solver_state, diffrax.RESULTS.successful
+
+    def func(self, terms, t0, y0, args):
+        linear, rest = _unwrap(terms.terms[0]), terms.terms[1]
+        return _axpy(1.0, linear.vf(t0, y0, args), rest.vf(t0, y0, args))

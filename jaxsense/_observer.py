@@ -200,11 +200,15 @@ class Observer(eqx.Module):
         )
         return jnp.where(blocked, 0.0, velocity)
 
-    def noise_intensity(self, positions: Float[Array, " m"]) -> Float[Array, "n n"]:
-        """`S(s) = q bbar bbar^T + r sum_k nbar_k nbar_k^T`, the error's noise intensity."""
-        columns = jnp.concatenate(
+    def noise_columns(self, positions: Float[Array, " m"]) -> Float[Array, "n 1+m"]:
+        """`[sqrt(q) bbar, sqrt(r) nbar_1, ..., sqrt(r) nbar_m]`: `S(s)` is their outer product."""
+        return jnp.concatenate(
             [self.process_input[:, None], self.measurement_inputs(positions)], axis=1
         )
+
+    def noise_intensity(self, positions: Float[Array, " m"]) -> Float[Array, "n n"]:
+        """`S(s) = q bbar bbar^T + r sum_k nbar_k nbar_k^T`, the error's noise intensity."""
+        columns = self.noise_columns(positions)
         return columns @ columns.T
 
     def covariance_field(self, t, y: dict, args) -> dict:

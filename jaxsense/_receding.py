@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import optax
 from jaxtyping import Array, Float
 
-from ._covariance import initial_second_moment, predict
+from ._covariance import ModalBasis, initial_second_moment, predict
 from ._guidance import FixedGuidance, OpenLoopGuidance, RecedingHorizonGuidance
 from ._observer import Observer
 from ._problem import Scenario
@@ -42,6 +42,10 @@ def plan(
     knots = policy.horizon_updates + 1
     observer = Observer(eqx.tree_at(lambda s: s.policy, model, FixedGuidance()))
     settings = scenario.solver
+    # Fixed-step settings: one eigenbasis for every prediction, each stretch on its knots.
+    basis = ModalBasis(observer) if settings.fixed_step else None
+    horizon_steps = settings.steps(policy.horizon_updates * dt, policy.horizon_updates)
+    stretch_steps = settings.steps(dt)
     positions = scenario.sensors.positions
     m = positions.shape[0]
     dtype = positions.dtype
@@ -63,6 +67,8 @@ def plan(
             t0 + policy.horizon_updates * dt,
             covariance,
             positions,
+            steps=horizon_steps,
+            basis=basis,
         )
         return end["cost"]
 
@@ -82,7 +88,16 @@ def plan(
         (u, _), _ = jax.lax.scan(step, (u, optimizer.init(u)), None, length=policy.iterations)
         v = knot_velocities(u, current, first)
         t1 = jnp.minimum(t0 + dt, t_final)
-        end, _, _ = predict(following(v[:, :2], t0), settings, t0, t1, covariance, positions)
+        end, _, _ = predict(
+            following(v[:, :2], t0),
+            settings,
+            t0,
+            t1,
+            covariance,
+            positions,
+            steps=stretch_steps,
+            basis=basis,
+        )
         # Warm start: the rest of this plan, its last knot repeated.
         shifted = jnp.concatenate([u[:, 1:], u[:, -1:]], axis=1)
         return (end["covariance"], end["positions"], v[:, 1], shifted), (v[:, 0], v[:, 1])

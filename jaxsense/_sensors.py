@@ -231,19 +231,24 @@ class SupportRule(eqx.Module):
         """`sum_k ∫ f_k phi_i` over the supports."""
         return jnp.sum(self.loads(mesh, values), axis=0)
 
-    def bands(self, mesh: Mesh, values: Float[Array, "m s q"]) -> Tridiagonal:
-        """Bands of `W_ij = sum_k ∫ f_k phi_i phi_j`."""
+    def window_bands(self, values: Float[Array, "m s q"]) -> tuple[Array, Array]:
+        """Each sensor's `∫ f_k phi_i phi_j` on its window's `W + 1` nodes (node `first[k]`
+        on): the diagonal `[m, W + 1]` and the coupling of nodes `i, i + 1`, `[m, W]`."""
         wf = self.weights * values
         diag = self._to_nodes(
             jnp.sum(wf * (1.0 - self.tau) ** 2, axis=2), jnp.sum(wf * self.tau**2, axis=2)
         )
         cross = jnp.sum(wf * self.tau * (1.0 - self.tau), axis=2)
+        return diag, jnp.einsum("msw,ms->mw", self._owner(cross.dtype), cross)
+
+    def bands(self, mesh: Mesh, values: Float[Array, "m s q"]) -> Tridiagonal:
+        """Bands of `W_ij = sum_k ∫ f_k phi_i phi_j`."""
+        diag, off = self.window_bands(values)
         # off[e] couples nodes e and e + 1 (element e); interior unknown i is node i + 1.
-        off = jnp.einsum("msw,ms->mw", self._owner(cross.dtype), cross)
         off = jnp.concatenate([off, jnp.zeros_like(off[:, :1])], axis=1)
         diag = jnp.sum(self._place(mesh, diag), axis=0)
         off = jnp.sum(self._place(mesh, off), axis=0)
-        zero1 = jnp.zeros(1, wf.dtype)
+        zero1 = jnp.zeros(1, diag.dtype)
         return Tridiagonal(
             jnp.concatenate([zero1, off[1:-2]]),
             diag[1:-1],
@@ -341,6 +346,38 @@ def assemble_observer_gain(
     rule = support_rule(mesh, shape, positions)
     c2 = _coverage_on(rule, shape, positions, active)
     return rule.bands(mesh, c2)
+
+
+def project_observer_gain(
+    mesh: Mesh,
+    shape: AbstractShape,
+    positions: Float[Array, " m"],
+    basis: Float[Array, "n_unknowns r"],
+    active: Float[Array, " m"] | None = None,
+) -> Float[Array, "r r"]:
+    """`V^T Q(s) V` for the columns `V` of `basis`, from the supports only.
+
+    With the exact rule each sensor's `Q_k` lives on its window of `W + 1` nodes, so the
+    product costs `O(m W r^2)` instead of the `O(n r^2)` of the banded `Q`.
+    """
+    if mesh.sensor_rule == "gauss":
+        return basis.T @ assemble_observer_gain(mesh, shape, positions, active).matvec(basis.T).T
+    rule = support_rule(mesh, shape, positions)
+    diag, off = rule.window_bands(_coverage_on(rule, shape, positions, active))
+    # Rows of V for every node, zero on the two boundary nodes.
+    zero = jnp.zeros((1, basis.shape[1]), basis.dtype)
+    nodes = jnp.concatenate([zero, basis, zero])
+
+    def one(first, d, o):
+        rows = jax.lax.dynamic_slice_in_dim(nodes, first, rule.window + 1)
+        zero_row = jnp.zeros_like(rows[:1])
+        above = jnp.concatenate([o[:, None] * rows[1:], zero_row])
+        below = jnp.concatenate([zero_row, o[:, None] * rows[:-1]])
+        return rows, d[:, None] * rows + above + below
+
+    rows, applied = jax.vmap(one)(rule.first, diag, off)
+    # One product over all windows stacked: [n, m (W + 1)] @ [m (W + 1), n].
+    return rows.reshape(-1, basis.shape[1]).T @ applied.reshape(-1, basis.shape[1])
 
 
 def apply_observer_gain(

@@ -233,8 +233,15 @@ def fixed_steps(scenario: Scenario) -> int:
     period is a multiple of the save spacing (a traced period: over the longest interval
     it could have, `t_final`).
     """
+    if scenario.noise is not None:
+        return 0
+    return grid_steps(scenario)
+
+
+def grid_steps(scenario: Scenario) -> int:
+    """`fixed_steps` whatever the noise: the steps of the covariance's fixed-step solve."""
     settings = scenario.solver
-    if scenario.noise is not None or not settings.fixed_step:
+    if not settings.fixed_step:
         return 0
     t_final = scenario.t_final
     save_parts = scenario.num_saves - 1
@@ -434,10 +441,12 @@ def expected_error(
     check_predictable(scenario)
     if initial_covariance is not None:
         initial_second_moment(scenario, initial_covariance)  # validates the shape eagerly
-    return _expected_jit(scenario, initial_covariance, throw)
+    return _expected_jit(scenario, initial_covariance, throw, grid_steps(scenario))
 
 
-def _expected(scenario, initial_covariance, throw) -> ExpectedError:
+def _expected(scenario, initial_covariance, throw, steps: int = 0) -> ExpectedError:
+    # `steps` is read outside any trace, where the knots of a planned path are concrete.
+    steps = steps if steps else grid_steps(scenario)
     scenario = _planned(scenario)
     observer = Observer(scenario)
     ts = scenario.save_times()
@@ -449,6 +458,7 @@ def _expected(scenario, initial_covariance, throw) -> ExpectedError:
         initial_second_moment(scenario, initial_covariance),
         scenario.sensors.positions,
         ts,
+        steps=steps,
         throw=throw,
     )
     return ExpectedError(

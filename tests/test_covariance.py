@@ -47,10 +47,11 @@ def scenario(policy=FIXED, noise=None, positions=(0.35, 0.65)) -> Scenario:
 @pytest.mark.parametrize("policy", [FixedGuidance(), PATH], ids=["fixed", "open-loop"])
 def test_without_noise_the_expected_error_is_the_realised_error(policy):
     # P(0) = e0 e0^T and S = 0 give P(t) = e(t) e(t)^T: tr(M P) = ||e||^2 exactly.
-    # Both solves adaptive at rtol 1e-10 (simulate's default fixed-step method is
-    # accurate to ~1e-7 only, tests/test_integrators.py).
-    run = simulate(eqx.tree_at(lambda s: s.solver, scenario(policy), SolverSettings("tsit5")))
-    expected = expected_error(scenario(policy))
+    # Both solves adaptive at rtol 1e-10 (the default fixed-step methods are accurate to
+    # ~1e-8 only: test_the_modal_solver_converges_at_fourth_order below).
+    adaptive = eqx.tree_at(lambda s: s.solver, scenario(policy), SolverSettings("tsit5"))
+    run = simulate(adaptive)
+    expected = expected_error(adaptive)
     tolerance = {"rtol": 1e-8}  # two adaptive solves at rtol 1e-10
     np.testing.assert_allclose(
         expected.integrated_expected_error, run.integrated_squared_error, **tolerance
@@ -89,6 +90,51 @@ def test_covariance_field_is_the_lyapunov_equation():
     np.testing.assert_allclose(rate["covariance"], reference, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(rate["cost"], jnp.trace(mass @ p), rtol=1e-13)
     np.testing.assert_array_equal(rate["positions"], 0.0)
+
+
+def test_modal_rest_is_the_lyapunov_equation():
+    # The modal form of covariance.ModalBasis, one evaluation: with P = V P~ V^T,
+    # V [(lambda_i + lambda_j) P~_ij + rest(P~)] V^T is the nodal Lyapunov rate.
+    from jaxsense._covariance import ModalBasis, _ModalRest
+
+    noisy = scenario(PATH, NOISE)
+    observer = Observer(noisy)
+    basis = ModalBasis(observer)
+    n = MESH.n_unknowns
+    root = jax.random.normal(jax.random.key(1), (n, n))
+    p = root @ root.T
+    y = {"covariance": p, "positions": jnp.asarray([0.3, 0.62]), "cost": 0.0}
+    nodal = observer.covariance_field(0.3, y, None)
+    modal_p = basis.to_modal(p, observer.mass)
+    lam = basis.eigenvalues
+    rest = _ModalRest(observer, basis)(0.3, {**y, "covariance": modal_p}, None)
+    rate = basis.from_modal((lam[:, None] + lam[None, :]) * modal_p + rest["covariance"])
+    scale = jnp.max(jnp.abs(nodal["covariance"]))
+    np.testing.assert_allclose(rate, nodal["covariance"], atol=1e-12 * scale)
+    np.testing.assert_allclose(rest["cost"], nodal["cost"], rtol=1e-12)  # tr(P~) = tr(M P)
+    np.testing.assert_allclose(rest["positions"], nodal["positions"], rtol=1e-14)
+    # V is M-orthonormal, so the basis is as well conditioned as M.
+    np.testing.assert_allclose(
+        basis.vectors.T @ observer.mass.to_dense() @ basis.vectors, jnp.eye(n), atol=1e-12
+    )
+
+
+@pytest.mark.slow
+def test_the_modal_solver_converges_at_fourth_order():
+    # The default fixed-step covariance solve (DiagonalExponentialRK in the modal basis)
+    # against Tsit5 at rtol 1e-12 in the nodal basis, with noise and a moving path.
+    base = scenario(PATH, NOISE)
+    tight = expected_error(
+        eqx.tree_at(lambda s: s.solver, base, SolverSettings("tsit5", 1e-12, 1e-14))
+    )
+    reference = np.asarray(tight.expected_squared_errors[1:])
+    errors = []
+    for dt in (0.1, 0.05, 0.025):
+        run = expected_error(eqx.tree_at(lambda s: s.solver, base, SolverSettings(dt=dt)))
+        errors.append(np.max(np.abs(run.expected_squared_errors[1:] / reference - 1)))
+    orders = np.log2(np.asarray(errors[:-1]) / np.asarray(errors[1:]))
+    assert np.all(orders > 3.5), (errors, orders)  # measured 4.1, 4.1
+    assert errors[-1] < 1e-7, errors  # at the default step: measured 1.9e-8 (n = 16)
 
 
 MC_RUNS = 1024
@@ -151,6 +197,22 @@ def test_expected_error_gradient_matches_central_differences():
         central = (objective(x + e) - objective(x - e)) / (2 * h)
         np.testing.assert_allclose(grad[i], central, rtol=1e-5)  # O(h^2) + solver noise
     assert np.all(np.abs(np.asarray(grad)) > 1e-4)  # a real signal, not a flat objective
+
+
+@pytest.mark.slow
+def test_batched_gradients_equal_member_gradients():
+    # vmap of grad through the fixed-step modal solve, against one member at a time.
+    noisy = scenario(PATH, NOISE)
+
+    def objective(positions):
+        s = eqx.tree_at(lambda x: x.sensors.positions, noisy, positions)
+        return expected_error(s).integrated_expected_error
+
+    batch = jnp.asarray([[0.3, 0.6], [0.4, 0.7], [0.5, 0.55]])
+    batched = jax.vmap(jax.grad(objective))(batch)
+    single = jnp.stack([jax.grad(objective)(b) for b in batch])
+    np.testing.assert_allclose(batched, single, rtol=1e-8, atol=1e-12)
+    assert np.all(np.abs(np.asarray(single)) > 1e-5)
 
 
 def test_expected_error_is_jit_and_vmap_consistent():
