@@ -20,7 +20,18 @@ __version__ = "0.1.0"
 
 # Where each public name lives.
 _HOMES = {
-    "_covariance": ("ExpectedError",),
+    "_covariance": ("ExpectedError", "ModalBasis"),
+    "_filtering": (
+        "ExponentialEulerMaruyama",
+        "FilterError",
+        "FilterRun",
+        "GAINS",
+        "Gain",
+        "filter_error",
+        "output_matrix",
+        "simulate_filter",
+        "squared_exponential_prior",
+    ),
     "_fem": (
         "Mesh",
         "Tridiagonal",
@@ -43,10 +54,13 @@ _HOMES = {
         "SwitchingGuidance",
     ),
     "_integrators": (
+        "DiagonalExponentialRK",
+        "DiagonalLinearTerm",
         "ExponentialRK",
         "LawsonRK",
         "StiffLinearTerm",
         "phi_functions",
+        "phi_scalars",
     ),
     "_observer": (
         "Observer",

@@ -227,20 +227,32 @@ def predict(
 
 def _predict_modal(observer, settings, t0, t1, covariance, positions, ts, steps, basis, throw):
     basis = ModalBasis(observer) if basis is None else basis
-    rest = _ModalRest(observer, basis)
     y0 = {
         "covariance": basis.to_modal(covariance, observer.mass),
         "positions": positions,
         "cost": jnp.zeros((), covariance.dtype),
     }
-    lam = basis.eigenvalues
-    dt = (t1 - t0) / steps
-    linear = DiagonalLinearTerm(lam[:, None] + lam[None, :], "covariance").with_step(dt)
-    terms = diffrax.MultiTerm(linear, diffrax.ODETerm(rest))
 
     def summary(t, y, args):
         return jnp.trace(y["covariance"]), observer.admissible(y["positions"])
 
+    end, saved, stats = solve_modal(
+        _ModalRest(observer, basis), basis, ("covariance",), t0, t1, y0, ts, summary, steps, throw
+    )
+    return {**end, "covariance": basis.from_modal(end["covariance"])}, saved, stats
+
+
+def solve_modal(rest, basis: ModalBasis, matrices, t0, t1, y0, ts, summary, steps, throw):
+    """Integrate `y0` (the leaves `matrices` in the modal basis, each `[..., n, n]`) with
+    `DiagonalExponentialRK` and `steps` equal steps; the rest of the rate is `rest`.
+
+    Returns the state at `t1`, `summary(t, y, args)` at `ts` (or `None`) and
+    `(num_steps, result)`.
+    """
+    lam = basis.eigenvalues
+    dt = (t1 - t0) / steps
+    linear = DiagonalLinearTerm({name: lam[:, None] + lam[None, :] for name in matrices})
+    terms = diffrax.MultiTerm(linear.with_step(dt), diffrax.ODETerm(rest))
     subs = [diffrax.SubSaveAt(t1=True)]
     if ts is not None:
         subs.append(diffrax.SubSaveAt(ts=ts, fn=summary))
@@ -259,6 +271,5 @@ def _predict_modal(observer, settings, t0, t1, covariance, positions, ts, steps,
         throw=throw,
     )
     end = jax.tree.map(lambda a: a[-1], sol.ys[0])
-    end = {**end, "covariance": basis.from_modal(end["covariance"])}
     saved = sol.ys[1] if ts is not None else None
     return end, saved, (sol.stats["num_steps"], result_code(sol.result))

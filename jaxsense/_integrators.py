@@ -522,28 +522,24 @@ def phi_scalars(z: Float[Array, "..."]) -> tuple[Array, Array, Array, Array]:
 
 
 class DiagonalLinearTerm(diffrax.AbstractTerm):
-    """A constant linear part that acts element by element on one leaf: `y' = rates * y`.
+    """A constant linear part that acts element by element: `y_leaf' = rates[leaf] * y_leaf`.
 
-    This is what a diagonalisable operator becomes in its eigenbasis: for the covariance,
+    This is what a diagonalisable operator becomes in its eigenbasis: for a covariance,
     `P -> F0 P + P F0^T` is `P~_ij -> (lambda_i + lambda_j) P~_ij` in the eigenvectors of
-    `F0` (`_covariance.ModalBasis`). Other leaves have no linear part.
+    `F0` (`_covariance.ModalBasis`); for a vector, `E~_i -> lambda_i E~_i`. `rates` maps
+    each stiff leaf to its rates (broadcast against the leaf: a stack of covariances
+    shares one array); leaves not in `rates` have no linear part.
     """
 
-    rates: Float[Array, "..."]
-    leaf: str = eqx.field(static=True)
+    rates: dict[str, Float[Array, "..."]]
     cached_step: Float[Array, ""] | None = None
-    cached_coefficients: tuple | None = None  # coefficients(cached_step, "krogstad")
+    cached_coefficients: dict | None = None  # coefficients(cached_step, "krogstad")
 
     def vf(self, t, y, args):
         out = jax.tree.map(jnp.zeros_like, y)
-        out[self.leaf] = self.rates * y[self.leaf]
+        for leaf, rates in self.rates.items():
+            out[leaf] = rates * y[leaf]
         return out
-
-    def with_step(self, dt) -> DiagonalLinearTerm:
-        """The same term with the step's coefficients computed once, outside the time loop
-        (in the solver state they would be carried, and copied, through every step)."""
-        dt = jnp.asarray(dt, self.rates.dtype)
-        return dataclasses.replace(self, cached_step=dt, cached_coefficients=self.coefficients(dt))
 
     def contr(self, t0, t1, **kwargs):
         return t1 - t0
@@ -551,18 +547,30 @@ class DiagonalLinearTerm(diffrax.AbstractTerm):
     def prod(self, vf, control):
         return jax.tree.map(lambda v: control * v, vf)
 
-    def coefficients(self, dt, method: str = "krogstad"):
-        """`(exp(c dt rates) for c in nodes)` and, per stage and update row, the arrays
-        `a_ij(dt rates)` (`None` where the tableau has a zero), as `_plan` lays them out."""
+    def with_step(self, dt) -> DiagonalLinearTerm:
+        """The same term with the step's coefficients computed once, outside the time loop
+        (in the solver state they would be carried, and copied, through every step)."""
+        dt = jnp.asarray(dt, next(iter(self.rates.values())).dtype)
+        return dataclasses.replace(
+            self, cached_step=dt, cached_coefficients=self.coefficients(dt)
+        )
+
+    def coefficients(self, dt, method: str = "krogstad") -> dict:
+        """Per stiff leaf: `(exp(c dt rates) for c in nodes)` and, per stage and update
+        row, the arrays `a_ij(dt rates)` (`None` where the tableau has a zero)."""
         c, a_spec, b_spec = EXPONENTIAL_METHODS[method]
         nodes, _ = _plan(method)
-        table = {node: phi_scalars((node * dt) * self.rates) for node in nodes}
 
-        def coefficient(spec):
-            return sum(w * table[node][k] for node, k, w in spec) if spec else None
+        def of(rates):
+            table = {node: phi_scalars((node * dt) * rates) for node in nodes}
 
-        rows = tuple(tuple(coefficient(spec) for spec in row) for row in (*a_spec, b_spec))
-        return tuple(table[node][0] for node in nodes), rows
+            def coefficient(spec):
+                return sum(w * table[node][k] for node, k, w in spec) if spec else None
+
+            rows = tuple(tuple(coefficient(spec) for spec in row) for row in (*a_spec, b_spec))
+            return tuple(table[node][0] for node in nodes), rows
+
+        return {leaf: of(rates) for leaf, rates in self.rates.items()}
 
 
 class DiagonalExponentialRK(diffrax.AbstractSolver):
@@ -570,10 +578,10 @@ class DiagonalExponentialRK(diffrax.AbstractSolver):
 
     The same tableau (`method="krogstad"`: ETDRK4-B), but every `phi_k(h lambda)` is a
     number per entry, so the coefficients cost O(size) to compute and a step adds only
-    element-wise products to the four evaluations of the rest: for the `n x n` covariance
+    element-wise products to the four evaluations of the rest: for an `n x n` covariance
     it is the whole point of the eigenbasis, whose `phi` functions would otherwise be
-    `n^2 x n^2` operators. Fixed, equal steps (`diffrax.ConstantStepSize`) as for
-    `ExponentialRK`; the step may be traced (the coefficients are recomputed per solve).
+    `n^2 x n^2` operators. Leaves without a linear part take the classical RK4 limit.
+    Fixed, equal steps (`diffrax.ConstantStepSize`) as for `ExponentialRK`.
     """
 
     method: str = eqx.field(static=True, default="krogstad")
@@ -602,25 +610,36 @@ class DiagonalExponentialRK(diffrax.AbstractSolver):
         del made_jump
         linear, rest = _unwrap(terms.terms[0]), terms.terms[1]
         h0, coefficients = solver_state
-        exponentials, rows = linear.cached_coefficients if coefficients is None else coefficients
+        if coefficients is None:
+            coefficients = linear.cached_coefficients
         c, a_spec, b_spec = EXPONENTIAL_METHODS[self.method]
         nodes, _ = _plan(self.method)
-        carried = dict(zip(nodes, exponentials, strict=True))
         h = _equal_step(t1 - t0, h0, "DiagonalExponentialRK")
-        leaf = linear.leaf
         specs = [*a_spec, b_spec]
         rates = []
 
         def stage(i, node):
-            products = [
-                coef * r[leaf] for coef, r in zip(rows[i], rates, strict=False) if coef is not None
-            ]
-            return _stage(y0, leaf, carried[node] * y0[leaf], products, specs[i], rates, h)
+            # Stiff leaves: exp(c h Lambda) y0 + h sum_j a_ij(h Lambda) N_j; others: RK4.
+            y = {}
+            for name, value in y0.items():
+                if name in coefficients:
+                    exponentials, rows = coefficients[name]
+                    value = dict(zip(nodes, exponentials, strict=True))[node] * value
+                    for coef, r in zip(rows[i], rates, strict=False):
+                        if coef is not None:
+                            value = value + h * coef * r[name]
+                else:
+                    for spec, r in zip(specs[i], rates, strict=False):
+                        if spec:
+                            weight = sum(w / math.factorial(k) for _, k, w in spec)
+                            value = value + h * weight * r[name]
+                y[name] = value
+            return y
 
         for i, ci in enumerate(c):
             # The barrier materialises the stage: without it XLA fuses the element-wise
             # combination into the matrix products of the rest, whose fused CPU loops
-            # were measured 4x slower than a plain GEMM.
+            # were measured several times slower than a plain GEMM.
             y = y0 if i == 0 else jax.lax.optimization_barrier(stage(i, ci))
             rates.append(rest.vf(t0 + ci * h, y, args))
         y1 = stage(len(c), 1.0)

@@ -109,6 +109,61 @@ def _add_noise_options(p: argparse.ArgumentParser, *, noisy_by_default: bool) ->
             _add_config_option(p, name)
 
 
+OUTPUT_MODELS = ("distributed", "averaged")
+
+
+def _add_filter_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--outputs",
+        choices=OUTPUT_MODELS,
+        default="distributed",
+        help="measurement model: the paper's distributed output y = c x + d v, or one "
+        "averaged scalar output per sensor, y_k = ∫ c_k x + v_k (the filters' model; see "
+        "docs/optimal_filtering.md)",
+    )
+    p.add_argument(
+        "--gain",
+        choices=("adjoint", "scaled", "kalman"),
+        default="adjoint",
+        help="observer gain: C* (the paper's), --gain-scale times C*, or the Kalman-Bucy "
+        "gain Pi C* / r (scaled and kalman need --outputs averaged)",
+    )
+    p.add_argument(
+        "--gain-scale", type=_positive_float, default=1.0, help="kappa of --gain scaled"
+    )
+    p.add_argument(
+        "--prior-variance",
+        type=_nonnegative_float,
+        default=0.0,
+        help="variance of the Gaussian prior Sigma_0 on the initial error (squared-exponential "
+        "field; 0: the initial error is known)",
+    )
+    p.add_argument(
+        "--prior-length-scale",
+        type=_positive_float,
+        default=0.1,
+        help="length scale of the prior's squared-exponential covariance",
+    )
+
+
+def _filter_gain(args):
+    """The `Gain` of the options (`None`: the paper's distributed-output observer)."""
+    if args.outputs == "distributed":
+        if args.gain != "adjoint" or args.prior_variance > 0:
+            raise ValueError(
+                f"--gain {args.gain} with --prior-variance {args.prior_variance} is invalid "
+                "with --outputs distributed: the paper's output noise d v has a rank-one "
+                "covariance, so R^-1 (and a Kalman or prior-weighted gain) does not exist; "
+                "use --outputs averaged"
+            )
+        return None
+    if args.gain != "scaled" and args.gain_scale != 1.0:
+        raise ValueError(f"--gain-scale {args.gain_scale} is invalid: it needs --gain scaled")
+    from ._filtering import Gain
+
+    return Gain(args.gain, args.gain_scale if args.gain == "scaled" else 1.0)
+
+
 def _config(args) -> StudyConfig:
     """The `StudyConfig` of the parsed options (the others keep their defaults)."""
     given = {name: getattr(args, name) for name in _OPTION_META if hasattr(args, name)}
@@ -216,6 +271,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sim.add_argument("--output", type=Path, default=None, help="JSON file (default: stdout)")
     sim.add_argument("--force", action="store_true", help="overwrite an existing --output")
+    _add_filter_options(sim)
+    sim.add_argument(
+        "--expected",
+        action="store_true",
+        help="also write expected_error_l2 (sqrt tr(M P) at every save) and "
+        "integrated_expected_squared_error (needs a policy that does not read the measurements)",
+    )
     _add_model_options(sim)
     _add_noise_options(sim, noisy_by_default=False)
     sim.set_defaults(func=_simulate)
@@ -338,11 +400,31 @@ def _simulate(args) -> int:
     if args.output is not None:
         _prepare_output(args.output.parent, [args.output.name], args.force, "--output")
     config = _config(args)
+    gain = _filter_gain(args)
     noisy = config.process_noise > 0 or config.measurement_noise > 0
-    scenario = make_scenario(args.sensors, args.policy, config, noisy=noisy)
+    # The filters need the intensities even for a noise-free run (they set the gains).
+    scenario = make_scenario(args.sensors, args.policy, config, noisy=noisy or gain is not None)
     key = jax.random.key(config.seed) if noisy else None
+    prior = None
+    if args.prior_variance > 0:
+        from ._filtering import squared_exponential_prior
+
+        prior = squared_exponential_prior(
+            scenario.mesh, args.prior_variance, args.prior_length_scale
+        )
+    if args.expected:
+        from ._covariance import check_predictable
+
+        check_predictable(scenario)  # before the run: refuse early
     start = time.perf_counter()
-    trajectory = simulate(scenario, key, throw=False)
+    if gain is None:
+        trajectory = simulate(scenario, key, throw=False)
+        solver_name = "general_shark (fixed step)" if noisy else config.solver
+    else:
+        from ._filtering import simulate_filter
+
+        trajectory = simulate_filter(scenario, gain, key, prior=prior)
+        solver_name = "exponential_euler_maruyama (fixed step)" if noisy else "diagonal_etdrk4"
     trajectory.error_norms.block_until_ready()
     wall = time.perf_counter() - start
     check_success(trajectory, f"policy {args.policy}")
@@ -351,6 +433,11 @@ def _simulate(args) -> int:
             "policy": args.policy,
             "sensors": list(args.sensors),
             "noisy": noisy,
+            "outputs": args.outputs,
+            "gain": args.gain,
+            "gain_scale": args.gain_scale,
+            "prior_variance": args.prior_variance,
+            "prior_length_scale": args.prior_length_scale,
             **config.as_dict(),
         },
         "t": trajectory.times.tolist(),
@@ -358,22 +445,44 @@ def _simulate(args) -> int:
         "sensor_positions": trajectory.sensor_positions.tolist(),
         "integrated_squared_error": float(trajectory.integrated_squared_error),
         "solver": {
-            "name": "general_shark (fixed step)" if noisy else config.solver,
+            "name": solver_name,
             "rtol": config.rtol,
             "atol": config.atol,
             "num_steps": int(trajectory.num_steps),
-            "num_rejected_steps": int(trajectory.num_rejected_steps),
+            "num_rejected_steps": int(getattr(trajectory, "num_rejected_steps", 0)),
             "result": int(trajectory.result),
             "succeeded": bool(trajectory.succeeded),
             "wall_time_s": wall,
         },
     }
+    if args.expected:
+        payload |= _expected_fields(scenario, gain, prior)
     text = json.dumps(payload, indent=1)
     if args.output is None:
         print(text)
     else:
         write_text(args.output, text + "\n")
     return 0
+
+
+def _expected_fields(scenario, gain, prior) -> dict:
+    """`expected_error_l2` (sqrt tr(M P) at the saves) and its time integral."""
+    import numpy as np
+
+    if gain is None:
+        from ._simulate import expected_error
+
+        result = expected_error(scenario, throw=False)
+    else:
+        from ._filtering import filter_error
+
+        result = filter_error(scenario, gain, prior=prior, throw=False)
+    if int(result.result) != 0:
+        raise RuntimeError(f"the expected-error solve failed (result {int(result.result)})")
+    return {
+        "expected_error_l2": np.sqrt(np.maximum(result.expected_squared_errors, 0.0)).tolist(),
+        "integrated_expected_squared_error": float(result.integrated_expected_error),
+    }
 
 
 REPRODUCTION_FILES = (

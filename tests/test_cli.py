@@ -194,3 +194,47 @@ def test_each_option_takes_effect_as_the_library_predicts(policy, option, capsys
     moved = np.max(np.abs(np.subtract(changed["error_l2"], default["error_l2"])))
     steps = changed["solver"]["num_steps"] != default["solver"]["num_steps"]
     assert moved > 1e-9 or (name in ("solver", "rtol", "atol") and steps), (moved, steps)
+
+
+FILTER = ["--outputs", "averaged", "--process-noise", "1e-3", "--measurement-noise", "1e-3"]
+
+
+@pytest.mark.slow
+def test_simulate_kalman_gain_writes_the_expected_error(capsys):
+    # --gain kalman --expected: the run and sqrt tr(M P) at every save, which for the
+    # Kalman gain (and its prior) equal filter_error's.
+    from jaxsense import Gain, filter_error, squared_exponential_prior
+    from jaxsense.paper import StudyConfig, make_scenario
+
+    args = [*SHORT, *FILTER, "--elements", "20", "--prior-variance", "0.01", "--expected"]
+    assert main(["simulate", "--gain", "kalman", "--sensors", "0.3", "0.7", *args]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert payload["config"]["gain"] == "kalman" and payload["config"]["outputs"] == "averaged"
+    config = StudyConfig(t_final=1.0, saves=11, elements=20, process_noise=1e-3,
+                         measurement_noise=1e-3)  # fmt: skip
+    scenario = make_scenario([0.3, 0.7], "fixed", config, noisy=True)
+    prior = squared_exponential_prior(scenario.mesh, 0.01, 0.1)
+    expected = filter_error(scenario, Gain("kalman"), prior=prior)
+    np.testing.assert_allclose(
+        payload["expected_error_l2"], np.sqrt(expected.expected_squared_errors), rtol=1e-10
+    )
+    assert payload["integrated_expected_squared_error"] == pytest.approx(
+        float(expected.integrated_expected_error), rel=1e-10
+    )
+    assert len(payload["error_l2"]) == 11 and payload["solver"]["succeeded"]
+    # The Kalman gain beats C* on the same (averaged-output) model and prior.
+    assert main(["simulate", "--gain", "adjoint", "--sensors", "0.3", "0.7", *args]) == 0
+    adjoint = json.loads(capsys.readouterr().out)
+    assert (
+        payload["integrated_expected_squared_error"]
+        < adjoint["integrated_expected_squared_error"]
+    )
+
+
+def test_filter_options_are_checked(capsys):
+    assert main(["simulate", "--gain", "kalman", *SHORT]) == 2
+    assert "use --outputs averaged" in capsys.readouterr().err
+    assert main(["simulate", "--gain-scale", "2", *SHORT, *FILTER]) == 2
+    assert "--gain-scale 2.0 is invalid: it needs --gain scaled" in capsys.readouterr().err
+    assert main(["simulate", "--expected", "--policy", "case2", *SHORT]) == 2
+    assert "depends on the measured error" in capsys.readouterr().err

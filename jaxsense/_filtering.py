@@ -1,0 +1,483 @@
+"""Filters with moving sensors: the Kalman–Bucy filter and the gains it is compared with.
+
+**Measurement model.** The paper's distributed output `y_k(xi) = c_k x + d_k v_k` carries one
+scalar noise channel per sensor spread by `d_k`, so its noise covariance on the output space
+has rank one and `R^-1` does not exist: a Kalman gain is not defined for it. The filters
+here use the model of most of the mobile-sensor literature, one *averaged* scalar output per
+sensor,
+
+    y_k(t) = ∫ c(xi; s_k) x(xi, t) dxi + v_k(t),     E[v_k v_l] = r delta_kl delta(t - t'),
+
+with `r = Noise.measurement_intensity` and the process noise `b1 w` of the SDE path. In the
+Galerkin basis `y = C(s) X + v`, `C_ki = ∫ c_k phi_i` (`output_matrix`, exact and smooth in
+`s`), and `X' = F0 X + G w`, `F0 = M^-1 A`, `G = M^-1 B1`. Every gain gets this model, so
+the comparison between gains is like for like (docs/optimal_filtering.md):
+
+- `Gain("adjoint")`: `L = M^-1 C^T`, the Galerkin `C*` (the paper's choice of gain);
+- `Gain("scaled", scale=kappa)`: `L = kappa M^-1 C^T`;
+- `Gain("kalman")`: `L = Pi C^T / r` with the Riccati equation
+  `Pi' = F0 Pi + Pi F0^T + q G G^T - Pi C^T C Pi / r`, `Pi(0) = Sigma_0` (the prior).
+
+The estimate obeys `X^' = F0 X^ + L (y - C X^)`, so the error `E = X - X^` obeys
+`E' = (F0 - L C) E + G w - L v` whatever the state, and its second moment
+`P' = (F0 - LC) P + P (F0 - LC)^T + q G G^T + r L L^T`, `P(0) = ebar_0 ebar_0^T + Sigma_0`:
+`E||e||^2 = tr(M P)`. For the Kalman gain `P = Pi` when the prior is honest (`ebar_0 = 0`).
+
+Everything is integrated in the diffusion modes of `_covariance.ModalBasis` (the stiff part
+element-wise, `DiagonalExponentialRK`), noise-free or, for sample paths, with the
+exponential Euler–Maruyama step of `ExponentialEulerMaruyama`.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+from jaxtyping import Array, Float, Int, PRNGKeyArray
+
+from ._covariance import ModalBasis, check_predictable, initial_second_moment, solve_modal
+from ._fem import Mesh, load_vector
+from ._integrators import DiagonalLinearTerm, phi_scalars
+from ._observer import Observer
+from ._problem import Scenario, SolverSettings
+from ._sensors import AbstractShape, shapes_at_quadrature, support_rule
+from .results import result_code
+
+GAINS = ("adjoint", "scaled", "kalman")
+
+
+class Gain(eqx.Module):
+    """Which observer gain: `"adjoint"` (`C*`, the default), `"scaled"` (`scale * C*`) or
+    `"kalman"` (the Kalman–Bucy gain `Pi C* R^-1`). See the module docstring."""
+
+    kind: str = eqx.field(static=True, default="adjoint")
+    scale: float = eqx.field(static=True, default=1.0)
+
+    def __check_init__(self):
+        if self.kind not in GAINS:
+            raise ValueError(f"gain={self.kind!r} is invalid: choose one of {GAINS}")
+        if not isinstance(self.scale, int | float | np.floating) or not (
+            np.isfinite(self.scale) and self.scale > 0
+        ):
+            raise ValueError(f"gain_scale={self.scale!r} is invalid: need a finite value > 0")
+        if self.kind != "scaled" and self.scale != 1.0:
+            raise ValueError(
+                f"gain_scale={self.scale!r} is invalid for gain={self.kind!r}: only the "
+                "'scaled' gain takes a scale"
+            )
+
+
+KALMAN = Gain("kalman")
+
+
+def output_matrix(
+    mesh: Mesh,
+    shape: AbstractShape,
+    positions: Float[Array, " m"],
+    active: Float[Array, " m"] | None = None,
+) -> Float[Array, "m n_unknowns"]:
+    """`C(s)_ki = ∫ c(xi; s_k) phi_i dxi`: sensor `k`'s averaged output of the Galerkin field
+    (zero rows for inactive slots). Exact and smooth in `s` with `sensor_rule="exact"`."""
+    weight = jnp.ones_like(positions) if active is None else active.astype(positions.dtype)
+    if mesh.sensor_rule == "gauss":
+        c = shapes_at_quadrature(mesh, shape, positions)
+        return weight[:, None] * jax.vmap(lambda f: load_vector(mesh, f))(c)
+    rule = support_rule(mesh, shape, positions)
+    c = shape(rule.points, positions[:, None, None])
+    return rule.loads(mesh, c * weight[:, None, None])
+
+
+class FilterError(eqx.Module):
+    """The expected error of one filter at `num_saves` uniform times from 0 to `t_final`.
+
+    `expected_squared_errors[j] = tr(M P(t_j)) = E||e(t_j)||^2` for the chosen gain;
+    `filter_variances[j] = tr(M Pi(t_j))`, the Kalman filter's own error variance (equal to
+    the expected error for an honest prior; the expected error again for the other gains).
+    """
+
+    times: Float[Array, " k"]
+    expected_squared_errors: Float[Array, " k"]
+    filter_variances: Float[Array, " k"]
+    sensor_positions: Float[Array, "k m"]
+    integrated_expected_error: Float[Array, ""]
+    final_covariance: Float[Array, "n n"]
+    num_steps: Int[Array, ""]
+    result: Int[Array, ""]
+
+    @property
+    def succeeded(self) -> Array:
+        return self.result == 0
+
+
+class _FilterModel(eqx.Module):
+    """The filter's matrices in the modal basis: `C~ = C V`, `G~ = V^-1 G`, `K~ = V^-1 L`."""
+
+    observer: Observer
+    basis: ModalBasis
+    gain: Gain
+    process_column: Float[Array, " n"]  # V^T M G sqrt(q) = V^T B1 sqrt(q)
+    measurement_intensity: Float[Array, ""]
+
+    def __init__(self, scenario: Scenario, gain: Gain):
+        self.observer = Observer(scenario, banded=False)
+        self.basis = ModalBasis(self.observer)
+        self.gain = gain
+        self.process_column = self.basis.vectors.T @ self.observer.mass.matvec(
+            self.observer.process_input
+        )
+        self.measurement_intensity = jnp.asarray(scenario.noise.measurement_intensity)
+
+    def outputs(self, positions) -> Float[Array, "m n"]:
+        o = self.observer
+        return output_matrix(o.mesh, o.shape, positions, o.active) @ self.basis.vectors
+
+    def modal_gain(self, outputs, riccati) -> Float[Array, "n m"]:
+        # V^-1 M^-1 C^T = V^T C^T (V^T M V = I); V^-1 Pi C^T / r = Pi~ C~^T / r.
+        if self.gain.kind == "kalman":
+            return riccati @ outputs.T / self.measurement_intensity
+        return self.gain.scale * outputs.T
+
+    def velocity(self, t, positions, error):
+        return self.observer.sensor_velocity(t, positions, error)
+
+
+class _MomentRest(eqx.Module):
+    """Non-stiff rest of `(Pi~, P~)` (stacked as `covariance[0], [1]`; `P~` only without a
+    Riccati equation): see the module docstring, in the modal basis."""
+
+    model: _FilterModel
+
+    def __call__(self, t, y: dict, args) -> dict:
+        model = self.model
+        stack = y["covariance"]
+        n = stack.shape[-1]
+        positions = model.observer.admissible(y["positions"])
+        c = model.outputs(positions)
+        advection = model.basis.advection
+        forcing = jnp.outer(model.process_column, model.process_column)
+        riccati = stack[0]
+        gain = model.modal_gain(c, riccati)
+        p = stack[-1]
+        h = advection @ p - gain @ (c @ p)
+        second = h + h.T + forcing + model.measurement_intensity * gain @ gain.T
+        if model.gain.kind == "kalman":
+            a = advection @ riccati
+            rates = jnp.stack([a + a.T + forcing - gain @ (c @ riccati), second])
+        else:
+            rates = second[None]
+        return {
+            "covariance": rates,
+            "positions": model.velocity(t, y["positions"], jnp.zeros(n, p.dtype)),
+            "cost": jnp.trace(p),
+        }
+
+
+def _check(scenario: Scenario, gain: Gain, prior) -> None:
+    if not isinstance(gain, Gain):
+        raise ValueError(f"gain={gain!r} is invalid: need a jaxsense.Gain")
+    if scenario.noise is None:
+        raise ValueError(
+            "scenario.noise=None is invalid for a filter: the gains and the expected error "
+            "need the noise intensities q and r (give a jaxsense.Noise)"
+        )
+    if gain.kind == "kalman" and not float(scenario.noise.measurement_intensity) > 0:
+        raise ValueError(
+            f"measurement_intensity={float(scenario.noise.measurement_intensity)!r} is "
+            "invalid for the Kalman gain: R = r I must be invertible, need r > 0"
+        )
+    if prior is not None:
+        initial_second_moment(scenario, prior)  # validates the shape
+
+
+def _steps(scenario: Scenario) -> int:
+    # The grid of the default fixed-step solve, with the scenario's step `dt`.
+    from ._simulate import grid_steps
+
+    settings = SolverSettings("etdrk4", dt=scenario.solver.dt)
+    return grid_steps(eqx.tree_at(lambda s: s.solver, scenario, settings))
+
+
+def filter_error(
+    scenario: Scenario,
+    gain: Gain = KALMAN,
+    *,
+    prior: Float[Array, "n n"] | None = None,
+    throw: bool = True,
+) -> FilterError:
+    """`E||e(t)||^2 = tr(M P(t))` and `∫ tr(M P) dt` of the filter with `gain`.
+
+    `prior` is `Sigma_0`, the covariance of the initial error about the known mean
+    `ebar_0 = x(0) - xhat(0)` (`None`: zero). The Kalman filter starts its Riccati equation
+    at `Pi(0) = Sigma_0`. The sensor motion must not read the measurements (fixed, open loop,
+    receding horizon), else `P` would not be exact. Differentiable (`jax.grad` through the
+    fixed-step solve) and `vmap`-able like `expected_error`.
+    """
+    _check(scenario, gain, prior)
+    check_predictable(scenario)
+    return _filter_error_jit(scenario, gain, prior, throw, _steps(scenario))
+
+
+def _filter_error(scenario, gain, prior, throw, steps) -> FilterError:
+    from ._simulate import _planned
+
+    scenario = _planned(scenario)
+    model = _FilterModel(scenario, gain)
+    n = scenario.mesh.n_unknowns
+    dtype = scenario.sensors.positions.dtype
+    sigma = jnp.zeros((n, n), dtype) if prior is None else jnp.asarray(prior, dtype)
+    mass = model.observer.mass
+    second = model.basis.to_modal(initial_second_moment(scenario, prior), mass)
+    stack = [model.basis.to_modal(sigma, mass), second] if gain.kind == "kalman" else [second]
+    y0 = {
+        "covariance": jnp.stack(stack),
+        "positions": scenario.sensors.positions,
+        "cost": jnp.zeros((), dtype),
+    }
+
+    def summary(t, y, args):
+        traces = jnp.trace(y["covariance"], axis1=-2, axis2=-1)
+        return traces[-1], traces[0], model.observer.admissible(y["positions"])
+
+    ts = scenario.save_times()
+    end, (traces, variances, positions), (num_steps, result) = solve_modal(
+        _MomentRest(model), model.basis, ("covariance",), 0.0, scenario.t_final, y0, ts,
+        summary, steps, throw,
+    )  # fmt: skip
+    return FilterError(
+        times=ts,
+        expected_squared_errors=traces,
+        filter_variances=variances,
+        sensor_positions=positions,
+        integrated_expected_error=end["cost"],
+        final_covariance=model.basis.from_modal(end["covariance"][-1]),
+        num_steps=jnp.asarray(num_steps),
+        result=result,
+    )
+
+
+_filter_error_jit = eqx.filter_jit(_filter_error)
+
+
+class FilterRun(eqx.Module):
+    """One sample path of a filter's error (`errors`: Galerkin coefficients of `x - xhat`)."""
+
+    times: Float[Array, " k"]
+    errors: Float[Array, "k n"]
+    error_norms: Float[Array, " k"]
+    sensor_positions: Float[Array, "k m"]
+    integrated_squared_error: Float[Array, ""]
+    num_steps: Int[Array, ""]
+    result: Int[Array, ""]
+
+    @property
+    def succeeded(self) -> Array:
+        return self.result == 0
+
+
+class _PathRest(eqx.Module):
+    """Drift of `{error~, riccati~ (Kalman), positions, cost}` without the stiff part, and
+    the noise `G~ dw - K~ dv` (unit Brownian channels `(w, v_1 ... v_m)`)."""
+
+    model: _FilterModel
+
+    def gain(self, y):
+        positions = self.model.observer.admissible(y["positions"])
+        c = self.model.outputs(positions)
+        return c, self.model.modal_gain(c, y.get("riccati"))
+
+    def drift(self, t, y, args) -> dict:
+        model = self.model
+        c, gain = self.gain(y)
+        e = y["error"]
+        out = {
+            "error": model.basis.advection @ e - gain @ (c @ e),
+            "positions": model.velocity(t, y["positions"], model.basis.vectors @ e),
+            "cost": e @ e,  # ||e||^2 = E^T M E = e~^T e~ (V^T M V = I)
+        }
+        if "riccati" in y:
+            pi = y["riccati"]
+            a = model.basis.advection @ pi
+            out["riccati"] = (
+                a + a.T + jnp.outer(model.process_column, model.process_column)
+                - gain @ (c @ pi)
+            )  # fmt: skip
+        return out
+
+    def diffusion(self, t, y, args):
+        _, gain = self.gain(y)
+        scale = jnp.sqrt(self.model.measurement_intensity)
+        columns = jnp.concatenate([self.model.process_column[:, None], -scale * gain], axis=1)
+        zeros = jax.tree.map(lambda a: jnp.zeros(a.shape + columns.shape[1:], a.dtype), y)
+        return lx.PyTreeLinearOperator({**zeros, "error": columns}, jax.eval_shape(lambda: y))
+
+
+class ExponentialEulerMaruyama(diffrax.AbstractItoSolver):
+    """`y_{n+1} = exp(h L) (y_n + g(y_n) dW) + h phi_1(h L) f(y_n)` for
+    `dy = (L y + f(y)) dt + g(y) dW` with `L` diagonal (`DiagonalLinearTerm`).
+
+    Exact for the stiff linear part (stable at any step), first order for the rest; for
+    additive noise (as here: the noise does not depend on the error) weak order one.
+    `terms` is `MultiTerm(DiagonalLinearTerm, ODETerm, ControlTerm)`.
+    """
+
+    term_structure: ClassVar = diffrax.MultiTerm[
+        tuple[DiagonalLinearTerm, diffrax.AbstractTerm, diffrax.AbstractTerm]
+    ]
+    interpolation_cls: ClassVar = diffrax.LocalLinearInterpolation
+
+    def order(self, terms):
+        return 1
+
+    def strong_order(self, terms):
+        return 0.5
+
+    def init(self, terms, t0, t1, y0, args):
+        return None
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        del made_jump
+        linear, drift, noise = terms.terms
+        while not isinstance(linear, DiagonalLinearTerm):
+            linear = linear.term
+        h = t1 - t0
+        f = drift.vf(t0, y0, args)
+        kick = noise.vf_prod(t0, y0, args, noise.contr(t0, t1))
+        y1 = {}
+        for name, value in y0.items():
+            if name in linear.rates:
+                exp, phi1, _, _ = phi_scalars(h * linear.rates[name])
+                y1[name] = exp * (value + kick[name]) + h * phi1 * f[name]
+            else:
+                y1[name] = value + h * f[name] + kick[name]
+        return y1, None, dict(y0=y0, y1=y1), None, diffrax.RESULTS.successful
+
+    def func(self, terms, t0, y0, args):
+        linear, drift, _ = terms.terms
+        return jax.tree.map(jnp.add, linear.vf(t0, y0, args), drift.vf(t0, y0, args))
+
+
+def simulate_filter(
+    scenario: Scenario,
+    gain: Gain = KALMAN,
+    key: PRNGKeyArray | None = None,
+    *,
+    prior: Float[Array, "n n"] | None = None,
+    initial_error: Float[Array, " n"] | None = None,
+) -> FilterRun:
+    """One run of the filter's error `E = X - X^` with `gain` (see the module docstring).
+
+    Without `key` the run is noise-free (`DiagonalExponentialRK`, the scenario's `dt`); with
+    a key, the process and output noise of `scenario.noise` drive it
+    (`ExponentialEulerMaruyama` with `noise.time_step`, a `VirtualBrownianTree` from `key`).
+    `initial_error` replaces the known initial error `ebar_0` (e.g. a draw from the prior,
+    for Monte Carlo checks of `filter_error`). Policies may read the error (Case 2).
+    """
+    _check(scenario, gain, prior)
+    if initial_error is not None and jnp.shape(initial_error) != (scenario.mesh.n_unknowns,):
+        raise ValueError(
+            f"initial_error has shape {jnp.shape(initial_error)}: need "
+            f"({scenario.mesh.n_unknowns},), one entry per Galerkin unknown"
+        )
+    steps = _steps(scenario) if key is None else round(scenario.t_final / scenario.noise.time_step)
+    return _simulate_filter_jit(scenario, gain, key, prior, initial_error, steps)
+
+
+def _simulate_filter(scenario, gain, key, prior, initial_error, steps) -> FilterRun:
+    from ._simulate import _planned
+
+    scenario = _planned(scenario)
+    model = _FilterModel(scenario, gain)
+    basis, mass = model.basis, model.observer.mass
+    n = scenario.mesh.n_unknowns
+    dtype = scenario.sensors.positions.dtype
+    if initial_error is None:
+        initial_error = _known_error(scenario)
+    y0 = {
+        "error": basis.vectors.T @ mass.matvec(jnp.asarray(initial_error, dtype)),
+        "positions": scenario.sensors.positions,
+        "cost": jnp.zeros((), dtype),
+    }
+    lam = basis.eigenvalues
+    rates = {"error": lam}
+    if gain.kind == "kalman":
+        sigma = jnp.zeros((n, n), dtype) if prior is None else jnp.asarray(prior, dtype)
+        y0["riccati"] = basis.to_modal(sigma, mass)
+        rates["riccati"] = lam[:, None] + lam[None, :]
+    rest = _PathRest(model)
+    ts = scenario.save_times()
+    t1 = scenario.t_final
+    dt = t1 / steps
+    linear = DiagonalLinearTerm(rates)
+    if key is None:
+        terms = diffrax.MultiTerm(linear.with_step(dt), diffrax.ODETerm(rest.drift))
+        solver = _diagonal_rk()
+    else:
+        channels = 1 + scenario.sensors.positions.shape[0]
+        brownian = diffrax.VirtualBrownianTree(
+            0.0, t1, tol=dt / 2, shape=(channels,), key=key, levy_area=diffrax.BrownianIncrement
+        )
+        control = diffrax.ControlTerm(rest.diffusion, brownian)
+        terms = diffrax.MultiTerm(linear, diffrax.ODETerm(rest.drift), control)
+        solver = ExponentialEulerMaruyama()
+    sol = diffrax.diffeqsolve(
+        terms,
+        solver,
+        0.0,
+        t1,
+        dt,
+        y0,
+        saveat=diffrax.SaveAt(ts=ts, t1=True),
+        stepsize_controller=diffrax.ConstantStepSize(),
+        adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=steps),
+        max_steps=steps,
+        throw=False,
+    )
+    modal = sol.ys["error"][:-1]
+    return FilterRun(
+        times=ts,
+        errors=modal @ basis.vectors.T,
+        error_norms=jnp.sqrt(jnp.sum(modal**2, axis=-1)),
+        sensor_positions=model.observer.admissible(sol.ys["positions"][:-1]),
+        integrated_squared_error=sol.ys["cost"][-1],
+        num_steps=sol.stats["num_steps"],
+        result=result_code(sol.result),
+    )
+
+
+def _diagonal_rk():
+    from ._integrators import DiagonalExponentialRK
+
+    return DiagonalExponentialRK()
+
+
+def _known_error(scenario: Scenario) -> Float[Array, " n"]:
+    from ._fem import interpolate
+
+    mesh = scenario.mesh
+    return interpolate(mesh, scenario.process.initial_condition) - interpolate(
+        mesh, scenario.process.initial_estimate
+    )
+
+
+_simulate_filter_jit = eqx.filter_jit(_simulate_filter)
+
+
+def squared_exponential_prior(
+    mesh: Mesh, variance: float = 0.01, length_scale: float = 0.1
+) -> Float[Array, "n n"]:
+    """`Sigma_0` of a Gaussian field with covariance `variance exp(-|xi - xi'|^2 / (2 l^2))`,
+    restricted to the Galerkin basis by its nodal values (the interpolant of the field):
+    `Sigma_0[i, j] = k(xi_i, xi_j)` at the interior nodes."""
+    for name, value in (("variance", variance), ("length_scale", length_scale)):
+        if not isinstance(value, int | float | np.floating) or not (
+            np.isfinite(value) and value > 0
+        ):
+            raise ValueError(f"{name}={value!r} is invalid: need a finite value > 0")
+    nodes = mesh.nodes()
+    gap = nodes[:, None] - nodes[None, :]
+    return variance * jnp.exp(-0.5 * (gap / length_scale) ** 2)
