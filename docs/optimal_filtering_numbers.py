@@ -47,7 +47,7 @@ def main() -> dict:
         for motion, policy in (("fixed", js.FixedGuidance()), ("drifting", drift)):
             s = eqx.tree_at(lambda x: x.policy, base, policy)
 
-            def cost(gain, s=s):
+            def cost(gain, s=s, prior=prior):
                 return float(js.filter_error(s, gain, prior=prior).integrated_expected_error)
 
             scaled = {k: cost(js.Gain("scaled", k)) for k in KAPPAS}

@@ -551,9 +551,7 @@ class DiagonalLinearTerm(diffrax.AbstractTerm):
         """The same term with the step's coefficients computed once, outside the time loop
         (in the solver state they would be carried, and copied, through every step)."""
         dt = jnp.asarray(dt, next(iter(self.rates.values())).dtype)
-        return dataclasses.replace(
-            self, cached_step=dt, cached_coefficients=self.coefficients(dt)
-        )
+        return dataclasses.replace(self, cached_step=dt, cached_coefficients=self.coefficients(dt))
 
     def coefficients(self, dt, method: str = "krogstad") -> dict:
         """Per stiff leaf: `(exp(c dt rates) for c in nodes)` and, per stage and update

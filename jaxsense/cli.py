@@ -128,9 +128,7 @@ def _add_filter_options(p: argparse.ArgumentParser) -> None:
         help="observer gain: C* (the paper's), --gain-scale times C*, or the Kalman-Bucy "
         "gain Pi C* / r (scaled and kalman need --outputs averaged)",
     )
-    p.add_argument(
-        "--gain-scale", type=_positive_float, default=1.0, help="kappa of --gain scaled"
-    )
+    p.add_argument("--gain-scale", type=_positive_float, default=1.0, help="kappa of --gain scaled")
     p.add_argument(
         "--prior-variance",
         type=_nonnegative_float,

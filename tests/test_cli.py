@@ -226,8 +226,7 @@ def test_simulate_kalman_gain_writes_the_expected_error(capsys):
     assert main(["simulate", "--gain", "adjoint", "--sensors", "0.3", "0.7", *args]) == 0
     adjoint = json.loads(capsys.readouterr().out)
     assert (
-        payload["integrated_expected_squared_error"]
-        < adjoint["integrated_expected_squared_error"]
+        payload["integrated_expected_squared_error"] < adjoint["integrated_expected_squared_error"]
     )
 
 

@@ -106,9 +106,7 @@ def test_riccati_tends_to_the_algebraic_riccati_solution():
     scale = np.abs(stationary).max()
     np.testing.assert_allclose(result.final_covariance, stationary, atol=1e-10 * scale)
     mass = np.asarray(observer.mass.to_dense())
-    np.testing.assert_allclose(
-        result.filter_variances[-1], np.trace(mass @ stationary), rtol=1e-10
-    )
+    np.testing.assert_allclose(result.filter_variances[-1], np.trace(mass @ stationary), rtol=1e-10)
 
 
 @pytest.mark.slow
