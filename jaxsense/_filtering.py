@@ -44,7 +44,7 @@ from ._covariance import ModalBasis, check_predictable, initial_second_moment, s
 from ._fem import Mesh, load_vector
 from ._integrators import DiagonalLinearTerm, phi_scalars
 from ._observer import Observer
-from ._problem import Scenario, SolverSettings
+from ._problem import FIXED_STEP_LIMIT, Scenario, SolverSettings
 from ._sensors import AbstractShape, shapes_at_quadrature, support_rule
 from .results import result_code
 
@@ -180,6 +180,13 @@ class _MomentRest(eqx.Module):
 def _check(scenario: Scenario, gain: Gain, prior) -> None:
     if not isinstance(gain, Gain):
         raise ValueError(f"gain={gain!r} is invalid: need a jaxsense.Gain")
+    n = scenario.mesh.n_unknowns
+    if n > FIXED_STEP_LIMIT:
+        raise ValueError(
+            f"elements={scenario.mesh.n_elements} is invalid for a filter: its covariance is "
+            f"a dense {n} x {n} matrix in the modal basis, allowed up to {FIXED_STEP_LIMIT} "
+            "unknowns (a low-rank representation for larger meshes is not implemented)"
+        )
     if scenario.noise is None:
         raise ValueError(
             "scenario.noise=None is invalid for a filter: the gains and the expected error "

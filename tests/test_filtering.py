@@ -69,6 +69,9 @@ def test_gain_and_prior_check_their_arguments():
         filter_error(scenario(LyapunovGuidance(1.0)))
     with pytest.raises(ValueError, match=r"initial_covariance has shape \(3, 3\)"):
         filter_error(scenario(), prior=jnp.eye(3))
+    huge = eqx.tree_at(lambda s: s.mesh, scenario(), Mesh(5000))
+    with pytest.raises(ValueError, match=r"elements=5000 is invalid for a filter"):
+        filter_error(huge)
 
 
 def test_output_matrix_is_the_averaged_output():
