@@ -52,14 +52,20 @@ class ExpectedError(eqx.Module):
         return self.result == 0
 
 
+def initial_error(scenario: Scenario) -> Float[Array, " n"]:
+    """`ebar_0 = x(0) - xhat(0)`, the known initial error, in the Galerkin basis."""
+    mesh = scenario.mesh
+    return interpolate(mesh, scenario.process.initial_condition) - interpolate(
+        mesh, scenario.process.initial_estimate
+    )
+
+
 def initial_second_moment(
     scenario: Scenario, initial_covariance: Float[Array, "n n"] | None = None
 ) -> Float[Array, "n n"]:
     """`P(0) = ebar_0 ebar_0^T + Sigma_0` for the scenario's initial condition and estimate."""
     mesh = scenario.mesh
-    e0 = interpolate(mesh, scenario.process.initial_condition) - interpolate(
-        mesh, scenario.process.initial_estimate
-    )
+    e0 = initial_error(scenario)
     p0 = jnp.outer(e0, e0)
     if initial_covariance is None:
         return p0

@@ -40,12 +40,19 @@ import lineax as lx
 import numpy as np
 from jaxtyping import Array, Float, Int, PRNGKeyArray
 
-from ._covariance import ModalBasis, check_predictable, initial_second_moment, solve_modal
+from ._covariance import (
+    ModalBasis,
+    check_predictable,
+    initial_error,
+    initial_second_moment,
+    solve_modal,
+)
 from ._fem import Mesh, load_vector
-from ._integrators import DiagonalLinearTerm, phi_scalars
+from ._integrators import DiagonalExponentialRK, DiagonalLinearTerm, phi_scalars
 from ._observer import Observer
 from ._problem import FIXED_STEP_LIMIT, Scenario, SolverSettings
-from ._sensors import AbstractShape, shapes_at_quadrature, support_rule
+from ._sensors import AbstractShape, _active, shapes_at_quadrature, support_rule
+from ._simulate import _planned, grid_steps
 from .results import result_code
 
 GAINS = ("adjoint", "scaled", "kalman")
@@ -83,7 +90,7 @@ def output_matrix(
 ) -> Float[Array, "m n_unknowns"]:
     """`C(s)_ki = ∫ c(xi; s_k) phi_i dxi`: sensor `k`'s averaged output of the Galerkin field
     (zero rows for inactive slots). Exact and smooth in `s` with `sensor_rule="exact"`."""
-    weight = jnp.ones_like(positions) if active is None else active.astype(positions.dtype)
+    weight = _active(positions, active)
     if mesh.sensor_rule == "gauss":
         c = shapes_at_quadrature(mesh, shape, positions)
         return weight[:, None] * jax.vmap(lambda f: load_vector(mesh, f))(c)
@@ -203,8 +210,6 @@ def _check(scenario: Scenario, gain: Gain, prior) -> None:
 
 def _steps(scenario: Scenario) -> int:
     # The grid of the default fixed-step solve, with the scenario's step `dt`.
-    from ._simulate import grid_steps
-
     settings = SolverSettings("etdrk4", dt=scenario.solver.dt)
     return grid_steps(eqx.tree_at(lambda s: s.solver, scenario, settings))
 
@@ -230,8 +235,6 @@ def filter_error(
 
 
 def _filter_error(scenario, gain, prior, throw, steps) -> FilterError:
-    from ._simulate import _planned
-
     scenario = _planned(scenario)
     model = _FilterModel(scenario, gain)
     n = scenario.mesh.n_unknowns
@@ -394,18 +397,16 @@ def simulate_filter(
     return _simulate_filter_jit(scenario, gain, key, prior, initial_error, steps)
 
 
-def _simulate_filter(scenario, gain, key, prior, initial_error, steps) -> FilterRun:
-    from ._simulate import _planned
-
+def _simulate_filter(scenario, gain, key, prior, error0, steps) -> FilterRun:
     scenario = _planned(scenario)
     model = _FilterModel(scenario, gain)
     basis, mass = model.basis, model.observer.mass
     n = scenario.mesh.n_unknowns
     dtype = scenario.sensors.positions.dtype
-    if initial_error is None:
-        initial_error = _known_error(scenario)
+    if error0 is None:
+        error0 = initial_error(scenario)
     y0 = {
-        "error": basis.vectors.T @ mass.matvec(jnp.asarray(initial_error, dtype)),
+        "error": basis.vectors.T @ mass.matvec(jnp.asarray(error0, dtype)),
         "positions": scenario.sensors.positions,
         "cost": jnp.zeros((), dtype),
     }
@@ -422,7 +423,7 @@ def _simulate_filter(scenario, gain, key, prior, initial_error, steps) -> Filter
     linear = DiagonalLinearTerm(rates)
     if key is None:
         terms = diffrax.MultiTerm(linear.with_step(dt), diffrax.ODETerm(rest.drift))
-        solver = _diagonal_rk()
+        solver = DiagonalExponentialRK()
     else:
         channels = 1 + scenario.sensors.positions.shape[0]
         brownian = diffrax.VirtualBrownianTree(
@@ -453,21 +454,6 @@ def _simulate_filter(scenario, gain, key, prior, initial_error, steps) -> Filter
         integrated_squared_error=sol.ys["cost"][-1],
         num_steps=sol.stats["num_steps"],
         result=result_code(sol.result),
-    )
-
-
-def _diagonal_rk():
-    from ._integrators import DiagonalExponentialRK
-
-    return DiagonalExponentialRK()
-
-
-def _known_error(scenario: Scenario) -> Float[Array, " n"]:
-    from ._fem import interpolate
-
-    mesh = scenario.mesh
-    return interpolate(mesh, scenario.process.initial_condition) - interpolate(
-        mesh, scenario.process.initial_estimate
     )
 
 

@@ -8,9 +8,9 @@ import pytest
 import scipy.linalg
 
 from jaxsense import FixedGuidance, Mesh, Scenario, Sensors
+from jaxsense._covariance import initial_error
 from jaxsense._filtering import (
     Gain,
-    _known_error,
     _simulate_filter_jit,
     filter_error,
     output_matrix,
@@ -148,7 +148,7 @@ def test_monte_carlo_error_matches_the_filter_covariance(gain):
     keys = jax.random.split(jax.random.key(3), RUNS)
     steps = round(s.t_final / NOISE.time_step)
     runs = jax.vmap(lambda k, e: _simulate_filter_jit(s, gain, k, PRIOR, e, steps))(
-        keys, _known_error(s) + draws
+        keys, initial_error(s) + draws
     )
     assert int(jnp.sum(runs.result != 0)) == 0
     squared = np.asarray(runs.error_norms) ** 2
