@@ -58,23 +58,40 @@ from .results import result_code
 GAINS = ("adjoint", "scaled", "kalman")
 
 
+def _as_scale(value):
+    # A NumPy float64 scalar, not a JAX array: no backend is started at import (KALMAN).
+    if isinstance(value, jax.Array):
+        return value
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"gain_scale={value!r} is invalid: need a finite value > 0") from None
+
+
 class Gain(eqx.Module):
     """Which observer gain: `"adjoint"` (`C*`, the default), `"scaled"` (`scale * C*`) or
-    `"kalman"` (the Kalman–Bucy gain `Pi C* R^-1`). See the module docstring."""
+    `"kalman"` (the Kalman–Bucy gain `Pi C* R^-1`). See the module docstring.
+
+    `scale` is an array leaf, so one compiled filter serves every `kappa` and
+    `jax.grad` reaches it (e.g. to tune `kappa`); it is validated when concrete.
+    """
 
     kind: str = eqx.field(static=True, default="adjoint")
-    scale: float = eqx.field(static=True, default=1.0)
+    scale: Float[Array, ""] = eqx.field(default=1.0, converter=lambda x: _as_scale(x))
 
     def __check_init__(self):
         if self.kind not in GAINS:
             raise ValueError(f"gain={self.kind!r} is invalid: choose one of {GAINS}")
-        if not isinstance(self.scale, int | float | np.floating) or not (
-            np.isfinite(self.scale) and self.scale > 0
-        ):
-            raise ValueError(f"gain_scale={self.scale!r} is invalid: need a finite value > 0")
-        if self.kind != "scaled" and self.scale != 1.0:
+        if isinstance(self.scale, jax.core.Tracer):
+            return  # built inside a transformation: the caller validated the value
+        scale = np.asarray(self.scale)
+        if scale.shape != () or not (np.isfinite(scale) and scale > 0):
             raise ValueError(
-                f"gain_scale={self.scale!r} is invalid for gain={self.kind!r}: only the "
+                f"gain_scale={scale.tolist()!r} is invalid: need a finite value > 0"
+            )
+        if self.kind != "scaled" and scale != 1.0:
+            raise ValueError(
+                f"gain_scale={scale.tolist()!r} is invalid for gain={self.kind!r}: only the "
                 "'scaled' gain takes a scale"
             )
 

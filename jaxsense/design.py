@@ -1,11 +1,14 @@
 """Gradient-based design with optax: optimal fixed placement and optimal open-loop paths.
 
-Two objectives, both differentiable through diffrax:
+Three objectives, all differentiable through diffrax:
 
 - `"expected"`: `∫_0^T tr(M P) dt = ∫_0^T E||e||^2 dt` from the error's Lyapunov equation
   (`expected_error`), with the scenario's noise and the known initial error;
 - `"realised"`: `∫_0^T ||e||^2 dt` of the noise-free run from the paper's known initial
-  condition (`simulate` with `noise=None`); it equals `"expected"` without noise.
+  condition (`simulate` with `noise=None`); it equals `"expected"` without noise;
+- `"filter"`: `∫_0^T tr(M P) dt` of the averaged-output filter with `gain` (`filter_error`;
+  for the Kalman gain and an honest prior `P = Pi`, the Riccati solution), from the known
+  initial error plus a Gaussian prior `Sigma_0` (`prior`).
 
 Admissibility: placements are projected onto `[dxi, l - dxi]` after every Adam step
 (projected gradient); paths keep it through the sensor-velocity projection of the
@@ -28,49 +31,89 @@ import numpy as np
 import optax
 from jaxtyping import Array, Float
 
+from ._fem import Mesh
+from ._filtering import KALMAN, Gain, _check, _filter_error, _steps
 from ._guidance import FixedGuidance, OpenLoopGuidance, _check_speed
 from ._problem import Scenario
 from ._sensors import admissible_bounds
 from ._simulate import expected_error, simulate
 
-OBJECTIVES = ("expected", "realised")
+OBJECTIVES = ("expected", "realised", "filter")
+
+# A prior is given as an array on the design model's mesh or as a function of the mesh
+# (e.g. `functools.partial(squared_exponential_prior, variance=0.01, length_scale=0.1)`),
+# so that it follows `model_elements`.
+Prior = Float[Array, "n n"] | Callable[[Mesh], Float[Array, "n n"]] | None
+
+
+class Objective(eqx.Module):
+    """`J(scenario)`: one of `OBJECTIVES`; `gain` and `prior` (an array on the scenario's
+    mesh) belong to `"filter"`. A module rather than a closure, so that the jitted
+    functions below compile once per shape, not once per design."""
+
+    name: str = eqx.field(static=True)
+    gain: Gain | None = None
+    prior: Float[Array, "n n"] | None = None
+
+    def __call__(self, scenario: Scenario) -> Float[Array, ""]:
+        if self.name == "filter":  # validated by objective_function, outside any trace
+            error = _filter_error(scenario, self.gain, self.prior, True, _steps(scenario))
+            return error.integrated_expected_error
+        if self.name == "expected":
+            return expected_error(scenario).integrated_expected_error
+        noise_free = eqx.tree_at(lambda x: x.noise, scenario, None)
+        return simulate(noise_free).integrated_squared_error
 
 
 def objective_function(
-    scenario: Scenario, objective: str = "expected"
-) -> Callable[[Scenario], Float[Array, ""]]:
-    """`scenario -> J(scenario)` for `objective` in `OBJECTIVES` (validated here)."""
+    scenario: Scenario,
+    objective: str = "expected",
+    *,
+    gain: Gain | None = None,
+    prior: Prior = None,
+) -> Objective:
+    """`scenario -> J(scenario)` for `objective` in `OBJECTIVES` (validated here, with
+    `gain` (default: Kalman) and `prior` for `"filter"`, on `scenario`'s mesh)."""
     if objective not in OBJECTIVES:
         raise ValueError(f"objective={objective!r} is invalid: choose one of {OBJECTIVES}")
-    return lambda s: _objective_value(objective, s)
+    if objective != "filter":
+        if gain is not None or prior is not None:
+            raise ValueError(
+                f"gain and prior are invalid for objective={objective!r}: they belong to "
+                "objective='filter'"
+            )
+        return Objective(objective)
+    gain = KALMAN if gain is None else gain
+    if callable(prior):
+        prior = prior(scenario.mesh)
+    n = scenario.mesh.n_unknowns
+    if prior is not None and jnp.shape(prior) != (n, n):
+        raise ValueError(
+            f"prior has shape {jnp.shape(prior)}: need ({n}, {n}) on the design model's mesh "
+            "(or give a function of the mesh, which follows model_elements)"
+        )
+    prior = None if prior is None else jnp.asarray(prior, float)
+    _check(scenario, gain, prior)
+    return Objective(objective, gain, prior)
 
 
-def _objective_value(objective: str, scenario: Scenario) -> Float[Array, ""]:
-    if objective == "expected":
-        return expected_error(scenario).integrated_expected_error
-    noise_free = eqx.tree_at(lambda x: x.noise, scenario, None)
-    return simulate(noise_free).integrated_squared_error
-
-
-# The costs are modules (their scenario a leaf), so that the jitted functions below are
-# compiled once per shape, not once per design: a fresh closure would recompile each time.
 class _PlacementCost(eqx.Module):
     model: Scenario
-    objective: str = eqx.field(static=True)
+    objective: Objective
 
     def __call__(self, positions):
         placed = eqx.tree_at(lambda s: s.sensors.positions, self.model, positions)
-        return _objective_value(self.objective, placed)
+        return self.objective(placed)
 
 
 class _PathCost(eqx.Module):
     model: Scenario
-    objective: str = eqx.field(static=True)
+    objective: Objective
     max_speed: float = eqx.field(static=True)
 
     def __call__(self, controls):
         path = open_loop_path(controls, self.model.t_final, self.max_speed)
-        return _objective_value(self.objective, eqx.tree_at(lambda s: s.policy, self.model, path))
+        return self.objective(eqx.tree_at(lambda s: s.policy, self.model, path))
 
 
 @eqx.filter_jit
@@ -112,15 +155,19 @@ def optimal_placement(
     iterations: int = 40,
     learning_rate: float = 0.01,
     model_elements: int | None = None,
+    gain: Gain | None = None,
+    prior: Prior = None,
     progress: Callable[[Iterable], Iterable] = lambda it: it,
 ) -> PlacementResult:
     """Minimise the objective over the positions of `m` fixed sensors, from every start.
 
     `starts` has one row of `m` admissible centres per start. Each iteration is one Adam
     step (`learning_rate`, in units of length, decays to 0 on a cosine schedule), then a
-    projection onto `[dxi, l - dxi]`. The best iterate of each start is kept.
+    projection onto `[dxi, l - dxi]`. The best iterate of each start is kept. `gain` and
+    `prior` go with `objective="filter"` (see `objective_function`).
     """
-    objective_function(scenario, objective)  # validates the name
+    model = eqx.tree_at(lambda s: s.policy, scenario.with_elements(model_elements), FixedGuidance())
+    cost = _PlacementCost(model, objective_function(model, objective, gain=gain, prior=prior))
     _check_iterations(iterations, learning_rate)
     starts = jnp.atleast_2d(jnp.asarray(starts, float))
     m = scenario.sensors.count
@@ -134,8 +181,6 @@ def optimal_placement(
             f"starts={np.asarray(starts).tolist()} is invalid: every centre must lie in "
             f"[{lower:g}, {upper:g}]"
         )
-    model = eqx.tree_at(lambda s: s.policy, scenario.with_elements(model_elements), FixedGuidance())
-    cost = _PlacementCost(model, objective)
 
     def project(positions):
         return optax.projections.projection_box(positions, lower, upper)
@@ -208,6 +253,8 @@ def optimal_path(
     learning_rate: float = 0.1,
     model_elements: int | None = None,
     initial_velocities: Float[Array, "m knots"] | None = None,
+    gain: Gain | None = None,
+    prior: Prior = None,
     progress: Callable[[Iterable], Iterable] = lambda it: it,
 ) -> PathResult:
     """Minimise the objective over open-loop paths from the scenario's initial positions.
@@ -218,14 +265,16 @@ def optimal_path(
     (e.g. another policy's path; speeds within 1e-6 of the limit are pulled inside it so
     that `u` is finite), or, by default, from rest: fixed sensors at the initial
     positions. The gradient runs through the whole diffrax solve. The best iterate wins.
+    `gain` and `prior` go with `objective="filter"` (see `objective_function`).
     """
-    objective_function(scenario, objective)  # validates the name
+    model = scenario.with_elements(model_elements)
+    objective = objective_function(model, objective, gain=gain, prior=prior)
     _check_iterations(iterations, learning_rate)
     _check_speed(max_speed)
     if not isinstance(knots, int | np.integer) or knots < 2:
         raise ValueError(f"knots={knots!r} is invalid: need an integer >= 2")
     t_final = scenario.t_final
-    cost = _PathCost(scenario.with_elements(model_elements), objective, max_speed)
+    cost = _PathCost(model, objective, max_speed)
 
     shape = (scenario.sensors.count, knots)
     if initial_velocities is None:

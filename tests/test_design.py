@@ -1,5 +1,7 @@
 """Gradient-based guidance: open-loop paths, receding horizon, optimal placement and paths."""
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -7,13 +9,16 @@ import numpy as np
 import pytest
 
 from jaxsense import (
+    KALMAN,
     FixedGuidance,
+    Gain,
     LyapunovGuidance,
     Mesh,
     Scenario,
     Sensors,
     expected_error,
     simulate,
+    squared_exponential_prior,
 )
 from jaxsense.design import (
     objective_function,
@@ -154,13 +159,38 @@ def test_placement_objective_gradient_matches_central_differences():
 
 
 def test_unknown_objective_is_refused():
-    with pytest.raises(
-        ValueError, match=r"objective='mean' is invalid: choose one of \('expected', 'realised'\)"
-    ):
+    choices = r"\('expected', 'realised', 'filter'\)"
+    with pytest.raises(ValueError, match=r"objective='mean' is invalid: choose one of " + choices):
         objective_function(scenario(), "mean")
+    with pytest.raises(ValueError, match=r"gain and prior are invalid for objective='expected'"):
+        objective_function(scenario(), "expected", gain=KALMAN)
+    with pytest.raises(ValueError, match=r"prior has shape \(3, 3\): need \(15, 15\)"):
+        objective_function(scenario(), "filter", prior=jnp.eye(3))
 
 
 # ----------------------------------------------------------------- optimal placement
+
+PRIOR = functools.partial(squared_exponential_prior, variance=0.01, length_scale=0.1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("gain", [KALMAN, Gain("adjoint")], ids=["kalman", "adjoint"])
+def test_filter_placement_is_certified_by_a_brute_force_grid(gain):
+    # One sensor, objective ∫ tr(M P) dt of the averaged-output filter: projected Adam from
+    # two starts reaches the minimum of a 33-point grid over [dxi, l - dxi] (spacing
+    # 0.025) to 1e-7 (measured 6e-9 above it for Kalman: a grid point lies at the optimum),
+    # at a position within one spacing of the grid's best.
+    s = scenario(positions=(0.3,))
+    cost = objective_function(s, "filter", gain=gain, prior=PRIOR)
+    grid = jnp.linspace(LOWER, UPPER, 33)
+    values = np.asarray(jax.jit(jax.vmap(lambda x: cost(with_positions(s, x[None]))))(grid))
+    result = optimal_placement(
+        s, [[0.3], [0.7]], objective="filter", gain=gain, prior=PRIOR, iterations=30,
+        learning_rate=0.05,
+    )  # fmt: skip
+    assert float(result.objective) <= values.min() * (1 + 1e-7), (result.objective, values.min())
+    assert abs(float(result.positions[0]) - float(grid[values.argmin()])) <= 0.025
+
 
 STARTS = jnp.asarray([[0.1, 0.3], [0.5, 0.9], [0.2, 0.8]])  # two start on a bound
 

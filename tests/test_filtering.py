@@ -235,3 +235,25 @@ def test_noise_free_run_is_the_expected_error_without_noise():
     case2 = simulate_filter(scenario(LyapunovGuidance(1.0)), Gain("kalman"), prior=PRIOR)
     assert int(case2.result) == 0 and np.all(np.isfinite(case2.error_norms))
     assert float(jnp.ptp(case2.sensor_positions[:, 0])) > 1e-3  # the law moved the sensor
+
+
+@pytest.mark.slow
+def test_gain_scale_is_traced_and_differentiable():
+    # One compiled filter for every kappa (scale is an array leaf), vmap over kappa equals
+    # the single runs, and d/dkappa of ∫ tr(M P) dt matches central differences.
+    s = scenario(DRIFT, t_final=1.0, known_error=False)
+
+    def objective(kappa):
+        return filter_error(s, Gain("scaled", kappa), prior=PRIOR).integrated_expected_error
+
+    kappas = jnp.asarray([0.5, 2.0, 8.0])
+    batched = jax.vmap(objective)(kappas)
+    single = [float(objective(float(k))) for k in kappas]
+    np.testing.assert_allclose(batched, single, rtol=1e-12)
+    assert single[0] != single[1] != single[2]
+    h = 1e-5
+    for kappa in (0.5, 8.0):
+        central = (objective(kappa + h) - objective(kappa - h)) / (2 * h)
+        np.testing.assert_allclose(jax.grad(objective)(kappa), central, rtol=1e-6)
+    with pytest.raises(ValueError, match=r"gain_scale='big' is invalid"):
+        Gain("scaled", "big")
