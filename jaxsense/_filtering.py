@@ -40,6 +40,7 @@ import lineax as lx
 import numpy as np
 from jaxtyping import Array, Float, Int, PRNGKeyArray
 
+from ._checks import float_leaf, is_concrete
 from ._covariance import (
     ModalBasis,
     check_predictable,
@@ -59,11 +60,8 @@ GAINS = ("adjoint", "scaled", "kalman")
 
 
 def _as_scale(value):
-    # A NumPy float64 scalar, not a JAX array: no backend is started at import (KALMAN).
-    if isinstance(value, jax.Array):
-        return value
     try:
-        return np.asarray(value, dtype=float)
+        return float_leaf(value)  # NumPy, not JAX: building KALMAN at import starts no backend
     except (TypeError, ValueError):
         raise ValueError(f"gain_scale={value!r} is invalid: need a finite value > 0") from None
 
@@ -82,7 +80,7 @@ class Gain(eqx.Module):
     def __check_init__(self):
         if self.kind not in GAINS:
             raise ValueError(f"gain={self.kind!r} is invalid: choose one of {GAINS}")
-        if isinstance(self.scale, jax.core.Tracer):
+        if not is_concrete(self.scale):
             return  # built inside a transformation: the caller validated the value
         scale = np.asarray(self.scale)
         if scale.shape != () or not (np.isfinite(scale) and scale > 0):

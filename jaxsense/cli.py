@@ -110,6 +110,7 @@ def _add_noise_options(p: argparse.ArgumentParser, *, noisy_by_default: bool) ->
 
 
 OUTPUT_MODELS = ("distributed", "averaged")
+GAINS = ("adjoint", "scaled", "kalman")  # jaxsense.GAINS, without importing JAX
 
 
 def _add_filter_options(p: argparse.ArgumentParser) -> None:
@@ -121,18 +122,21 @@ def _add_filter_options(p: argparse.ArgumentParser) -> None:
         "averaged scalar output per sensor, y_k = ∫ c_k x + v_k (the filters' model; see "
         "docs/optimal_filtering.md)",
     )
-    p.add_argument(
-        "--gain",
-        choices=("adjoint", "scaled", "kalman"),
-        default="adjoint",
-        help="observer gain: C* (the paper's), --gain-scale times C*, or the Kalman-Bucy "
+    _add_gain_options(
+        p,
+        gain_help="observer gain: C* (the paper's), --gain-scale times C*, or the Kalman-Bucy "
         "gain Pi C* / r (scaled and kalman need --outputs averaged)",
+        prior_variance=0.0,
     )
+
+
+def _add_gain_options(p: argparse.ArgumentParser, *, gain_help: str, prior_variance: float):
+    p.add_argument("--gain", choices=GAINS, default="adjoint", help=gain_help)
     p.add_argument("--gain-scale", type=_positive_float, default=1.0, help="kappa of --gain scaled")
     p.add_argument(
         "--prior-variance",
         type=_nonnegative_float,
-        default=0.0,
+        default=prior_variance,
         help="variance of the Gaussian prior Sigma_0 on the initial error (squared-exponential "
         "field; 0: the initial error is known)",
     )
@@ -239,6 +243,21 @@ def build_parser() -> argparse.ArgumentParser:
         type=_int_at_least(1),
         default=DesignSettings.path_iterations,
         help="Adam iterations of the open-loop path",
+    )
+    _add_gain_options(
+        cmp,
+        gain_help="adjoint: the paper's comparison above (distributed outputs, C*). scaled or "
+        "kalman: the filter comparison of docs/optimal_filtering.md instead (averaged "
+        "outputs, an honest prior, that gain beside C*: designs, a v_max sweep, placements "
+        "certified by a grid, rankings at n = 40/80/160, and --runs test draws scored out "
+        "of sample after tuning on --train-runs draws)",
+        prior_variance=0.01,
+    )
+    cmp.add_argument(
+        "--train-runs",
+        type=_int_at_least(2),
+        default=32,
+        help="filter comparison: training draws on which kappa and gamma are chosen",
     )
     _add_model_options(cmp)
     _add_noise_options(cmp, noisy_by_default=True)
@@ -767,6 +786,13 @@ def _compare(args) -> int:
 
     from . import comparison, paper, plot
 
+    if args.gain != "adjoint":
+        return _compare_filters(args)
+    if args.gain_scale != 1.0 or args.prior_variance != 0.01:
+        raise ValueError(
+            "--gain-scale and --prior-variance are invalid with --gain adjoint: they belong "
+            "to the filter comparison (--gain scaled or kalman)"
+        )
     out: Path = args.out
     names = [n for n in COMPARISON_FILES if not (args.no_noise and n == "comparison_noisy.png")]
     _prepare_output(out, names, args.force)
@@ -822,6 +848,63 @@ def _compare(args) -> int:
         f"wrote comparison.json, comparison.md and {len(figures)} figures to {out} in "
         f"{summary['wall_time_s']:.0f} s"
     )
+    return 0
+
+
+FILTER_COMPARISON_FILES = ("comparison.json", "comparison.md", "comparison_filters.png")
+
+
+def _compare_filters(args) -> int:
+    import dataclasses
+
+    import jax
+    from tqdm import tqdm
+
+    from . import filter_comparison, paper, plot
+    from ._filtering import Gain
+
+    out: Path = args.out
+    _prepare_output(out, FILTER_COMPARISON_FILES, args.force)
+    if args.gain != "scaled" and args.gain_scale != 1.0:
+        raise ValueError(f"--gain-scale {args.gain_scale} is invalid: it needs --gain scaled")
+    if args.no_noise:
+        raise ValueError("--no-noise is invalid with --gain: the filters need noise (q, r > 0)")
+    config = _config(args)
+    layouts = {name: SENSOR_LAYOUTS[name] for name in args.layout}
+    paper.check_config(config, list(layouts.values()), ("fixed", "case2"), noisy=True)
+    gain = Gain(args.gain, args.gain_scale)
+    settings = filter_comparison.FilterComparisonSettings(
+        prior_variance=args.prior_variance,
+        prior_length_scale=args.prior_length_scale,
+        train_runs=args.train_runs,
+        test_runs=config.runs,
+    )
+    for positions in layouts.values():  # every check before any compute
+        base = filter_comparison.honest_scenario(positions, config)
+        filter_comparison.check(base, gain, settings, config)
+    design = DesignSettings(
+        placement_iterations=args.placement_iterations, path_iterations=args.path_iterations
+    )
+
+    def progress(items, desc):
+        return tqdm(items, desc=desc, disable=args.no_progress, file=sys.stderr, leave=False)
+
+    start = time.perf_counter()
+    result = filter_comparison.run_filter_comparison(
+        config, gain, settings, design, layouts=layouts, progress=progress, parts=out / PARTS
+    )
+    summary = filter_comparison.summarise_filter_comparison(config, result)
+    summary["settings"] = dataclasses.asdict(settings)
+    summary["design_settings"] = dataclasses.asdict(design)
+    _save_figures(out, {"comparison_filters.png": plot.figure_filter_comparison(summary)})
+    summary["wall_time_s"] = time.perf_counter() - start
+    summary["versions"] = {"jax": jax.__version__, "jaxsense": __version__}
+    table = filter_comparison.filter_comparison_table(summary)
+    write_text(out / "comparison.json", json.dumps(summary, indent=1) + "\n")
+    write_text(out / "comparison.md", table)
+    shutil.rmtree(out / PARTS, ignore_errors=True)
+    print(table)
+    print(f"wrote {', '.join(FILTER_COMPARISON_FILES)} to {out} in {summary['wall_time_s']:.0f} s")
     return 0
 
 

@@ -31,6 +31,7 @@ import numpy as np
 import optax
 from jaxtyping import Array, Float
 
+from ._checks import float_leaf
 from ._fem import Mesh
 from ._filtering import KALMAN, Gain, _check, _filter_error, _steps
 from ._guidance import FixedGuidance, OpenLoopGuidance, _check_speed
@@ -107,12 +108,16 @@ class _PlacementCost(eqx.Module):
 
 
 class _PathCost(eqx.Module):
+    # `max_speed` is a leaf, so that one compilation serves every speed limit: the path
+    # is inside the limit by construction (`max_speed * tanh(u)`), no clip is needed.
     model: Scenario
     objective: Objective
-    max_speed: float = eqx.field(static=True)
+    max_speed: Float[Array, ""] = eqx.field(converter=float_leaf)
 
     def __call__(self, controls):
-        path = open_loop_path(controls, self.model.t_final, self.max_speed)
+        knots = controls.shape[1]
+        spacing = self.model.t_final / max(knots - 1, 1)
+        path = OpenLoopGuidance(self.max_speed * jnp.tanh(controls), spacing, 0.0)
         return self.objective(eqx.tree_at(lambda s: s.policy, self.model, path))
 
 

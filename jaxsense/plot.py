@@ -545,3 +545,46 @@ def figure_space_time(by_policy: dict, layout: str):
     fig.tight_layout(rect=(0.0, 0.0, 0.92, 1.0))
     fig.colorbar(image, cax=fig.add_axes((0.935, 0.14, 0.012, 0.72)), label=r"$|e(\xi, t)|$")
     return fig
+
+
+def plot_grouped_bars(groups: list[str], values: dict[str, list[float]], ax=None):
+    """One bar per group and series (`values[series][i]` for `groups[i]`), series side by
+    side, with every value written over its bar."""
+    ax = _axes(ax)
+    width = 0.8 / len(values)
+    artists = []
+    for j, (series, heights) in enumerate(values.items()):
+        x = np.arange(len(groups)) + (j - (len(values) - 1) / 2) * width
+        bars = ax.bar(x, heights, width, label=series)
+        ax.bar_label(bars, fmt="%.4f", fontsize="x-small", padding=2)
+        artists.append(bars)
+    ax.set_xticks(np.arange(len(groups)), groups, fontsize="small")
+    ax.margins(y=0.15)
+    return artists
+
+
+def figure_filter_comparison(summary: dict):
+    """Per layout: the exact ∫ tr(M P) dt of each motion design under C* and the chosen
+    gain (bars), and of the optimal path against the speed limit (lines, log speed)."""
+    layouts = summary["layouts"]
+    gains = summary["gains"]
+    n = str(summary["config"]["elements"])
+    fig, axes = plt.subplots(len(layouts), 2, figsize=(11, 3.6 * len(layouts)), squeeze=False)
+    short = {"fixed": "fixed, initial", "placed": "fixed, optimal", "path": "optimal path"}
+    for row, (layout, entry) in zip(axes, layouts.items(), strict=True):
+        exact = entry["exact"]
+        values = {gains[k]: [exact[k][n][m] for m in short] for k in gains}
+        plot_grouped_bars(list(short.values()), values, ax=row[0])
+        low = min(min(v) for v in values.values())
+        row[0].set_ylim(0.9 * low, None)
+        row[0].set_title(f"{layout}: designs (v_max = {summary['config']['max_speed']:g})")
+        row[0].set_ylabel("∫ tr(M P) dt")
+        for key in gains:
+            speeds = exact[key]["speeds"]
+            row[1].plot([float(v) for v in speeds], list(speeds.values()), "o-", label=gains[key])
+        row[1].set_xscale("log")
+        row[1].set_xlabel("speed limit v_max")
+        row[1].set_title(f"{layout}: optimal path from the optimal placement")
+        row[1].grid(alpha=0.3)
+    _legend_below(fig, axes, ncol=len(gains))
+    return fig

@@ -85,6 +85,17 @@ CASES = [
     (["compare", "--layout", "three sensors"], "--layout"),
     (["compare", "--out", "/proc/cmp"], "--out"),
     (["compare", "--runs", "100000000"], "GiB"),
+    (["compare", "--prior-variance", "0.5"], "--prior-variance"),
+    # compare --gain: the filter comparison
+    (["compare", "--gain", "kalman", "--no-noise"], "--no-noise"),
+    (["compare", "--gain", "kalman", "--gain-scale", "2"], "--gain-scale"),
+    (["compare", "--gain", "kalman", "--measurement-noise", "0"], "measurement_intensity"),
+    (["compare", "--gain", "kalman", "--elements", "5000"], "elements=5000"),
+    (["compare", "--gain", "kalman", "--model-elements", "100"], "model_elements"),
+    (["compare", "--gain", "kalman", "--train-runs", "1"], "--train-runs"),
+    (["compare", "--gain", "kalman", "--prior-length-scale", "0"], "--prior-length-scale"),
+    (["compare", "--gain", "optimal"], "--gain"),
+    (["compare", "--gain", "scaled", "--out", "/proc/cmpk"], "--out"),
     # no subcommand
     ([], "command"),
 ]

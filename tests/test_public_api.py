@@ -18,7 +18,9 @@ from jaxsense import Result
 from jaxsense.results import result_code
 
 ROOT = Path(__file__).resolve().parents[1]
-PUBLIC_MODULES = {"plot", "paper", "sweep", "montecarlo", "design", "comparison"}
+PUBLIC_MODULES = {
+    "plot", "paper", "sweep", "montecarlo", "design", "comparison", "filter_comparison",
+}
 
 
 def test_every_name_in_all_is_importable_and_simulate_is_the_function():

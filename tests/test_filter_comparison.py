@@ -1,0 +1,109 @@
+"""The filter comparison (`jaxsense compare --gain`): its arithmetic, resumption and CLI."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+import jaxsense as js
+from jaxsense import filter_comparison as fc
+from jaxsense import paper
+from jaxsense.cli import main
+from jaxsense.comparison import DesignSettings
+
+SMALL = ["--elements", "16", "--model-elements", "8", "--t-final", "2", "--saves", "11"]
+SMALL += ["--noise-step", "0.01", "--runs", "4", "--train-runs", "4"]
+SMALL += ["--placement-iterations", "3", "--path-iterations", "3", "--layout", "one sensor"]
+CONFIG = dataclasses.replace(
+    paper.StudyConfig(), elements=16, model_elements=8, t_final=2.0, saves=11, noise_step=0.01,
+    runs=4,
+)  # fmt: skip
+SETTINGS = fc.FilterComparisonSettings(train_runs=4, test_runs=4)
+DESIGN = DesignSettings(placement_iterations=3, path_iterations=3)
+
+
+def test_gain_motion_split_by_hand():
+    # C*: fixed 10, path 8; the other gain: fixed 7, path 6. Gain first: 3 then 1;
+    # motion first: 2 then 2; the average gives the gain 2.5 of the total 4.
+    split = fc.gain_motion_split(
+        {"fixed": 10.0, "placed": 9.0, "path": 8.0}, {"fixed": 7.0, "placed": 6.5, "path": 6.0}
+    )
+    assert split["total"] == 4.0
+    assert split["gain_first"] == {"gain": 3.0, "motion": 1.0}
+    assert split["motion_first"] == {"motion": 2.0, "gain": 2.0}
+    assert split["shapley"] == {"gain": 2.5, "motion": 1.5}
+    assert split["gain_share"] == 0.625
+
+
+@pytest.fixture(scope="module")
+def small_comparison(tmp_path_factory):
+    parts = tmp_path_factory.mktemp("parts")
+    result = fc.run_filter_comparison(
+        CONFIG, js.KALMAN, SETTINGS, DESIGN, layouts={"one sensor": (0.5,)}, parts=parts
+    )
+    return result, parts
+
+
+@pytest.mark.slow
+def test_a_rerun_resumes_every_stage_unchanged(small_comparison, monkeypatch):
+    result, parts = small_comparison
+    for stage in ("_designs", "_certify", "_exact", "_out_of_sample"):
+        monkeypatch.setattr(fc, stage, lambda *a, **k: pytest.fail("a kept stage was recomputed"))
+    again = fc.run_filter_comparison(
+        CONFIG, js.KALMAN, SETTINGS, DESIGN, layouts={"one sensor": (0.5,)}, parts=parts
+    )
+    assert json.dumps(again) == json.dumps(result)
+    other = dataclasses.replace(SETTINGS, prior_variance=0.02)  # another comparison's stages
+    with pytest.raises(pytest.fail.Exception, match="recomputed"):
+        fc.run_filter_comparison(
+            CONFIG, js.KALMAN, other, DESIGN, layouts={"one sensor": (0.5,)}, parts=parts
+        )
+
+
+@pytest.mark.slow
+def test_scores_are_the_filters_and_the_tuning_is_the_training_optimum(small_comparison):
+    result, _ = small_comparison
+    entry = result["layouts"]["one sensor"]
+    base = fc.honest_scenario((0.5,), CONFIG)
+    prior = js.squared_exponential_prior(base.mesh, SETTINGS.prior_variance, 0.1)
+    # The exact table is filter_error of the designs, for each gain.
+    placed = js.filter_error(
+        fc._with(base, positions=entry["designs"]["chosen"]["positions"]), js.KALMAN, prior=prior
+    )
+    assert entry["exact"]["chosen"]["16"]["placed"] == float(placed.integrated_expected_error)
+    fixed = js.filter_error(base, fc.ADJOINT, prior=prior)
+    assert entry["exact"]["adjoint"]["16"]["fixed"] == float(fixed.integrated_expected_error)
+    # With an honest prior the Kalman gain beats C* for every motion (optimality).
+    for motion in fc.MOTIONS:
+        assert entry["exact"]["chosen"]["16"][motion] < entry["exact"]["adjoint"]["16"][motion]
+    oos = entry["out_of_sample"]
+    kappas = oos["tuning"]["kappa"]
+    assert oos["best_kappa"] == float(min(kappas, key=kappas.get))
+    assert oos["scores"]["adjoint/fixed"]["exact"] == entry["exact"]["adjoint"]["16"]["fixed"]
+    assert oos["scores"]["adjoint/fixed"]["difference_vs_adjoint_fixed"]["mean"] == 0.0
+    # The certification grid spans the admissible interval with 2 * 41 - 1 points.
+    cert = entry["certification"]["chosen"]
+    assert cert["grid_size"] == 81 and np.isclose(cert["grid_spacing"], 0.8 / 80)
+    for speed, path in entry["designs"]["chosen"]["paths"].items():
+        assert path["largest_speed"] <= float(speed) * (1 + 1e-12)
+
+
+@pytest.mark.slow
+def test_compare_gain_kalman_cli_writes_its_tables(small_comparison, tmp_path, capsys):
+    # The same small comparison through main() (in-process: the compiled functions above
+    # are reused), then a second run refuses to overwrite without --force.
+    out = tmp_path / "cmp"
+    assert main(["compare", "--gain", "kalman", "--out", str(out), "--no-progress", *SMALL]) == 0
+    summary = json.loads((out / "comparison.json").read_text())
+    assert summary["gains"] == {"adjoint": "C*", "chosen": "Kalman-Bucy"}
+    entry = summary["layouts"]["one sensor"]
+    assert set(entry["rankings"]) == {"16", "40", "160"}
+    assert entry["split"]["total"] > 0
+    table = (out / "comparison.md").read_text()
+    assert "Kalman-Bucy against C*" in table and "Out of sample" in table
+    assert (out / "comparison_filters.png").stat().st_size > 10_000
+    assert not (out / ".parts").exists()
+    capsys.readouterr()
+    assert main(["compare", "--gain", "kalman", "--out", str(out), *SMALL]) == 2
+    assert "--force" in capsys.readouterr().err
