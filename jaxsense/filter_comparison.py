@@ -530,10 +530,14 @@ def filter_comparison_table(summary: dict) -> str:
         for name, score in oos["scores"].items():
             key, policy = name.split("/")
             gain = gains.get(key, f"{oos['best_kappa']:g} C* (kappa from training)")
+            label = LABELS.get(policy, policy)
+            if policy == "case2-tuned":
+                tuning = oos["tuning"]["gamma"][key]
+                label = label.replace("gamma", f"gamma = {min(tuning, key=tuning.get)}")
             exact_value = "–" if score["exact"] is None else f"{score['exact']:.5f}"
             diff = score["difference_vs_adjoint_fixed"]
             lines.append(
-                f"| {LABELS.get(policy, policy)} | {gain} | {score['test_mean']:.5f} ± "
+                f"| {label} | {gain} | {score['test_mean']:.5f} ± "
                 f"{score['test_standard_error']:.5f} | {exact_value} | "
                 f"{diff['mean']:+.5f} ± {diff['standard_error']:.5f} |"
             )
