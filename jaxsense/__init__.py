@@ -30,6 +30,7 @@ _HOMES = {
         "KALMAN",
         "filter_error",
         "output_matrix",
+        "plan_filter",
         "simulate_filter",
         "squared_exponential_prior",
     ),

@@ -49,9 +49,11 @@ from ._covariance import (
     solve_modal,
 )
 from ._fem import Mesh, load_vector
+from ._guidance import FixedGuidance, OpenLoopGuidance, RecedingHorizonGuidance
 from ._integrators import DiagonalExponentialRK, DiagonalLinearTerm, phi_scalars
 from ._observer import Observer
 from ._problem import FIXED_STEP_LIMIT, Scenario, SolverSettings
+from ._receding import _model, plan_with
 from ._sensors import AbstractShape, _active, shapes_at_quadrature, support_rule
 from ._simulate import _planned, grid_steps
 from .results import result_code
@@ -221,6 +223,62 @@ def _check(scenario: Scenario, gain: Gain, prior) -> None:
         )
     if prior is not None:
         initial_second_moment(scenario, prior)  # validates the shape
+    policy = scenario.policy
+    if (
+        isinstance(policy, RecedingHorizonGuidance)
+        and prior is not None
+        and policy.model_elements not in (None, scenario.mesh.n_elements)
+    ):
+        raise ValueError(
+            f"model_elements={policy.model_elements} is invalid with a prior here: the prior "
+            "is given on the scenario's mesh, and the receding-horizon plan is made on its "
+            "model's; plan first with plan_filter(scenario, gain, prior_on_the_model_mesh) "
+            "and follow the returned path, or set model_elements=None"
+        )
+
+
+def plan_filter(scenario: Scenario, gain: Gain = KALMAN, prior=None) -> OpenLoopGuidance:
+    """The path of the receding-horizon law of `scenario.policy` for the filter with `gain`:
+    every plan minimises that filter's predicted `∫ tr(M P) dt` over the horizon (for the
+    Kalman gain, the Riccati equation is predicted alongside; with an honest prior
+    `P = Pi`). Like `jaxsense.plan` for `C*`, the plan reads only the information state,
+    which no measurement changes. `prior` is `Sigma_0` on the prediction model's mesh
+    (`policy.model_elements`), or a function of that mesh."""
+    model = _model(scenario)
+    prior = prior(model.mesh) if callable(prior) else prior
+    _check(model, gain, prior)
+    return _plan_filter(scenario, gain, prior)
+
+
+def _plan_filter(scenario, gain, prior) -> OpenLoopGuidance:
+    model = _model(scenario)
+    fixed = _FilterModel(eqx.tree_at(lambda s: s.policy, model, FixedGuidance()), gain)
+    mass = fixed.observer.mass
+    n = model.mesh.n_unknowns
+    dtype = model.sensors.positions.dtype
+    sigma = jnp.zeros((n, n), dtype) if prior is None else jnp.asarray(prior, dtype)
+    second = fixed.basis.to_modal(initial_second_moment(model, prior), mass)
+    start = [fixed.basis.to_modal(sigma, mass), second] if gain.kind == "kalman" else [second]
+
+    def prediction(path, t0, t1, stack, positions, steps):
+        following = eqx.tree_at(lambda m: m.observer.policy, fixed, path)
+        y0 = {"covariance": stack, "positions": positions, "cost": jnp.zeros((), dtype)}
+        end, _, _ = solve_modal(
+            _MomentRest(following), fixed.basis, ("covariance",), t0, t1, y0, None, None,
+            steps, True,
+        )  # fmt: skip
+        return end["covariance"], end["positions"], end["cost"]
+
+    settings = SolverSettings("etdrk4", dt=scenario.solver.dt)
+    return plan_with(scenario, prediction, jnp.stack(start), settings)
+
+
+def _planned_for(scenario: Scenario, gain: Gain, prior) -> Scenario:
+    # The receding horizon plans for this filter, not for the paper's observer.
+    if isinstance(scenario.policy, RecedingHorizonGuidance):
+        path = _plan_filter(scenario, gain, prior)  # validated by the caller's _check
+        return eqx.tree_at(lambda s: s.policy, scenario, path)
+    return _planned(scenario)
 
 
 def _steps(scenario: Scenario) -> int:
@@ -250,7 +308,7 @@ def filter_error(
 
 
 def _filter_error(scenario, gain, prior, throw, steps) -> FilterError:
-    scenario = _planned(scenario)
+    scenario = _planned_for(scenario, gain, prior)
     model = _FilterModel(scenario, gain)
     n = scenario.mesh.n_unknowns
     dtype = scenario.sensors.positions.dtype
@@ -413,7 +471,7 @@ def simulate_filter(
 
 
 def _simulate_filter(scenario, gain, key, prior, error0, steps) -> FilterRun:
-    scenario = _planned(scenario)
+    scenario = _planned_for(scenario, gain, prior)
     model = _FilterModel(scenario, gain)
     basis, mass = model.basis, model.observer.mass
     n = scenario.mesh.n_unknowns

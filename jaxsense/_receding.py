@@ -3,7 +3,9 @@
 At each update instant `t_k` the planner takes a few Adam steps on the predicted
 `∫_{t_k}^{t_k + H} tr(M P) dt` (`covariance.predict`, differentiated through diffrax) over
 the knot velocities of the horizon, then advances `(P, s)` along the first stretch of the
-plan. Everything is one `lax.scan`, so it runs under `jit` and `vmap`.
+plan. Everything is one `lax.scan`, so it runs under `jit` and `vmap`. `plan_with` is
+that loop for any predicted information state: `jaxsense.plan_filter` plans with it on the
+covariance of an averaged-output filter (the Kalman filter's Riccati equation included).
 """
 
 from __future__ import annotations
@@ -30,84 +32,91 @@ def plan(
     prediction model's mesh) is added to the known initial error's `ebar_0 ebar_0^T`
     (see `covariance.initial_second_moment`).
     """
+    model = _model(scenario)
+    observer = Observer(eqx.tree_at(lambda s: s.policy, model, FixedGuidance()))
+    settings = scenario.solver
+    # Fixed-step settings: one eigenbasis for every prediction, each stretch on its knots.
+    basis = ModalBasis(observer) if settings.fixed_step else None
+
+    def prediction(path, t0, t1, covariance, positions, steps):
+        end, _, _ = predict(
+            eqx.tree_at(lambda o: o.policy, observer, path),
+            settings,
+            t0,
+            t1,
+            covariance,
+            positions,
+            steps=steps,
+            basis=basis,
+        )
+        return end["covariance"], end["positions"], end["cost"]
+
+    start = initial_second_moment(model, initial_covariance)
+    return plan_with(scenario, prediction, start, settings)
+
+
+def _model(scenario: Scenario) -> Scenario:
     policy = scenario.policy
     if not isinstance(policy, RecedingHorizonGuidance):
         raise ValueError(
             f"policy={type(policy).__name__} is invalid: plan needs a RecedingHorizonGuidance"
         )
-    model = scenario.with_elements(policy.model_elements)
+    return scenario.with_elements(policy.model_elements)
+
+
+def plan_with(scenario: Scenario, prediction, start, settings) -> OpenLoopGuidance:
+    """The receding-horizon loop of `plan` for any prediction of the information state:
+    `prediction(path, t0, t1, state, positions, steps) -> (state, positions, ∫ cost)`
+    advances `state` (from `start`, e.g. the error covariance of a filter) and the sensors
+    along `path` (an `OpenLoopGuidance`) over `[t0, t1]` in `steps` fixed steps."""
+    policy = scenario.policy
+    _model(scenario)
     t_final = scenario.t_final
     dt = policy.update_period
     speed = policy.max_speed
     knots = policy.horizon_updates + 1
-    observer = Observer(eqx.tree_at(lambda s: s.policy, model, FixedGuidance()))
-    settings = scenario.solver
-    # Fixed-step settings: one eigenbasis for every prediction, each stretch on its knots.
-    basis = ModalBasis(observer) if settings.fixed_step else None
     horizon_steps = settings.steps(policy.horizon_updates * dt, policy.horizon_updates)
     stretch_steps = settings.steps(dt)
     positions = scenario.sensors.positions
     m = positions.shape[0]
     dtype = positions.dtype
 
-    def following(velocities, start) -> Observer:
-        path = OpenLoopGuidance(velocities, dt, start, max_speed=speed)
-        return eqx.tree_at(lambda o: o.policy, observer, path)
+    def following(velocities, start) -> OpenLoopGuidance:
+        return OpenLoopGuidance(velocities, dt, start, max_speed=speed)
 
     def knot_velocities(u, current, first):
         v = speed * jnp.tanh(u)
         return v.at[:, 0].set(jnp.where(first, v[:, 0], current))
 
-    def predicted(u, current, first, covariance, positions, t0):
+    def predicted(u, current, first, state, positions, t0):
         v = knot_velocities(u, current, first)
-        end, _, _ = predict(
-            following(v, t0),
-            settings,
-            t0,
-            t0 + policy.horizon_updates * dt,
-            covariance,
-            positions,
-            steps=horizon_steps,
-            basis=basis,
-        )
-        return end["cost"]
+        horizon = t0 + policy.horizon_updates * dt
+        return prediction(following(v, t0), t0, horizon, state, positions, horizon_steps)[2]
 
     optimizer = optax.adam(policy.learning_rate)
 
     def update(carry, k):
-        covariance, positions, current, u = carry
+        state, positions, current, u = carry
         t0 = k * dt
         first = k == 0
 
-        def step(state, _):
-            u, opt_state = state
-            grad = jax.grad(predicted)(u, current, first, covariance, positions, t0)
+        def step(opt, _):
+            u, opt_state = opt
+            grad = jax.grad(predicted)(u, current, first, state, positions, t0)
             updates, opt_state = optimizer.update(grad, opt_state, u)
             return (optax.apply_updates(u, updates), opt_state), None
 
         (u, _), _ = jax.lax.scan(step, (u, optimizer.init(u)), None, length=policy.iterations)
         v = knot_velocities(u, current, first)
         t1 = jnp.minimum(t0 + dt, t_final)
-        end, _, _ = predict(
-            following(v[:, :2], t0),
-            settings,
-            t0,
-            t1,
-            covariance,
-            positions,
-            steps=stretch_steps,
-            basis=basis,
+        state, positions, _ = prediction(
+            following(v[:, :2], t0), t0, t1, state, positions, stretch_steps
         )
         # Warm start: the rest of this plan, its last knot repeated.
         shifted = jnp.concatenate([u[:, 1:], u[:, -1:]], axis=1)
-        return (end["covariance"], end["positions"], v[:, 1], shifted), (v[:, 0], v[:, 1])
+        return (state, positions, v[:, 1], shifted), (v[:, 0], v[:, 1])
 
-    start = (
-        initial_second_moment(model, initial_covariance),
-        positions,
-        jnp.zeros(m, dtype),
-        jnp.zeros((m, knots), dtype),
-    )
-    _, (v_start, v_end) = jax.lax.scan(update, start, jnp.arange(policy.updates(t_final)))
+    carry = (start, positions, jnp.zeros(m, dtype), jnp.zeros((m, knots), dtype))
+    _, (v_start, v_end) = jax.lax.scan(update, carry, jnp.arange(policy.updates(t_final)))
     path = jnp.concatenate([v_start[:1].T, v_end.T], axis=1)
     return OpenLoopGuidance(path, dt, 0.0, max_speed=speed)

@@ -7,8 +7,9 @@ initial condition (squared-exponential, the estimate starts at its mean, so
 beside the chosen one:
 
 - **designs** on the reduced model (`StudyConfig.model_elements`, objective `"filter"`):
-  the optimal placement, and the optimal speed-limited open-loop path from it for every
-  speed of `FilterComparisonSettings.speeds`;
+  the optimal placement, the optimal speed-limited open-loop path from it for every
+  speed of `FilterComparisonSettings.speeds`, and the receding horizon from it, planned on
+  the filter's own predicted error covariance (`plan_filter`);
 - **exact scores**: `∫ tr(M P) dt` of every design (no Monte Carlo: these policies do
   not read the measurements), at the evaluation mesh and at `check_elements`, where the
   rankings are re-checked;
@@ -40,22 +41,31 @@ import numpy as np
 
 from ._checks import check_memory
 from ._defaults import DesignSettings, StudyConfig
-from ._filtering import Gain, _check, _simulate_filter, filter_error, squared_exponential_prior
+from ._filtering import (
+    Gain,
+    _check,
+    _simulate_filter,
+    filter_error,
+    plan_filter,
+    squared_exponential_prior,
+)
 from ._guidance import LyapunovGuidance, OpenLoopGuidance
 from ._io import write_text
 from ._problem import Scenario, SolverSettings, zero_field
 from ._sensors import admissible_bounds
 from .comparison import TUNED_GAINS, placement_starts
 from .design import objective_function, optimal_path, optimal_placement
-from .paper import make_scenario
+from .paper import make_policy, make_scenario
 from .report import paired_difference, standard_error
 
 ADJOINT = Gain("adjoint")
-MOTIONS = ("fixed", "placed", "path")  # paper positions; optimal placement; path from it
+# Paper positions; optimal placement; the optimal path and the receding horizon from it.
+MOTIONS = ("fixed", "placed", "path", "rhc")
 LABELS = {
     "fixed": "fixed, initial positions",
     "placed": "fixed, optimal placement",
     "path": "optimal open-loop path from the optimal placement",
+    "rhc": "receding horizon on this filter's P, from the optimal placement",
     "scaled-tuned": "kappa C*, kappa chosen on training draws, initial positions",
     "case2-tuned": "Case 2 reversed, gamma chosen on training draws, |v| <= v_max",
 }
@@ -195,10 +205,17 @@ def _designs(base, gain, config, settings, design_settings, prior_of, progress) 
             "largest_speed": float(np.abs(velocities).max()),
             "model_objective": float(path.objective),
         }
+    # The receding horizon plans on this filter's own predicted P (plan_filter), on the
+    # reduced model, with the comparison's settings (StudyConfig.rhc_*).
+    rhc = plan_filter(_with(placed, policy=make_policy("rhc", config)), gain, prior_of)
     return {
         "positions": np.asarray(placement.positions).tolist(),
         "model_objective": float(placement.objective),
         "paths": paths,
+        "rhc": {
+            "knot_velocities": np.asarray(rhc.knot_velocities).tolist(),
+            "knot_spacing": float(rhc.knot_spacing),
+        },
     }
 
 
@@ -209,6 +226,10 @@ def _design_scenario(base: Scenario, design: dict, motion: str, speed: float) ->
     placed = _with(base, positions=design["positions"])
     if motion == "placed":
         return placed
+    if motion == "rhc":
+        rhc = design["rhc"]
+        path = OpenLoopGuidance(rhc["knot_velocities"], rhc["knot_spacing"], 0.0)
+        return _with(placed, policy=path)
     velocities = jnp.asarray(design["paths"][repr(float(speed))]["knot_velocities"])
     spacing = base.t_final / (velocities.shape[1] - 1)
     # Inside the limit by construction (v_max tanh(u)); without `max_speed` (static) one

@@ -570,7 +570,12 @@ def figure_filter_comparison(summary: dict):
     gains = summary["gains"]
     n = str(summary["config"]["elements"])
     fig, axes = plt.subplots(len(layouts), 2, figsize=(11, 3.6 * len(layouts)), squeeze=False)
-    short = {"fixed": "fixed, initial", "placed": "fixed, optimal", "path": "optimal path"}
+    short = {
+        "fixed": "fixed, initial",
+        "placed": "fixed, optimal",
+        "path": "optimal path",
+        "rhc": "receding horizon",
+    }
     for row, (layout, entry) in zip(axes, layouts.items(), strict=True):
         exact = entry["exact"]
         values = {gains[k]: [exact[k][n][m] for m in short] for k in gains}

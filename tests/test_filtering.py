@@ -257,3 +257,43 @@ def test_gain_scale_is_traced_and_differentiable():
         np.testing.assert_allclose(jax.grad(objective)(kappa), central, rtol=1e-6)
     with pytest.raises(ValueError, match=r"gain_scale='big' is invalid"):
         Gain("scaled", "big")
+
+
+@pytest.mark.slow
+def test_receding_horizon_plans_on_the_kalman_filters_own_prediction():
+    # The first plan of the receding horizon (from rest, t = 0) must be Adam on the Kalman
+    # filter's predicted ∫ tr(M Pi) dt over the horizon: replayed here with optax on
+    # filter_error of a scenario that ends at the horizon (independent step grids, so the
+    # two agree to the solves' accuracy, not bit for bit).
+    import optax
+
+    from jaxsense import RecedingHorizonGuidance, plan_filter
+
+    rhc = RecedingHorizonGuidance(
+        max_speed=0.2, update_period=0.5, horizon_updates=2, iterations=4, learning_rate=0.3
+    )
+    s = eqx.tree_at(lambda x: x.policy, scenario(t_final=1.0, known_error=False), rhc)
+    planned = np.asarray(plan_filter(s, Gain("kalman"), PRIOR).knot_velocities)
+    horizon = scenario(t_final=1.0, known_error=False)
+
+    def predicted(u):
+        path = OpenLoopGuidance(0.2 * jnp.tanh(u), 0.5, 0.0)
+        moved = eqx.tree_at(lambda x: x.policy, horizon, path)
+        return filter_error(moved, Gain("kalman"), prior=PRIOR).integrated_expected_error
+
+    u = jnp.zeros((2, 3))
+    optimizer = optax.adam(0.3)
+    state = optimizer.init(u)
+    for _ in range(4):
+        updates, state = optimizer.update(jax.grad(predicted)(u), state, u)
+        u = optax.apply_updates(u, updates)
+    replayed = np.asarray(0.2 * jnp.tanh(u))
+    np.testing.assert_allclose(planned[:, :2], replayed[:, :2], rtol=1e-4, atol=1e-8)
+    assert np.abs(planned).max() > 0.01  # the plan moves
+    # filter_error follows the Kalman plan (not the C* plan of jaxsense.plan).
+    followed = eqx.tree_at(lambda x: x.policy, s, plan_filter(s, Gain("kalman"), PRIOR))
+    np.testing.assert_allclose(
+        filter_error(s, Gain("kalman"), prior=PRIOR).integrated_expected_error,
+        filter_error(followed, Gain("kalman"), prior=PRIOR).integrated_expected_error,
+        rtol=1e-12,
+    )
