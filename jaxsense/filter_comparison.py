@@ -108,16 +108,17 @@ def check(base: Scenario, gain: Gain, settings: FilterComparisonSettings, config
         value = getattr(settings, name)
         if not isinstance(value, int) or value < 2:
             raise ValueError(f"{name}={value!r} is invalid: need an integer >= 2")
-    prior_of = functools.partial(
-        squared_exponential_prior,
-        variance=settings.prior_variance if settings.prior_variance > 0 else 1.0,
-        length_scale=settings.prior_length_scale,
-    )  # validates the length scale (a zero variance is allowed: a known initial error)
+    if not settings.prior_variance > 0:
+        raise ValueError(
+            f"prior_variance={settings.prior_variance!r} is invalid for the filter comparison: "
+            "its initial condition is unknown (the estimate starts at the prior mean), need a "
+            "variance > 0"
+        )
+    squared_exponential_prior(base.mesh, settings.prior_variance, settings.prior_length_scale)
     for n in sorted({config.model_elements, config.elements, *settings.check_elements}):
         model = base.with_elements(n)
         for g in (ADJOINT, gain):
             _check(model, g, None)
-    prior_of(base.mesh)
     n, saves = base.mesh.n_unknowns, base.num_saves
     batch = settings.chunk_size * saves * (n + base.sensors.count) * 8
     riccati = settings.chunk_size * n * n * 8 * 6  # the batched Riccati and its stages

@@ -94,6 +94,7 @@ CASES = [
     (["compare", "--gain", "kalman", "--model-elements", "100"], "model_elements"),
     (["compare", "--gain", "kalman", "--train-runs", "1"], "--train-runs"),
     (["compare", "--gain", "kalman", "--prior-length-scale", "0"], "--prior-length-scale"),
+    (["compare", "--gain", "kalman", "--prior-variance", "0"], "prior_variance=0.0"),
     (["compare", "--gain", "optimal"], "--gain"),
     (["compare", "--gain", "scaled", "--out", "/proc/cmpk"], "--out"),
     # no subcommand
