@@ -111,6 +111,7 @@ def _add_noise_options(p: argparse.ArgumentParser, *, noisy_by_default: bool) ->
 
 OUTPUT_MODELS = ("distributed", "averaged")
 GAINS = ("adjoint", "scaled", "kalman")  # jaxsense.GAINS, without importing JAX
+FILTER_PRIOR_VARIANCE = 0.01  # compare --gain: FilterComparisonSettings.prior_variance
 
 
 def _add_filter_options(p: argparse.ArgumentParser) -> None:
@@ -159,11 +160,26 @@ def _filter_gain(args):
                 "use --outputs averaged"
             )
         return None
+    return _gain(args)
+
+
+def _gain(args):
+    """The `Gain` of `--gain` and `--gain-scale` (the scale only with `--gain scaled`)."""
     if args.gain != "scaled" and args.gain_scale != 1.0:
         raise ValueError(f"--gain-scale {args.gain_scale} is invalid: it needs --gain scaled")
     from ._filtering import Gain
 
-    return Gain(args.gain, args.gain_scale if args.gain == "scaled" else 1.0)
+    return Gain(args.gain, args.gain_scale)
+
+
+def _bars(args):
+    """Progress bars on stderr, `progress(items, desc)`, hidden by `--no-progress`."""
+    from tqdm import tqdm
+
+    def bars(items, desc):
+        return tqdm(items, desc=desc, disable=args.no_progress, file=sys.stderr, leave=False)
+
+    return bars
 
 
 def _config(args) -> StudyConfig:
@@ -251,7 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
         "outputs, an honest prior, that gain beside C*: designs, a v_max sweep, placements "
         "certified by a grid, rankings at n = 40/80/160, and --runs test draws scored out "
         "of sample after tuning on --train-runs draws)",
-        prior_variance=0.01,
+        prior_variance=FILTER_PRIOR_VARIANCE,
     )
     cmp.add_argument(
         "--train-runs",
@@ -782,13 +798,12 @@ COMPARISON_FILES = (
 def _compare(args) -> int:
     import jax
     import matplotlib.pyplot as plt
-    from tqdm import tqdm
 
     from . import comparison, paper, plot
 
     if args.gain != "adjoint":
         return _compare_filters(args)
-    if args.gain_scale != 1.0 or args.prior_variance != 0.01:
+    if args.gain_scale != 1.0 or args.prior_variance != FILTER_PRIOR_VARIANCE:
         raise ValueError(
             "--gain-scale and --prior-variance are invalid with --gain adjoint: they belong "
             "to the filter comparison (--gain scaled or kalman)"
@@ -813,9 +828,7 @@ def _compare(args) -> int:
             f"be finer than the evaluation mesh (--elements={config.elements})"
         )
 
-    def progress(items, desc):
-        return tqdm(items, desc=desc, disable=args.no_progress, file=sys.stderr, leave=False)
-
+    progress = _bars(args)
     start = time.perf_counter()
     layouts = {name: SENSOR_LAYOUTS[name] for name in args.layout}
     results = comparison.run_comparison(
@@ -858,21 +871,17 @@ def _compare_filters(args) -> int:
     import dataclasses
 
     import jax
-    from tqdm import tqdm
 
     from . import filter_comparison, paper, plot
-    from ._filtering import Gain
 
     out: Path = args.out
     _prepare_output(out, FILTER_COMPARISON_FILES, args.force)
-    if args.gain != "scaled" and args.gain_scale != 1.0:
-        raise ValueError(f"--gain-scale {args.gain_scale} is invalid: it needs --gain scaled")
+    gain = _gain(args)
     if args.no_noise:
         raise ValueError("--no-noise is invalid with --gain: the filters need noise (q, r > 0)")
     config = _config(args)
     layouts = {name: SENSOR_LAYOUTS[name] for name in args.layout}
     paper.check_config(config, list(layouts.values()), ("fixed", "case2"), noisy=True)
-    gain = Gain(args.gain, args.gain_scale)
     settings = filter_comparison.FilterComparisonSettings(
         prior_variance=args.prior_variance,
         prior_length_scale=args.prior_length_scale,
@@ -886,9 +895,7 @@ def _compare_filters(args) -> int:
         placement_iterations=args.placement_iterations, path_iterations=args.path_iterations
     )
 
-    def progress(items, desc):
-        return tqdm(items, desc=desc, disable=args.no_progress, file=sys.stderr, leave=False)
-
+    progress = _bars(args)
     start = time.perf_counter()
     result = filter_comparison.run_filter_comparison(
         config, gain, settings, design, layouts=layouts, progress=progress, parts=out / PARTS

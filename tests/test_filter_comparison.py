@@ -36,6 +36,13 @@ def test_gain_motion_split_by_hand():
     assert split["gain_share"] == 0.625
 
 
+def test_the_cli_default_prior_is_the_comparisons():
+    # cli.py keeps its own copy (it imports no JAX before parsing): the two must agree.
+    from jaxsense import cli
+
+    assert cli.FILTER_PRIOR_VARIANCE == fc.FilterComparisonSettings.prior_variance
+
+
 @pytest.fixture(scope="module")
 def small_comparison(tmp_path_factory):
     parts = tmp_path_factory.mktemp("parts")
