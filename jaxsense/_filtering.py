@@ -49,7 +49,12 @@ from ._covariance import (
     solve_modal,
 )
 from ._fem import Mesh, load_vector
-from ._guidance import FixedGuidance, OpenLoopGuidance, RecedingHorizonGuidance
+from ._guidance import (
+    AbstractSwitchedGuidance,
+    FixedGuidance,
+    OpenLoopGuidance,
+    RecedingHorizonGuidance,
+)
 from ._integrators import DiagonalExponentialRK, DiagonalLinearTerm, phi_scalars
 from ._observer import Observer
 from ._problem import FIXED_STEP_LIMIT, Scenario, SolverSettings
@@ -86,9 +91,7 @@ class Gain(eqx.Module):
             return  # built inside a transformation: the caller validated the value
         scale = np.asarray(self.scale)
         if scale.shape != () or not (np.isfinite(scale) and scale > 0):
-            raise ValueError(
-                f"gain_scale={scale.tolist()!r} is invalid: need a finite value > 0"
-            )
+            raise ValueError(f"gain_scale={scale.tolist()!r} is invalid: need a finite value > 0")
         if self.kind != "scaled" and scale != 1.0:
             raise ValueError(
                 f"gain_scale={scale.tolist()!r} is invalid for gain={self.kind!r}: only the "
@@ -224,6 +227,13 @@ def _check(scenario: Scenario, gain: Gain, prior) -> None:
     if prior is not None:
         initial_second_moment(scenario, prior)  # validates the shape
     policy = scenario.policy
+    if isinstance(policy, AbstractSwitchedGuidance):
+        raise ValueError(
+            f"policy={type(policy).__name__} (Case 1) is invalid for a filter: its jumps go "
+            "to the largest distributed output error over the support, which the averaged "
+            "outputs y_k = ∫ c_k x + v_k do not measure (use it with the paper's observer, "
+            "outputs 'distributed')"
+        )
     if (
         isinstance(policy, RecedingHorizonGuidance)
         and prior is not None
@@ -547,3 +557,10 @@ def squared_exponential_prior(
     nodes = mesh.nodes()
     gap = nodes[:, None] - nodes[None, :]
     return variance * jnp.exp(-0.5 * (gap / length_scale) ** 2)
+
+
+def _prior_factor(prior: Array) -> Array:
+    """A Cholesky factor of `Sigma_0`; the jitter keeps a merely semidefinite prior (a smooth
+    squared-exponential field is numerically singular) factorisable."""
+    n = prior.shape[0]
+    return jnp.linalg.cholesky(prior + 1e-12 * jnp.trace(prior) / n * jnp.eye(n, dtype=prior.dtype))

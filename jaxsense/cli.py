@@ -172,6 +172,21 @@ def _gain(args):
     return Gain(args.gain, args.gain_scale)
 
 
+def _filter_fields(args) -> dict:
+    """The filter options as written to the JSON config."""
+    names = ("outputs", "gain", "gain_scale", "prior_variance", "prior_length_scale")
+    return {name: getattr(args, name) for name in names}
+
+
+def _prior(args, mesh):
+    """`Sigma_0` of `--prior-variance` and `--prior-length-scale` (`None` for variance 0)."""
+    if args.prior_variance == 0:
+        return None
+    from ._filtering import squared_exponential_prior
+
+    return squared_exponential_prior(mesh, args.prior_variance, args.prior_length_scale)
+
+
 def _bars(args):
     """Progress bars on stderr, `progress(items, desc)`, hidden by `--no-progress`."""
     from tqdm import tqdm
@@ -322,7 +337,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run R noisy simulations per policy (vmapped over seeds, in chunks) and "
         "write montecarlo.json and montecarlo.npz (mean, standard deviation and quantiles "
         "of ||e(t)|| and of the sensor paths) and the plots montecarlo_error.png and "
-        "montecarlo_paths.png.",
+        "montecarlo_paths.png. With --outputs averaged the runs are of the filter of --gain "
+        "(with --prior-variance, each from its own draw of the initial error).",
     )
     mc.add_argument(
         "--policy",
@@ -351,6 +367,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     mc.add_argument("--force", action="store_true", help="overwrite existing output files")
     mc.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    _add_filter_options(mc)
     _add_model_options(mc)
     _add_noise_options(mc, noisy_by_default=True)
     mc.set_defaults(func=_montecarlo)
@@ -362,7 +379,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="For each policy, simulate m = 1 ... --max-sensors evenly spaced sensors "
         "(padded slots with an active mask), crossed with --gammas (Case 2) and "
         "--switch-periods (Case 1) when given, all in one compiled call; write sweep.json, "
-        "sweep.npz, sweep_sensor_count.png and, with gains, sweep_gains.png.",
+        "sweep.npz, sweep_sensor_count.png and, with gains, sweep_gains.png. With --outputs "
+        "averaged every member is a (noise-free) run of the filter of --gain.",
     )
     sw.add_argument(
         "--policy",
@@ -395,6 +413,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", type=Path, default=Path("sweep"), help="output directory (created if missing)"
     )
     sw.add_argument("--force", action="store_true", help="overwrite existing output files")
+    _add_filter_options(sw)
+    for name in ("process_noise", "measurement_noise"):
+        help = _OPTION_META[name]["help"] + " of the filters' model (--outputs averaged only: "
+        _add_config_option(sw, name, help=help + "it sets their gains; the runs are noise-free)")
     _add_model_options(sw)
     sw.set_defaults(func=_sweep)
     return parser
@@ -438,13 +460,7 @@ def _simulate(args) -> int:
     # The filters need the intensities even for a noise-free run (they set the gains).
     scenario = make_scenario(args.sensors, args.policy, config, noisy=noisy or gain is not None)
     key = jax.random.key(config.seed) if noisy else None
-    prior = None
-    if args.prior_variance > 0:
-        from ._filtering import squared_exponential_prior
-
-        prior = squared_exponential_prior(
-            scenario.mesh, args.prior_variance, args.prior_length_scale
-        )
+    prior = _prior(args, scenario.mesh)
     if args.expected:
         from ._covariance import check_predictable
 
@@ -466,11 +482,7 @@ def _simulate(args) -> int:
             "policy": args.policy,
             "sensors": list(args.sensors),
             "noisy": noisy,
-            "outputs": args.outputs,
-            "gain": args.gain,
-            "gain_scale": args.gain_scale,
-            "prior_variance": args.prior_variance,
-            "prior_length_scale": args.prior_length_scale,
+            **_filter_fields(args),
             **config.as_dict(),
         },
         "t": trajectory.times.tolist(),
@@ -552,18 +564,23 @@ def _montecarlo(args) -> int:
     from tqdm import tqdm
 
     from . import montecarlo, paper, plot
+    from ._filtering import _check as filter_check
 
     out: Path = args.out
     _prepare_output(out, MONTECARLO_FILES, args.force)
     config = _config(args)
     if config.process_noise == 0 and config.measurement_noise == 0:
         raise ValueError("--process-noise and --measurement-noise are both 0: nothing is random")
+    gain = _filter_gain(args)
     scenarios = {
         policy: paper.make_scenario(args.sensors, policy, config, noisy=True)
         for policy in args.policy
     }
-    for scenario in scenarios.values():
-        montecarlo.check_ensemble(scenario, args.runs, args.chunk_size)
+    prior = _prior(args, next(iter(scenarios.values())).mesh)
+    for scenario in scenarios.values():  # every check before the first run
+        if gain is not None:
+            filter_check(scenario, gain, prior)
+        montecarlo.check_ensemble(scenario, args.runs, args.chunk_size, gain)
     start = time.perf_counter()
     stats = {}
     for policy, scenario in scenarios.items():
@@ -587,6 +604,8 @@ def _montecarlo(args) -> int:
             chunk_size=args.chunk_size,
             progress=progress,
             parts=out / PARTS / policy,
+            gain=gain,
+            prior=prior,
         )
         chunks.close()
         stats[policy] = montecarlo.statistics(ensemble)
@@ -598,6 +617,7 @@ def _montecarlo(args) -> int:
             "policies": list(args.policy),
             "sensors": list(args.sensors),
             "chunk_size": args.chunk_size,
+            **_filter_fields(args),
             **config.as_dict(),
         },
         "statistics": paper.summarise_noisy({layout: stats})[layout],
@@ -633,12 +653,23 @@ def _sweep(args) -> int:
     import jax
 
     from . import paper, plot, sweep
+    from ._filtering import _check as filter_check
 
     out: Path = args.out
     _prepare_output(out, SWEEP_FILES, args.force)
     config = _config(args)
     if config.length - 2 * config.half_width <= 0:
         raise ValueError(f"--half-width={config.half_width} leaves no admissible position")
+    observer_gain = _filter_gain(args)
+    if observer_gain is None:
+        for name in ("process_noise", "measurement_noise"):
+            if getattr(config, name) != getattr(DEFAULTS, name):
+                option = "--" + name.replace("_", "-")
+                raise ValueError(
+                    f"{option} {getattr(config, name)} is invalid with --outputs distributed: "
+                    "the paper's sweep is noise-free (the intensities set the filters' gains, "
+                    "with --outputs averaged)"
+                )
     batches, coords, gains = {}, {}, {}
     for policy in args.policy:
         axes = {}
@@ -646,7 +677,11 @@ def _sweep(args) -> int:
             axes["gamma"] = args.gammas
         if policy == "case1" and args.switch_periods:
             axes["switch_period"] = args.switch_periods
-        base = paper.make_scenario([0.5 * config.length], policy, config)
+        base = paper.make_scenario(
+            [0.5 * config.length], policy, config, noisy=observer_gain is not None
+        )
+        if observer_gain is not None:  # every policy checked before any run
+            filter_check(base, observer_gain, _prior(args, base.mesh))
         batches[policy], coords[policy] = sweep.grid(base, axes, max_sensors=args.max_sensors)
         gains[policy] = next(iter(axes), None)
     sizes = {policy: sweep.batch_size(b) for policy, b in batches.items()}
@@ -656,7 +691,11 @@ def _sweep(args) -> int:
             p: sweep.shard(sweep.pad(b, mesh.devices.size)[0], mesh) for p, b in batches.items()
         }
     start = time.perf_counter()
-    trajectories = sweep.run_many(batches)
+    if observer_gain is None:
+        trajectories = sweep.run_many(batches)
+    else:
+        prior = _prior(args, next(iter(batches.values())).mesh)
+        trajectories = sweep.run_many(batches, gain=observer_gain, prior=prior)
     jax.block_until_ready(trajectories)
     wall = time.perf_counter() - start
 
@@ -687,6 +726,7 @@ def _sweep(args) -> int:
             "placement": "evenly spaced in [dxi, l - dxi]",
             "shard": args.shard,
             "devices": jax.device_count(),
+            **_filter_fields(args),
             **config.as_dict(),
         },
         "members": members,

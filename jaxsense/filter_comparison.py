@@ -44,6 +44,7 @@ from ._defaults import DesignSettings, StudyConfig
 from ._filtering import (
     Gain,
     _check,
+    _prior_factor,
     _simulate_filter,
     filter_error,
     plan_filter,
@@ -273,9 +274,8 @@ def _draws(scenario: Scenario, prior, runs: int, seed: int):
     """Initial errors from N(0, Sigma_0) and noise keys: draw `i` is the same for every
     policy (paired)."""
     n = scenario.mesh.n_unknowns
-    factor = jnp.linalg.cholesky(prior + 1e-12 * jnp.trace(prior) / n * jnp.eye(n))
     init_key, noise_key = jax.random.split(jax.random.key(seed))
-    errors = jax.random.normal(init_key, (runs, n)) @ factor.T
+    errors = jax.random.normal(init_key, (runs, n)) @ _prior_factor(prior).T
     return errors, jax.random.split(noise_key, runs)
 
 
@@ -283,9 +283,9 @@ def _draws(scenario: Scenario, prior, runs: int, seed: int):
 def _batch(scenario, gain, prior, keys, errors, steps: int):
     # Module level: one compilation per policy kind, whatever its parameters (kappa,
     # gamma, the path's velocities are leaves).
-    runs = jax.vmap(
-        lambda key, error: _simulate_filter(scenario, gain, key, prior, error, steps)
-    )(keys, errors)
+    runs = jax.vmap(lambda key, error: _simulate_filter(scenario, gain, key, prior, error, steps))(
+        keys, errors
+    )
     return jnp.where(runs.result == 0, runs.integrated_squared_error, jnp.nan)
 
 
@@ -294,13 +294,9 @@ def _monte_carlo(scenario, gain, prior, draws, chunk_size) -> np.ndarray:
     _check(scenario, gain, prior)
     errors, keys = draws
     steps = round(scenario.t_final / scenario.noise.time_step)
-    chunks = range(0, len(keys), chunk_size)
+    chunks = [slice(i, i + chunk_size) for i in range(0, len(keys), chunk_size)]
     return np.concatenate(
-        [
-            np.asarray(_batch(scenario, gain, prior, keys[i : i + chunk_size],
-                              errors[i : i + chunk_size], steps))  # fmt: skip
-            for i in chunks
-        ]
+        [np.asarray(_batch(scenario, gain, prior, keys[c], errors[c], steps)) for c in chunks]
     )
 
 

@@ -2,6 +2,11 @@
 
 Run `i` of an ensemble with seed `S` uses `jax.random.split(jax.random.key(S), R)[i]`, so
 every run is reproducible on its own and an ensemble does not depend on the chunk size.
+
+With a `Gain` the runs are of that filter (`simulate_filter`, averaged outputs) instead of
+the paper's observer; with a prior `Sigma_0` as well, run `i` starts from the error
+`ebar_0 + chol(Sigma_0) z_i`, `z_i` standard normal from `jax.random.fold_in(key_i, 1)` (its
+noise still from `key_i`), so the ensemble samples what `filter_error` predicts.
 """
 
 from __future__ import annotations
@@ -19,6 +24,8 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from ._checks import check_memory
+from ._covariance import initial_error
+from ._filtering import Gain, _check, _planned_for, _prior_factor, _simulate_filter
 from ._io import save_npz
 from ._problem import Scenario
 from ._simulate import simulate
@@ -99,22 +106,39 @@ _FIELDS = ("error_norms", "sensor_positions", "integrated_squared_error", "resul
 
 
 @eqx.filter_jit
-def _batch(scenario: Scenario, keys: Array) -> tuple[Array, ...]:
+def _batch(
+    scenario: Scenario, keys: Array, gain=None, prior=None, factor=None
+) -> tuple[Array, ...]:
     def one(key):
-        tr = simulate(scenario, key, throw=False)
+        if gain is None:
+            tr = simulate(scenario, key, throw=False)
+        else:
+            error0 = initial_error(scenario)
+            if factor is not None:
+                draw = jax.random.normal(jax.random.fold_in(key, 1), error0.shape, error0.dtype)
+                error0 = error0 + factor @ draw
+            steps = round(scenario.t_final / scenario.noise.time_step)
+            tr = _simulate_filter(scenario, gain, key, prior, error0, steps)
         return tuple(getattr(tr, name) for name in _FIELDS)
 
     return jax.vmap(one)(keys)
 
 
-def check_ensemble(scenario: Scenario, runs: int, chunk_size: int = 64) -> None:
+def check_ensemble(
+    scenario: Scenario, runs: int, chunk_size: int = 64, gain: Gain | None = None
+) -> None:
     """Raise `ValueError` when an ensemble would not fit in this machine's memory: each
     chunk holds `chunk_size` runs, and the result keeps every run's error norms and paths."""
     size = min(chunk_size, runs)
+    n = scenario.mesh.n_unknowns
+    # A filter run keeps its error at every save, and the Kalman gain an n x n Riccati
+    # matrix in each stage of the step.
+    per_run = scenario.memory_estimate() + scenario.trajectory_bytes()
+    if gain is not None:
+        per_run += 8 * scenario.num_saves * n + (32 * n * n if gain.kind == "kalman" else 0)
     check_memory(
         f"an ensemble of {runs} runs in chunks of {size}",
-        size * (scenario.memory_estimate() + scenario.trajectory_bytes())
-        + 8 * runs * scenario.num_saves * (scenario.sensors.count + 1),
+        size * per_run + 8 * runs * scenario.num_saves * (scenario.sensors.count + 1),
         "reduce the chunk size, the runs or the saves",
     )
 
@@ -127,8 +151,15 @@ def run_ensemble(
     chunk_size: int = 64,
     progress: Callable[[Iterable], Iterable] = lambda it: it,
     parts: str | os.PathLike | None = None,
+    gain: Gain | None = None,
+    prior: Float[Array, "n n"] | None = None,
 ) -> Ensemble:
     """`runs` noisy simulations of `scenario`, vmapped in chunks of `chunk_size`.
+
+    `gain=None` runs the paper's observer (`simulate`); a `Gain` runs that filter
+    (`simulate_filter`, see the module docstring), with `prior` the covariance `Sigma_0`
+    of the initial error about `ebar_0` (`None`: the initial error is known). A
+    receding-horizon policy is planned once, for that filter, and every run follows it.
 
     Every chunk has the same size (the last is padded and trimmed), so the batch is
     compiled once. A run whose solver fails is kept with its `result` code.
@@ -145,10 +176,20 @@ def run_ensemble(
         raise ValueError(f"runs={runs!r} is invalid: need an integer >= 1")
     if not isinstance(chunk_size, int | np.integer) or chunk_size < 1:
         raise ValueError(f"chunk_size={chunk_size!r} is invalid: need an integer >= 1")
-    check_ensemble(scenario, runs, chunk_size)
+    if prior is not None and gain is None:
+        raise ValueError("prior is invalid without a gain: give gain=jaxsense.Gain(...)")
+    factor = None
+    if gain is not None:
+        _check(scenario, gain, prior)
+        if prior is not None:
+            prior = jnp.asarray(prior, scenario.sensors.positions.dtype)
+            factor = _prior_factor(prior)
+        scenario = _planned_for(scenario, gain, prior)
+    check_ensemble(scenario, runs, chunk_size, gain)
     size = min(chunk_size, runs)
     keys = run_keys(seed, runs)
-    store = None if parts is None else _ChunkStore(Path(parts), scenario, runs, seed, size)
+    fingerprint = scenario if gain is None else (scenario, gain, prior)
+    store = None if parts is None else _ChunkStore(Path(parts), fingerprint, runs, seed, size)
     done = []
     for start in progress(range(0, runs, size)):
         kept = None if store is None else store.load(start)
@@ -157,7 +198,7 @@ def run_ensemble(
             valid = chunk.shape[0]
             if valid < size:
                 chunk = jnp.concatenate([chunk, keys[: size - valid]])
-            kept = [np.asarray(a[:valid]) for a in _batch(scenario, chunk)]
+            kept = [np.asarray(a[:valid]) for a in _batch(scenario, chunk, gain, prior, factor)]
             if store is not None:
                 store.save(start, kept)
         done.append(kept)
@@ -167,9 +208,10 @@ def run_ensemble(
 
 class _ChunkStore:
     """Finished chunks of one ensemble in a directory, under a fingerprint of everything
-    that determines them (the scenario's leaves and structure, runs, seed, chunk size)."""
+    that determines them (the leaves and structure of the scenario, gain and prior; runs,
+    seed, chunk size)."""
 
-    def __init__(self, directory: Path, scenario: Scenario, runs: int, seed: int, size: int):
+    def __init__(self, directory: Path, scenario, runs: int, seed: int, size: int):
         digest = hashlib.sha256()
         leaves, treedef = jax.tree.flatten(scenario)
         # The structure holds the static fields; functions print with their address.

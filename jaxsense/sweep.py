@@ -22,6 +22,9 @@ from jax.sharding import AxisType, NamedSharding, PartitionSpec
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._checks import check_memory
+from ._filtering import FilterRun, Gain, _simulate_filter
+from ._filtering import _check as _check_filter
+from ._filtering import _steps as filter_steps
 from ._guidance import SwitchingGuidance
 from ._problem import Scenario
 from ._simulate import Trajectory, fixed_steps, simulate_static
@@ -250,7 +253,9 @@ def run(
     *,
     mode: str = "auto",
     batch_size: int | None = None,
-) -> Trajectory:
+    gain: Gain | None = None,
+    prior: Float[Array, "n n"] | None = None,
+) -> Trajectory | FilterRun:
     """`simulate` every member of `batch` in one compiled call.
 
     Only the leaves that vary between members are batched (`split_shared`). `mode`:
@@ -266,11 +271,20 @@ def run(
 
     `keys` (one per member) is required when the batch has noise. Failed members carry
     their code in `Trajectory.result`; the others are unaffected.
+
+    With a `gain`, every member is a run of that filter instead (`simulate_filter`: the
+    averaged outputs, `prior` the covariance `Sigma_0` of the initial error), returned as
+    one batched `FilterRun`. The batch must carry the noise intensities (they set the
+    gains); without `keys` the runs are noise-free, on the fixed grid of `solver.dt`.
     """
     if mode not in MODES:
         raise ValueError(f"mode={mode!r} is invalid: choose one of {MODES}")
     if batch_size is not None and (not isinstance(batch_size, int) or batch_size < 1):
         raise ValueError(f"batch_size={batch_size!r} is invalid: need an integer >= 1 or None")
+    if gain is not None:
+        return _run_filters(batch, keys, mode, batch_size, gain, prior)
+    if prior is not None:
+        raise ValueError("prior is invalid without a gain: give gain=jaxsense.Gain(...)")
     if mode == "auto":
         adaptive = batch.noise is None and not batch.solver.fixed_step
         mode = "map" if adaptive and not _is_sharded(batch) else "vmap"
@@ -299,8 +313,46 @@ def _run(varying, shared, keys, mode, chunk, steps) -> Trajectory:
     return jax.lax.map(one, args, batch_size=chunk)
 
 
+def _run_filters(batch, keys, mode, chunk, gain, prior) -> FilterRun:
+    _check_filter(member(batch, 0), gain, prior)  # the kind and sizes every member shares
+    members = batch_size_of(batch)
+    at_once = members if mode in ("auto", "vmap") else min(members, chunk or 1)
+    n = batch.mesh.n_unknowns
+    per_member = batch.memory_estimate() + 8 * batch.num_saves * n
+    if gain.kind == "kalman":
+        per_member += 32 * n * n  # the Riccati matrix in each stage of a step
+    check_memory(
+        f"sweep.run of {members} filter members ({at_once} at once)",
+        at_once * per_member + members * batch.trajectory_bytes(),
+        "pass mode='map' with a smaller batch_size, or split the batch",
+    )
+    if keys is None:
+        size = batch_size_of(batch)
+        picks = sorted({0, size - 1, *range(0, size, max(1, size // 16))})
+        steps = max(filter_steps(member(batch, i)) for i in picks)
+    else:
+        steps = round(batch.t_final / batch.noise.time_step)
+    varying, shared = split_shared(batch)
+    prior = None if prior is None else jnp.asarray(prior, batch.sensors.positions.dtype)
+    return _run_filter_batch(varying, shared, keys, mode, chunk, steps, gain, prior)
+
+
+@eqx.filter_jit
+def _run_filter_batch(varying, shared, keys, mode, chunk, steps, gain, prior) -> FilterRun:
+    def one(args):
+        part, key = args
+        scenario = eqx.combine(part, shared)
+        return _simulate_filter(scenario, gain, key, prior, None, steps)
+
+    args = (varying, keys)
+    if mode == "map":
+        return jax.lax.map(one, args, batch_size=chunk)
+    return jax.vmap(one)(args)  # fixed steps: no lockstep loss
+
+
 def run_many(batches: Mapping[str, Scenario], keys: PRNGKeyArray | None = None, **options) -> dict:
-    """Several batches (e.g. one per policy kind), each as `run` does it."""
+    """Several batches (e.g. one per policy kind), each as `run` does it (`options`: those
+    of `run`, the same for every batch)."""
     return {name: run(b, keys, **options) for name, b in batches.items()}
 
 

@@ -66,6 +66,15 @@ CASES = [
     (["montecarlo", "--process-noise", "0", "--measurement-noise", "0"], "nothing is random"),
     (["montecarlo", "--policy", "case4"], "--policy"),
     (["montecarlo", "--out", "/proc/mc"], "--out"),
+    (["montecarlo", "--gain", "kalman"], "--outputs averaged"),
+    (["montecarlo", "--outputs", "averaged"], "Case 1"),
+    (["simulate", "--outputs", "averaged", "--policy", "case1"], "Case 1"),
+    (["montecarlo", "--prior-variance", "0.01"], "--outputs averaged"),
+    (["montecarlo", "--outputs", "averaged", "--gain-scale", "2"], "--gain-scale"),
+    (
+        ["montecarlo", "--outputs", "averaged", "--gain", "kalman", "--measurement-noise", "0"],
+        "measurement_intensity",
+    ),
     # sweep
     (["sweep", "--max-sensors", "0"], "--max-sensors"),
     (["sweep", "--max-sensors", "100000"], "GiB"),
@@ -73,6 +82,24 @@ CASES = [
     (["sweep", "--switch-periods", "0"], "--switch-periods"),
     (["sweep", "--half-width", "0.5"], "--half-width"),
     (["sweep", "--out", "/proc/sw"], "--out"),
+    (["sweep", "--gain", "kalman"], "--outputs averaged"),
+    (["sweep", "--process-noise", "0.1"], "--process-noise"),
+    (["sweep", "--outputs", "averaged"], "Case 1"),  # the default policies include case1
+    (
+        [
+            "sweep",
+            "--outputs",
+            "averaged",
+            "--policy",
+            "fixed",
+            "--measurement-noise",
+            "0",
+            "--gain",
+            "kalman",
+        ],
+        "measurement_intensity",
+    ),  # fmt: skip
+    (["sweep", "--outputs", "averaged", "--policy", "fixed", "--elements", "5000"], "5000"),
     # reproduce
     (["reproduce", "--runs", "1"], "--runs"),
     (["reproduce", "--out", "/proc/rep"], "--out"),

@@ -148,6 +148,42 @@ def test_montecarlo_without_noise_is_an_argument_error(tmp_path):
     assert not out.exists()
 
 
+def test_montecarlo_gain_runs_that_filter_from_prior_draws(tmp_path, capsys):
+    # `--outputs averaged --gain kalman --prior-variance v`: the CLI's ensemble is
+    # run_ensemble's with that gain and prior (whose statistics are checked against
+    # tr(M P) in test_filtering), and every run starts from its own draw of the error.
+    import jaxsense.montecarlo as montecarlo
+    from jaxsense import Gain, paper
+    from jaxsense._filtering import squared_exponential_prior
+    from jaxsense.cli import _config, build_parser
+
+    args = [
+        *MC_ARGS[:-3], "fixed", "--elements", "10", "--model-elements", "10",
+        "--outputs", "averaged", "--gain", "kalman", "--prior-variance", "0.01",
+    ]  # fmt: skip
+    assert main([*args, "--no-progress", "--out", str(tmp_path / "mc")]) == 0
+    capsys.readouterr()
+    payload = json.loads((tmp_path / "mc" / "montecarlo.json").read_text())
+    config = payload["config"]
+    assert (config["outputs"], config["gain"], config["prior_variance"]) == (
+        "averaged", "kalman", 0.01
+    )  # fmt: skip
+    record = payload["statistics"]["policies"]["fixed"]
+    assert record["failures"] == 0 and np.asarray(record["error_std"])[0] > 0
+
+    study = _config(build_parser().parse_args(args))
+    scenario = paper.make_scenario([0.5], "fixed", study, noisy=True)
+    prior = squared_exponential_prior(scenario.mesh, 0.01, 0.1)
+    ensemble = montecarlo.run_ensemble(
+        scenario, runs=4, seed=study.seed, chunk_size=2, gain=Gain("kalman"), prior=prior
+    )
+    stats = montecarlo.statistics(ensemble)
+    np.testing.assert_array_equal(record["error_mean"], np.asarray(stats.error_mean))
+    # and not the paper observer's ensemble of the same scenario and seeds
+    paper_runs = montecarlo.run_ensemble(scenario, runs=4, seed=study.seed, chunk_size=2)
+    assert not np.allclose(paper_runs.error_norms, ensemble.error_norms)
+
+
 SMALL = ["--elements", "20", "--t-final", "1", "--saves", "11"]
 
 

@@ -155,3 +155,40 @@ def test_sweep_rejects_unknown_policy(tmp_path):
     assert len(lines) == 1
     assert "argument --policy: invalid choice: 'nope'" in lines[0]
     assert not (tmp_path / "x").exists()
+
+
+def test_sweep_gain_members_equal_single_filter_runs(tmp_path, capsys):
+    # `--outputs averaged --gain kalman`: every member (padded slots, a gain axis) is the
+    # noise-free Kalman filter run of its unpadded scenario, with the prior's Pi(0). (Gains
+    # at which the saturated law stays smooth: at gamma = 10 it switches direction, and
+    # batched and single rounding part at 3e-5.)
+    from jaxsense import Gain
+    from jaxsense._filtering import simulate_filter, squared_exponential_prior
+    from jaxsense.cli import _config, build_parser, main
+
+    args = [
+        "sweep", "--policy", "case2-reversed", "--max-sensors", "2", "--gammas", "0.5", "1",
+        "--elements", "10", "--t-final", "1", "--saves", "6", "--outputs", "averaged",
+        "--gain", "kalman", "--prior-variance", "0.01",
+    ]  # fmt: skip
+    assert main([*args, "--out", str(tmp_path / "sw")]) == 0
+    capsys.readouterr()
+    payload = json.loads((tmp_path / "sw" / "sweep.json").read_text())
+    assert (payload["config"]["outputs"], payload["config"]["gain"]) == ("averaged", "kalman")
+    members = payload["members"]["case2-reversed"]
+    assert len(members) == 4 and all(m["result"] == 0 for m in members)
+    config = _config(build_parser().parse_args(args))
+    prior = squared_exponential_prior(paper.make_scenario([0.5], "fixed", config).mesh, 0.01, 0.1)
+    values = {}
+    for record in members:
+        count, gamma = record["sensors"], record["gamma"]
+        lo, hi = config.half_width, config.length - config.half_width
+        positions = lo + (hi - lo) * (np.arange(count) + 0.5) / count
+        member = dataclasses.replace(config, gamma=gamma)
+        scenario = paper.make_scenario(list(positions), "case2-reversed", member, noisy=True)
+        single = simulate_filter(scenario, Gain("kalman"), prior=prior)
+        np.testing.assert_allclose(
+            record["integrated_squared_error"], float(single.integrated_squared_error), rtol=1e-12
+        )
+        values[count, gamma] = record["integrated_squared_error"]
+    assert values[2, 1.0] < values[1, 1.0]  # a second sensor helps the filter

@@ -8,16 +8,15 @@ import pytest
 import scipy.linalg
 
 from jaxsense import FixedGuidance, Mesh, Scenario, Sensors
-from jaxsense._covariance import initial_error
 from jaxsense._filtering import (
     Gain,
-    _simulate_filter_jit,
     filter_error,
     output_matrix,
     simulate_filter,
     squared_exponential_prior,
 )
 from jaxsense.guidance import LyapunovGuidance, OpenLoopGuidance
+from jaxsense.montecarlo import run_ensemble
 from jaxsense.observer import Observer
 from jaxsense.problem import Noise
 
@@ -141,15 +140,10 @@ def test_monte_carlo_error_matches_the_filter_covariance(gain):
     # N(ebar_0, Sigma_0) against tr(M P): 4.5 standard errors at 10 correlated times (a
     # correct model fails with probability < 1e-4; the weak O(dt) bias measured ~0.3 % of
     # tr(M P), 0.4 standard errors here).
+    # The ensemble is montecarlo.run_ensemble's, the public path of `montecarlo --gain`.
     s = scenario(DRIFT)
     prediction = filter_error(s, gain, prior=PRIOR)
-    factor = jnp.linalg.cholesky(PRIOR + 1e-12 * jnp.eye(MESH.n_unknowns))
-    draws = jax.random.normal(jax.random.key(4), (RUNS, MESH.n_unknowns)) @ factor.T
-    keys = jax.random.split(jax.random.key(3), RUNS)
-    steps = round(s.t_final / NOISE.time_step)
-    runs = jax.vmap(lambda k, e: _simulate_filter_jit(s, gain, k, PRIOR, e, steps))(
-        keys, initial_error(s) + draws
-    )
+    runs = run_ensemble(s, runs=RUNS, seed=3, chunk_size=RUNS, gain=gain, prior=PRIOR)
     assert int(jnp.sum(runs.result != 0)) == 0
     squared = np.asarray(runs.error_norms) ** 2
     standard_error = squared.std(axis=0, ddof=1) / np.sqrt(RUNS)
