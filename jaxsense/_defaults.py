@@ -12,10 +12,13 @@ import dataclasses
 SOLVERS = ("etdrk4", "lawson4", "lawson3", "tsit5", "dopri5", "dopri8", "kvaerno5")
 
 POLICIES = ("fixed", "case1", "case2", "case2-reversed")  # the paper's study
-GUIDANCE_POLICIES = (*POLICIES, "rhc")  # every policy a scenario can be given by name
+# Every policy a scenario can be given by name. "case1-window": Case 1 with no jump longer
+# than max_speed * switch_period (SwitchingGuidance(max_jump=...); not in the paper).
+GUIDANCE_POLICIES = (*POLICIES, "case1-window", "rhc")
 POLICY_LABELS = {
     "fixed": "fixed",
     "case1": "Case 1 (3.5)",
+    "case1-window": "Case 1, jumps <= v_max dt (not in paper)",
     "case2": "Case 2 (3.16), as printed",
     "case2-reversed": "Case 2, reversed sign (not in paper)",
     "rhc": "receding-horizon gradient guidance (not in paper)",

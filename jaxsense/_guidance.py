@@ -126,13 +126,21 @@ class SwitchingGuidance(AbstractSwitchedGuidance):
     of the support: there `c = 0`, the output is pure noise `d v` of equal size at both
     ends, and a first-index argmax would always pick the left one (a systematic drift
     under noise). Without noise the ends never win, since `eps = 0` there.
+
+    With `max_jump` (not in the paper) the search is over the window `[s_i - w, s_i + w]`,
+    `w = min(max_jump, dxi)`: no jump is longer than `max_jump`, so with
+    `max_jump = v_max * switch_period` the sensors' mean speed is at most `v_max`
+    (the window-limited Case 1 of the comparison). `None`: the whole support (the paper).
     """
 
     switch_period: Float[ArrayLike, ""] | float
     search_points: int = eqx.field(static=True)
     max_switches: int | None = eqx.field(static=True)
+    max_jump: Float[ArrayLike, ""] | None
 
-    def __init__(self, switch_period=0.1, search_points: int = 201, max_switches=None):
+    def __init__(
+        self, switch_period=0.1, search_points: int = 201, max_switches=None, max_jump=None
+    ):
         # Without `max_switches` the period fixes the number of intervals (a shape), so it
         # stays a Python float, which `eqx.filter_jit` treats as static. With
         # `max_switches` it is an array leaf that a batch may vary.
@@ -142,9 +150,12 @@ class SwitchingGuidance(AbstractSwitchedGuidance):
             self.switch_period = float_leaf(switch_period)
         self.search_points = search_points
         self.max_switches = max_switches
+        self.max_jump = None if max_jump is None else float_leaf(max_jump)
 
     def __check_init__(self):
         check_scalar("switch_period", self.switch_period, positive=True)
+        if self.max_jump is not None:
+            check_scalar("max_jump", self.max_jump, positive=True)
         if self.max_switches is not None and (
             not isinstance(self.max_switches, int | np.integer) or self.max_switches < 1
         ):
@@ -191,8 +202,11 @@ class SwitchingGuidance(AbstractSwitchedGuidance):
         bounds: tuple[Array, Array],
         noise: Float[ArrayLike, " m"] = 0.0,
     ) -> Float[Array, " m"]:
-        """The argmax of (3.5) for every sensor."""
-        offsets = jnp.linspace(-1.0, 1.0, self.search_points) * shape.half_width
+        """The argmax of (3.5) for every sensor (over the window of `max_jump`)."""
+        window = shape.half_width
+        if self.max_jump is not None:
+            window = jnp.minimum(self.max_jump, window)
+        offsets = jnp.linspace(-1.0, 1.0, self.search_points) * window
         noise = jnp.broadcast_to(jnp.asarray(noise, positions.dtype), positions.shape)
         centre = self.search_points // 2
 
@@ -202,7 +216,7 @@ class SwitchingGuidance(AbstractSwitchedGuidance):
                 shape, noise_shape, position, candidates, evaluate(mesh, error, candidates), v
             )
             size = jnp.abs(eps)
-            interior = jnp.arange(self.search_points) % (self.search_points - 1) != 0
+            interior = jnp.abs(offsets) < shape.half_width  # not the support's ends
             admissible = interior & (candidates >= bounds[0]) & (candidates <= bounds[1])
             size = jnp.where(admissible, size, -jnp.inf)
             best = jnp.argmax(size)

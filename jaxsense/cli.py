@@ -285,6 +285,18 @@ def build_parser() -> argparse.ArgumentParser:
         prior_variance=FILTER_PRIOR_VARIANCE,
     )
     cmp.add_argument(
+        "--max-speeds",
+        type=_positive_float,
+        nargs="+",
+        default=None,
+        metavar="V",
+        help="also sweep the speed limit (noise-free): Case 1 both ways, the tuned Case 2, the "
+        "optimal path from the placement and the receding horizon at every V (the paper "
+        "comparison: comparison_speeds.png and speed_sweep in comparison.json); with --gain "
+        "scaled or kalman, the speeds of the filter comparison's sweep (default there "
+        "0.05 0.1 0.2 0.4 2)",
+    )
+    cmp.add_argument(
         "--train-runs",
         type=_int_at_least(2),
         default=32,
@@ -850,6 +862,8 @@ def _compare(args) -> int:
         )
     out: Path = args.out
     names = [n for n in COMPARISON_FILES if not (args.no_noise and n == "comparison_noisy.png")]
+    if args.max_speeds:
+        names.append("comparison_speeds.png")
     _prepare_output(out, names, args.force)
     config = _config(args)
     paper.check_config(
@@ -881,6 +895,19 @@ def _compare(args) -> int:
     )
     summary = comparison.summarise_comparison(config, results)
     summary["design_settings"] = dataclasses.asdict(settings)
+    if args.max_speeds:
+        placements = {
+            layout: entry["designs"]["placement"]["positions"]
+            for layout, entry in results["noise-free"].items()
+        }  # the comparison's noise-free placement: it does not depend on v_max
+        summary["speed_sweep"] = comparison.speed_sweep(
+            config,
+            settings,
+            layouts=layouts,
+            speeds=args.max_speeds,
+            placements=placements,
+            progress=progress,
+        )
     out.mkdir(parents=True, exist_ok=True)
     figures = {"comparison_noise_free.png": plot.figure_comparison(summary, "noise-free")}
     if not args.no_noise:
@@ -890,13 +917,20 @@ def _compare(args) -> int:
     ratios.tight_layout()
     figures["comparison_ratios.png"] = ratios
     figures["comparison_designs.png"] = plot.figure_design_histories(summary)
+    if args.max_speeds:
+        figures["comparison_speeds.png"] = plot.figure_speed_sweep(
+            summary["speed_sweep"], summary["labels"]
+        )
     _save_figures(out, figures)
     summary["wall_time_s"] = time.perf_counter() - start
     summary["versions"] = {"jax": jax.__version__, "jaxsense": __version__}
     write_text(out / "comparison.json", json.dumps(summary, indent=1) + "\n")
-    write_text(out / "comparison.md", comparison.comparison_table(summary))
+    table = comparison.comparison_table(summary)
+    if args.max_speeds:
+        table += "\n" + comparison.speed_sweep_table(summary["speed_sweep"])
+    write_text(out / "comparison.md", table)
     shutil.rmtree(out / PARTS, ignore_errors=True)
-    print(comparison.comparison_table(summary))
+    print(table)
     print(
         f"wrote comparison.json, comparison.md and {len(figures)} figures to {out} in "
         f"{summary['wall_time_s']:.0f} s"
@@ -928,6 +962,8 @@ def _compare_filters(args) -> int:
         train_runs=args.train_runs,
         test_runs=config.runs,
     )
+    if args.max_speeds:
+        settings = dataclasses.replace(settings, speeds=tuple(args.max_speeds))
     for positions in layouts.values():  # every check before any compute
         base = filter_comparison.honest_scenario(positions, config)
         filter_comparison.check(base, gain, settings, config)

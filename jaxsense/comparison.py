@@ -6,7 +6,8 @@ policy the same speed limit `v_max` (`StudyConfig.max_speed`):
 - fixed sensors at the initial positions, and at the optimal placement;
 - Case 1 with the period `dxi / v_max`, so that no jump (at most `dxi`) is longer than
   `v_max` times the period it is held for (the jump itself stays instantaneous, as in
-  the paper: an advantage to Case 1);
+  the paper: an advantage to Case 1), and the window-limited Case 1: the period
+  `WINDOW_PERIOD` (shorter) and no jump longer than `v_max * WINDOW_PERIOD`;
 - Case 2 as printed and reversed, the velocity saturated at `+-v_max`, and the reversed
   law with its gain tuned (over `TUNED_GAINS`, noise-free) under that saturation;
 - the optimal open-loop path (from the initial positions, and from the optimal placement)
@@ -17,10 +18,13 @@ reduced model of `StudyConfig.model_elements`; every policy is evaluated on the 
 mesh. Noise-free, the designs minimise the realised `∫ ||e||^2 dt` from the paper's known
 initial condition; with noise, the expected `∫ tr(M P) dt`. Noisy runs share their seeds
 across policies, so paired differences are reported.
+
+`speed_sweep` repeats the speed-limited policies, noise-free, at other speed limits.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -50,6 +54,7 @@ COMPARED = (
     "fixed",
     "fixed-optimal",
     "case1",
+    "case1-window",
     "case2",
     "case2-reversed",
     "case2-reversed-tuned",
@@ -61,6 +66,7 @@ LABELS = {
     "fixed": "fixed, initial positions",
     "fixed-optimal": "fixed, optimal placement",
     "case1": "Case 1 (3.5), period dxi/v_max",
+    "case1-window": "Case 1, period 0.1, jumps <= v_max * 0.1",
     "case2": "Case 2 (3.16) as printed, |v| <= v_max",
     "case2-reversed": "Case 2 reversed, |v| <= v_max",
     "case2-reversed-tuned": "Case 2 reversed, gain tuned, |v| <= v_max",
@@ -68,10 +74,15 @@ LABELS = {
     "open-loop-placed": "optimal open-loop path from the optimal placement",
     "rhc": "receding-horizon gradient guidance",
 }
-# "The best of the paper's policies" is the best of these: the paper's laws and the
-# reversed Case 2 with its gain tuned under the speed limit.
-PAPER = (*POLICIES, "case2-reversed-tuned")
+# "The best of the paper's policies" is the best of these: the paper's laws and their
+# variants under the speed limit (the window-limited Case 1, the reversed Case 2 with its
+# gain tuned).
+PAPER = (*POLICIES, "case1-window", "case2-reversed-tuned")
 TUNED_GAINS = (1.0, 3.0, 10.0, 30.0, 100.0)
+# The window-limited Case 1 jumps every WINDOW_PERIOD by at most v_max * WINDOW_PERIOD:
+# the issue's shorter period, at which the unlimited law (jumps across the support, as
+# at v_max >= dxi / WINDOW_PERIOD = 1) beats every policy limited to v_max = 0.2.
+WINDOW_PERIOD = 0.1
 PREDICTABLE = (
     "fixed",
     "fixed-optimal",
@@ -103,6 +114,9 @@ def paper_laws(config: StudyConfig, tuned_gain: float) -> dict[str, AbstractGuid
     return {
         "fixed": FixedGuidance(),
         "case1": SwitchingGuidance(config.half_width / config.max_speed, config.search_points),
+        "case1-window": SwitchingGuidance(
+            WINDOW_PERIOD, config.search_points, max_jump=config.max_speed * WINDOW_PERIOD
+        ),
         "case2": LyapunovGuidance(config.gamma, max_speed=config.max_speed),
         "case2-reversed": LyapunovGuidance(config.gamma, reverse=True, max_speed=config.max_speed),
         "case2-reversed-tuned": LyapunovGuidance(
@@ -279,6 +293,127 @@ def run_comparison(
                 "results": results,
             }
     return out
+
+
+# The v_max sweep: 2.0 is 10x the study's limit, beyond what the designs use (the sweep
+# reports the largest speed of each optimal path) and, for Case 1, beyond the support
+# (the window-limited law is then the unlimited one at WINDOW_PERIOD).
+SPEEDS = (0.05, 0.1, 0.2, 0.4, 2.0)
+SPEED_SWEPT = ("case1", "case1-window", "case2-reversed-tuned", "open-loop-placed", "rhc")
+
+
+def speed_sweep(
+    config: StudyConfig = DEFAULT_CONFIG,
+    settings: DesignSettings = DesignSettings(),
+    *,
+    layouts: dict[str, tuple[float, ...]] = SENSOR_LAYOUTS,
+    speeds: Iterable[float] = SPEEDS,
+    placements: dict[str, Iterable[float]] | None = None,
+    progress: Callable[[Iterable, str], Iterable] = lambda it, desc: it,
+) -> dict:
+    """The noise-free `∫ ||e||^2 dt` of the speed-limited policies (`SPEED_SWEPT`, as in
+    `design_scenarios`) at every speed limit of `speeds`, and of the optimal placement.
+
+    Per speed the reversed Case 2 is tuned again over `TUNED_GAINS`, the path from the
+    optimal placement is optimised again (Adam's step on `u`, `v = v_max tanh u`, scaled
+    by `config.max_speed / v_max`, so that its first step changes the velocities as much
+    at every limit) and the receding horizon planned again. The placement does not depend
+    on the limit: it is optimised once per layout, or taken from `placements` (e.g. the
+    comparison's own). Returns JSON-ready numbers.
+    """
+    speeds = [float(v) for v in speeds]
+    for v in speeds:
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"max_speeds contains {v!r}: need finite speeds > 0")
+    placements = dict(placements or {})
+    out: dict = {"speeds": speeds, "window_period": WINDOW_PERIOD, "layouts": {}}
+    for layout, positions in layouts.items():
+        positions = list(positions)
+        base = make_scenario(positions, "fixed", config)
+        if layout not in placements:
+            placements[layout] = optimal_placement(
+                base,
+                placement_starts(positions, config),
+                objective="realised",
+                iterations=settings.placement_iterations,
+                learning_rate=settings.placement_learning_rate,
+                model_elements=config.model_elements,
+                progress=lambda it, desc=f"placement, {layout}": progress(it, desc),
+            ).positions
+        placed = eqx.tree_at(lambda s: s.sensors.positions, base, np.asarray(placements[layout]))
+        entry = {
+            "placement": np.asarray(placements[layout]).tolist(),
+            "fixed-optimal": _realised(placed, f"fixed-optimal, {layout}"),
+            "speeds": {},
+        }
+        for v in progress(speeds, f"v_max sweep, {layout}"):
+            limited = dataclasses.replace(config, max_speed=v)
+            tuning = tune_reversed_case2(positions, limited)
+            tuned_gain = min(tuning, key=tuning.get)
+            laws = paper_laws(limited, tuned_gain)
+            values = {
+                name: _realised(_with_policy(base, laws[name]), f"{name}, v_max={v:g}, {layout}")
+                for name in ("case1", "case1-window", "case2-reversed-tuned")
+            }
+            path = optimal_path(
+                placed,
+                max_speed=v,
+                knots=settings.path_knots,
+                objective="realised",
+                iterations=settings.path_iterations,
+                learning_rate=settings.path_learning_rate * config.max_speed / v,
+                model_elements=config.model_elements,
+            )
+            values["open-loop-placed"] = _realised(
+                _with_policy(placed, path.policy), f"path, v_max={v:g}, {layout}"
+            )
+            rhc = plan(_with_policy(base, make_policy("rhc", limited)))
+            values["rhc"] = _realised(_with_policy(base, rhc), f"rhc, v_max={v:g}, {layout}")
+            entry["speeds"][repr(v)] = {
+                "integrated_squared_error": values,
+                "case2_reversed_tuned_gain": tuned_gain,
+                "path_largest_speed": float(np.abs(np.asarray(path.policy.knot_velocities)).max()),
+                "rhc_largest_speed": float(np.abs(np.asarray(rhc.knot_velocities)).max()),
+            }
+        out["layouts"][layout] = entry
+    return out
+
+
+def _realised(scenario: Scenario, what: str) -> float:
+    trajectory = simulate(scenario, throw=False)
+    check_success(trajectory, what)
+    return float(trajectory.integrated_squared_error)
+
+
+def speed_sweep_table(sweep: dict) -> str:
+    """`speed_sweep`'s numbers as Markdown: one table per layout, a column per speed."""
+    lines = []
+    columns = [f"{v:g}" for v in sweep["speeds"]]
+    for layout, entry in sweep["layouts"].items():
+        rows = entry["speeds"]
+        lines += [
+            f"### v_max sweep, noise-free, {layout} (∫‖e‖²dt)",
+            "",
+            f"Fixed sensors at the optimal placement {entry['placement']}: "
+            f"{entry['fixed-optimal']:.5f} at every v_max.",
+            "",
+            "| policy | " + " | ".join(f"v_max = {c}" for c in columns) + " |",
+            "|---|" + "---|" * len(columns),
+        ]
+        for name in SPEED_SWEPT:
+            cells = [
+                f"{rows[repr(v)]['integrated_squared_error'][name]:.5f}" for v in sweep["speeds"]
+            ]
+            lines.append(f"| {LABELS[name]} | " + " | ".join(cells) + " |")
+        for key, label in (
+            ("case2_reversed_tuned_gain", "tuned Case 2 gain γ"),
+            ("path_largest_speed", "largest speed of the path"),
+            ("rhc_largest_speed", "largest speed of the receding horizon"),
+        ):
+            cells = [f"{rows[repr(v)][key]:.3g}" for v in sweep["speeds"]]
+            lines.append(f"| *{label}* | " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
 
 
 def summarise_comparison(config: StudyConfig, comparison: dict) -> dict:

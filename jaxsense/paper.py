@@ -39,7 +39,7 @@ from .report import paired_difference
 
 
 def make_policy(name: str, config: StudyConfig = StudyConfig()) -> AbstractGuidance:
-    """The guidance policy called `name` (one of `POLICIES`) with the config's gains.
+    """The guidance policy called `name` (one of `GUIDANCE_POLICIES`) with the config's gains.
 
     Both gains are validated whichever policy is asked for, so a bad value is reported
     even when this policy would not use it.
@@ -50,6 +50,9 @@ def make_policy(name: str, config: StudyConfig = StudyConfig()) -> AbstractGuida
         return FixedGuidance()
     if name == "case1":
         return switching
+    if name == "case1-window":
+        jump = config.max_speed * config.switch_period
+        return SwitchingGuidance(config.switch_period, config.search_points, max_jump=jump)
     if name in ("case2", "case2-reversed"):
         return LyapunovGuidance(config.gamma, reverse=name == "case2-reversed")
     if name == "rhc":

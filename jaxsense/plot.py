@@ -17,6 +17,7 @@ from .report import paired_difference
 STYLES = {
     "fixed": {"color": "k", "linestyle": "-"},
     "case1": {"color": "tab:blue", "linestyle": "--"},
+    "case1-window": {"color": "tab:cyan", "linestyle": "--"},
     "case2": {"color": "tab:red", "linestyle": ":"},
     "case2-reversed": {"color": "tab:gray", "linestyle": "-."},
     "case2-reversed-tuned": {"color": "tab:olive", "linestyle": "-."},
@@ -91,7 +92,7 @@ def plot_sensor_paths(by_policy: dict, policies, ax=None, *, legend: bool = True
         tr = by_policy[policy]["trajectory"]
         paths = np.asarray(tr.sensor_positions)
         style = dict(STYLES[policy])
-        drawstyle = "steps-post" if policy == "case1" else "default"
+        drawstyle = "steps-post" if policy.startswith("case1") else "default"
         for k in range(paths.shape[1]):
             (line,) = ax.plot(
                 tr.times,
@@ -470,7 +471,7 @@ def figure_comparison(summary: dict, setting: str):
             t = np.asarray(row["t"])
             axes[0, column].plot(t, row["error_l2"], label=summary["labels"][name], **style)
             paths = np.asarray(row["sensor_positions"])
-            drawstyle = "steps-post" if name == "case1" else "default"
+            drawstyle = "steps-post" if name.startswith("case1") else "default"
             for k in range(paths.shape[1]):
                 axes[1, column].plot(t, paths[:, k], drawstyle=drawstyle, **style)
         mean = "mean " if setting == "noisy" else ""
@@ -535,7 +536,7 @@ def figure_space_time(by_policy: dict, layout: str):
             points, times, np.abs(errors), cmap="viridis", norm=norm, shading="auto"
         )
         paths = np.asarray(tr.sensor_positions)
-        drawstyle = "steps-post" if name == "case1" else "default"
+        drawstyle = "steps-post" if name.startswith("case1") else "default"
         for k in range(paths.shape[1]):
             ax.plot(paths[:, k], times, color="w", linewidth=1.4, drawstyle=drawstyle)
         ax.set_title(POLICY_LABELS[name], fontsize="small")
@@ -592,4 +593,28 @@ def figure_filter_comparison(summary: dict):
         row[1].set_title(f"{layout}: optimal path from the optimal placement")
         row[1].grid(alpha=0.3)
     _legend_below(fig, axes, ncol=len(gains))
+    return fig
+
+
+def figure_speed_sweep(sweep: dict, labels: dict[str, str]):
+    """`comparison.speed_sweep`: each speed-limited policy's noise-free ∫‖e‖²dt against the
+    speed limit (log speed), one panel per layout; the optimal placement (no motion) as a
+    horizontal line."""
+    layouts = sweep["layouts"]
+    fig, axes = plt.subplots(1, len(layouts), figsize=(6 * len(layouts), 4.5), squeeze=False)
+    speeds = sweep["speeds"]
+    for ax, (layout, entry) in zip(axes[0], layouts.items(), strict=True):
+        rows = entry["speeds"]
+        names = list(rows[repr(speeds[0])]["integrated_squared_error"])
+        for name in names:
+            values = [rows[repr(v)]["integrated_squared_error"][name] for v in speeds]
+            style = dict(STYLES[name], marker="o")
+            ax.plot(speeds, values, label=labels[name], **style)
+        ax.axhline(entry["fixed-optimal"], label=labels["fixed-optimal"], **STYLES["fixed-optimal"])
+        ax.set_xscale("log")
+        ax.set_xlabel("speed limit v_max")
+        ax.set_title(f"{layout}, noise-free")
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("∫‖e‖²dt")
+    _legend_below(fig, axes)
     return fig

@@ -87,7 +87,9 @@ def stack(scenarios: Sequence[Scenario]) -> Scenario:
 
 
 def _with_max_switches(policy: SwitchingGuidance, count: int) -> SwitchingGuidance:
-    return SwitchingGuidance(policy.switch_period, policy.search_points, max_switches=count)
+    return SwitchingGuidance(
+        policy.switch_period, policy.search_points, max_switches=count, max_jump=policy.max_jump
+    )
 
 
 def batch_size(batch: Scenario) -> int:

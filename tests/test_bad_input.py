@@ -113,6 +113,8 @@ CASES = [
     (["compare", "--out", "/proc/cmp"], "--out"),
     (["compare", "--runs", "100000000"], "GiB"),
     (["compare", "--prior-variance", "0.5"], "--prior-variance"),
+    (["compare", "--max-speeds", "0"], "--max-speeds"),
+    (["compare", "--max-speeds", "inf"], "--max-speeds"),
     # compare --gain: the filter comparison
     (["compare", "--gain", "kalman", "--no-noise"], "--no-noise"),
     (["compare", "--gain", "kalman", "--gain-scale", "2"], "--gain-scale"),

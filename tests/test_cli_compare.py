@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from jaxsense.cli import COMPARISON_FILES
-from jaxsense.comparison import COMPARED, PAPER
+from jaxsense.comparison import COMPARED, PAPER, SPEED_SWEPT, TUNED_GAINS
 
 TINY = ["--elements", "12", "--model-elements", "8", "--t-final", "1", "--saves", "11"]
 
@@ -35,6 +35,9 @@ def compared(tmp_path_factory):
         "2",
         "--path-iterations",
         "2",
+        "--max-speeds",
+        "0.1",
+        "0.2",
         *TINY,
     )
     assert done.returncode == 0, done.stderr
@@ -59,9 +62,10 @@ def test_compare_writes_the_table_and_figures(compared):
         assert values[best] == min(values[p] for p in PAPER)
         for p, row in entry["policies"].items():
             assert row["vs_best_paper_policy"] == pytest.approx(values[p] / values[best])
-        # the speed limit holds for every moving policy but Case 1 (which jumps)
+        # the speed limit holds for every moving policy but Case 1 (which jumps); the
+        # window-limited Case 1 jumps once per save interval (0.1), by at most 0.2 * 0.1
         moving = ("case2", "case2-reversed", "case2-reversed-tuned", "open-loop", "rhc")
-        for p in (*moving, "open-loop-placed"):
+        for p in (*moving, "open-loop-placed", "case1-window"):
             paths = np.asarray(entry["policies"][p]["sensor_positions"])
             speed = np.abs(np.diff(paths, axis=0)) / np.diff(entry["policies"][p]["t"])[:, None]
             assert speed.max() <= 0.2 * (1 + 1e-9), p
@@ -73,6 +77,31 @@ def test_compare_writes_the_table_and_figures(compared):
             )
     assert "optimal open-loop path" in (out / "comparison.md").read_text()
     assert "wrote comparison.json" in done.stdout
+
+
+@pytest.mark.slow
+def test_compare_max_speeds_sweeps_the_speed_limited_policies(compared):
+    out, _ = compared
+    summary = json.loads((out / "comparison.json").read_text())
+    sweep = summary["speed_sweep"]
+    assert sweep["speeds"] == [0.1, 0.2] and sweep["window_period"] == 0.1
+    entry = sweep["layouts"]["one sensor"]
+    table = summary["settings"]["noise-free"]["one sensor"]
+    # the placement is the comparison's, and at the comparison's own limit (0.2) every
+    # policy is designed as in its table: the same numbers
+    assert entry["placement"] == table["designs"]["placement"]["positions"]
+    assert entry["fixed-optimal"] == table["policies"]["fixed-optimal"]["integrated_squared_error"]
+    at_limit = entry["speeds"]["0.2"]
+    for name in SPEED_SWEPT:
+        assert at_limit["integrated_squared_error"][name] == pytest.approx(
+            table["policies"][name]["integrated_squared_error"], rel=1e-9
+        ), name
+    for v, row in entry["speeds"].items():
+        assert row["path_largest_speed"] <= float(v) * (1 + 1e-12)
+        assert row["rhc_largest_speed"] <= float(v) * (1 + 1e-12)
+        assert row["case2_reversed_tuned_gain"] in TUNED_GAINS
+    assert (out / "comparison_speeds.png").stat().st_size > 10_000
+    assert "v_max sweep, noise-free, one sensor" in (out / "comparison.md").read_text()
 
 
 @pytest.mark.slow
