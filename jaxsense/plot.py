@@ -596,25 +596,37 @@ def figure_filter_comparison(summary: dict):
     return fig
 
 
+def plot_against_speed(
+    speeds, values: dict[str, list[float]], labels: dict[str, str], reference=None, ax=None
+):
+    """One line per policy, `values[name][i]` at `speeds[i]` (log speed axis, styles of
+    `STYLES`), and `reference = (name, value)` as a horizontal line."""
+    ax = _axes(ax)
+    lines = [
+        ax.plot(speeds, heights, label=labels[name], **dict(STYLES[name], marker="o"))[0]
+        for name, heights in values.items()
+    ]
+    if reference is not None:
+        name, value = reference
+        lines.append(ax.axhline(value, label=labels[name], **STYLES[name]))
+    ax.set_xscale("log")
+    ax.set_xlabel("speed limit v_max")
+    ax.grid(alpha=0.3)
+    return lines
+
+
 def figure_speed_sweep(sweep: dict, labels: dict[str, str]):
     """`comparison.speed_sweep`: each speed-limited policy's noise-free ∫‖e‖²dt against the
-    speed limit (log speed), one panel per layout; the optimal placement (no motion) as a
-    horizontal line."""
+    speed limit, one panel per layout; the optimal placement (no motion) as a line."""
     layouts = sweep["layouts"]
     fig, axes = plt.subplots(1, len(layouts), figsize=(6 * len(layouts), 4.5), squeeze=False)
     speeds = sweep["speeds"]
     for ax, (layout, entry) in zip(axes[0], layouts.items(), strict=True):
-        rows = entry["speeds"]
-        names = list(rows[repr(speeds[0])]["integrated_squared_error"])
-        for name in names:
-            values = [rows[repr(v)]["integrated_squared_error"][name] for v in speeds]
-            style = dict(STYLES[name], marker="o")
-            ax.plot(speeds, values, label=labels[name], **style)
-        ax.axhline(entry["fixed-optimal"], label=labels["fixed-optimal"], **STYLES["fixed-optimal"])
-        ax.set_xscale("log")
-        ax.set_xlabel("speed limit v_max")
+        rows = [entry["speeds"][repr(v)]["integrated_squared_error"] for v in speeds]
+        values = {name: [row[name] for row in rows] for name in rows[0]}
+        reference = ("fixed-optimal", entry["fixed-optimal"])
+        plot_against_speed(speeds, values, labels, reference, ax=ax)
         ax.set_title(f"{layout}, noise-free")
-        ax.grid(alpha=0.3)
     axes[0, 0].set_ylabel("∫‖e‖²dt")
     _legend_below(fig, axes)
     return fig

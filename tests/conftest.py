@@ -1,5 +1,7 @@
 """Test configuration: float64 everywhere, before any array is created."""
 
+import subprocess
+
 import jax
 import pytest
 
@@ -19,3 +21,22 @@ def _release_compiled_programs():
     # share no compiled programs, so the cache is dropped after each.
     yield
     jax.clear_caches()
+
+
+@pytest.fixture
+def cli(capsys):
+    """`jaxsense.cli.main` in-process, answered like `subprocess.run`: a
+    `CompletedProcess` with the exit code and the captured stdout and stderr (the CLI's
+    errors are checked without paying a new interpreter's JAX import each time)."""
+    from jaxsense.cli import main
+
+    def run(*args):
+        capsys.readouterr()  # drop what earlier calls printed
+        try:
+            code = main(list(args))
+        except SystemExit as exit_:  # argparse's own refusals
+            code = exit_.code
+        captured = capsys.readouterr()
+        return subprocess.CompletedProcess(list(args), code, captured.out, captured.err)
+
+    return run

@@ -105,15 +105,15 @@ def test_compare_max_speeds_sweeps_the_speed_limited_policies(compared):
 
 
 @pytest.mark.slow
-def test_compare_refuses_to_overwrite(compared):
+def test_compare_refuses_to_overwrite(compared, cli):
     out, _ = compared
-    done = run_cli("compare", "--out", str(out), "--no-noise", *TINY)
+    done = cli("compare", "--out", str(out), "--no-noise", *TINY)
     assert done.returncode == 2
     assert "refusing to overwrite" in done.stderr and "--force" in done.stderr
 
 
-def test_compare_refuses_a_design_model_finer_than_the_mesh(tmp_path):
-    done = run_cli(
+def test_compare_refuses_a_design_model_finer_than_the_mesh(tmp_path, cli):
+    done = cli(
         "compare", "--out", str(tmp_path / "c"), "--elements", "12", "--model-elements", "20"
     )
     assert done.returncode == 2

@@ -125,9 +125,9 @@ def test_montecarlo_writes_its_files(montecarlo_dir):
     assert np.asarray(stats["policies"]["case2"]["position_std"])[-1, 0] > 0
 
 
-def test_montecarlo_refuses_to_overwrite(montecarlo_dir):
+def test_montecarlo_refuses_to_overwrite(montecarlo_dir, cli):
     before = {p.name: p.read_bytes() for p in montecarlo_dir.iterdir()}
-    done = run_cli(*MC_ARGS, "--out", str(montecarlo_dir))
+    done = cli(*MC_ARGS, "--out", str(montecarlo_dir))
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1, done.stderr
@@ -135,11 +135,9 @@ def test_montecarlo_refuses_to_overwrite(montecarlo_dir):
     assert {p.name: p.read_bytes() for p in montecarlo_dir.iterdir()} == before
 
 
-def test_montecarlo_without_noise_is_an_argument_error(tmp_path):
+def test_montecarlo_without_noise_is_an_argument_error(tmp_path, cli):
     out = tmp_path / "none"
-    done = run_cli(
-        "montecarlo", "--process-noise", "0", "--measurement-noise", "0", "--out", str(out)
-    )
+    done = cli("montecarlo", "--process-noise", "0", "--measurement-noise", "0", "--out", str(out))
     assert done.returncode == 2
     assert done.stderr.strip().splitlines() == [
         "jaxsense montecarlo: error: --process-noise and --measurement-noise are both 0: "

@@ -135,10 +135,10 @@ def test_sweep_member_equals_simulate(swept):
 
 
 @needs_sweep
-def test_sweep_refuses_to_overwrite(swept):
+def test_sweep_refuses_to_overwrite(swept, cli):
     out, _ = swept
     before = {name: (out / name).read_bytes() for name in SWEEP_FILES}
-    done = run_cli(*ARGS, "--out", str(out))
+    done = cli(*ARGS, "--out", str(out))
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1
@@ -148,8 +148,8 @@ def test_sweep_refuses_to_overwrite(swept):
     assert {name: (out / name).read_bytes() for name in SWEEP_FILES} == before
 
 
-def test_sweep_rejects_unknown_policy(tmp_path):
-    done = run_cli("sweep", "--policy", "nope", "--out", str(tmp_path / "x"))
+def test_sweep_rejects_unknown_policy(tmp_path, cli):
+    done = cli("sweep", "--policy", "nope", "--out", str(tmp_path / "x"))
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1
