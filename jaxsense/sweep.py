@@ -277,7 +277,9 @@ def run(
     With a `gain`, every member is a run of that filter instead (`simulate_filter`: the
     averaged outputs, `prior` the covariance `Sigma_0` of the initial error), returned as
     one batched `FilterRun`. The batch must carry the noise intensities (they set the
-    gains); without `keys` the runs are noise-free, on the fixed grid of `solver.dt`.
+    gains); without `keys` the runs are noise-free, on the fixed grid of `solver.dt`. Every
+    member starts from the known error `ebar_0` (the prior sets the Kalman filter's
+    `Pi(0)`); runs from draws of the prior are `montecarlo.run_ensemble`'s.
     """
     if mode not in MODES:
         raise ValueError(f"mode={mode!r} is invalid: choose one of {MODES}")
