@@ -13,7 +13,8 @@ SOLVERS = ("etdrk4", "lawson4", "lawson3", "tsit5", "dopri5", "dopri8", "kvaerno
 
 POLICIES = ("fixed", "case1", "case2", "case2-reversed")  # the paper's study
 # Every policy a scenario can be given by name. "case1-window": Case 1 with no jump longer
-# than max_speed * switch_period (SwitchingGuidance(max_jump=...); not in the paper).
+# than max_speed * switch_period (SwitchingGuidance(max_speed=...); not in the paper; at
+# the defaults, 0.2 * 0.5 = dxi, it is the paper's Case 1: give a shorter --switch-period).
 GUIDANCE_POLICIES = (*POLICIES, "case1-window", "rhc")
 POLICY_LABELS = {
     "fixed": "fixed",

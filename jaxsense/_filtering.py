@@ -243,7 +243,8 @@ def _check(scenario: Scenario, gain: Gain, prior) -> None:
             f"model_elements={policy.model_elements} is invalid with a prior here: the prior "
             "is given on the scenario's mesh, and the receding-horizon plan is made on its "
             "model's; plan first with plan_filter(scenario, gain, prior_on_the_model_mesh) "
-            "and follow the returned path, or set model_elements=None"
+            "and follow the returned path, or set model_elements=None (on the command line: "
+            "--model-elements equal to --elements)"
         )
 
 

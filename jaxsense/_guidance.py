@@ -127,19 +127,20 @@ class SwitchingGuidance(AbstractSwitchedGuidance):
     ends, and a first-index argmax would always pick the left one (a systematic drift
     under noise). Without noise the ends never win, since `eps = 0` there.
 
-    With `max_jump` (not in the paper) the search is over the window `[s_i - w, s_i + w]`,
-    `w = min(max_jump, dxi)`: no jump is longer than `max_jump`, so with
-    `max_jump = v_max * switch_period` the sensors' mean speed is at most `v_max`
-    (the window-limited Case 1 of the comparison). `None`: the whole support (the paper).
+    With `max_speed` (not in the paper) the search is over the window `[s_i - w, s_i + w]`,
+    `w = min(max_speed * switch_period, dxi)`: no jump is longer than `max_speed` times the
+    period it is held for, so the sensors' mean speed is at most `max_speed` (the
+    window-limited Case 1 of the comparison; the bound follows the period when a batch
+    varies it). `None`: the whole support (the paper).
     """
 
     switch_period: Float[ArrayLike, ""] | float
     search_points: int = eqx.field(static=True)
     max_switches: int | None = eqx.field(static=True)
-    max_jump: Float[ArrayLike, ""] | None
+    max_speed: Float[ArrayLike, ""] | None
 
     def __init__(
-        self, switch_period=0.1, search_points: int = 201, max_switches=None, max_jump=None
+        self, switch_period=0.1, search_points: int = 201, max_switches=None, max_speed=None
     ):
         # Without `max_switches` the period fixes the number of intervals (a shape), so it
         # stays a Python float, which `eqx.filter_jit` treats as static. With
@@ -150,12 +151,12 @@ class SwitchingGuidance(AbstractSwitchedGuidance):
             self.switch_period = float_leaf(switch_period)
         self.search_points = search_points
         self.max_switches = max_switches
-        self.max_jump = None if max_jump is None else float_leaf(max_jump)
+        self.max_speed = None if max_speed is None else float_leaf(max_speed)
 
     def __check_init__(self):
         check_scalar("switch_period", self.switch_period, positive=True)
-        if self.max_jump is not None:
-            check_scalar("max_jump", self.max_jump, positive=True)
+        if self.max_speed is not None:
+            check_scalar("max_speed", self.max_speed, positive=True)
         if self.max_switches is not None and (
             not isinstance(self.max_switches, int | np.integer) or self.max_switches < 1
         ):
@@ -202,10 +203,10 @@ class SwitchingGuidance(AbstractSwitchedGuidance):
         bounds: tuple[Array, Array],
         noise: Float[ArrayLike, " m"] = 0.0,
     ) -> Float[Array, " m"]:
-        """The argmax of (3.5) for every sensor (over the window of `max_jump`)."""
+        """The argmax of (3.5) for every sensor (over the window of `max_speed`)."""
         window = shape.half_width
-        if self.max_jump is not None:
-            window = jnp.minimum(self.max_jump, window)
+        if self.max_speed is not None:
+            window = jnp.minimum(self.max_speed * self.switch_period, window)
         offsets = jnp.linspace(-1.0, 1.0, self.search_points) * window
         noise = jnp.broadcast_to(jnp.asarray(noise, positions.dtype), positions.shape)
         centre = self.search_points // 2

@@ -160,6 +160,15 @@ def _filter_gain(args):
                 "use --outputs averaged"
             )
         return None
+    policies = args.policy if isinstance(args.policy, list) else [args.policy]
+    switched = [policy for policy in policies if policy.startswith("case1")]
+    if switched:
+        allowed = [p for p in GUIDANCE_POLICIES if not p.startswith("case1")]
+        raise ValueError(
+            f"--policy {' '.join(switched)} is invalid with --outputs averaged: Case 1 jumps to "
+            "the largest distributed output error, which averaged outputs do not measure; "
+            f"give --policy from {allowed}"
+        )
     return _gain(args)
 
 
@@ -318,8 +327,10 @@ def build_parser() -> argparse.ArgumentParser:
         choices=GUIDANCE_POLICIES,
         default="fixed",
         help="guidance policy: fixed sensors, Case 1 (3.5), Case 2 (3.16) as "
-        "printed, Case 2 with the sign reversed, or receding-horizon gradient guidance "
-        "(rhc: plans on the expected error, |v| <= --max-speed)",
+        "printed, Case 2 with the sign reversed, Case 1 with no jump longer than "
+        "--max-speed x --switch-period (case1-window; at the defaults that is dxi, the "
+        "paper's Case 1), or receding-horizon gradient guidance (rhc: plans on the "
+        "expected error, |v| <= --max-speed)",
     )
     sim.add_argument(
         "--sensors",
@@ -687,7 +698,7 @@ def _sweep(args) -> int:
         axes = {}
         if policy.startswith("case2") and args.gammas:
             axes["gamma"] = args.gammas
-        if policy == "case1" and args.switch_periods:
+        if policy.startswith("case1") and args.switch_periods:
             axes["switch_period"] = args.switch_periods
         base = paper.make_scenario(
             [0.5 * config.length], policy, config, noisy=observer_gain is not None
@@ -866,12 +877,12 @@ def _compare(args) -> int:
         names.append("comparison_speeds.png")
     _prepare_output(out, names, args.force)
     config = _config(args)
+    layouts = {name: SENSOR_LAYOUTS[name] for name in args.layout}
     paper.check_config(
-        config,
-        [SENSOR_LAYOUTS[name] for name in args.layout],
-        GUIDANCE_POLICIES,
-        noisy=not args.no_noise,
-        runs=config.runs,
+        config, layouts.values(), GUIDANCE_POLICIES, noisy=not args.no_noise, runs=config.runs
+    )
+    comparison.check_laws(
+        config, layouts.values(), noisy=not args.no_noise, speeds=args.max_speeds or ()
     )
     settings = DesignSettings(
         placement_iterations=args.placement_iterations, path_iterations=args.path_iterations
@@ -884,7 +895,6 @@ def _compare(args) -> int:
 
     progress = _bars(args)
     start = time.perf_counter()
-    layouts = {name: SENSOR_LAYOUTS[name] for name in args.layout}
     results = comparison.run_comparison(
         config,
         settings,

@@ -50,6 +50,10 @@ from .paper import (
 )
 from .report import paired_difference
 
+# The window-limited Case 1 jumps every WINDOW_PERIOD by at most v_max * WINDOW_PERIOD. The
+# period is shorter than Case 1's dxi / v_max: at it the unlimited law (jumps across the
+# support, as at v_max >= dxi / WINDOW_PERIOD = 1) beats every policy limited to 0.2.
+WINDOW_PERIOD = 0.1
 COMPARED = (
     "fixed",
     "fixed-optimal",
@@ -66,7 +70,7 @@ LABELS = {
     "fixed": "fixed, initial positions",
     "fixed-optimal": "fixed, optimal placement",
     "case1": "Case 1 (3.5), period dxi/v_max",
-    "case1-window": "Case 1, period 0.1, jumps <= v_max * 0.1",
+    "case1-window": f"Case 1, period {WINDOW_PERIOD:g}, jumps <= v_max * {WINDOW_PERIOD:g}",
     "case2": "Case 2 (3.16) as printed, |v| <= v_max",
     "case2-reversed": "Case 2 reversed, |v| <= v_max",
     "case2-reversed-tuned": "Case 2 reversed, gain tuned, |v| <= v_max",
@@ -79,10 +83,6 @@ LABELS = {
 # gain tuned).
 PAPER = (*POLICIES, "case1-window", "case2-reversed-tuned")
 TUNED_GAINS = (1.0, 3.0, 10.0, 30.0, 100.0)
-# The window-limited Case 1 jumps every WINDOW_PERIOD by at most v_max * WINDOW_PERIOD:
-# the issue's shorter period, at which the unlimited law (jumps across the support, as
-# at v_max >= dxi / WINDOW_PERIOD = 1) beats every policy limited to v_max = 0.2.
-WINDOW_PERIOD = 0.1
 PREDICTABLE = (
     "fixed",
     "fixed-optimal",
@@ -115,7 +115,7 @@ def paper_laws(config: StudyConfig, tuned_gain: float) -> dict[str, AbstractGuid
         "fixed": FixedGuidance(),
         "case1": SwitchingGuidance(config.half_width / config.max_speed, config.search_points),
         "case1-window": SwitchingGuidance(
-            WINDOW_PERIOD, config.search_points, max_jump=config.max_speed * WINDOW_PERIOD
+            WINDOW_PERIOD, config.search_points, max_speed=config.max_speed
         ),
         "case2": LyapunovGuidance(config.gamma, max_speed=config.max_speed),
         "case2-reversed": LyapunovGuidance(config.gamma, reverse=True, max_speed=config.max_speed),
@@ -143,7 +143,30 @@ def placement_starts(positions: Iterable[float], config: StudyConfig) -> np.ndar
 
 
 def _with_policy(scenario: Scenario, policy: AbstractGuidance) -> Scenario:
-    return eqx.tree_at(lambda s: s.policy, scenario, policy)
+    # Built again, not `eqx.tree_at`: the scenario's own checks (a noisy Case 1's sample
+    # window within its period, the memory of its intervals) see the new policy.
+    values = {name: getattr(scenario, name) for name in scenario.__dataclass_fields__}
+    return Scenario(**{**values, "policy": policy})
+
+
+def check_laws(
+    config: StudyConfig,
+    layouts: Iterable[Iterable[float]],
+    *,
+    noisy: bool,
+    speeds: Iterable[float] = (),
+) -> None:
+    """Build every law of the comparison (`paper_laws`, at `config.max_speed` and, noise-free,
+    at every speed of `speeds`) on every layout, so that a value the scenario refuses is
+    reported before any compute."""
+    limits = [(config, noisy)] + [
+        (dataclasses.replace(config, max_speed=float(v)), False) for v in speeds
+    ]
+    for positions in layouts:
+        for limited, with_noise in limits:
+            base = make_scenario(list(positions), "fixed", limited, noisy=with_noise)
+            for law in paper_laws(limited, TUNED_GAINS[0]).values():
+                _with_policy(base, law)
 
 
 def design_scenarios(
@@ -418,7 +441,7 @@ def speed_sweep_table(sweep: dict) -> str:
 
 def summarise_comparison(config: StudyConfig, comparison: dict) -> dict:
     """JSON-ready table: every policy's time-integrated error and its ratio to the best
-    of the paper's policies (fixed, Case 1, Case 2 either sign) in the same setting."""
+    of the paper's policies and their speed-limited variants (`PAPER`) in the same setting."""
     summary: dict = {"config": config.as_dict(), "labels": LABELS, "settings": {}}
     for setting, by_layout in comparison.items():
         summary["settings"][setting] = {}

@@ -51,8 +51,8 @@ def make_policy(name: str, config: StudyConfig = StudyConfig()) -> AbstractGuida
     if name == "case1":
         return switching
     if name == "case1-window":
-        jump = config.max_speed * config.switch_period
-        return SwitchingGuidance(config.switch_period, config.search_points, max_jump=jump)
+        speed = config.max_speed
+        return SwitchingGuidance(config.switch_period, config.search_points, max_speed=speed)
     if name in ("case2", "case2-reversed"):
         return LyapunovGuidance(config.gamma, reverse=name == "case2-reversed")
     if name == "rhc":

@@ -423,7 +423,8 @@ def _ratio_half_width(entry: dict, name: str) -> float:
 
 def plot_comparison_ratios(summary: dict, ax=None):
     """Each compared policy's time-integrated error over the best paper-derived policy's
-    (the paper's laws and the reversed Case 2 with its gain tuned), for every setting and
+    (the paper's laws, the window-limited Case 1 and the reversed Case 2 with its gain
+    tuned: `comparison.PAPER`), for every setting and
     layout of `comparison.summarise_comparison` (1 = as good). With noise, the error bars
     are the 95 % confidence interval of the paired difference (same noise for every
     policy) divided by the best policy's mean."""

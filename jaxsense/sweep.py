@@ -88,7 +88,7 @@ def stack(scenarios: Sequence[Scenario]) -> Scenario:
 
 def _with_max_switches(policy: SwitchingGuidance, count: int) -> SwitchingGuidance:
     return SwitchingGuidance(
-        policy.switch_period, policy.search_points, max_switches=count, max_jump=policy.max_jump
+        policy.switch_period, policy.search_points, max_switches=count, max_speed=policy.max_speed
     )
 
 
@@ -271,8 +271,9 @@ def run(
     - `"auto"`: `"map"` for adaptive noise-free batches, `"vmap"` otherwise and for a
       batch placed on several devices by `shard` (each device runs its own members).
 
-    `keys` (one per member) is required when the batch has noise. Failed members carry
-    their code in `Trajectory.result`; the others are unaffected.
+    `keys` (one per member) is required when the batch has noise (with a `gain`, below,
+    they are optional). Failed members carry their code in `Trajectory.result`; the others
+    are unaffected.
 
     With a `gain`, every member is a run of that filter instead (`simulate_filter`: the
     averaged outputs, `prior` the covariance `Sigma_0` of the initial error), returned as

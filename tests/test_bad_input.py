@@ -67,12 +67,25 @@ CASES = [
     (["montecarlo", "--policy", "case4"], "--policy"),
     (["montecarlo", "--out", "/proc/mc"], "--out"),
     (["montecarlo", "--gain", "kalman"], "--outputs averaged"),
-    (["montecarlo", "--outputs", "averaged"], "Case 1"),
-    (["simulate", "--outputs", "averaged", "--policy", "case1"], "Case 1"),
+    (["montecarlo", "--outputs", "averaged"], "--policy case1 is invalid"),  # the default
+    (["simulate", "--outputs", "averaged", "--policy", "case1-window"], "--policy case1-window"),
     (["montecarlo", "--prior-variance", "0.01"], "--outputs averaged"),
-    (["montecarlo", "--outputs", "averaged", "--gain-scale", "2"], "--gain-scale"),
     (
-        ["montecarlo", "--outputs", "averaged", "--gain", "kalman", "--measurement-noise", "0"],
+        ["montecarlo", "--outputs", "averaged", "--policy", "fixed", "--gain-scale", "2"],
+        "--gain-scale",
+    ),
+    (
+        [
+            "montecarlo",
+            "--outputs",
+            "averaged",
+            "--policy",
+            "fixed",
+            "--gain",
+            "kalman",
+            "--measurement-noise",
+            "0",
+        ],
         "measurement_intensity",
     ),
     # sweep
@@ -84,7 +97,7 @@ CASES = [
     (["sweep", "--out", "/proc/sw"], "--out"),
     (["sweep", "--gain", "kalman"], "--outputs averaged"),
     (["sweep", "--process-noise", "0.1"], "--process-noise"),
-    (["sweep", "--outputs", "averaged"], "Case 1"),  # the default policies include case1
+    (["sweep", "--outputs", "averaged"], "--policy case1 is invalid"),  # the default list
     (
         [
             "sweep",
@@ -99,7 +112,10 @@ CASES = [
         ],
         "measurement_intensity",
     ),  # fmt: skip
-    (["sweep", "--outputs", "averaged", "--policy", "fixed", "--elements", "5000"], "5000"),
+    (
+        ["sweep", "--outputs", "averaged", "--policy", "fixed", "--elements", "5000"],
+        "elements=5000 is invalid for a filter",
+    ),
     # reproduce
     (["reproduce", "--runs", "1"], "--runs"),
     (["reproduce", "--out", "/proc/rep"], "--out"),
@@ -115,6 +131,8 @@ CASES = [
     (["compare", "--prior-variance", "0.5"], "--prior-variance"),
     (["compare", "--max-speeds", "0"], "--max-speeds"),
     (["compare", "--max-speeds", "inf"], "--max-speeds"),
+    (["compare", "--sample-window", "0.25"], "sample_window"),  # > the window Case 1's 0.1
+    (["compare", "--max-speeds", "1e9"], "GiB"),  # Case 1 at period dxi / 1e9
     # compare --gain: the filter comparison
     (["compare", "--gain", "kalman", "--no-noise"], "--no-noise"),
     (["compare", "--gain", "kalman", "--gain-scale", "2"], "--gain-scale"),

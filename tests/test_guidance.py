@@ -146,7 +146,7 @@ def test_switching_never_leaves_the_admissible_interval(s, peak, bound):
 
 
 @pytest.mark.parametrize("jump", [0.02, 0.05])
-def test_window_limited_switching_goes_towards_the_peak_by_at_most_max_jump(jump):
+def test_window_limited_switching_goes_towards_the_peak_by_at_most_the_window(jump):
     # The peak at 0.5375 is out of reach of a jump of 0.02 from 0.5: the sensor goes to
     # the window's edge nearest it (the error seen there is the largest in the window);
     # within reach, it lands on the peak as the unlimited law does.
@@ -155,7 +155,7 @@ def test_window_limited_switching_goes_towards_the_peak_by_at_most_max_jump(jump
     peak = 43 / 80
     error = peaked_error(mesh, peak)
     s = jnp.array([0.5])
-    new = float(SwitchingGuidance(0.1, 201, max_jump=jump).next_positions(
+    new = float(SwitchingGuidance(0.1, 201, max_speed=jump / 0.1).next_positions(
         mesh, shape, None, s, error, BOUNDS
     )[0])  # fmt: skip
     assert 0 < new - 0.5 <= jump + 1e-12
@@ -163,14 +163,14 @@ def test_window_limited_switching_goes_towards_the_peak_by_at_most_max_jump(jump
     assert new == pytest.approx(expected, abs=jump / 100 + 1e-12)  # the candidate spacing
 
 
-def test_max_jump_beyond_the_support_is_the_papers_law():
+def test_a_window_beyond_the_support_is_the_papers_law():
     mesh = Mesh(80)
     shape = SmoothedBox(DXI)
     error = peaked_error(mesh, 21 / 80) + 0.5 * peaked_error(mesh, 59 / 80)
     s = jnp.array([0.3, 0.7])
     paper = SwitchingGuidance(0.1, 201).next_positions(mesh, shape, None, s, error, BOUNDS)
-    for jump in (DXI, 1.0):
-        wide = SwitchingGuidance(0.1, 201, max_jump=jump)
+    for speed in (DXI / 0.1, 10.0):  # windows of dxi and 10 dxi
+        wide = SwitchingGuidance(0.1, 201, max_speed=speed)
         np.testing.assert_array_equal(
             wide.next_positions(mesh, shape, None, s, error, BOUNDS), paper
         )
@@ -181,7 +181,7 @@ def test_window_limited_case1_run_never_jumps_further_than_v_max_dt():
 
     config = paper.StudyConfig(elements=40, t_final=2.0, saves=21, switch_period=0.1)
     scenario = paper.make_scenario([0.5], "case1-window", config)
-    assert float(scenario.policy.max_jump) == pytest.approx(config.max_speed * 0.1)
+    assert float(scenario.policy.max_speed) == config.max_speed
     positions = np.asarray(simulate(scenario).sensor_positions[:, 0])
     jumps = np.abs(np.diff(positions))  # one save per switching interval
     assert jumps.max() <= 0.02 + 1e-12 and jumps.max() > 0.01  # limited, and it moves
@@ -190,10 +190,10 @@ def test_window_limited_case1_run_never_jumps_further_than_v_max_dt():
 # ---------------------------------------------------------------- bad inputs
 
 
-@pytest.mark.parametrize("jump", [0.0, -0.1, float("nan"), float("inf")])
-def test_max_jump_is_validated(jump):
-    with pytest.raises(ValueError, match=r"max_jump=.* is invalid: need a finite scalar > 0"):
-        SwitchingGuidance(0.1, max_jump=jump)
+@pytest.mark.parametrize("speed", [0.0, -0.1, float("nan"), float("inf")])
+def test_switching_max_speed_is_validated(speed):
+    with pytest.raises(ValueError, match=r"max_speed=.* is invalid: need a finite scalar > 0"):
+        SwitchingGuidance(0.1, max_speed=speed)
 
 
 @pytest.mark.parametrize("period", [0.0, -0.1, float("nan"), float("inf")])
