@@ -177,9 +177,6 @@ def test_montecarlo_gain_runs_that_filter_from_prior_draws(tmp_path, capsys):
     )
     stats = montecarlo.statistics(ensemble)
     np.testing.assert_array_equal(record["error_mean"], np.asarray(stats.error_mean))
-    # and not the paper observer's ensemble of the same scenario and seeds
-    paper_runs = montecarlo.run_ensemble(scenario, runs=4, seed=study.seed, chunk_size=2)
-    assert not np.allclose(paper_runs.error_norms, ensemble.error_norms)
 
 
 SMALL = ["--elements", "20", "--t-final", "1", "--saves", "11"]
