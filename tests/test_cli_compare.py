@@ -119,9 +119,9 @@ def test_compare_refuses_a_design_model_finer_than_the_mesh(tmp_path, cli):
 
 
 @pytest.mark.slow
-def test_simulate_with_the_receding_horizon_policy(tmp_path):
+def test_simulate_with_the_receding_horizon_policy(tmp_path, cli):
     output = tmp_path / "rhc.json"
-    done = run_cli(
+    done = cli(
         "simulate",
         "--policy",
         "rhc",
