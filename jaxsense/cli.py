@@ -181,6 +181,20 @@ def _gain(args):
     return Gain(args.gain, args.gain_scale)
 
 
+# The default --policy lists; argparse keeps the default object itself, so `is` tells
+# whether --policy was given.
+MONTECARLO_POLICIES = list(POLICIES)
+SWEEP_POLICIES = ["fixed", "case1", "case2"]
+
+
+def _chosen_policies(args, default: list[str]) -> list[str]:
+    """`--policy` as given; not given, the default list, without Case 1 for a filter (which
+    cannot run it: see `_filter_gain`)."""
+    if args.policy is default and args.outputs == "averaged":
+        return [policy for policy in default if not policy.startswith("case1")]
+    return list(args.policy)
+
+
 def _filter_fields(args) -> dict:
     """The filter options as written to the JSON config."""
     names = ("outputs", "gain", "gain_scale", "prior_variance", "prior_length_scale")
@@ -367,8 +381,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--policy",
         choices=GUIDANCE_POLICIES,
         nargs="+",
-        default=list(POLICIES),
-        help="policies to compare",
+        default=MONTECARLO_POLICIES,
+        help="policies to compare (with --outputs averaged the default leaves out case1, "
+        "which a filter cannot run)",
     )
     mc.add_argument(
         "--sensors",
@@ -409,8 +424,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--policy",
         choices=GUIDANCE_POLICIES,
         nargs="+",
-        default=["fixed", "case1", "case2"],
-        help="policies to sweep",
+        default=SWEEP_POLICIES,
+        help="policies to sweep (with --outputs averaged the default leaves out case1, which "
+        "a filter cannot run)",
     )
     sw.add_argument(
         "--max-sensors", type=_int_at_least(1), default=8, help="largest sensor count M"
@@ -589,6 +605,7 @@ def _montecarlo(args) -> int:
     from . import montecarlo, paper, plot
     from ._filtering import _check as filter_check
 
+    args.policy = _chosen_policies(args, MONTECARLO_POLICIES)
     out: Path = args.out
     _prepare_output(out, MONTECARLO_FILES, args.force)
     config = _config(args)
@@ -678,6 +695,7 @@ def _sweep(args) -> int:
     from . import paper, plot, sweep
     from ._filtering import _check as filter_check
 
+    args.policy = _chosen_policies(args, SWEEP_POLICIES)
     out: Path = args.out
     _prepare_output(out, SWEEP_FILES, args.force)
     config = _config(args)

@@ -67,7 +67,7 @@ CASES = [
     (["montecarlo", "--policy", "case4"], "--policy"),
     (["montecarlo", "--out", "/proc/mc"], "--out"),
     (["montecarlo", "--gain", "kalman"], "--outputs averaged"),
-    (["montecarlo", "--outputs", "averaged"], "--policy case1 is invalid"),  # the default
+    (["montecarlo", "--outputs", "averaged", "--policy", "case1"], "--policy case1 is invalid"),
     (["simulate", "--outputs", "averaged", "--policy", "case1-window"], "--policy case1-window"),
     (["montecarlo", "--prior-variance", "0.01"], "--outputs averaged"),
     (
@@ -97,7 +97,7 @@ CASES = [
     (["sweep", "--out", "/proc/sw"], "--out"),
     (["sweep", "--gain", "kalman"], "--outputs averaged"),
     (["sweep", "--process-noise", "0.1"], "--process-noise"),
-    (["sweep", "--outputs", "averaged"], "--policy case1 is invalid"),  # the default list
+    (["sweep", "--outputs", "averaged", "--policy", "fixed", "case1"], "--policy case1 is"),
     (
         [
             "sweep",

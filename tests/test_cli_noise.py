@@ -265,3 +265,19 @@ def test_an_interrupted_montecarlo_resumes_to_the_same_files(tmp_path, monkeypat
         assert sorted(a.files) == sorted(b.files)
         for name in a.files:
             np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+def test_default_policies_leave_out_case1_for_a_filter():
+    # A filter cannot run Case 1 (the averaged outputs do not measure its argmax): the
+    # default lists of montecarlo and sweep drop it with --outputs averaged; a --policy
+    # that names it is kept, and refused (test_bad_input.py).
+    from jaxsense.cli import MONTECARLO_POLICIES, SWEEP_POLICIES, _chosen_policies, build_parser
+
+    parser = build_parser()
+    for command, default in (("montecarlo", MONTECARLO_POLICIES), ("sweep", SWEEP_POLICIES)):
+        assert "case1" in default
+        averaged = parser.parse_args([command, "--outputs", "averaged"])
+        assert _chosen_policies(averaged, default) == [p for p in default if p != "case1"]
+        assert _chosen_policies(parser.parse_args([command]), default) == default
+        given = parser.parse_args([command, "--outputs", "averaged", "--policy", "case1"])
+        assert _chosen_policies(given, default) == ["case1"]
