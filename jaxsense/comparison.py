@@ -318,9 +318,9 @@ def run_comparison(
     return out
 
 
-# The v_max sweep: 2.0 is 10x the study's limit, beyond what the designs use (the sweep
-# reports the largest speed of each optimal path) and, for Case 1, beyond the support
-# (the window-limited law is then the unlimited one at WINDOW_PERIOD).
+# The v_max sweep: 2.0 is 10x the study's limit, beyond what the optimised paths use (the
+# sweep reports the largest speed of each path and plan) and, for Case 1, beyond the
+# support (the window-limited law is then the unlimited one at WINDOW_PERIOD).
 SPEEDS = (0.05, 0.1, 0.2, 0.4, 2.0)
 SPEED_SWEPT = ("case1", "case1-window", "case2-reversed-tuned", "open-loop-placed", "rhc")
 
