@@ -669,8 +669,10 @@ def _montecarlo(args) -> int:
         for name in montecarlo.PROFILE_FIELDS:
             arrays[f"{policy}/{name}"] = np.asarray(getattr(st, name))
     save_npz(out / "montecarlo.npz", arrays)
+    # (the paper observer's ensemble keeps the title of the noisy Figure 4.2)
+    titled = {} if gain is None else {"title": f"State error norms, {args.gain} gain, under noise"}
     figures = {
-        "montecarlo_error.png": plot.figure_noisy_error_norms({layout: stats}),
+        "montecarlo_error.png": plot.figure_noisy_error_norms({layout: stats}, **titled),
         "montecarlo_paths.png": plot.figure_noisy_paths(
             {layout: stats},
             [p for p in args.policy if p != "fixed"],

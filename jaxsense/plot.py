@@ -292,7 +292,9 @@ def _band_indices(stats):
     return levels.index(min(levels)), levels.index(max(levels))
 
 
-def figure_noisy_error_norms(stats: dict):
+def figure_noisy_error_norms(
+    stats: dict, title: str = "Noisy Figure 4.2: state error norms under noise"
+):
     """Noisy analogue of Figure 4.2, for every layout: the mean `||e(t)||` of each policy
     with the 95 % confidence band of the mean (top, semilog) and the paired difference to
     fixed sensors, run by run on the same noise, with its 95 % confidence band (bottom;
@@ -335,7 +337,7 @@ def figure_noisy_error_norms(stats: dict):
             bottom.set_title("paired difference to fixed sensors (same noise)")
             bottom.set_ylabel(r"$\|e\| - \|e_{fixed}\|$")
         axes[-1, column].set_xlabel("t")
-    fig.suptitle("Noisy Figure 4.2: state error norms under noise")
+    fig.suptitle(title)
     _legend_below(fig, axes, ncol=4)
     return fig
 
