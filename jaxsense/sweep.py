@@ -224,12 +224,12 @@ def split_shared(batch: Scenario) -> tuple[Scenario, Scenario]:
     return varying, shared
 
 
-def _static_steps(batch: Scenario) -> int:
+def _static_steps(batch: Scenario, steps_of: Callable[[Scenario], int] = fixed_steps) -> int:
     # The fixed-step count must be static: the largest any member needs (all members of
     # a fixed-step batch then take the same steps, so vmap loses nothing to lockstep).
     size = batch_size(batch)
     return max(
-        fixed_steps(member(batch, i))
+        steps_of(member(batch, i))
         for i in sorted({0, size - 1, *range(0, size, max(1, size // 16))})
     )
 
@@ -332,9 +332,7 @@ def _run_filters(batch, keys, mode, chunk, gain, prior) -> FilterRun:
         "pass mode='map' with a smaller batch_size, or split the batch",
     )
     if keys is None:
-        size = batch_size_of(batch)
-        picks = sorted({0, size - 1, *range(0, size, max(1, size // 16))})
-        steps = max(filter_steps(member(batch, i)) for i in picks)
+        steps = _static_steps(batch, filter_steps)
     else:
         steps = round(batch.t_final / batch.noise.time_step)
     varying, shared = split_shared(batch)
