@@ -84,6 +84,11 @@ class StiffLinearTerm(diffrax.AbstractTerm):
     cached_phis: tuple | None = None  # phi_functions(cached_step * F0)
     cached_coefficients: tuple | None = None  # exponential_coefficients at cached_step
     cached_method: str | None = eqx.field(static=True, default=None)
+    # True when every solve with this term steps by exactly `cached_step` (each step
+    # checks it): `ExponentialRK` then reads the cached matrices from the term and does
+    # not carry them in its state, where a reverse-mode solve would checkpoint (copy)
+    # them at every step. False: a solve of another step size recomputes them in `init`.
+    cached_only: bool = eqx.field(static=True, default=False)
 
     def __check_init__(self):
         if self.form not in ("vector", "lyapunov"):
@@ -109,10 +114,11 @@ class StiffLinearTerm(diffrax.AbstractTerm):
     def prod(self, vf, control):
         return jax.tree.map(lambda v: control * v, vf)
 
-    def with_step(self, dt, method: str | None = None) -> StiffLinearTerm:
+    def with_step(self, dt, method: str | None = None, only: bool = False) -> StiffLinearTerm:
         """The same term with the `phi` functions of `dt F0` (and, given an
         `ExponentialRK` method, its step matrices) computed once: every solve whose steps
-        have that size reuses them (Case 1 intervals, receding horizons)."""
+        have that size reuses them (Case 1 intervals, receding horizons). `only=True`
+        promises that every solve steps by `dt` (see `cached_only`)."""
         dt = jnp.asarray(dt, self.generator.dtype)
         cached = dataclasses.replace(
             self, cached_step=dt, cached_phis=phi_functions(dt * self.generator)
@@ -123,6 +129,7 @@ class StiffLinearTerm(diffrax.AbstractTerm):
             cached,
             cached_coefficients=exponential_coefficients(cached, dt, method),
             cached_method=method,
+            cached_only=only,
         )
 
     def _same_step(self, dt):
@@ -407,13 +414,22 @@ class ExponentialRK(diffrax.AbstractSolver):
         linear = _unwrap(terms.terms[0])
         if linear.form != "vector":
             raise ValueError("ExponentialRK integrates the vector form only: use LawsonRK")
+        if linear.cached_only and linear.cached_method == self.method:
+            # The matrices stay in the term, outside the loop carry: in the solver state
+            # a reverse-mode solve would checkpoint (copy) them at every step, 400 x 158
+            # x 79 floats for the paper run (measured: gradient 11x the forward, 3-4x
+            # without). Each step checks it has the cached size (`_equal_step`).
+            return linear.cached_step, None
         dt = t1 - t0
         return dt, linear.coefficients(dt, self.method)
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         del made_jump
         linear, rest = _unwrap(terms.terms[0]), terms.terms[1]
-        h0, (node_stack, source_stacks) = solver_state
+        h0, coefficients = solver_state
+        if coefficients is None:
+            coefficients = linear.cached_coefficients
+        node_stack, source_stacks = coefficients
         c, a_spec, b_spec = EXPONENTIAL_METHODS[self.method]
         nodes, targets = _plan(self.method)
         h = t1 - t0

@@ -258,6 +258,16 @@ def grid_steps(scenario: Scenario) -> int:
     return settings.steps(t_final, multiple)
 
 
+def _whole_periods(policy: AbstractSwitchedGuidance, t_final: float) -> bool:
+    """Whether `t_final` is a whole number of (concrete) switching periods."""
+    period = _concrete_float(policy.switch_period)
+    if period is None:
+        return False
+    ratio = t_final / period
+    whole = round(ratio) >= 1 and abs(ratio - round(ratio)) < 1e-9 * ratio
+    return whole or period >= t_final
+
+
 def _planned(scenario: Scenario) -> Scenario:
     # A planned law (receding horizon: it depends on the covariance only) is planned
     # first and then followed like any continuous law.
@@ -334,10 +344,14 @@ def _integrate(scenario, key, brownian, throw, intervals, steps=0) -> Trajectory
     linear = None
     if steps:
         stretch = scenario.t_final
+        # One stretch, or Case 1 intervals of one length, all step by the cached size;
+        # a last, shorter Case 1 interval recomputes the step matrices.
+        only = True
         if isinstance(policy, AbstractSwitchedGuidance):
             stretch = jnp.minimum(jnp.asarray(policy.switch_period, dtype), scenario.t_final)
+            only = _whole_periods(policy, scenario.t_final)
         method = getattr(scenario.solver.make_solver(), "method", None)
-        linear = observer.linear_term("error").with_step(stretch / steps, method)
+        linear = observer.linear_term("error").with_step(stretch / steps, method, only)
     solve = _Solver(observer, scenario.solver, brownian, throw=throw, steps=steps, linear=linear)
     if isinstance(policy, AbstractSwitchedGuidance):
         ys, final, (taken, rejected, result) = _simulate_switching(
