@@ -59,7 +59,7 @@ from ._integrators import DiagonalExponentialRK, DiagonalLinearTerm, phi_scalars
 from ._observer import Observer
 from ._problem import FIXED_STEP_LIMIT, Scenario, SolverSettings
 from ._receding import _model, plan_with
-from ._sensors import AbstractShape, _active, shapes_at_quadrature, support_rule
+from ._sensors import AbstractShape, _active, on_support, shapes_at_quadrature
 from ._simulate import _planned, grid_steps
 from .results import result_code
 
@@ -114,9 +114,12 @@ def output_matrix(
     if mesh.sensor_rule == "gauss":
         c = shapes_at_quadrature(mesh, shape, positions)
         return weight[:, None] * jax.vmap(lambda f: load_vector(mesh, f))(c)
-    rule = support_rule(mesh, shape, positions)
-    c = shape(rule.points, positions[:, None, None])
-    return rule.loads(mesh, c * weight[:, None, None])
+
+    def integrand(rule, shapes, positions, weight):
+        c = shapes[0](rule.points, positions[:, None, None])
+        return rule.loads(mesh, c * weight[:, None, None])
+
+    return on_support(integrand, mesh, (shape,), positions, weight)
 
 
 class FilterError(eqx.Module):

@@ -9,7 +9,9 @@ gives `∂c/∂s` (the Case 2 law) and `∂Q/∂s` without hand derivation.
 from __future__ import annotations
 
 import abc
+import functools
 import math
+from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -38,6 +40,10 @@ class AbstractShape(eqx.Module):
     def breakpoints(self) -> tuple[float, ...]:
         return (-1.0, 1.0)
 
+    # Declare True in a subclass only if the shape is continuous in `xi`: its sensor
+    # integrals are then differentiated at fixed quadrature points (`on_support`).
+    continuous: ClassVar[bool] = False
+
     @abc.abstractmethod
     def __call__(self, xi: Float[ArrayLike, "..."], center: Float[ArrayLike, "..."]) -> Array:
         """Value at `xi` of the shape centred at `center` (broadcasting)."""
@@ -54,6 +60,7 @@ class SmoothedBox(AbstractShape):
     half_width: Float[ArrayLike, ""]
     flat_fraction: float = eqx.field(static=True)
     support_bound: float | None = eqx.field(static=True)
+    continuous: ClassVar[bool] = True
 
     def __init__(self, half_width=0.1, flat_fraction: float = 0.6, support_bound=None):
         self.half_width = float_leaf(half_width)
@@ -94,6 +101,7 @@ class QuarticNoiseProfile(AbstractShape):
     sigma_min: Float[ArrayLike, ""]
     sigma_max: Float[ArrayLike, ""]
     support_bound: float | None = eqx.field(static=True)
+    continuous: ClassVar[bool] = True
 
     def __init__(self, half_width=0.1, sigma_min=0.1, sigma_max=1.0, support_bound=None):
         self.half_width = float_leaf(half_width)
@@ -264,13 +272,22 @@ def support_window(mesh: Mesh, shape: AbstractShape) -> int:
 
 
 def support_rule(
-    mesh: Mesh, shape: AbstractShape, positions: Float[Array, " m"], *extra: AbstractShape
+    mesh: Mesh,
+    shape: AbstractShape,
+    positions: Float[Array, " m"],
+    *extra: AbstractShape,
+    moving: bool = True,
 ) -> SupportRule:
     """The exact rule on each sensor's support, cut at the breakpoints of `shape` and of
-    the `extra` shapes (which must share its support)."""
+    the `extra` shapes (which must share its support).
+
+    `moving=True`: the cuts move with the positions and the half-width (a cut is a fixed
+    node, a breakpoint `s + f dxi` or a clip bound, locally affine in both), so every
+    derivative of a sum over the rule is that of the exact integral, at every order.
+    `moving=False`: the points carry no derivative (see `on_support`).
+    """
     window = support_window(mesh, shape)
     fractions = sorted({f for s in (shape, *extra) for f in s.breakpoints})
-    offsets = jnp.asarray(fractions, positions.dtype) * shape.half_width
     nb = len(fractions)
     tau, w = np.polynomial.legendre.leggauss(SUPPORT_POINTS)
     n, h = mesh.n_elements, mesh.h
@@ -281,16 +298,31 @@ def support_rule(
     j = np.arange(nb + 1)[None, :]
     ia = k - j
 
-    def one(s):
-        lo, hi = s - shape.half_width, s + shape.half_width
-        first = jnp.clip(jnp.floor(lo / h), 0, n - window).astype(jnp.int32)
-        nodes = (first + jnp.arange(window + 1)) * h
-        breaks = s + offsets
+    def first_of(s, half_width):
+        return jnp.clip(jnp.floor((s - half_width) / h), 0, n - window).astype(jnp.int32)
+
+    def cuts_of(s, half_width):
+        lo, hi = s - half_width, s + half_width
+        nodes = (first_of(s, half_width) + jnp.arange(window + 1)) * h
+        breaks = s + jnp.asarray(fractions, s.dtype) * half_width
         from_a = jnp.where(ia < 0, -jnp.inf, nodes[np.clip(ia, 0, window)])
         from_a = jnp.where(ia > window, jnp.inf, from_a)
         from_b = jnp.where(j == 0, -jnp.inf, breaks[np.clip(j - 1, 0, nb - 1)])
         cuts = jnp.min(jnp.maximum(from_a, from_b), axis=1)
-        cuts = jnp.clip(cuts, jnp.maximum(lo, 0.0), jnp.minimum(hi, mesh.length))
+        return jnp.clip(cuts, jnp.maximum(lo, 0.0), jnp.minimum(hi, mesh.length))
+
+    def one(s, half_width):
+        # The merge runs on values only: differentiating through its min/max is exact but
+        # was measured to make a reverse-mode solve several times more expensive.
+        s0, w0 = jax.lax.stop_gradient(s), jax.lax.stop_gradient(half_width)
+        cuts = cuts_of(s0, w0)
+        if moving:
+            # A cut that is a breakpoint (or the support's end) moves as `s + f dxi`.
+            offsets = np.asarray(sorted(set(fractions) | {-1.0, 1.0}))
+            match = jnp.abs(cuts[:, None] - (s0 + offsets * w0)) <= 1e-12 * (1.0 + jnp.abs(s0))
+            by_w = match.astype(cuts.dtype) @ offsets
+            cuts = cuts + jnp.any(match, axis=1) * (s - s0) + by_w * (half_width - w0)
+        first = first_of(s0, w0)
         a, b = cuts[:-1], cuts[1:]
         half = 0.5 * (b - a)
         mid = 0.5 * (a + b)
@@ -299,8 +331,50 @@ def support_rule(
         left = (first + local) * h
         return points, half[:, None] * w, (points - left[:, None]) / h, local, first
 
-    points, weights, taus, local, first = jax.vmap(one)(positions)
+    half_width = jnp.asarray(shape.half_width, positions.dtype)
+    points, weights, taus, local, first = jax.vmap(one, (0, None))(positions, half_width)
     return SupportRule(points, weights, taus, local, first, window)
+
+
+def on_support(integrand, mesh: Mesh, shapes: tuple[AbstractShape, ...], positions, *args):
+    """`integrand(rule, shapes, positions, *args)` on the exact support rule of `shapes`
+    (`support_rule(mesh, *shapes ...)`), with the exact derivatives of the integral.
+
+    For continuous shapes the derivative is taken at *fixed* points: an integrand
+    continuous in `xi` and polynomial between the cuts has `d/ds ∫ f = ∫ ∂f/∂s` (the
+    moving cuts' boundary terms cancel between neighbouring pieces and vanish at the
+    support's ends), which the same rule integrates exactly. That first derivative is
+    itself written on the moving rule, so that differentiating it again (Hessians, where
+    `∂f/∂s` can jump, as `c ∂c/∂s` does) still gives the exact integral's derivative. A
+    reverse-mode solve of the paper run costs ~1.5x less than through the moving points.
+    Other shapes use the moving rule throughout (exact, slower).
+    """
+    if not all(type(shape).continuous for shape in shapes):
+        rule = support_rule(mesh, shapes[0], positions, *shapes[1:])
+        return integrand(rule, shapes, positions, *args)
+    rule = jax.eval_shape(lambda p: support_rule(mesh, shapes[0], p, *shapes[1:]), positions)
+    # Closed-over tracers (e.g. a policy's parameters) become explicit, differentiated
+    # arguments: custom_jvp would otherwise treat them as constants.
+    converted, consts = jax.closure_convert(integrand, rule, shapes, positions, *args)
+    return _at_fixed_points(converted, mesh, shapes, positions, args, consts)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))
+def _at_fixed_points(integrand, mesh, shapes, positions, args, consts):
+    rule = support_rule(mesh, shapes[0], positions, *shapes[1:], moving=False)
+    return integrand(rule, shapes, positions, *args, *consts)
+
+
+@_at_fixed_points.defjvp
+def _at_fixed_points_jvp(integrand, mesh, primals, tangents):
+    shapes, positions = primals[:2]
+    rule = support_rule(mesh, shapes[0], positions, *shapes[1:])  # moving: see on_support
+    return jax.jvp(
+        # `rule` is closed over: fixed for this derivative, moving for the next one.
+        lambda sh, p, a, c: integrand(rule, sh, p, *a, *c),
+        primals,
+        tangents,
+    )
 
 
 def coverage(
@@ -343,9 +417,11 @@ def assemble_observer_gain(
     """Bands of `Q(s)_ij = sum_k ∫ c(xi; s_k)^2 phi_i phi_j dxi`, the Galerkin `C*C`."""
     if mesh.sensor_rule == "gauss":
         return assemble_weighted_mass(mesh, coverage(mesh, shape, positions, active))
-    rule = support_rule(mesh, shape, positions)
-    c2 = _coverage_on(rule, shape, positions, active)
-    return rule.bands(mesh, c2)
+
+    def integrand(rule, shapes, positions, active):
+        return rule.bands(mesh, _coverage_on(rule, shapes[0], positions, active))
+
+    return on_support(integrand, mesh, (shape,), positions, active)
 
 
 def project_observer_gain(
@@ -362,22 +438,25 @@ def project_observer_gain(
     """
     if mesh.sensor_rule == "gauss":
         return basis.T @ assemble_observer_gain(mesh, shape, positions, active).matvec(basis.T).T
-    rule = support_rule(mesh, shape, positions)
-    diag, off = rule.window_bands(_coverage_on(rule, shape, positions, active))
-    # Rows of V for every node, zero on the two boundary nodes.
-    zero = jnp.zeros((1, basis.shape[1]), basis.dtype)
-    nodes = jnp.concatenate([zero, basis, zero])
 
-    def one(first, d, o):
-        rows = jax.lax.dynamic_slice_in_dim(nodes, first, rule.window + 1)
-        zero_row = jnp.zeros_like(rows[:1])
-        above = jnp.concatenate([o[:, None] * rows[1:], zero_row])
-        below = jnp.concatenate([zero_row, o[:, None] * rows[:-1]])
-        return rows, d[:, None] * rows + above + below
+    def integrand(rule, shapes, positions, basis, active):
+        diag, off = rule.window_bands(_coverage_on(rule, shapes[0], positions, active))
+        # Rows of V for every node, zero on the two boundary nodes.
+        zero = jnp.zeros((1, basis.shape[1]), basis.dtype)
+        nodes = jnp.concatenate([zero, basis, zero])
 
-    rows, applied = jax.vmap(one)(rule.first, diag, off)
-    # One product over all windows stacked: [n, m (W + 1)] @ [m (W + 1), n].
-    return rows.reshape(-1, basis.shape[1]).T @ applied.reshape(-1, basis.shape[1])
+        def one(first, d, o):
+            rows = jax.lax.dynamic_slice_in_dim(nodes, first, rule.window + 1)
+            zero_row = jnp.zeros_like(rows[:1])
+            above = jnp.concatenate([o[:, None] * rows[1:], zero_row])
+            below = jnp.concatenate([zero_row, o[:, None] * rows[:-1]])
+            return rows, d[:, None] * rows + above + below
+
+        rows, applied = jax.vmap(one)(rule.first, diag, off)
+        # One product over all windows stacked: [n, m (W + 1)] @ [m (W + 1), n].
+        return rows.reshape(-1, basis.shape[1]).T @ applied.reshape(-1, basis.shape[1])
+
+    return on_support(integrand, mesh, (shape,), positions, basis, active)
 
 
 def apply_observer_gain(
@@ -394,9 +473,12 @@ def apply_observer_gain(
     if mesh.sensor_rule == "gauss":
         field = at_quadrature(mesh, coefficients)
         return load_vector(mesh, coverage(mesh, shape, positions, active) * field)
-    rule = support_rule(mesh, shape, positions)
-    c2 = _coverage_on(rule, shape, positions, active)
-    return rule.load(mesh, c2 * rule.at(mesh, coefficients))
+
+    def integrand(rule, shapes, positions, coefficients, active):
+        c2 = _coverage_on(rule, shapes[0], positions, active)
+        return rule.load(mesh, c2 * rule.at(mesh, coefficients))
+
+    return on_support(integrand, mesh, (shape,), positions, coefficients, active)
 
 
 def noise_input_vectors(
@@ -414,11 +496,12 @@ def noise_input_vectors(
         c = shape(points[None], positions[:, None, None])
         d = noise_shape(points[None], positions[:, None, None])
         return jax.vmap(lambda f: load_vector(mesh, f))(c * d)
-    rule = support_rule(mesh, shape, positions, noise_shape)
-    cd = shape(rule.points, _per_sensor(positions)) * noise_shape(
-        rule.points, _per_sensor(positions)
-    )
-    return rule.loads(mesh, cd)
+
+    def integrand(rule, shapes, positions):
+        c, d = (f(rule.points, _per_sensor(positions)) for f in shapes)
+        return rule.loads(mesh, c * d)
+
+    return on_support(integrand, mesh, (shape, noise_shape), positions)
 
 
 def seen_error_energy(
@@ -434,9 +517,12 @@ def seen_error_energy(
         points, weights = mesh.quadrature()
         e = at_quadrature(mesh, error)
         return jnp.sum(weights * weight(points) * coverage(mesh, shape, positions, active) * e**2)
-    rule = support_rule(mesh, shape, positions)
-    c2 = _coverage_on(rule, shape, positions, active)
-    return jnp.sum(rule.weights * weight(rule.points) * c2 * rule.at(mesh, error) ** 2)
+
+    def integrand(rule, shapes, positions, error, active):
+        c2 = _coverage_on(rule, shapes[0], positions, active)
+        return jnp.sum(rule.weights * weight(rule.points) * c2 * rule.at(mesh, error) ** 2)
+
+    return on_support(integrand, mesh, (shape,), positions, error, active)
 
 
 def seen_error_energy_rate(
@@ -460,12 +546,17 @@ def seen_error_energy_rate(
         )
         density = weights * weight(points) * at_quadrature(mesh, error) ** 2
         return jnp.sum(dc_ds * c * density[None], axis=(1, 2))
-    rule = support_rule(mesh, shape, positions)
-    c, dc_ds = jax.jvp(
-        lambda s: shape(rule.points, _per_sensor(s)), (positions,), (jnp.ones_like(positions),)
-    )
-    e = rule.at(mesh, error)
-    return jnp.sum(rule.weights * weight(rule.points) * c * dc_ds * e**2, axis=(1, 2))
+
+    def integrand(rule, shapes, positions, error):
+        c, dc_ds = jax.jvp(
+            lambda s: shapes[0](rule.points, _per_sensor(s)),
+            (positions,),
+            (jnp.ones_like(positions),),
+        )
+        e = rule.at(mesh, error)
+        return jnp.sum(rule.weights * weight(rule.points) * c * dc_ds * e**2, axis=(1, 2))
+
+    return on_support(integrand, mesh, (shape,), positions, error)
 
 
 def output_error(

@@ -8,6 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import jaxsense._sensors as js_sensors
 from jaxsense import (
     LyapunovGuidance,
     Mesh,
@@ -236,6 +237,50 @@ def test_observer_gain_derivative_matches_central_differences():
     # (sensor 0 covers nodes 9..16, sensor 1 nodes 22..29, of h = 1/40)
     assert np.abs(jac[20:, :, 0]).max() == 0.0
     assert np.abs(jac[:19, :, 1]).max() == 0.0
+
+
+class _MovingRuleBox(SmoothedBox):
+    # The same shape, not declared continuous: its sensor integrals are differentiated
+    # through the moving quadrature points (the general path).
+    continuous = False
+
+
+class _MovingRuleNoise(QuarticNoiseProfile):
+    continuous = False
+
+
+def test_fixed_point_derivatives_equal_moving_rule_derivatives():
+    # For continuous shapes the first derivative is taken at fixed points and written on
+    # the moving rule (`on_support`): first and second derivatives in the positions and
+    # the half-width must equal those through the moving rule. The second derivative of
+    # the Case 2 rate (c dc/ds jumps in xi) is the case a fixed-point rule would miss.
+    mesh = Mesh(40)
+    error = jnp.sin(3.0 * jnp.arange(1, 40) / 40.0) + 0.2
+    weight = lambda xi: 1.0 + xi  # noqa: E731
+
+    def terms(box, noise):
+        def of(positions, half_width):
+            shape = box(half_width)
+            return (
+                apply_observer_gain(mesh, shape, positions, error),
+                js_sensors.seen_error_energy_rate(mesh, shape, positions, error, weight),
+                noise_input_vectors(mesh, shape, noise(half_width, 0.2, 1.5), positions),
+            )
+
+        return of
+
+    args = (jnp.array([0.3123, 0.6371]), jnp.asarray(0.1))
+    fast, moving = terms(SmoothedBox, QuarticNoiseProfile), terms(_MovingRuleBox, _MovingRuleNoise)
+    for order in (jax.jacfwd, jax.jacrev):
+        pair = [jax.jit(order(f, (0, 1)))(*args) for f in (fast, moving)]
+        for a, b in zip(*pair, strict=True):
+            for x, y in zip(a, b, strict=True):
+                np.testing.assert_allclose(x, y, rtol=1e-10, atol=1e-10)
+    hessians = [jax.jit(jax.jacfwd(jax.jacrev(f, (0, 1)), (0, 1)))(*args) for f in (fast, moving)]
+    for x, y in zip(jax.tree.leaves(hessians[0]), jax.tree.leaves(hessians[1]), strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-8 * max(1.0, np.abs(y).max()))
+    # the rate's second derivative is the one with jump terms: large and nonzero
+    assert np.abs(hessians[0][1][0][0]).max() > 1.0
 
 
 # ---------------------------------------------------------------- noise input, output error
