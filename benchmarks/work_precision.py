@@ -590,7 +590,8 @@ def cost_ratios() -> dict:
 
     Gradient: `jax.grad` of `∫‖e‖²` in gamma and both initial positions (default solver).
     Expected error: `expected_error` (the covariance equation) with q = r = 1e-3, against
-    the noise-free default `simulate` of the same scenario. Medians of 5 warm runs.
+    the noise-free default `simulate` of the same scenario. Medians of 15 warm runs
+    (this shared 2-core VM varies by ±30 % between runs; 5 were not enough).
     """
     from jaxsense import expected_error
     from jaxsense.problem import Noise
@@ -607,7 +608,7 @@ def cost_ratios() -> dict:
     noisy = eqx.tree_at(lambda s: s.noise, base, Noise(1e-3, 1e-3), is_leaf=lambda x: x is None)
     fixed = eqx.tree_at(lambda s: s.policy, noisy, js.FixedGuidance())
 
-    def median(fn, *a, repeats=5):
+    def median(fn, *a, repeats=15):
         jax.block_until_ready(fn(*a))
         times = []
         for _ in range(repeats):
