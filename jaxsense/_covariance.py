@@ -17,6 +17,8 @@ the `n x n` matrix equation, which the receding-horizon planner also needs.
 
 from __future__ import annotations
 
+import math
+
 import diffrax
 import equinox as eqx
 import jax
@@ -25,7 +27,7 @@ from jaxtyping import Array, Float, Int
 
 from ._fem import interpolate
 from ._guidance import AbstractSwitchedGuidance
-from ._integrators import DiagonalExponentialRK, DiagonalLinearTerm
+from ._integrators import _SCALINGS, DiagonalExponentialRK, DiagonalLinearTerm
 from ._observer import Observer
 from ._problem import Scenario, SolverSettings
 from ._sensors import noise_input_vectors, project_observer_gain
@@ -146,24 +148,32 @@ class _ModalRest(eqx.Module):
         self.basis = basis
         self.process_column = basis.vectors.T @ observer.mass.matvec(observer.process_input)
 
-    def __call__(self, t, y: dict, args) -> dict:
+    def coupling(self, positions: Float[Array, " m"]) -> Float[Array, "n n"]:
+        """`B = V^T (A_k - Q(s)) V` at admissible `positions`."""
         observer = self.observer
-        vectors = self.basis.vectors
-        p = y["covariance"]
-        positions = observer.admissible(y["positions"])
         gain = project_observer_gain(
-            observer.mesh, observer.shape, positions, vectors, observer.active
+            observer.mesh, observer.shape, positions, self.basis.vectors, observer.active
         )
-        # The barrier keeps XLA from fusing the sum into the product below, a fused CPU
-        # loop measured several times slower than a plain matrix product.
-        coupling = jax.lax.optimization_barrier(self.basis.advection - gain)
-        h = coupling @ p
+        return self.basis.advection - gain
+
+    def forcing(self, positions: Float[Array, " m"]) -> Float[Array, "n n"]:
+        """`S~ = V^T M S(s) M V` at admissible `positions`."""
+        observer = self.observer
         # Channel k enters as sqrt(r) M^-1 n_k; in the modal basis V^-1 M^-1 = V^T.
         rows = noise_input_vectors(observer.mesh, observer.shape, observer.noise_shape, positions)
-        channels = observer.measurement_scale * (observer.active[:, None] * rows) @ vectors
-        columns = jnp.concatenate([self.process_column[None], channels])
+        channels = observer.measurement_scale * (observer.active[:, None] * rows)
+        columns = jnp.concatenate([self.process_column[None], channels @ self.basis.vectors])
+        return columns.T @ columns
+
+    def __call__(self, t, y: dict, args) -> dict:
+        observer = self.observer
+        p = y["covariance"]
+        positions = observer.admissible(y["positions"])
+        # The barrier keeps XLA from fusing the sum into the product below, a fused CPU
+        # loop measured several times slower than a plain matrix product.
+        h = jax.lax.optimization_barrier(self.coupling(positions)) @ p
         return {
-            "covariance": columns.T @ columns + h + h.T,
+            "covariance": self.forcing(positions) + h + h.T,
             "positions": observer.sensor_velocity(
                 t, y["positions"], jnp.zeros(p.shape[0], p.dtype)
             ),
@@ -246,6 +256,81 @@ def _predict_modal(observer, settings, t0, t1, covariance, positions, ts, steps,
         _ModalRest(observer, basis), basis, ("covariance",), t0, t1, y0, ts, summary, steps, throw
     )
     return {**end, "covariance": basis.from_modal(end["covariance"])}, saved, stats
+
+
+def predict_fixed(
+    observer: Observer, covariance: Float[Array, "n n"], positions, t_final, num_saves: int
+):
+    """`predict` for sensors that do not move, exactly: `(P(T), ∫ tr(M P))` and
+    `tr(M P)` at `num_saves` uniform times from 0 to `t_final`.
+
+    With fixed sensors the modal equation `P~' = F P~ + P~ F^T + S~` (`F = Lambda + B`) has
+    constant coefficients, so one save interval `D` is an exact affine map,
+    `P~_{k+1} = Phi P~_k Phi^T + Q` (`Phi = exp(D F)`), and `∫ tr P~` over it is
+    `tr(P~_k W) + c` (`W = ∫_0^D exp(t F^T) exp(t F) dt`; `time_invariant_interval`). The
+    saves then cost two `n x n` products each and no time-stepping error.
+    """
+    basis = ModalBasis(observer)
+    rest = _ModalRest(observer, basis)
+    positions = observer.admissible(positions)
+    generator = jnp.diag(basis.eigenvalues) + rest.coupling(positions)
+    interval = t_final / (num_saves - 1)
+    phi, q, w, c = time_invariant_interval(generator, rest.forcing(positions), interval)
+
+    def advance(p, _):
+        return phi @ p @ phi.T + q, (jnp.trace(p), jnp.sum(p * w.T) + c)
+
+    p0 = basis.to_modal(covariance, observer.mass)
+    end, (traces, pieces) = jax.lax.scan(advance, p0, None, length=num_saves - 1)
+    traces = jnp.concatenate([traces, jnp.trace(end)[None]])
+    return basis.from_modal(end), jnp.sum(pieces), traces, positions
+
+
+_LTI_TERMS = 18  # Taylor terms at ||D F||_1 <= 1/4: truncation below (1/2)^18 / 18! ~ 1e-21
+
+
+def time_invariant_interval(generator, forcing, interval):
+    """`(Phi, Q, W, c)` of `P' = F P + P F^T + S` over one interval `D` (`F`: `generator`):
+
+        Phi = exp(D F),  Q = ∫_0^D exp(t F) S exp(t F^T) dt,
+        W = ∫_0^D exp(t F^T) exp(t F) dt,  c = ∫_0^D tr Q(t) dt,
+
+    so that `P(D) = Phi P(0) Phi^T + Q` and `∫_0^D tr P = tr(P(0) W) + c`. Taylor series
+    at `d = D / 2^s` (`||d F||_1 <= 1/4`), then `s` doublings, each exact:
+    `Q(2d) = Phi Q Phi^T + Q`, `W(2d) = W + Phi^T W Phi`, `c(2d) = 2 c + tr(Q W)`.
+    No inverse and no exponential of `-F` is formed: stiff modes are harmless (a Van Loan
+    block exponential would hold `exp(D |lambda|) ~ 1e16` at the fast modes).
+    """
+    norm = jnp.max(jnp.sum(jnp.abs(generator), axis=0)) * interval
+    s = jnp.ceil(jnp.log2(jnp.maximum(norm, 1e-300) / 0.25))
+    s = eqx.error_if(s, s > _SCALINGS, "the save interval is too long for the exact solve")
+    s = jnp.maximum(s, 0.0)
+    d = interval / 2.0**s
+    eye = jnp.eye(generator.shape[0], dtype=generator.dtype)
+    phi, power = eye, eye
+    q, term_q = d * forcing, forcing  # L^j(S) / and its running sum
+    w, term_w = d * eye, eye
+    c = 0.5 * d**2 * jnp.trace(forcing)
+    for j in range(1, _LTI_TERMS):
+        power = power @ (d * generator) / j
+        phi = phi + power
+        fq = generator @ term_q
+        term_q = fq + fq.T
+        fw = generator.T @ term_w
+        term_w = fw + fw.T
+        q = q + d ** (j + 1) / math.factorial(j + 1) * term_q
+        w = w + d ** (j + 1) / math.factorial(j + 1) * term_w
+        c = c + d ** (j + 2) / math.factorial(j + 2) * jnp.trace(term_q)
+
+    def double(carry, i):
+        def once(carry):
+            phi, q, w, c = carry
+            return phi @ phi, phi @ q @ phi.T + q, w + phi.T @ w @ phi, 2.0 * c + jnp.sum(q * w)
+
+        return jax.lax.cond(i < s, once, lambda carry: carry, carry), None
+
+    (phi, q, w, c), _ = jax.lax.scan(double, (phi, q, w, c), jnp.arange(_SCALINGS))
+    return phi, q, w, c
 
 
 def solve_modal(rest, basis: ModalBasis, matrices, t0, t1, y0, ts, summary, steps, throw):

@@ -16,12 +16,19 @@ import numpy as np
 from jaxtyping import Array, Float, Int, PRNGKeyArray
 
 from ._brownian import GridBrownianPath
-from ._covariance import ExpectedError, check_predictable, initial_second_moment, predict
+from ._covariance import (
+    ExpectedError,
+    check_predictable,
+    initial_second_moment,
+    predict,
+    predict_fixed,
+)
 from ._fem import interpolate
 from ._guidance import (
     AbstractContinuousGuidance,
     AbstractPlannedGuidance,
     AbstractSwitchedGuidance,
+    FixedGuidance,
 )
 from ._observer import Observer, error_norm
 from ._problem import Scenario, SolverSettings
@@ -464,12 +471,27 @@ def _expected(scenario, initial_covariance, throw, steps: int = 0) -> ExpectedEr
     scenario = _planned(scenario)
     observer = Observer(scenario)
     ts = scenario.save_times()
+    p0 = initial_second_moment(scenario, initial_covariance)
+    if scenario.solver.fixed_step and isinstance(scenario.policy, FixedGuidance):
+        # Constant coefficients: exact steps from one save to the next.
+        final, integrated, traces, positions = predict_fixed(
+            observer, p0, scenario.sensors.positions, scenario.t_final, scenario.num_saves
+        )
+        return ExpectedError(
+            times=ts,
+            expected_squared_errors=traces,
+            sensor_positions=jnp.broadcast_to(positions, (ts.shape[0], positions.shape[0])),
+            integrated_expected_error=integrated,
+            final_covariance=final,
+            num_steps=jnp.asarray(scenario.num_saves - 1),
+            result=jnp.where(jnp.isfinite(integrated), 0, NONFINITE),
+        )
     end, (traces, positions), (steps, result) = predict(
         observer,
         scenario.solver,
         0.0,
         scenario.t_final,
-        initial_second_moment(scenario, initial_covariance),
+        p0,
         scenario.sensors.positions,
         ts,
         steps=steps,

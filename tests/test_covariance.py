@@ -1,10 +1,14 @@
 """The expected-error objective: the Lyapunov equation of the error's second moment."""
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy.integrate
+import scipy.linalg
 
 from jaxsense import (
     FixedGuidance,
@@ -16,6 +20,7 @@ from jaxsense import (
     expected_error,
     simulate,
 )
+from jaxsense._covariance import time_invariant_interval
 from jaxsense.covariance import initial_second_moment
 from jaxsense.guidance import OpenLoopGuidance, SwitchingGuidance
 from jaxsense.montecarlo import run_ensemble
@@ -241,3 +246,54 @@ def test_policies_that_read_the_measurements_are_refused(policy):
 def test_initial_covariance_shape_is_checked():
     with pytest.raises(ValueError, match=r"initial_covariance has shape \(3, 3\): need \(15, 15\)"):
         expected_error(scenario(), initial_covariance=jnp.eye(3))
+
+
+def test_time_invariant_interval_matches_scipy_quadrature():
+    # (Phi, Q, W, c) of P' = F P + P F^T + S over one interval, against SciPy's expm and
+    # adaptive quadrature, for a stiff, non-normal F (rates -0.5 ... -600: the fast ones
+    # would overflow a Van Loan block exponential, exp(600 * 0.05) ~ 1e13).
+    rng = np.random.default_rng(3)
+    n, interval = 6, 0.05
+    rates = -np.geomspace(0.5, 600.0, n)
+    basis = np.eye(n) + 0.3 * rng.standard_normal((n, n))
+    generator = basis @ np.diag(rates) @ np.linalg.inv(basis) + 2.0 * rng.standard_normal((n, n))
+    columns = rng.standard_normal((n, 2))
+    forcing = columns @ columns.T
+    phi, q, w, c = time_invariant_interval(
+        jnp.asarray(generator), jnp.asarray(forcing), jnp.asarray(interval)
+    )
+
+    def flow(t):
+        return scipy.linalg.expm(t * generator)
+
+    quad = functools.partial(
+        scipy.integrate.quad_vec, a=0.0, b=interval, epsabs=1e-15, epsrel=1e-12
+    )
+    q_ref = quad(lambda t: flow(t) @ forcing @ flow(t).T)[0]
+    w_ref = quad(lambda t: flow(t).T @ flow(t))[0]
+    # c = ∫_0^D tr Q(t) dt = ∫_0^D (D - t) tr(exp(tF) S exp(tF^T)) dt
+    c_ref = quad(lambda t: (interval - t) * np.trace(flow(t) @ forcing @ flow(t).T))[0]
+    np.testing.assert_allclose(phi, flow(interval), rtol=1e-10, atol=1e-13)
+    np.testing.assert_allclose(q, q_ref, rtol=1e-9, atol=1e-13)
+    np.testing.assert_allclose(w, w_ref, rtol=1e-9, atol=1e-13)
+    np.testing.assert_allclose(c, c_ref, rtol=1e-9)
+
+
+def test_fixed_sensors_are_solved_exactly_whatever_the_step():
+    # Fixed sensors take the exact save-to-save map (predict_fixed): equal to Tsit5 at rtol
+    # 1e-12 in the nodal basis, and independent of SolverSettings.dt.
+    base = scenario(noise=NOISE)
+    tight = expected_error(
+        eqx.tree_at(lambda s: s.solver, base, SolverSettings("tsit5", 1e-12, 1e-14))
+    )
+    for dt in (0.1, 0.025):
+        run = expected_error(eqx.tree_at(lambda s: s.solver, base, SolverSettings(dt=dt)))
+        np.testing.assert_allclose(
+            run.expected_squared_errors, tight.expected_squared_errors, rtol=1e-10
+        )
+        np.testing.assert_allclose(
+            run.integrated_expected_error, tight.integrated_expected_error, rtol=1e-10
+        )
+        np.testing.assert_allclose(run.final_covariance, tight.final_covariance, atol=1e-13)
+        np.testing.assert_allclose(run.sensor_positions, tight.sensor_positions, atol=0)
+        assert int(run.num_steps) == base.num_saves - 1 and bool(run.succeeded)
