@@ -590,8 +590,9 @@ def cost_ratios() -> dict:
 
     Gradient: `jax.grad` of `∫‖e‖²` in gamma and both initial positions (default solver).
     Expected error: `expected_error` (the covariance equation) with q = r = 1e-3, against
-    the noise-free default `simulate` of the same scenario. Medians of 15 warm runs
-    (this shared 2-core VM varies by ±30 % between runs; 5 were not enough).
+    the noise-free default `simulate` of the same scenario: for the fixed sensors (solved
+    exactly, save to save) and for a moving open-loop path (time-stepped). Medians of 15 interleaved
+    rounds (this shared 2-core VM drifts by ±30 %).
     """
     from jaxsense import expected_error
     from jaxsense.problem import Noise
@@ -608,14 +609,26 @@ def cost_ratios() -> dict:
     noisy = eqx.tree_at(lambda s: s.noise, base, Noise(1e-3, 1e-3), is_leaf=lambda x: x is None)
     fixed = eqx.tree_at(lambda s: s.policy, noisy, js.FixedGuidance())
 
-    def median(fn, *a, repeats=15):
-        jax.block_until_ready(fn(*a))
-        times = []
-        for _ in range(repeats):
-            start = time.perf_counter()
+    def medians(calls: dict, repeats=15) -> dict:
+        # Interleaved: this VM's speed drifts within seconds, so every ratio compares
+        # calls made in the same rounds, not one function's 15 runs against another's.
+        for fn, a in calls.values():
             jax.block_until_ready(fn(*a))
-            times.append(time.perf_counter() - start)
-        return float(np.median(times))
+        times = {name: [] for name in calls}
+        for _ in range(repeats):
+            for name, (fn, a) in calls.items():
+                start = time.perf_counter()
+                jax.block_until_ready(fn(*a))
+                times[name].append(time.perf_counter() - start)
+        return {name: float(np.median(t)) for name, t in times.items()}
+
+    # A moving open-loop path (11 knots, speeds up to 0.1): its covariance is time-stepped.
+    knots = 0.1 * np.sin(np.linspace(0.0, 3.0, 11))[None] * np.array([[1.0], [-1.0]])
+    path = eqx.tree_at(lambda s: s.policy, noisy, js.OpenLoopGuidance(knots, 0.2))
+
+    def expected_path(positions):
+        s = eqx.tree_at(lambda s: s.sensors.positions, path, positions)
+        return expected_error(s).integrated_expected_error
 
     def expected(positions, solver=None):
         s = eqx.tree_at(lambda s: s.sensors.positions, fixed, positions)
@@ -628,14 +641,24 @@ def cost_ratios() -> dict:
         return js.simulate(eqx.tree_at(lambda s: s.noise, s, None)).integrated_squared_error
 
     positions = args[1]
-    t_forward = median(forward, *args)
-    t_gradient = median(gradient, *args)
-    t_simulate = median(jax.jit(realised), positions)
-    # The default (fixed-step, modal) covariance solve, its gradient in both positions,
-    # and the previous engine (Tsit5 in the nodal basis) in the same run.
-    t_expected = median(jax.jit(expected), positions)
-    t_expected_grad = median(jax.jit(jax.grad(expected)), positions)
-    t_expected_tsit5 = median(jax.jit(lambda p: expected(p, "tsit5")), positions, repeats=3)
+    # The default (fixed-step) covariance solves and their gradients in both positions,
+    # and the previous engine (Tsit5 in the nodal basis), in the same run.
+    t = medians(
+        {
+            "forward": (forward, args),
+            "gradient": (gradient, args),
+            "simulate": (jax.jit(realised), (positions,)),
+            "expected": (jax.jit(expected), (positions,)),
+            "expected_grad": (jax.jit(jax.grad(expected)), (positions,)),
+            "path": (jax.jit(expected_path), (positions,)),
+            "path_grad": (jax.jit(jax.grad(expected_path)), (positions,)),
+        }
+    )
+    t_forward, t_gradient, t_simulate = t["forward"], t["gradient"], t["simulate"]
+    t_expected, t_expected_grad = t["expected"], t["expected_grad"]
+    t_path, t_path_grad = t["path"], t["path_grad"]
+    tsit5 = jax.jit(lambda p: expected(p, "tsit5"))
+    t_expected_tsit5 = medians({"tsit5": (tsit5, (positions,))}, repeats=3)["tsit5"]
     out = {
         "forward_s": t_forward,
         "gradient_s": t_gradient,
@@ -647,6 +670,9 @@ def cost_ratios() -> dict:
         "expected_error_gradient_over_forward": t_expected_grad / t_expected,
         "expected_error_tsit5_s": t_expected_tsit5,
         "expected_error_tsit5_over_simulate": t_expected_tsit5 / t_simulate,
+        "expected_error_moving_path_s": t_path,
+        "expected_error_moving_path_over_simulate": t_path / t_simulate,
+        "expected_error_moving_path_gradient_over_forward": t_path_grad / t_path,
     }
     log(f"cost ratios: {out}")
     return out
