@@ -267,9 +267,10 @@ def test_optimal_path_reduces_the_objective_and_respects_the_speed_limit():
     assert np.max(np.abs(np.asarray(result.policy.knot_velocities))) <= V_MAX
     run = simulate(eqx.tree_at(lambda s: s.policy, scenario(noise=None), result.policy))
     assert np.max(speeds(run.sensor_positions, run.times)) <= V_MAX * (1 + 1e-9)
-    # the fixed sensors it started from are the first entry of the history
+    # the fixed sensors it started from are the first entry of the history: time-stepped
+    # there (a path at rest), exact in expected_error (fixed sensors); measured 8.9e-9
     np.testing.assert_allclose(
-        result.history[0], expected_error(scenario()).integrated_expected_error, rtol=1e-9
+        result.history[0], expected_error(scenario()).integrated_expected_error, rtol=5e-8
     )
 
 
