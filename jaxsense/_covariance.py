@@ -27,7 +27,7 @@ from jaxtyping import Array, Float, Int
 
 from ._fem import interpolate
 from ._guidance import AbstractSwitchedGuidance
-from ._integrators import _SCALINGS, DiagonalExponentialRK, DiagonalLinearTerm
+from ._integrators import DiagonalExponentialRK, DiagonalLinearTerm, doublings
 from ._observer import Observer
 from ._problem import Scenario, SolverSettings
 from ._sensors import noise_input_vectors, project_observer_gain
@@ -287,6 +287,8 @@ def predict_fixed(
 
 
 _LTI_TERMS = 18  # Taylor terms at ||D F||_1 <= 1/4: truncation below (1/2)^18 / 18! ~ 1e-21
+# Long save intervals of fine meshes need many (||F||_1 ~ 12 a1 / h^2): up to ||D F|| ~ 3e8.
+_LTI_DOUBLINGS = 30
 
 
 def time_invariant_interval(generator, forcing, interval):
@@ -301,15 +303,17 @@ def time_invariant_interval(generator, forcing, interval):
     No inverse and no exponential of `-F` is formed: stiff modes are harmless (a Van Loan
     block exponential would hold `exp(D |lambda|) ~ 1e16` at the fast modes).
     """
-    norm = jnp.max(jnp.sum(jnp.abs(generator), axis=0)) * interval
-    s = jnp.ceil(jnp.log2(jnp.maximum(norm, 1e-300) / 0.25))
-    s = eqx.error_if(s, s > _SCALINGS, "the save interval is too long for the exact solve")
-    s = jnp.maximum(s, 0.0)
+    s = doublings(
+        interval * generator,
+        0.25,
+        _LTI_DOUBLINGS,
+        "the save interval is too long for the exact fixed-sensor solve: raise num_saves",
+    )
     d = interval / 2.0**s
     eye = jnp.eye(generator.shape[0], dtype=generator.dtype)
     phi, power = eye, eye
-    q, term_q = d * forcing, forcing  # L^j(S) / and its running sum
-    w, term_w = d * eye, eye
+    q, term_q = d * forcing, forcing  # the partial sum, and L^j(S) with L(X) = F X + X F^T
+    w, term_w = d * eye, eye  # the same for F^T
     c = 0.5 * d**2 * jnp.trace(forcing)
     for j in range(1, _LTI_TERMS):
         power = power @ (d * generator) / j
@@ -329,7 +333,7 @@ def time_invariant_interval(generator, forcing, interval):
 
         return jax.lax.cond(i < s, once, lambda carry: carry, carry), None
 
-    (phi, q, w, c), _ = jax.lax.scan(double, (phi, q, w, c), jnp.arange(_SCALINGS))
+    (phi, q, w, c), _ = jax.lax.scan(double, (phi, q, w, c), jnp.arange(_LTI_DOUBLINGS))
     return phi, q, w, c
 
 

@@ -190,6 +190,15 @@ _SCALINGS = 16  # doublings available to phi_functions: ||Z||_1 up to 0.5 * 2^16
 _TAYLOR_TERMS = 14  # at ||X||_1 <= 1/2 the truncation is below 0.5^14 / 14! ~ 7e-16
 
 
+def doublings(z: Float[Array, "n n"], bound: float, most: int, message: str) -> Array:
+    """The fewest halvings `s` (a float, `0 <= s <= most`) with `||z / 2^s||_1 <= bound`,
+    for a scaling-and-doubling method; more than `most` raises `message`."""
+    norm = jnp.max(jnp.sum(jnp.abs(z), axis=0))
+    s = jnp.ceil(jnp.log2(jnp.maximum(norm, 1e-300) / bound))
+    s = eqx.error_if(s, s > most, message)
+    return jnp.maximum(s, 0.0)
+
+
 def phi_functions(z: Float[Array, "n n"]) -> tuple[Array, Array, Array, Array, Array]:
     """`(phi_0(z / 2), ..., phi_3(z / 2)) ` and `phi_k(z)` for `k = 0 ... 3`, the functions of
     exponential integrators: `phi_0 = exp`, `phi_{k+1}(z) = (phi_k(z) - 1/k!) / z`.
@@ -203,12 +212,9 @@ def phi_functions(z: Float[Array, "n n"]) -> tuple[Array, Array, Array, Array, A
     No inverse of `z` is formed, so a singular or near-singular `z` (a slow mode) is fine.
     Returns `(half, full)`, each a tuple `(phi_0, ..., phi_3)`.
     """
-    norm = jnp.max(jnp.sum(jnp.abs(z), axis=0))
-    s = jnp.ceil(jnp.log2(jnp.maximum(norm, 1e-300) / 0.5))
-    s = eqx.error_if(
-        s, s > _SCALINGS, "the step is too large for phi_functions: reduce SolverSettings.dt"
+    s = doublings(
+        z, 0.5, _SCALINGS, "the step is too large for phi_functions: reduce SolverSettings.dt"
     )
-    s = jnp.maximum(s, 0.0)
     x = z / 2.0**s
     powers = [jnp.eye(z.shape[0], dtype=z.dtype)]
     for _ in range(_TAYLOR_TERMS - 1):
