@@ -77,3 +77,40 @@ def check_writable_directory(name: str, directory: Path) -> None:
         raise ValueError(
             f"{name}={directory} is invalid: cannot create files in {existing} ({err.strerror})"
         ) from None
+
+
+# Finished parts of a long run, kept in its output directory until the run completes; the
+# same command run again resumes from them.
+PARTS = ".parts"
+
+
+class Output:
+    """Where a command writes its results: each file atomically, in `directory`, and (with
+    `resumable`) the finished parts of a long run in `parts`, removed by `finish` once the
+    run is done."""
+
+    def __init__(self, directory: Path, resumable: bool = True):
+        self.directory = Path(directory)
+        self.parts = self.directory / PARTS if resumable else None
+
+    def json(self, name: str, payload: dict) -> None:
+        import json
+
+        write_text(self.directory / name, json.dumps(payload, indent=1) + "\n")
+
+    def text(self, name: str, text: str) -> None:
+        write_text(self.directory / name, text)
+
+    def npz(self, name: str, arrays: dict) -> None:
+        save_npz(self.directory / name, arrays)
+
+    def figures(self, figures: dict) -> None:
+        """Each figure of `{file name: figure}` as a PNG, closed once written."""
+        for name, figure in figures.items():
+            save_figure(self.directory / name, figure)
+
+    def finish(self) -> None:
+        import shutil
+
+        if self.parts is not None:
+            shutil.rmtree(self.parts, ignore_errors=True)

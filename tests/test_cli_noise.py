@@ -152,8 +152,9 @@ def test_montecarlo_gain_runs_that_filter_from_prior_draws(tmp_path, capsys):
     # tr(M P) in test_filtering), and every run starts from its own draw of the error.
     import jaxsense.montecarlo as montecarlo
     from jaxsense import Gain, paper
+    from jaxsense._commands import config as _config
     from jaxsense._filtering import squared_exponential_prior
-    from jaxsense.cli import _config, build_parser
+    from jaxsense.cli import build_parser
 
     args = [
         *MC_ARGS[:-3], "fixed", "--elements", "10", "--model-elements", "10",
@@ -271,7 +272,8 @@ def test_default_policies_leave_out_case1_for_a_filter():
     # A filter cannot run Case 1 (the averaged outputs do not measure its argmax): the
     # default lists of montecarlo and sweep drop it with --outputs averaged; a --policy
     # that names it is kept, and refused (test_bad_input.py).
-    from jaxsense.cli import MONTECARLO_POLICIES, SWEEP_POLICIES, _chosen_policies, build_parser
+    from jaxsense._commands import chosen_policies as _chosen_policies
+    from jaxsense.cli import MONTECARLO_POLICIES, SWEEP_POLICIES, build_parser
 
     parser = build_parser()
     for command, default in (("montecarlo", MONTECARLO_POLICIES), ("sweep", SWEEP_POLICIES)):

@@ -1,0 +1,613 @@
+"""What each `jaxsense` subcommand computes and writes, given its parsed options.
+
+`COMMANDS` maps a subcommand to a `Command`: the files it writes (refused before any
+compute if they exist, without `--force`) and the function that runs it into an
+`_io.Output` and returns the line to print. The parser and the skeleton around these
+(output checks, errors, Ctrl-C, clean-up) are `cli.py`'s. JAX and the library are
+imported inside the functions, so that `jaxsense --help` does not import them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from argparse import Namespace
+from collections.abc import Callable
+from typing import NamedTuple
+
+from . import __version__
+from ._defaults import GUIDANCE_POLICIES, POLICIES, SENSOR_LAYOUTS, DesignSettings
+from ._io import Output
+from ._options import (
+    DEFAULTS,
+    FILTER_PRIOR_VARIANCE,
+    MONTECARLO_POLICIES,
+    OPTION_META,
+    SWEEP_POLICIES,
+)
+
+REPRODUCTION_FILES = (
+    "fig2_1.png",
+    "fig4_1.png",
+    "fig4_2.png",
+    "fig4_3.png",
+    "fig4_4.png",
+    "fig4_5.png",
+    "fig_case2_direction.png",
+    "fig_quadrature.png",
+    "fig_space_time_one_sensor.png",
+    "fig_space_time_two_sensors.png",
+    "summary.json",
+)
+NOISY_FILES = ("fig4_2_noisy.png", "fig4_4_noisy.png", "fig4_5_noisy.png")
+MONTECARLO_FILES = ("montecarlo.json", "montecarlo.npz", "montecarlo_error.png",
+                    "montecarlo_paths.png")  # fmt: skip
+SWEEP_FILES = ("sweep.json", "sweep.npz", "sweep_sensor_count.png", "sweep_gains.png")
+COMPARISON_FILES = (
+    "comparison.json",
+    "comparison.md",
+    "comparison_ratios.png",
+    "comparison_noise_free.png",
+    "comparison_noisy.png",
+    "comparison_designs.png",
+)
+FILTER_COMPARISON_FILES = ("comparison.json", "comparison.md", "comparison_filters.png")
+
+
+# --- options -> library objects ---------------------------------------------------------
+
+
+def config(args: Namespace):
+    """The `StudyConfig` of the parsed options (the others keep their defaults)."""
+    given = {name: getattr(args, name) for name in OPTION_META if hasattr(args, name)}
+    return dataclasses.replace(DEFAULTS, **given)
+
+
+def chosen_policies(args: Namespace, default: list[str]) -> list[str]:
+    """`--policy` as given; not given, the default list, without Case 1 for a filter (which
+    cannot run it: see `filter_gain`)."""
+    if args.policy is default and args.outputs == "averaged":
+        return [policy for policy in default if not policy.startswith("case1")]
+    return list(args.policy)
+
+
+def filter_gain(args: Namespace):
+    """The `Gain` of the options (`None`: the paper's distributed-output observer)."""
+    if args.outputs == "distributed":
+        if args.gain != "adjoint" or args.prior_variance > 0:
+            raise ValueError(
+                f"--gain {args.gain} with --prior-variance {args.prior_variance} is invalid "
+                "with --outputs distributed: the paper's output noise d v has a rank-one "
+                "covariance, so R^-1 (and a Kalman or prior-weighted gain) does not exist; "
+                "use --outputs averaged"
+            )
+        return None
+    policies = args.policy if isinstance(args.policy, list) else [args.policy]
+    switched = [policy for policy in policies if policy.startswith("case1")]
+    if switched:
+        allowed = [p for p in GUIDANCE_POLICIES if not p.startswith("case1")]
+        raise ValueError(
+            f"--policy {' '.join(switched)} is invalid with --outputs averaged: Case 1 jumps to "
+            "the largest distributed output error, which averaged outputs do not measure; "
+            f"give --policy from {allowed}"
+        )
+    return gain(args)
+
+
+def gain(args: Namespace):
+    """The `Gain` of `--gain` and `--gain-scale` (the scale only with `--gain scaled`)."""
+    if args.gain != "scaled" and args.gain_scale != 1.0:
+        raise ValueError(f"--gain-scale {args.gain_scale} is invalid: it needs --gain scaled")
+    from ._filtering import Gain
+
+    return Gain(args.gain, args.gain_scale)
+
+
+def filter_fields(args: Namespace) -> dict:
+    """The filter options as written to the JSON config."""
+    names = ("outputs", "gain", "gain_scale", "prior_variance", "prior_length_scale")
+    return {name: getattr(args, name) for name in names}
+
+
+def prior(args: Namespace, mesh):
+    """`Sigma_0` of `--prior-variance` and `--prior-length-scale` (`None` for variance 0)."""
+    if args.prior_variance == 0:
+        return None
+    from ._filtering import squared_exponential_prior
+
+    return squared_exponential_prior(mesh, args.prior_variance, args.prior_length_scale)
+
+
+def bars(args: Namespace):
+    """Progress bars on stderr, `progress(items, desc)`, hidden by `--no-progress`."""
+    from tqdm import tqdm
+
+    def progress(items, desc):
+        return tqdm(items, desc=desc, disable=args.no_progress, file=sys.stderr, leave=False)
+
+    return progress
+
+
+def _versions() -> dict:
+    import jax
+
+    return {"jax": jax.__version__, "jaxsense": __version__}
+
+
+# --- the subcommands ----------------------------------------------------------------------
+
+
+def simulate(args: Namespace, out: Output | None) -> str:
+    """One run: its JSON to `--output` (in `out`), or returned for stdout when `out` is None."""
+    import jax
+
+    from ._simulate import simulate
+    from .paper import check_success, make_scenario
+
+    config_ = config(args)
+    gain_ = filter_gain(args)
+    noisy = config_.process_noise > 0 or config_.measurement_noise > 0
+    # The filters need the intensities even for a noise-free run (they set the gains).
+    scenario = make_scenario(args.sensors, args.policy, config_, noisy=noisy or gain_ is not None)
+    key = jax.random.key(config_.seed) if noisy else None
+    prior_ = prior(args, scenario.mesh)
+    if args.expected:
+        from ._covariance import check_predictable
+
+        check_predictable(scenario)  # before the run: refuse early
+    start = time.perf_counter()
+    if gain_ is None:
+        trajectory = simulate(scenario, key, throw=False)
+        solver_name = "general_shark (fixed step)" if noisy else config_.solver
+    else:
+        from ._filtering import simulate_filter
+
+        trajectory = simulate_filter(scenario, gain_, key, prior=prior_)
+        solver_name = "exponential_euler_maruyama (fixed step)" if noisy else "diagonal_etdrk4"
+    trajectory.error_norms.block_until_ready()
+    wall = time.perf_counter() - start
+    check_success(trajectory, f"policy {args.policy}")
+    payload = {
+        "config": {
+            "policy": args.policy,
+            "sensors": list(args.sensors),
+            "noisy": noisy,
+            **filter_fields(args),
+            **config_.as_dict(),
+        },
+        "t": trajectory.times.tolist(),
+        "error_l2": trajectory.error_norms.tolist(),
+        "sensor_positions": trajectory.sensor_positions.tolist(),
+        "integrated_squared_error": float(trajectory.integrated_squared_error),
+        "solver": {
+            "name": solver_name,
+            "rtol": config_.rtol,
+            "atol": config_.atol,
+            "num_steps": int(trajectory.num_steps),
+            "num_rejected_steps": int(getattr(trajectory, "num_rejected_steps", 0)),
+            "result": int(trajectory.result),
+            "succeeded": bool(trajectory.succeeded),
+            "wall_time_s": wall,
+        },
+    }
+    if args.expected:
+        payload |= _expected_fields(scenario, gain_, prior_)
+    if out is None:
+        return json.dumps(payload, indent=1)
+    out.json(args.output.name, payload)
+    return ""
+
+
+def _expected_fields(scenario, gain_, prior_) -> dict:
+    """`expected_error_l2` (sqrt tr(M P) at the saves) and its time integral."""
+    import numpy as np
+
+    if gain_ is None:
+        from ._simulate import expected_error
+
+        result = expected_error(scenario, throw=False)
+    else:
+        from ._filtering import filter_error
+
+        result = filter_error(scenario, gain_, prior=prior_, throw=False)
+    if int(result.result) != 0:
+        raise RuntimeError(f"the expected-error solve failed (result {int(result.result)})")
+    return {
+        "expected_error_l2": np.sqrt(np.maximum(result.expected_squared_errors, 0.0)).tolist(),
+        "integrated_expected_squared_error": float(result.integrated_expected_error),
+    }
+
+
+def montecarlo(args: Namespace, out: Output) -> str:
+    import numpy as np
+    from tqdm import tqdm
+
+    from . import montecarlo, paper, plot
+    from ._filtering import _check as filter_check
+
+    args.policy = chosen_policies(args, MONTECARLO_POLICIES)
+    config_ = config(args)
+    if config_.process_noise == 0 and config_.measurement_noise == 0:
+        raise ValueError("--process-noise and --measurement-noise are both 0: nothing is random")
+    gain_ = filter_gain(args)
+    scenarios = {
+        policy: paper.make_scenario(args.sensors, policy, config_, noisy=True)
+        for policy in args.policy
+    }
+    prior_ = prior(args, next(iter(scenarios.values())).mesh)
+    for scenario in scenarios.values():  # every check before the first run
+        if gain_ is not None:
+            filter_check(scenario, gain_, prior_)
+        montecarlo.check_ensemble(scenario, args.runs, args.chunk_size, gain_)
+    start = time.perf_counter()
+    stats = {}
+    for policy, scenario in scenarios.items():
+        chunks = tqdm(
+            desc=f"{policy} runs", total=args.runs, unit="run", disable=args.no_progress,
+            file=sys.stderr,
+        )  # fmt: skip
+
+        def progress(starts, bar=chunks):
+            for first in starts:
+                yield first
+                bar.update(min(args.chunk_size, args.runs - first))
+
+        ensemble = montecarlo.run_ensemble(
+            scenario,
+            runs=args.runs,
+            seed=config_.seed,
+            chunk_size=args.chunk_size,
+            progress=progress,
+            parts=out.parts / policy,
+            gain=gain_,
+            prior=prior_,
+        )
+        chunks.close()
+        stats[policy] = montecarlo.statistics(ensemble)
+    wall = time.perf_counter() - start
+    layout = f"sensors at {list(args.sensors)}"
+    out.json(
+        "montecarlo.json",
+        {
+            "config": {
+                "policies": list(args.policy),
+                "sensors": list(args.sensors),
+                "chunk_size": args.chunk_size,
+                **filter_fields(args),
+                **config_.as_dict(),
+            },
+            "statistics": paper.summarise_noisy({layout: stats})[layout],
+            "wall_time_s": wall,
+        },
+    )
+    arrays = {"times": np.asarray(next(iter(stats.values())).times)}
+    for policy, st in stats.items():
+        for name in montecarlo.PROFILE_FIELDS:
+            arrays[f"{policy}/{name}"] = np.asarray(getattr(st, name))
+    out.npz("montecarlo.npz", arrays)
+    # (the paper observer's ensemble keeps the title of the noisy Figure 4.2)
+    titled = {} if gain_ is None else {"title": f"State error norms, {args.gain} gain, under noise"}
+    out.figures(
+        {
+            "montecarlo_error.png": plot.figure_noisy_error_norms({layout: stats}, **titled),
+            "montecarlo_paths.png": plot.figure_noisy_paths(
+                {layout: stats},
+                [p for p in args.policy if p != "fixed"],
+                "Sensor paths under noise (mean, 5-95 % band)",
+            ),
+        }
+    )
+    return (
+        f"wrote {', '.join(MONTECARLO_FILES)} to {out.directory}: {args.runs} runs per policy, "
+        f"{len(stats)} policies in {wall:.0f} s"
+    )
+
+
+def sweep(args: Namespace, out: Output) -> str:
+    import jax
+
+    from . import paper, plot, sweep
+    from ._filtering import _check as filter_check
+
+    args.policy = chosen_policies(args, SWEEP_POLICIES)
+    config_ = config(args)
+    if config_.length - 2 * config_.half_width <= 0:
+        raise ValueError(f"--half-width={config_.half_width} leaves no admissible position")
+    observer_gain = filter_gain(args)
+    if observer_gain is None:
+        for name in ("process_noise", "measurement_noise"):
+            if getattr(config_, name) != getattr(DEFAULTS, name):
+                option = "--" + name.replace("_", "-")
+                raise ValueError(
+                    f"{option} {getattr(config_, name)} is invalid with --outputs distributed: "
+                    "the paper's sweep is noise-free (the intensities set the filters' gains, "
+                    "with --outputs averaged)"
+                )
+    batches, coords, gains = {}, {}, {}
+    for policy in args.policy:
+        axes = {}
+        if policy.startswith("case2") and args.gammas:
+            axes["gamma"] = args.gammas
+        if policy.startswith("case1") and args.switch_periods:
+            axes["switch_period"] = args.switch_periods
+        base = paper.make_scenario(
+            [0.5 * config_.length], policy, config_, noisy=observer_gain is not None
+        )
+        if observer_gain is not None:  # every policy checked before any run
+            filter_check(base, observer_gain, prior(args, base.mesh))
+        batches[policy], coords[policy] = sweep.grid(base, axes, max_sensors=args.max_sensors)
+        gains[policy] = next(iter(axes), None)
+    sizes = {policy: sweep.batch_size(b) for policy, b in batches.items()}
+    if args.shard:
+        mesh = sweep.device_mesh()
+        batches = {
+            p: sweep.shard(sweep.pad(b, mesh.devices.size)[0], mesh) for p, b in batches.items()
+        }
+    start = time.perf_counter()
+    if observer_gain is None:
+        trajectories = sweep.run_many(batches)
+    else:
+        prior_ = prior(args, next(iter(batches.values())).mesh)
+        trajectories = sweep.run_many(batches, gain=observer_gain, prior=prior_)
+    jax.block_until_ready(trajectories)
+    wall = time.perf_counter() - start
+
+    arrays, members, count_table, gain_table = {}, {}, {}, {}
+    for policy, tr in trajectories.items():
+        gain_ = gains[policy]
+        default = None if gain_ is None else getattr(config_, gain_)
+        tables = sweep.tabulate(policy, tr, coords[policy], sizes[policy], gain_, default)
+        arrays.update(tables.arrays)
+        members[policy] = tables.members
+        count_table[policy] = tables.sensor_count
+        if tables.gains is not None:
+            gain_table[policy] = tables.gains
+        failed = [m for m in tables.members if m["result"] != 0]
+        if failed:
+            print(
+                f"jaxsense sweep: warning: {len(failed)} {policy} member(s) failed: {failed}",
+                file=sys.stderr,
+            )
+    out.npz("sweep.npz", arrays)
+    payload = {
+        "config": {
+            "policies": list(args.policy),
+            "max_sensors": args.max_sensors,
+            "gammas": args.gammas,
+            "switch_periods": args.switch_periods,
+            "placement": "evenly spaced in [dxi, l - dxi]",
+            "shard": args.shard,
+            "devices": jax.device_count(),
+            **filter_fields(args),
+            **config_.as_dict(),
+        },
+        "members": members,
+        "sensor_count_table": count_table,
+        "compiled_calls": 1,
+        "wall_time_s": wall,
+    }
+    out.json("sweep.json", payload)
+    figures = {"sweep_sensor_count.png": plot.figure_sensor_count(count_table)}
+    if gain_table:
+        figures["sweep_gains.png"] = plot.figure_gain_sweep(gain_table)
+    out.figures(figures)
+    total = sum(sizes.values())
+    return (
+        f"swept {total} members ({', '.join(f'{p}: {n}' for p, n in sizes.items())}) in one "
+        f"compiled call, {wall:.0f} s; wrote {', '.join(sorted(figures))} and sweep.json/npz "
+        f"to {out.directory}"
+    )
+
+
+def reproduce(args: Namespace, out: Output) -> str:
+    from tqdm import tqdm
+
+    from . import paper, plot
+
+    config_ = config(args)
+    paper.check_config(
+        config_, SENSOR_LAYOUTS.values(), POLICIES, noisy=args.noise, runs=config_.runs
+    )
+
+    def progress(items, desc):
+        return tqdm(items, desc=desc, unit="run", disable=args.no_progress, file=sys.stderr)
+
+    start = time.perf_counter()
+    results = paper.run_study(config_, progress=lambda it: progress(it, "section-4 runs"))
+    quadrature = paper.quadrature_study(
+        config_, progress=lambda it: progress(it, "quadrature study")
+    )
+    velocity_map = paper.case2_velocity_map(config_)
+    sensitivity = paper.sensitivity_study(
+        config_, progress=lambda it: progress(it, "sensitivity study")
+    )
+    extra = paper.summarise_diagnostics(quadrature, velocity_map, sensitivity)
+    summary = paper.summarise(config_, results, extra)
+
+    one = results["one sensor"]["fixed"]["scenario"]
+    figures = {
+        "fig2_1.png": plot.figure_2_1(one.sensors, 0.5 * config_.length, config_.length),
+        "fig4_1.png": plot.figure_4_1(one),
+        "fig4_2.png": plot.figure_4_2(results),
+        "fig4_3.png": plot.figure_4_3(results, config_.profile_times),
+        "fig4_4.png": plot.figure_4_4(results),
+        "fig4_5.png": plot.figure_4_5(results),
+        "fig_case2_direction.png": plot.figure_case2_direction(velocity_map, one),
+        "fig_quadrature.png": plot.figure_quadrature(quadrature, velocity_map),
+        **{
+            f"fig_space_time_{layout.replace(' ', '_')}.png": plot.figure_space_time(
+                by_policy, layout
+            )
+            for layout, by_policy in results.items()
+        },
+    }
+    written = len(figures)
+    out.figures(figures)  # before the noisy study: an interrupted one keeps them
+    if args.noise:
+        noisy = paper.run_noisy_study(
+            config_, progress=lambda it: progress(it, "noisy study"), parts=out.parts
+        )
+        summary["noisy"] = {
+            "runs": config_.runs,
+            "seed": config_.seed,
+            "layouts": paper.summarise_noisy(noisy),
+        }
+        noisy_figures = {
+            "fig4_2_noisy.png": plot.figure_noisy_error_norms(noisy),
+            "fig4_4_noisy.png": plot.figure_noisy_paths(
+                noisy, ["case1"], "Noisy Figure 4.4: Case 1 sensor paths"
+            ),
+            "fig4_5_noisy.png": plot.figure_noisy_paths(
+                noisy, ["case2", "case2-reversed"], "Noisy Figure 4.5: Case 2 sensor paths"
+            ),
+        }
+        written += len(noisy_figures)
+        out.figures(noisy_figures)
+    summary["wall_time_s"] = time.perf_counter() - start
+    summary["versions"] = _versions()
+    out.json("summary.json", summary)
+    wall = summary["wall_time_s"]
+    return f"wrote {written} figures and summary.json to {out.directory} in {wall:.0f} s"
+
+
+def compare(args: Namespace, out: Output) -> str:
+    if args.gain != "adjoint":
+        return compare_filters(args, out)
+    import matplotlib.pyplot as plt
+
+    from . import comparison, paper, plot
+
+    if args.gain_scale != 1.0 or args.prior_variance != FILTER_PRIOR_VARIANCE:
+        raise ValueError(
+            "--gain-scale and --prior-variance are invalid with --gain adjoint: they belong "
+            "to the filter comparison (--gain scaled or kalman)"
+        )
+    config_ = config(args)
+    layouts = {name: SENSOR_LAYOUTS[name] for name in args.layout}
+    paper.check_config(
+        config_, layouts.values(), GUIDANCE_POLICIES, noisy=not args.no_noise, runs=config_.runs
+    )
+    comparison.check_laws(
+        config_, layouts.values(), noisy=not args.no_noise, speeds=args.max_speeds or ()
+    )
+    settings = DesignSettings(
+        placement_iterations=args.placement_iterations, path_iterations=args.path_iterations
+    )
+    if config_.model_elements > config_.elements:
+        raise ValueError(
+            f"--model-elements={config_.model_elements} is invalid: the design model may not "
+            f"be finer than the evaluation mesh (--elements={config_.elements})"
+        )
+
+    progress = bars(args)
+    start = time.perf_counter()
+    results = comparison.run_comparison(
+        config_, settings, layouts=layouts, noisy=not args.no_noise, progress=progress,
+        parts=out.parts,
+    )  # fmt: skip
+    summary = comparison.summarise_comparison(config_, results)
+    summary["design_settings"] = dataclasses.asdict(settings)
+    if args.max_speeds:
+        placements = {
+            layout: entry["designs"]["placement"]["positions"]
+            for layout, entry in results["noise-free"].items()
+        }  # the comparison's noise-free placement: it does not depend on v_max
+        summary["speed_sweep"] = comparison.speed_sweep(
+            config_, settings, layouts=layouts, speeds=args.max_speeds, placements=placements,
+            progress=progress,
+        )  # fmt: skip
+    figures = {"comparison_noise_free.png": plot.figure_comparison(summary, "noise-free")}
+    if not args.no_noise:
+        figures["comparison_noisy.png"] = plot.figure_comparison(summary, "noisy")
+    ratios, ax = plt.subplots(figsize=(10, 5))
+    plot.plot_comparison_ratios(summary, ax=ax)
+    ratios.tight_layout()
+    figures["comparison_ratios.png"] = ratios
+    figures["comparison_designs.png"] = plot.figure_design_histories(summary)
+    if args.max_speeds:
+        figures["comparison_speeds.png"] = plot.figure_speed_sweep(
+            summary["speed_sweep"], summary["labels"]
+        )
+    out.figures(figures)
+    summary["wall_time_s"] = time.perf_counter() - start
+    summary["versions"] = _versions()
+    out.json("comparison.json", summary)
+    table = comparison.comparison_table(summary)
+    if args.max_speeds:
+        table += "\n" + comparison.speed_sweep_table(summary["speed_sweep"])
+    out.text("comparison.md", table)
+    return (
+        f"{table}\nwrote comparison.json, comparison.md and {len(figures)} figures to "
+        f"{out.directory} in {summary['wall_time_s']:.0f} s"
+    )
+
+
+def compare_filters(args: Namespace, out: Output) -> str:
+    from . import filter_comparison, paper, plot
+
+    gain_ = gain(args)
+    if args.no_noise:
+        raise ValueError("--no-noise is invalid with --gain: the filters need noise (q, r > 0)")
+    config_ = config(args)
+    layouts = {name: SENSOR_LAYOUTS[name] for name in args.layout}
+    paper.check_config(config_, list(layouts.values()), ("fixed", "case2"), noisy=True)
+    settings = filter_comparison.FilterComparisonSettings(
+        prior_variance=args.prior_variance,
+        prior_length_scale=args.prior_length_scale,
+        train_runs=args.train_runs,
+        test_runs=config_.runs,
+    )
+    if args.max_speeds:
+        settings = dataclasses.replace(settings, speeds=tuple(args.max_speeds))
+    for positions in layouts.values():  # every check before any compute
+        base = filter_comparison.honest_scenario(positions, config_)
+        filter_comparison.check(base, gain_, settings, config_)
+    design = DesignSettings(
+        placement_iterations=args.placement_iterations, path_iterations=args.path_iterations
+    )
+
+    start = time.perf_counter()
+    result = filter_comparison.run_filter_comparison(
+        config_, gain_, settings, design, layouts=layouts, progress=bars(args), parts=out.parts
+    )
+    summary = filter_comparison.summarise_filter_comparison(config_, result)
+    summary["settings"] = dataclasses.asdict(settings)
+    summary["design_settings"] = dataclasses.asdict(design)
+    out.figures({"comparison_filters.png": plot.figure_filter_comparison(summary)})
+    summary["wall_time_s"] = time.perf_counter() - start
+    summary["versions"] = _versions()
+    table = filter_comparison.filter_comparison_table(summary)
+    out.json("comparison.json", summary)
+    out.text("comparison.md", table)
+    return (
+        f"{table}\nwrote {', '.join(FILTER_COMPARISON_FILES)} to {out.directory} in "
+        f"{summary['wall_time_s']:.0f} s"
+    )
+
+
+# --- what each writes ---------------------------------------------------------------------
+
+
+class Command(NamedTuple):
+    run: Callable[[Namespace, Output | None], str]
+    files: Callable[[Namespace], list[str]]  # refused before any compute without --force
+
+
+def _comparison_files(args: Namespace) -> list[str]:
+    if args.gain != "adjoint":
+        return list(FILTER_COMPARISON_FILES)
+    names = [n for n in COMPARISON_FILES if not (args.no_noise and n == "comparison_noisy.png")]
+    return names + (["comparison_speeds.png"] if args.max_speeds else [])
+
+
+COMMANDS = {
+    "reproduce": Command(
+        reproduce, lambda args: list(REPRODUCTION_FILES + (NOISY_FILES if args.noise else ()))
+    ),
+    "compare": Command(compare, _comparison_files),
+    "simulate": Command(simulate, lambda args: [] if args.output is None else [args.output.name]),
+    "montecarlo": Command(montecarlo, lambda args: list(MONTECARLO_FILES)),
+    "sweep": Command(sweep, lambda args: list(SWEEP_FILES)),
+}

@@ -1,0 +1,193 @@
+"""The command line's options, as data: each is an `Option` (its flag and argparse's keyword
+arguments), and `add_options` puts a list of them on a parser.
+
+The model and noise options are generated from `StudyConfig`'s field metadata (name,
+type, default, allowed range, help), so the CLI and the Python API cannot drift; the
+options that belong to one subcommand are written out here once and shared. Plain Python
+(no JAX), so that `jaxsense --help` and argument errors answer at once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+from typing import NamedTuple
+
+from ._defaults import GUIDANCE_POLICIES, POLICIES, SENSOR_LAYOUTS, DesignSettings, StudyConfig
+
+DEFAULTS = StudyConfig()
+
+
+class Option(NamedTuple):
+    flag: str
+    kwargs: dict
+
+
+def add_options(parser: argparse.ArgumentParser, options) -> None:
+    for option in options:
+        parser.add_argument(option.flag, **option.kwargs)
+
+
+def positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0 or value != value or value in (float("inf"),):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number > 0")
+    return value
+
+
+def finite_float(text: str) -> float:
+    value = float(text)
+    if value != value or abs(value) == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return value
+
+
+def nonnegative_float(text: str) -> float:
+    value = finite_float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is negative")
+    return value
+
+
+def int_at_least(lowest: int):
+    def parse(text: str) -> int:
+        value = int(text)
+        if value < lowest:
+            raise argparse.ArgumentTypeError(f"{text!r} is below the minimum {lowest}")
+        return value
+
+    return parse
+
+
+_KINDS = {"positive": positive_float, "finite": finite_float, "nonnegative": nonnegative_float}
+OPTION_META = {f.name: f.metadata for f in dataclasses.fields(StudyConfig)}
+
+
+def config_option(name: str, default=None, help: str | None = None) -> Option:
+    """`--name` from the `StudyConfig` field `name`: its type, range, default and help."""
+    meta = OPTION_META[name]
+    kind = meta["kind"]
+    kwargs: dict = {
+        "default": getattr(DEFAULTS, name) if default is None else default,
+        "help": meta["help"] if help is None else help,
+    }
+    if kind == "choice":
+        kwargs["choices"] = meta["choices"]
+    elif kind == "integer":
+        kwargs["type"] = int if meta["minimum"] is None else int_at_least(meta["minimum"])
+    else:
+        kwargs["type"] = _KINDS[kind]
+    return Option(f"--{name.replace('_', '-')}", kwargs)
+
+
+MODEL_FIELDS = (
+    "t_final", "gamma", "switch_period", "search_points", "elements", "quadrature", "saves",
+    "half_width", "diffusion", "advection", "decay", "solver", "rtol", "atol", "max_speed",
+    "model_elements",
+)  # fmt: skip
+NOISE_FIELDS = ("process_noise", "measurement_noise", "noise_step", "sample_window", "seed")
+MODEL = tuple(config_option(name) for name in MODEL_FIELDS)
+
+
+def noise(*, noisy_by_default: bool) -> list[Option]:
+    """The noise options; without `noisy_by_default` both intensities default to 0."""
+    options = []
+    for name in NOISE_FIELDS:
+        if name in ("process_noise", "measurement_noise") and not noisy_by_default:
+            help = OPTION_META[name]["help"] + " (0 and 0: noise-free)"
+            options.append(config_option(name, default=0.0, help=help))
+        else:
+            options.append(config_option(name))
+    return options
+
+
+def out(default: str, created: bool = True) -> Option:
+    help = "output directory" + (" (created if missing)" if created else "")
+    return Option("--out", {"type": Path, "default": Path(default), "help": help})
+
+
+FORCE = Option("--force", {"action": "store_true", "help": "overwrite existing output files"})
+NO_PROGRESS = Option("--no-progress", {"action": "store_true", "help": "hide the progress bar"})
+SENSORS = Option(
+    "--sensors",
+    {"type": finite_float, "nargs": "+", "default": [0.5], "metavar": "S",
+     "help": "initial sensor centres in [dxi, l - dxi]"},
+)  # fmt: skip
+LAYOUTS = Option(
+    "--layout",
+    {"choices": list(SENSOR_LAYOUTS), "nargs": "+", "default": list(SENSOR_LAYOUTS),
+     "help": "sensor layouts to compare (the paper's two)"},
+)  # fmt: skip
+
+# The default --policy lists; argparse keeps the default object itself, so `is` tells
+# whether --policy was given (`_commands.chosen_policies`).
+MONTECARLO_POLICIES = list(POLICIES)
+SWEEP_POLICIES = ["fixed", "case1", "case2"]
+_FILTER_CANNOT = "(with --outputs averaged the default leaves out case1, which a filter cannot run)"
+
+
+def policies(default: list[str], what: str) -> Option:
+    return Option(
+        "--policy",
+        {"choices": GUIDANCE_POLICIES, "nargs": "+", "default": default,
+         "help": f"policies to {what} {_FILTER_CANNOT}"},
+    )  # fmt: skip
+
+
+def design_iterations() -> list[Option]:
+    return [
+        Option(
+            "--placement-iterations",
+            {"type": int_at_least(1), "default": DesignSettings.placement_iterations,
+             "help": "Adam iterations per placement start"},
+        ),
+        Option(
+            "--path-iterations",
+            {"type": int_at_least(1), "default": DesignSettings.path_iterations,
+             "help": "Adam iterations of the open-loop path"},
+        ),
+    ]  # fmt: skip
+
+
+OUTPUT_MODELS = ("distributed", "averaged")
+GAINS = ("adjoint", "scaled", "kalman")  # jaxsense.GAINS, without importing JAX
+FILTER_PRIOR_VARIANCE = 0.01  # compare --gain: FilterComparisonSettings.prior_variance
+
+
+def gain(help: str, *, prior_variance: float) -> list[Option]:
+    """`--gain`, `--gain-scale` and the prior (`--prior-variance`, `--prior-length-scale`)."""
+    return [
+        Option("--gain", {"choices": GAINS, "default": "adjoint", "help": help}),
+        Option(
+            "--gain-scale",
+            {"type": positive_float, "default": 1.0, "help": "kappa of --gain scaled"},
+        ),
+        Option(
+            "--prior-variance",
+            {"type": nonnegative_float, "default": prior_variance,
+             "help": "variance of the Gaussian prior Sigma_0 on the initial error "
+             "(squared-exponential field; 0: the initial error is known)"},
+        ),
+        Option(
+            "--prior-length-scale",
+            {"type": positive_float, "default": 0.1,
+             "help": "length scale of the prior's squared-exponential covariance"},
+        ),
+    ]  # fmt: skip
+
+
+FILTER = [
+    Option(
+        "--outputs",
+        {"choices": OUTPUT_MODELS, "default": "distributed",
+         "help": "measurement model: the paper's distributed output y = c x + d v, or one "
+         "averaged scalar output per sensor, y_k = ∫ c_k x + v_k (the filters' model; see "
+         "docs/optimal_filtering.md)"},
+    ),
+    *gain(
+        "observer gain: C* (the paper's), --gain-scale times C*, or the Kalman-Bucy gain "
+        "Pi C* / r (scaled and kalman need --outputs averaged)",
+        prior_variance=0.0,
+    ),
+]  # fmt: skip
