@@ -291,7 +291,10 @@ def _true_states(observer: Observer, state0, num_saves: int, t_final: float):
     """
     linear = observer.linear_term("state")
     spacing = t_final / (num_saves - 1)
-    ((propagator, _),) = linear.exponentials(spacing, [1.0]).values()
+    # expm, not the integrator's phi functions: only exp is needed, and a long save
+    # spacing makes `||spacing F0||` far larger than any step (Pade scaling and squaring
+    # takes as many squarings as it needs; exp of this dissipative F0 only decays).
+    propagator = jax.scipy.linalg.expm(spacing * linear.generator)
 
     def advance(x, _):
         x = propagator @ x

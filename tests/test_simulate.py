@@ -281,6 +281,18 @@ def test_trajectory_shapes_and_save_times():
     )
 
 
+def test_a_long_save_spacing_propagates_the_true_state_exactly():
+    # Two saves 100 apart: ||100 M^-1 A||_1 ~ 4e4 is far beyond any step (the phi
+    # functions of a step refuse it); the true state at the saves is exp(100 F0) X0 all the
+    # same, against SciPy's expm. Found by benchmarks/per_step.py, which saves twice.
+    scenario = Scenario(Sensors([0.5]), t_final=100.0, num_saves=2)
+    trajectory = simulate(scenario)
+    f0 = np.linalg.solve(MASS, SYSTEM)
+    expected = scipy.linalg.expm(100.0 * f0) @ initial_error()
+    np.testing.assert_allclose(trajectory.states[-1], expected, rtol=1e-9, atol=1e-30)
+    assert bool(trajectory.succeeded) and np.all(np.isfinite(trajectory.error_norms))
+
+
 # ---------------------------------------------------------------- jit, vmap
 
 
