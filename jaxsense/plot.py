@@ -1,8 +1,12 @@
 """Figures. The one module that imports matplotlib.
 
 Each `plot_*` function draws on `ax` (a new figure when `ax is None`) and returns the
-artists it drew; each `figure_*` function builds one whole figure of the reproduction from
-the results of `jaxsense.paper.run_study` and returns the `Figure`.
+artists it drew. The array-level ones (`plot_field`, `plot_curves`, `plot_tracks`,
+`plot_space_time`, `plot_band`, `plot_grouped_bars`, `plot_against_speed`) take plain
+arrays keyed by policy name (a policy name gets its style and label, any other name is
+its own label), for users' own results; `plot_error_norms` and `plot_sensor_paths` read
+`run_study`'s results. Each `figure_*` function builds one whole figure of the
+reproduction or the comparison from their results and returns the `Figure`.
 """
 
 from __future__ import annotations
@@ -67,46 +71,81 @@ def plot_field(points, values, ax=None, **kwargs):
     return line
 
 
-def plot_error_norms(by_policy: dict, ax=None, *, log: bool = False, legend: bool = True):
-    """`||e(t)||` for each policy of one sensor layout (Figure 4.2); `log`: semilog axes."""
+def _style(name: str) -> dict:
+    # A policy's style and label; any other name gets matplotlib's next colour.
+    return {"label": POLICY_LABELS.get(name, name), **STYLES.get(name, {})}
+
+
+def plot_curves(times, values: dict, ax=None, *, log: bool = False, legend: bool = True):
+    """One curve `values[name]` against `times` per name (a policy name gets its style and
+    label); `log`: semilog axes. Arrays in, the lines out."""
     ax = _axes(ax)
-    lines = []
-    for policy, run in by_policy.items():
-        tr = run["trajectory"]
-        (line,) = ax.plot(tr.times, tr.error_norms, label=POLICY_LABELS[policy], **STYLES[policy])
-        lines.append(line)
+    lines = [ax.plot(times, np.asarray(v), **_style(name))[0] for name, v in values.items()]
     if log:
         ax.set_yscale("log")
     ax.set_xlabel("t")
-    ax.set_ylabel(r"$\|e(t)\|_{L_2}$")
     if legend:
         ax.legend()
     return lines
 
 
-def plot_sensor_paths(by_policy: dict, policies, ax=None, *, legend: bool = True):
-    """Sensor positions against time; the fixed sensors as solid lines (Figures 4.4, 4.5)."""
+def plot_tracks(times, positions: dict, ax=None, *, legend: bool = True):
+    """Sensor tracks: `positions[name]` is `[k, m]` (one column per sensor) at `times`
+    (a policy name gets its style and label). Case 1 (a name starting with "case1") is
+    drawn as steps: its sensors jump, and a saved position is the one after the jump."""
     ax = _axes(ax)
     lines = []
-    for policy in policies:
-        tr = by_policy[policy]["trajectory"]
-        paths = np.asarray(tr.sensor_positions)
-        style = dict(STYLES[policy])
-        drawstyle = "steps-post" if policy.startswith("case1") else "default"
+    for name, paths in positions.items():
+        paths = np.asarray(paths).reshape(len(times), -1)
+        style = _style(name)
+        drawstyle = "steps-post" if name.startswith("case1") else "default"
         for k in range(paths.shape[1]):
-            (line,) = ax.plot(
-                tr.times,
-                paths[:, k],
-                drawstyle=drawstyle,
-                label=POLICY_LABELS[policy] if k == 0 else None,
-                **style,
-            )
+            label = style["label"] if k == 0 else None
+            (line,) = ax.plot(times, paths[:, k], drawstyle=drawstyle, **{**style, "label": label})
             lines.append(line)
     ax.set_xlabel("t")
     ax.set_ylabel(r"sensor position $\xi^s(t)$")
     if legend:
         ax.legend()
     return lines
+
+
+def plot_space_time(points, times, field, ax=None, *, norm=None, tracks=None, jumps=False):
+    """`|field|` (`[k, points]` at `times`) as an image, `xi` across and `t` up, with the
+    sensor tracks `tracks` (`[k, m]`) drawn over it in white (`jumps`: as steps, for
+    Case 1). Returns the image (for a colour bar)."""
+    ax = _axes(ax)
+    image = ax.pcolormesh(
+        points, times, np.abs(np.asarray(field)), cmap="viridis", norm=norm, shading="auto"
+    )
+    if tracks is not None:
+        paths = np.asarray(tracks).reshape(len(times), -1)
+        # Time runs up: a jump at t_j is the horizontal segment at t_j ("steps-pre").
+        drawstyle = "steps-pre" if jumps else "default"
+        for k in range(paths.shape[1]):
+            ax.plot(paths[:, k], times, color="w", linewidth=1.4, drawstyle=drawstyle)
+    ax.set_xlabel(r"$\xi$")
+    ax.set_ylabel("t")
+    return image
+
+
+def plot_error_norms(by_policy: dict, ax=None, *, log: bool = False, legend: bool = True):
+    """`||e(t)||` for each policy of one sensor layout (Figure 4.2), from `run_study`'s
+    `{policy: {"trajectory": ...}}`; `log`: semilog axes (see `plot_curves` for arrays)."""
+    ax = _axes(ax)
+    times = next(iter(by_policy.values()))["trajectory"].times
+    norms = {policy: run["trajectory"].error_norms for policy, run in by_policy.items()}
+    lines = plot_curves(times, norms, ax, log=log, legend=legend)
+    ax.set_ylabel(r"$\|e(t)\|_{L_2}$")
+    return lines
+
+
+def plot_sensor_paths(by_policy: dict, policies, ax=None, *, legend: bool = True):
+    """Sensor positions against time, from `run_study`'s `{policy: {"trajectory": ...}}`
+    (Figures 4.4, 4.5; see `plot_tracks` for arrays)."""
+    times = by_policy[policies[0]]["trajectory"].times
+    tracks = {p: by_policy[p]["trajectory"].sensor_positions for p in policies}
+    return plot_tracks(times, tracks, ax, legend=legend)
 
 
 def figure_4_1(scenario, points=None):
@@ -535,15 +574,12 @@ def figure_space_time(by_policy: dict, layout: str):
     for ax, name in zip(axes[0], names, strict=True):
         sc, tr, errors, points = images[name]
         times = np.asarray(tr.times)
-        image = ax.pcolormesh(
-            points, times, np.abs(errors), cmap="viridis", norm=norm, shading="auto"
-        )
-        paths = np.asarray(tr.sensor_positions)
-        drawstyle = "steps-post" if name.startswith("case1") else "default"
-        for k in range(paths.shape[1]):
-            ax.plot(paths[:, k], times, color="w", linewidth=1.4, drawstyle=drawstyle)
+        image = plot_space_time(
+            points, times, errors, ax, norm=norm, tracks=tr.sensor_positions,
+            jumps=name.startswith("case1"),
+        )  # fmt: skip
         ax.set_title(POLICY_LABELS[name], fontsize="small")
-        ax.set_xlabel(r"$\xi$")
+        ax.set_ylabel("")
     axes[0, 0].set_ylabel("t")
     fig.suptitle(f"Error |e(ξ, t)| and sensor tracks (white), {layout}")
     fig.tight_layout(rect=(0.0, 0.0, 0.92, 1.0))

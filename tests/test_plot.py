@@ -32,3 +32,37 @@ def test_plot_grouped_bars_puts_every_value_on_its_bar():
     texts = sorted(text.get_text() for text in ax.texts)
     assert texts == sorted(f"{v:.4f}" for series in values.values() for v in series)
     plt.close(fig)
+
+
+def test_plot_curves_and_tracks_draw_the_arrays_with_each_policy_style():
+    times = np.linspace(0.0, 1.0, 5)
+    fig, (top, bottom) = plt.subplots(2)
+    norms = {"fixed": np.exp(-times), "my law": np.exp(-2 * times)}
+    lines = plot.plot_curves(times, norms, top, log=True)
+    assert [line.get_label() for line in lines] == ["fixed", "my law"]  # unknown: its name
+    for line, values in zip(lines, norms.values(), strict=True):
+        np.testing.assert_array_equal(line.get_ydata(), values)
+    assert lines[0].get_color() == plot.STYLES["fixed"]["color"] and top.get_yscale() == "log"
+    two = np.stack([0.4 + 0.1 * times, 0.6 - 0.1 * times], axis=1)  # [k, m]: two sensors
+    lines = plot.plot_tracks(times, {"case1": two, "case2": two[:, :1]}, bottom)
+    assert len(lines) == 3 and lines[0].get_drawstyle() == "steps-post"  # Case 1 jumps
+    assert lines[2].get_drawstyle() == "default"
+    np.testing.assert_array_equal(lines[1].get_ydata(), two[:, 1])
+    labels = [line.get_label() for line in lines]  # one legend entry per policy
+    assert labels[0] == "Case 1 (3.5)" and labels[2] == "Case 2 (3.16), as printed"
+    assert labels[1].startswith("_")
+    plt.close(fig)
+
+
+def test_plot_space_time_images_the_field_and_draws_time_upwards_tracks():
+    times, points = np.linspace(0.0, 1.0, 4), np.linspace(0.0, 1.0, 6)
+    field = -np.outer(times + 1, points)  # the image shows |field|
+    tracks = np.array([[0.5], [0.5], [0.7], [0.7]])
+    fig, ax = plt.subplots()
+    image = plot.plot_space_time(points, times, field, ax, tracks=tracks, jumps=True)
+    np.testing.assert_allclose(np.asarray(image.get_array()).reshape(4, 6), np.abs(field))
+    (line,) = ax.lines
+    np.testing.assert_array_equal(line.get_xdata(), tracks[:, 0])
+    np.testing.assert_array_equal(line.get_ydata(), times)
+    assert line.get_drawstyle() == "steps-pre"  # the jump at t_2 is drawn at t_2
+    plt.close(fig)
