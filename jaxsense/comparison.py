@@ -48,7 +48,7 @@ from .paper import (
     make_policy,
     make_scenario,
 )
-from .report import paired_difference
+from .report import MeanEstimate, paired_difference, plus_minus
 
 # The window-limited Case 1 jumps every WINDOW_PERIOD by at most v_max * WINDOW_PERIOD. The
 # period is shorter than Case 1's dxi / v_max: at it the unlimited law (jumps across the
@@ -463,9 +463,9 @@ def summarise_comparison(config: StudyConfig, comparison: dict) -> dict:
                     row["error_l2"] = np.asarray(st.error_mean).tolist()  # the mean
                     row["sensor_positions"] = np.asarray(st.position_mean).tolist()
                     row["integrated_squared_error"] = float(st.integrated_squared_error_mean)
-                    row["standard_error"] = float(st.integrated_squared_error_std) / np.sqrt(
-                        st.runs - st.failures
-                    )
+                    row["standard_error"] = MeanEstimate.of(
+                        st.integrated_squared_error_runs
+                    ).standard_error
                     row["failures"] = st.failures
                     runs[name] = np.asarray(st.integrated_squared_error_runs)
                 if "expected" in result:
@@ -511,9 +511,9 @@ def comparison_table(summary: dict) -> str:
             for row in entry["policies"].values():
                 value = f"{row['integrated_squared_error']:.5f}"
                 if "standard_error" in row:
-                    value += f" ± {row['standard_error']:.5f}"
+                    value = plus_minus(row["integrated_squared_error"], row["standard_error"])
                 paired = row.get("paired_difference_vs_best_paper_policy")
-                paired = f"{paired['mean']:+.5f} ± {paired['standard_error']:.5f}" if paired else ""
+                paired = plus_minus(**paired, signed=True) if paired else ""
                 expected = row.get("expected_integrated_error")
                 expected = f"{expected:.5f}" if expected is not None else ""
                 lines.append(

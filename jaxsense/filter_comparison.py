@@ -57,7 +57,7 @@ from ._sensors import admissible_bounds
 from .comparison import TUNED_GAINS, placement_starts
 from .design import objective_function, optimal_path, optimal_placement
 from .paper import make_policy, make_scenario
-from .report import paired_difference, standard_error
+from .report import MeanEstimate, paired_difference, plus_minus
 
 ADJOINT = Gain("adjoint")
 # Paper positions; optimal placement; the optimal path and the receding horizon from it.
@@ -414,10 +414,10 @@ def _out_of_sample(base, gains, designs, config, settings, prior_of, progress) -
     baseline = scores["adjoint/fixed"]
     table = {}
     for name, values in scores.items():
-        finite = values[np.isfinite(values)]
+        estimate = MeanEstimate.of(values)
         table[name] = {
-            "test_mean": float(finite.mean()),
-            "test_standard_error": float(standard_error(finite)),
+            "test_mean": estimate.mean,
+            "test_standard_error": estimate.standard_error,
             "failed": int(np.sum(~np.isfinite(values))),
             "exact": policies[name][2],
             "difference_vs_adjoint_fixed": paired_difference(values, baseline).as_dict(),
@@ -554,9 +554,8 @@ def filter_comparison_table(summary: dict) -> str:
                 label = label.replace("gamma", f"gamma = {min(tuning, key=tuning.get)}")
             exact_value = "–" if score["exact"] is None else f"{score['exact']:.5f}"
             diff = score["difference_vs_adjoint_fixed"]
+            test = plus_minus(score["test_mean"], score["test_standard_error"])
             lines.append(
-                f"| {label} | {gain} | {score['test_mean']:.5f} ± "
-                f"{score['test_standard_error']:.5f} | {exact_value} | "
-                f"{diff['mean']:+.5f} ± {diff['standard_error']:.5f} |"
+                f"| {label} | {gain} | {test} | {exact_value} | {plus_minus(**diff, signed=True)} |"
             )
     return "\n".join(lines) + "\n"

@@ -35,7 +35,7 @@ from ._problem import Noise, Process, Scenario, Sensors, SolverSettings
 from ._sensors import QuarticNoiseProfile, SmoothedBox
 from ._simulate import Trajectory, simulate
 from .montecarlo import EnsembleStatistics, check_ensemble, run_ensemble, statistics
-from .report import paired_difference
+from .report import MeanEstimate, paired_difference
 
 
 def make_policy(name: str, config: StudyConfig = StudyConfig()) -> AbstractGuidance:
@@ -367,8 +367,8 @@ def summarise_noisy(stats: dict[str, dict[str, EnsembleStatistics]]) -> dict:
         )
         for policy, st in by_policy.items():
             mean = float(st.integrated_squared_error_mean)
-            sem = float(st.integrated_squared_error_std) / np.sqrt(st.runs - st.failures)
-            records[policy]["integrated_squared_error_standard_error"] = sem  # ddof=1
+            estimate = MeanEstimate.of(st.integrated_squared_error_runs)
+            records[policy]["integrated_squared_error_standard_error"] = estimate.standard_error
             if baseline is not None:
                 records[policy]["integrated_squared_error_mean_vs_fixed"] = mean / baseline
                 records[policy]["paired_difference_vs_fixed"] = paired_difference(

@@ -24,6 +24,36 @@ class PairedDifference(NamedTuple):
         """JSON-ready (scalar differences)."""
         return {"mean": float(self.mean), "standard_error": float(self.standard_error)}
 
+    def format(self, digits: int = 5) -> str:
+        """`+0.00218 ± 0.00037` (a scalar difference, signed)."""
+        return plus_minus(self.mean, self.standard_error, signed=True, digits=digits)
+
+
+class MeanEstimate(NamedTuple):
+    """A Monte Carlo mean over the runs that completed (finite), its standard error
+    (sample standard deviation / sqrt(runs)) and how many runs that is."""
+
+    mean: float
+    standard_error: float
+    runs: int
+
+    @classmethod
+    def of(cls, values) -> MeanEstimate:
+        """The estimate from per-run values; failed runs (NaN) are left out."""
+        values = np.asarray(values, dtype=float)
+        finite = values[np.isfinite(values)]
+        return cls(float(finite.mean()), float(standard_error(finite)), len(finite))
+
+    def format(self, digits: int = 5) -> str:
+        """`0.03128 ± 0.00012`."""
+        return plus_minus(self.mean, self.standard_error, digits=digits)
+
+
+def plus_minus(mean, standard_error, *, signed: bool = False, digits: int = 5) -> str:
+    """`mean ± standard error` as the tables write it (`signed`: `+` for positive)."""
+    sign = "+" if signed else ""
+    return f"{float(mean):{sign}.{digits}f} ± {float(standard_error):.{digits}f}"
+
 
 def standard_error(values: np.ndarray) -> np.ndarray:
     """Standard error of the mean over axis 0 (sample standard deviation / sqrt(n)); 0 for

@@ -3,7 +3,7 @@
 import numpy as np
 import scipy.stats
 
-from jaxsense.report import paired_difference, standard_error
+from jaxsense.report import MeanEstimate, paired_difference, plus_minus, standard_error
 
 
 def test_paired_difference_leaves_out_failed_runs_and_matches_scipy():
@@ -35,3 +35,22 @@ def test_paired_difference_of_time_series_pairs_whole_runs():
 
 def test_standard_error_of_one_value_is_zero():
     assert standard_error(np.array([2.0])) == 0.0
+
+
+def test_mean_estimate_leaves_out_failed_runs_and_matches_scipy():
+    rng = np.random.default_rng(1)
+    values = rng.normal(0.03, 0.002, 40)
+    values[[2, 9]] = np.nan  # two failed runs
+    estimate = MeanEstimate.of(values)
+    finite = values[np.isfinite(values)]
+    assert estimate.runs == 38
+    np.testing.assert_allclose(estimate.mean, finite.mean(), rtol=1e-14)
+    np.testing.assert_allclose(estimate.standard_error, scipy.stats.sem(finite), rtol=1e-12)
+
+
+def test_tables_write_estimates_and_signed_differences_alike():
+    assert MeanEstimate(0.031284, 0.000123, 10).format() == "0.03128 ± 0.00012"
+    assert plus_minus(0.002, 0.0004, signed=True) == "+0.00200 ± 0.00040"
+    assert plus_minus(-0.002, 0.0004, signed=True) == "-0.00200 ± 0.00040"
+    difference = paired_difference(np.array([1.0, 2.0, 4.0]), np.zeros(3))
+    assert difference.format(2) == f"+2.33 ± {scipy.stats.sem([1.0, 2.0, 4.0]):.2f}"
