@@ -292,9 +292,10 @@ def _true_states(observer: Observer, state0, num_saves: int, t_final: float):
     linear = observer.linear_term("state")
     spacing = t_final / (num_saves - 1)
     # expm, not the integrator's phi functions: only exp is needed, and a long save
-    # spacing makes `||spacing F0||` far larger than any step (Pade scaling and squaring
-    # takes as many squarings as it needs; exp of this dissipative F0 only decays).
-    propagator = jax.scipy.linalg.expm(spacing * linear.generator)
+    # spacing makes `||spacing F0||` far larger than any step (2 saves over T = 7.5 at
+    # n = 1280: ~7e5, 18 squarings; JAX's default of 16 returns NaN beyond that). 48
+    # squarings reach norms of ~1e15; exp of this dissipative F0 only decays.
+    propagator = jax.scipy.linalg.expm(spacing * linear.generator, max_squarings=48)
 
     def advance(x, _):
         x = propagator @ x
@@ -381,7 +382,8 @@ def _integrate(scenario, key, brownian, throw, intervals, steps=0) -> Trajectory
         norms = eqx.error_if(
             norms,
             ~finite,
-            "the state became non-finite: reduce noise.time_step (or the tolerances)",
+            "the state became non-finite: reduce SolverSettings.dt (noise-free fixed steps), "
+            "noise.time_step (noisy runs) or the tolerances",
         )
     return Trajectory(
         times=ts,

@@ -282,14 +282,20 @@ def test_trajectory_shapes_and_save_times():
 
 
 def test_a_long_save_spacing_propagates_the_true_state_exactly():
-    # Two saves 100 apart: ||100 M^-1 A||_1 ~ 4e4 is far beyond any step (the phi
-    # functions of a step refuse it); the true state at the saves is exp(100 F0) X0 all the
-    # same, against SciPy's expm. Found by benchmarks/per_step.py, which saves twice.
-    scenario = Scenario(Sensors([0.5]), t_final=100.0, num_saves=2)
+    # Two saves 120 apart at n = 320: ||120 M^-1 A||_1 ~ 7e5 is far beyond any step (the
+    # phi functions of a step refuse it) and needs 17 squarings of a Pade exponential
+    # (JAX's default allows 16 and returns NaN beyond); the true state at the saves is
+    # exp(120 F0) X0 all the same, against SciPy's expm. Found by benchmarks/per_step.py.
+    n = 320
+    scenario = Scenario(Sensors([0.5]), mesh=Mesh(n), t_final=120.0, num_saves=2)
     trajectory = simulate(scenario)
-    f0 = np.linalg.solve(MASS, SYSTEM)
-    expected = scipy.linalg.expm(100.0 * f0) @ initial_error()
-    np.testing.assert_allclose(trajectory.states[-1], expected, rtol=1e-9, atol=1e-30)
+    mass, _, _, system = ref.system_matrices(n, 1.0, A1, A2, A3)
+    nodes = np.arange(1, n) / n
+    x0 = np.sin(np.pi * nodes) * np.exp(-7 * nodes**2)
+    expected = scipy.linalg.expm(120.0 * np.linalg.solve(mass, system)) @ x0
+    np.testing.assert_allclose(
+        trajectory.states[-1], expected, rtol=0, atol=1e-8 * np.abs(expected).max()
+    )
     assert bool(trajectory.succeeded) and np.all(np.isfinite(trajectory.error_norms))
 
 
