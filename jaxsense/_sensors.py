@@ -163,6 +163,9 @@ def shapes_at_quadrature(
 SUPPORT_POINTS = 5  # Gauss points per piece: exact up to degree 9 (c^2 phi phi has 8)
 
 
+_ONE_HOT_WINDOW = 64  # largest window mapped by one-hot products (SupportRule._gather)
+
+
 class SupportRule(eqx.Module):
     """A quadrature rule on each sensor's support, exact for the sensor integrals.
 
@@ -197,21 +200,35 @@ class SupportRule(eqx.Module):
             nodal = jax.vmap(lambda f: jax.lax.dynamic_slice(full, (f,), (self.window + 1,)))(
                 self.first
             )
-        owner = self._owner(nodal.dtype)
-        left = jnp.einsum("msw,mw->ms", owner, nodal[:, :-1])[..., None]
-        right = jnp.einsum("msw,mw->ms", owner, nodal[:, 1:])[..., None]
+        left = self._gather(nodal[:, :-1])[..., None]
+        right = self._gather(nodal[:, 1:])[..., None]
         return left * (1.0 - self.tau) + right * self.tau
 
+    # Pieces <-> window elements. A one-hot map costs O(W^2) a sensor (pieces ~ W) but
+    # small dense products are faster than gathers and scatters on small windows,
+    # batched or not; above _ONE_HOT_WINDOW elements (n > ~320 for the paper's sensors)
+    # the O(W) gather and scatter-add win, and the cost stays linear in n.
     def _owner(self, dtype) -> Float[Array, "m s w"]:
-        # One-hot map from pieces to window elements: small dense products are faster
-        # than gathers and scatters here, batched or not.
         return (self.local[..., None] == jnp.arange(self.window)).astype(dtype)
+
+    def _gather(self, per_element: Float[Array, "m w"]) -> Float[Array, "m s"]:
+        """Each piece's value of its element."""
+        if self.window <= _ONE_HOT_WINDOW:
+            return jnp.einsum("msw,mw->ms", self._owner(per_element.dtype), per_element)
+        return jnp.take_along_axis(per_element, self.local, axis=1)
+
+    def _scatter(self, per_piece: Float[Array, "m s"]) -> Float[Array, "m w"]:
+        """Piece values summed onto their elements."""
+        if self.window <= _ONE_HOT_WINDOW:
+            return jnp.einsum("msw,ms->mw", self._owner(per_piece.dtype), per_piece)
+        rows = jnp.arange(per_piece.shape[0])[:, None]
+        zeros = jnp.zeros((per_piece.shape[0], self.window), per_piece.dtype)
+        return zeros.at[rows, self.local].add(per_piece)
 
     def _to_nodes(self, at_left, at_right) -> Float[Array, "m w1"]:
         # Piece sums onto the window's W + 1 nodes (left and right node of each piece).
-        owner = self._owner(at_left.dtype)
-        left = jnp.einsum("msw,ms->mw", owner, at_left)
-        right = jnp.einsum("msw,ms->mw", owner, at_right)
+        left = self._scatter(at_left)
+        right = self._scatter(at_right)
         zero = jnp.zeros_like(left[:, :1])
         return jnp.concatenate([left, zero], axis=1) + jnp.concatenate([zero, right], axis=1)
 
@@ -247,7 +264,7 @@ class SupportRule(eqx.Module):
             jnp.sum(wf * (1.0 - self.tau) ** 2, axis=2), jnp.sum(wf * self.tau**2, axis=2)
         )
         cross = jnp.sum(wf * self.tau * (1.0 - self.tau), axis=2)
-        return diag, jnp.einsum("msw,ms->mw", self._owner(cross.dtype), cross)
+        return diag, self._scatter(cross)
 
     def bands(self, mesh: Mesh, values: Float[Array, "m s q"]) -> Tridiagonal:
         """Bands of `W_ij = sum_k ∫ f_k phi_i phi_j`."""

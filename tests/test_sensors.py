@@ -402,6 +402,38 @@ def test_exact_rule_visits_only_the_support_window():
         QuarticNoiseProfile(0.1, support_bound=-1.0)
 
 
+def test_large_windows_gather_and_scatter_exactly_as_the_small_ones_multiply(monkeypatch):
+    # Above _ONE_HOT_WINDOW elements a window maps pieces to elements by gather and
+    # scatter-add (O(W)) instead of one-hot products (O(W^2)): the same sums, checked
+    # against the independent exact integration and against the one-hot path, values and
+    # derivatives in the positions.
+    from jaxsense.sensors import support_window
+
+    n, positions = 400, jnp.asarray([0.3312, 0.6])
+    mesh, shape, noise = Mesh(n), SmoothedBox(0.1), QuarticNoiseProfile(0.1, 0.2, 1.5)
+    assert support_window(mesh, shape) > js_sensors._ONE_HOT_WINDOW
+    e = jnp.sin(jnp.arange(1, n) * 0.05)
+
+    def terms():
+        velocity = jax.jacfwd(lambda s: LyapunovGuidance(1.0).velocity(mesh, shape, s, e))
+        return (
+            assemble_observer_gain(mesh, shape, positions).to_dense(),
+            apply_observer_gain(mesh, shape, positions, e),
+            noise_input_vectors(mesh, shape, noise, positions),
+            LyapunovGuidance(1.0).velocity(mesh, shape, positions, e),
+            velocity(positions),
+        )
+
+    gathered = terms()
+    expected = ref.observer_gain_exact(n, 1.0, np.asarray(positions), 0.1)
+    np.testing.assert_allclose(
+        gathered[0], expected, rtol=0, atol=1e-15 * np.abs(expected).max() * n
+    )
+    monkeypatch.setattr(js_sensors, "_ONE_HOT_WINDOW", 10**9)
+    for got, one_hot in zip(gathered, terms(), strict=True):
+        np.testing.assert_allclose(got, one_hot, rtol=1e-13, atol=1e-16)
+
+
 def test_output_error_is_c_e_plus_d_v():
     shape, noise = SmoothedBox(0.1), QuarticNoiseProfile(0.1, 0.1, 1.0)
     xi = jnp.linspace(0.3, 0.7, 41)
