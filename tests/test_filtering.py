@@ -130,7 +130,10 @@ def test_kalman_gain_is_optimal(policy):
         assert float(kalman.integrated_expected_error) < float(other.integrated_expected_error)
 
 
-RUNS = 512
+# Set by the power check below: at 512 runs a model that forgot the prior was only 2.6
+# standard errors off at its best save (scaled gain: caught with probability ~0.03);
+# at 3072, 6.2 (scaled) and 8.7 (Kalman).
+RUNS = 3072
 
 
 @pytest.mark.slow
@@ -139,11 +142,11 @@ def test_monte_carlo_error_matches_the_filter_covariance(gain):
     # Sample paths (exponential Euler-Maruyama, dt = 0.002) from initial errors drawn from
     # N(ebar_0, Sigma_0) against tr(M P): 4.5 standard errors at 10 correlated times (a
     # correct model fails with probability < 1e-4; the weak O(dt) bias measured ~0.3 % of
-    # tr(M P), 0.4 standard errors here).
+    # tr(M P), 0.4 standard errors at 512 runs, ~1 at 3072; measured largest |z| 2.0).
     # The ensemble is montecarlo.run_ensemble's, the public path of `montecarlo --gain`.
     s = scenario(DRIFT)
     prediction = filter_error(s, gain, prior=PRIOR)
-    runs = run_ensemble(s, runs=RUNS, seed=3, chunk_size=RUNS, gain=gain, prior=PRIOR)
+    runs = run_ensemble(s, runs=RUNS, seed=3, chunk_size=1024, gain=gain, prior=PRIOR)
     assert int(jnp.sum(runs.result != 0)) == 0
     squared = np.asarray(runs.error_norms) ** 2
     standard_error = squared.std(axis=0, ddof=1) / np.sqrt(RUNS)
@@ -154,6 +157,14 @@ def test_monte_carlo_error_matches_the_filter_covariance(gain):
         integrated.std(ddof=1) / np.sqrt(RUNS)
     )
     assert abs(z_int) < 4.5, z_int
+    # Power: a model that forgot the prior draws (Sigma_0 = 0) predicts a different
+    # E||e||^2, most early on (the prior decays); RUNS must make that gap at least
+    # 4.5 + 1.28 standard errors at some save, so that this test catches it with
+    # probability >= 0.9. (In the integral it is only ~1.2 standard errors.)
+    forgot = np.asarray(filter_error(s, gain).expected_squared_errors)
+    gap = np.abs(np.asarray(prediction.expected_squared_errors) - forgot)[1:] / standard_error[1:]
+    assert gap.max() > 4.5 + 1.28, gap
+    print(f"largest |z| {np.abs(z[1:]).max():.2f}, z_int {z_int:.2f}, power gap {gap.max():.1f}")
 
 
 @pytest.mark.slow

@@ -242,6 +242,11 @@ def test_standard_error_shrinks_like_one_over_sqrt_runs():
     print({k: tuple(round(float(x), 3) for x in v) for k, v in checks.items()})
     for name, (ratio, lo, hi) in checks.items():
         assert lo < ratio < hi, (name, ratio, lo, hi)
+    # Power: TOTAL_RUNS makes the bounds at R = 16 narrow enough to refuse a standard
+    # error that shrank like R^-0.4 instead (a spread 16^0.1 = 1.32 times sigma / 4).
+    # (The 16/256 ratio alone, 16 groups of 256, is far too wide to: [1.9, 14.9].)
+    _, lo, hi = checks[16]
+    assert not lo < 16**0.1 < hi, (lo, hi)
     # control: the same runs, each repeated 16 times in a row (as if keys were reused),
     # have the same sigma but group means that do not average out: the checks must see it
     repeated = np.repeat(values[: TOTAL_RUNS // 16], 16)

@@ -495,6 +495,12 @@ def test_observer_error_mean_and_covariance_fixed_sensors():
     # both sources matter here: without the measurement noise tr(M P_e) is much smaller
     without_r = covariances(drift, Q_LAW * np.outer(PROCESS_INPUT, PROCESS_INPUT), times)
     assert np.trace(MASS @ without_r[-1]) < 0.5 * np.trace(MASS @ cov[-1])
+    # Power: ENSEMBLE_RUNS must let the trace check catch a model without the measurement
+    # noise with probability >= 0.9: a gap of at least Z + 1.28 standard errors at T.
+    dev = errors[:, -1] - mean[-1]
+    squared = np.einsum("ri,ij,rj->r", dev, MASS, dev)
+    gap = np.trace(MASS @ (cov[-1] - without_r[-1]))
+    assert gap > (Z + 1.28) * squared.std(ddof=1) / np.sqrt(len(squared)), gap
     print("error: largest |z|", worst)
 
 
