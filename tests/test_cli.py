@@ -152,6 +152,24 @@ def test_every_option_default_is_the_study_config_default():
     assert checked >= 5 * 16  # every model option of every subcommand
 
 
+def test_options_outside_the_study_config_default_to_the_library_defaults():
+    # The CLI keeps its own copies of a few library defaults (it imports no JAX before
+    # parsing, so that --help answers at once): they must equal the library's.
+    import inspect
+
+    from jaxsense import filter_comparison, montecarlo
+    from jaxsense.cli import build_parser
+
+    parser = build_parser()
+    settings = filter_comparison.FilterComparisonSettings()
+    chunk = inspect.signature(montecarlo.run_ensemble).parameters["chunk_size"].default
+    assert parser.parse_args(["montecarlo"]).chunk_size == chunk
+    compare = parser.parse_args(["compare"])
+    assert compare.train_runs == settings.train_runs
+    assert compare.prior_variance == settings.prior_variance
+    assert compare.prior_length_scale == settings.prior_length_scale
+
+
 OPTION_CASES = [
     ("case2", ["--gamma", "3"]),
     ("case1", ["--search-points", "51"]),
