@@ -274,16 +274,25 @@ def predict_fixed(
     rest = _ModalRest(observer, basis)
     positions = observer.admissible(positions)
     generator = jnp.diag(basis.eigenvalues) + rest.coupling(positions)
+    p0 = basis.to_modal(covariance, observer.mass)
+    end, integrated, traces = time_invariant_saves(
+        generator, rest.forcing(positions), p0, t_final, num_saves
+    )
+    return basis.from_modal(end), integrated, traces, positions
+
+
+def time_invariant_saves(generator, forcing, p0, t_final, num_saves: int):
+    """`P' = F P + P F^T + S` with constant `F` (`generator`) and `S` (`forcing`) from
+    `P(0) = p0`, exactly: `(P(T), ∫_0^T tr P, tr P at num_saves uniform times)`, one
+    affine map per save interval (`time_invariant_interval`)."""
     interval = t_final / (num_saves - 1)
-    phi, q, w, c = time_invariant_interval(generator, rest.forcing(positions), interval)
+    phi, q, w, c = time_invariant_interval(generator, forcing, interval)
 
     def advance(p, _):
         return phi @ p @ phi.T + q, (jnp.trace(p), jnp.sum(p * w.T) + c)
 
-    p0 = basis.to_modal(covariance, observer.mass)
     end, (traces, pieces) = jax.lax.scan(advance, p0, None, length=num_saves - 1)
-    traces = jnp.concatenate([traces, jnp.trace(end)[None]])
-    return basis.from_modal(end), jnp.sum(pieces), traces, positions
+    return end, jnp.sum(pieces), jnp.concatenate([traces, jnp.trace(end)[None]])
 
 
 _LTI_TERMS = 18  # Taylor terms at ||D F||_1 <= 1/4: truncation below (1/2)^18 / 18! ~ 1e-21

@@ -47,6 +47,7 @@ from ._covariance import (
     initial_error,
     initial_second_moment,
     solve_modal,
+    time_invariant_saves,
 )
 from ._fem import Mesh, load_vector
 from ._guidance import (
@@ -61,7 +62,7 @@ from ._problem import FIXED_STEP_LIMIT, Scenario, SolverSettings
 from ._receding import _model, plan_with
 from ._sensors import AbstractShape, _active, on_support, shapes_at_quadrature
 from ._simulate import _planned, grid_steps
-from .results import result_code
+from .results import Result, result_code
 
 GAINS = ("adjoint", "scaled", "kalman")
 
@@ -336,11 +337,16 @@ def _filter_error(scenario, gain, prior, throw, steps) -> FilterError:
         "cost": jnp.zeros((), dtype),
     }
 
+    ts = scenario.save_times()
+    if gain.kind != "kalman" and isinstance(scenario.policy, FixedGuidance):
+        # A fixed gain and fixed sensors: constant coefficients, exact from save to save
+        # (as `expected_error` solves the paper's observer with fixed sensors).
+        return _fixed_filter_error(model, scenario, second, ts)
+
     def summary(t, y, args):
         traces = jnp.trace(y["covariance"], axis1=-2, axis2=-1)
         return traces[-1], traces[0], model.observer.admissible(y["positions"])
 
-    ts = scenario.save_times()
     end, (traces, variances, positions), (num_steps, result) = solve_modal(
         _MomentRest(model), model.basis, ("covariance",), 0.0, scenario.t_final, y0, ts,
         summary, steps, throw,
@@ -354,6 +360,31 @@ def _filter_error(scenario, gain, prior, throw, steps) -> FilterError:
         final_covariance=model.basis.from_modal(end["covariance"][-1]),
         num_steps=jnp.asarray(num_steps),
         result=result,
+    )
+
+
+def _fixed_filter_error(model: _FilterModel, scenario: Scenario, second, ts) -> FilterError:
+    """`_filter_error` for a gain that is not the Kalman gain and sensors that do not move:
+    `P~' = F P~ + P~ F^T + S~` with `F = Lambda + B - K~ C~`, `S~ = q G~ G~^T + r K~ K~^T`
+    constant, solved exactly (`time_invariant_saves`)."""
+    positions = model.observer.admissible(scenario.sensors.positions)
+    c = model.outputs(positions)
+    gain = model.modal_gain(c, None)
+    generator = jnp.diag(model.basis.eigenvalues) + model.basis.advection - gain @ c
+    column = model.process_column
+    forcing = jnp.outer(column, column) + model.measurement_intensity * gain @ gain.T
+    end, integrated, traces = time_invariant_saves(
+        generator, forcing, second, scenario.t_final, scenario.num_saves
+    )
+    return FilterError(
+        times=ts,
+        expected_squared_errors=traces,
+        filter_variances=traces,  # not the Kalman gain: its own expected error again
+        sensor_positions=jnp.broadcast_to(positions, (ts.shape[0], positions.shape[0])),
+        integrated_expected_error=integrated,
+        final_covariance=model.basis.from_modal(end),
+        num_steps=jnp.asarray(scenario.num_saves - 1),
+        result=jnp.where(jnp.isfinite(integrated), 0, int(Result.NONFINITE_STATE)),
     )
 
 

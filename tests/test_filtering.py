@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from jaxsense import FixedGuidance, Mesh, Scenario, Sensors
+from jaxsense import FixedGuidance, Mesh, Scenario, Sensors, SolverSettings
 from jaxsense._filtering import (
     Gain,
     filter_error,
@@ -92,6 +92,31 @@ def test_prior_is_a_covariance():
     eigenvalues = np.linalg.eigvalsh(np.asarray(PRIOR))
     assert eigenvalues.min() > -1e-12 and np.isclose(PRIOR[3, 3], 0.01)
     np.testing.assert_allclose(PRIOR, PRIOR.T, atol=0)
+
+
+@pytest.mark.parametrize(
+    "gain",
+    [Gain("adjoint"), pytest.param(Gain("scaled", 3.0), marks=pytest.mark.slow)],
+    ids=["adjoint", "scaled"],
+)
+def test_a_fixed_gain_with_fixed_sensors_is_solved_exactly(gain):
+    # Constant coefficients: filter_error solves P exactly from save to save. The stepped
+    # solve of the same equation (sensors held by an open-loop path at rest) converges to
+    # it at fourth order: the gap falls ~16x per halving of dt (measured 7e-8 at 0.025).
+    s = scenario(known_error=False)
+    exact = filter_error(s, gain, prior=PRIOR)
+    at_rest = eqx.tree_at(lambda s: s.policy, s, OpenLoopGuidance([[0.0, 0.0], [0.0, 0.0]], 2.0))
+    gaps = []
+    for dt in (0.05, 0.025):
+        stepped_scenario = eqx.tree_at(lambda s: s.solver, at_rest, SolverSettings(dt=dt))
+        stepped = filter_error(stepped_scenario, gain, prior=PRIOR)
+        gaps.append(
+            np.abs(stepped.expected_squared_errors - exact.expected_squared_errors).max()
+            / np.abs(exact.expected_squared_errors).max()
+        )
+    assert gaps[1] < 1e-6 and 8 < gaps[0] / gaps[1] < 40, gaps
+    np.testing.assert_allclose(exact.filter_variances, exact.expected_squared_errors, rtol=0)
+    assert int(exact.result) == 0
 
 
 @pytest.mark.slow
