@@ -327,21 +327,21 @@ def _filter_error(scenario, gain, prior, throw, steps) -> FilterError:
     model = _FilterModel(scenario, gain)
     n = scenario.mesh.n_unknowns
     dtype = scenario.sensors.positions.dtype
-    sigma = jnp.zeros((n, n), dtype) if prior is None else jnp.asarray(prior, dtype)
     mass = model.observer.mass
     second = model.basis.to_modal(initial_second_moment(scenario, prior), mass)
+    ts = scenario.save_times()
+    if gain.kind != "kalman" and isinstance(scenario.policy, FixedGuidance):
+        # A fixed gain and fixed sensors: constant coefficients, exact from save to save
+        # (as `expected_error` solves the paper's observer with fixed sensors).
+        return _fixed_filter_error(model, scenario, second, ts)
+
+    sigma = jnp.zeros((n, n), dtype) if prior is None else jnp.asarray(prior, dtype)
     stack = [model.basis.to_modal(sigma, mass), second] if gain.kind == "kalman" else [second]
     y0 = {
         "covariance": jnp.stack(stack),
         "positions": scenario.sensors.positions,
         "cost": jnp.zeros((), dtype),
     }
-
-    ts = scenario.save_times()
-    if gain.kind != "kalman" and isinstance(scenario.policy, FixedGuidance):
-        # A fixed gain and fixed sensors: constant coefficients, exact from save to save
-        # (as `expected_error` solves the paper's observer with fixed sensors).
-        return _fixed_filter_error(model, scenario, second, ts)
 
     def summary(t, y, args):
         traces = jnp.trace(y["covariance"], axis1=-2, axis2=-1)

@@ -107,8 +107,13 @@ def out(default: str, created: bool = True) -> Option:
     return Option("--out", {"type": Path, "default": Path(default), "help": help})
 
 
-FORCE = Option("--force", {"action": "store_true", "help": "overwrite existing output files"})
-NO_PROGRESS = Option("--no-progress", {"action": "store_true", "help": "hide the progress bar"})
+def flag(name: str, help: str) -> Option:
+    """An on/off option (`store_true`)."""
+    return Option(name, {"action": "store_true", "help": help})
+
+
+FORCE = flag("--force", "overwrite existing output files")
+NO_PROGRESS = flag("--no-progress", "hide the progress bar")
 SENSORS = Option(
     "--sensors",
     {"type": finite_float, "nargs": "+", "default": [0.5], "metavar": "S",

@@ -25,7 +25,7 @@ from ._commands import (  # noqa: F401  (the file lists are part of the CLI's in
 from ._io import PARTS, Output
 from ._options import FILTER_PRIOR_VARIANCE, MONTECARLO_POLICIES, SWEEP_POLICIES  # noqa: F401
 
-DEFAULTS = o.DEFAULTS
+DEFAULTS = o.DEFAULTS  # kept: `jaxsense.cli.DEFAULTS` was the StudyConfig() of the options
 
 
 class _Parser(argparse.ArgumentParser):
@@ -37,10 +37,6 @@ class _Parser(argparse.ArgumentParser):
 
 class _Defaults(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
     pass
-
-
-def _flag(name: str, help: str) -> o.Option:
-    return o.Option(name, {"action": "store_true", "help": help})
 
 
 _SWEEP_INTENSITIES = [
@@ -63,7 +59,7 @@ SUBCOMMANDS = {
         "summary.json.",
         [
             o.out("reproduction"), o.FORCE, o.NO_PROGRESS,
-            _flag("--noise", "also run the noisy variant of the study (Monte Carlo; writes "
+            o.flag("--noise", "also run the noisy variant of the study (Monte Carlo; writes "
                   "fig4_2_noisy.png, fig4_4_noisy.png, fig4_5_noisy.png)"),
             o.config_option("runs", help="Monte Carlo runs per policy and layout for --noise"),
             *o.MODEL, *o.noise(noisy_by_default=True),
@@ -79,7 +75,7 @@ SUBCOMMANDS = {
         "comparison.md and figures.",
         [
             o.out("comparison", created=False), o.FORCE, o.NO_PROGRESS,
-            _flag("--no-noise", "skip the noisy comparison"), o.LAYOUTS,
+            o.flag("--no-noise", "skip the noisy comparison"), o.LAYOUTS,
             o.config_option("runs", help="Monte Carlo runs per policy and layout"),
             *o.design_iterations(),
             *o.gain(
@@ -119,9 +115,9 @@ SUBCOMMANDS = {
             o.SENSORS,
             o.Option("--output", {"type": Path, "default": None,
                                   "help": "JSON file (default: stdout)"}),
-            _flag("--force", "overwrite an existing --output"),
+            o.flag("--force", "overwrite an existing --output"),
             *o.FILTER,
-            _flag("--expected", "also write expected_error_l2 (sqrt tr(M P) at every save) "
+            o.flag("--expected", "also write expected_error_l2 (sqrt tr(M P) at every save) "
                   "and integrated_expected_squared_error (needs a policy that does not read "
                   "the measurements)"),
             *o.MODEL, *o.noise(noisy_by_default=False),
@@ -159,7 +155,7 @@ SUBCOMMANDS = {
             o.Option("--switch-periods", {
                 "type": o.positive_float, "nargs": "+", "default": None,
                 "help": "Case 1 periods to cross with the sensor counts"}),
-            _flag("--shard", "split each batch over all JAX devices (jax.sharding)"),
+            o.flag("--shard", "split each batch over all JAX devices (jax.sharding)"),
             o.out("sweep"), o.FORCE, *o.FILTER, *_SWEEP_INTENSITIES, *o.MODEL,
         ],
     ),
