@@ -1,0 +1,237 @@
+"""Q1 Galerkin on a rectangle, applied through its tensor-product structure.
+
+The rectangle `[0, lx] x [0, ly]` carries `nx x ny` equal elements; the unknowns are the
+values at the `(nx - 1) x (ny - 1)` interior nodes (Dirichlet boundary), stored as a 2D
+array `U[i, j]` (`i` along x). Q1 hats are products of the 1D P1 hats, so every constant
+matrix is a sum of Kronecker products of 1D tridiagonal matrices (`jaxsense._fem`):
+
+    M = Mx ⊗ My,    K = Kx ⊗ My + Mx ⊗ Ky,    (A ⊗ B) vec(U) = A U Bᵀ.
+
+On a uniform mesh `K1` and `M1` share the discrete sine vectors as eigenvectors, so in the
+orthonormal DST-I basis (`U = Sx Z Sy`) the mass matrix and the diffusion are diagonal:
+`M⁻¹(a1 K + a3 M)` has the rates `a1 (κx_i/μx_i + κy_j/μy_j) + a3`. The state is kept in
+that modal basis; the transforms are FFTs (O(n log n) for n unknowns) and everything local
+(advection stencils, sensors) is applied to nodal values in O(n). No sparse solve appears,
+so everything vmaps and differentiates.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float
+
+from .._checks import check_scalar, float_leaf
+from .._fem import Mesh, Tridiagonal, _assemble, assemble_advection, assemble_weighted_mass
+
+# Elements per side: at least 2 (one interior node); at most what a sane memory holds
+# (4096^2 unknowns is 134 MB per field in float64).
+MAX_ELEMENTS = 4096
+
+
+class Grid(eqx.Module):
+    """A uniform `nx x ny` element grid on `[0, lx] x [0, ly]`.
+
+    `gauss_points` per element and axis integrate the sensor terms (the radial shapes are
+    not polynomials on the elements; the composite rule is smooth in the sensor position
+    because the shapes are C¹, see `_sensors`). All fields are static: they fix shapes.
+    """
+
+    nx: int = eqx.field(static=True)
+    ny: int = eqx.field(static=True)
+    lx: float = eqx.field(static=True, default=1.0)
+    ly: float = eqx.field(static=True, default=1.0)
+    gauss_points: int = eqx.field(static=True, default=3)
+
+    def __check_init__(self):
+        for name in ("nx", "ny"):
+            value = getattr(self, name)
+            if not isinstance(value, int | np.integer) or not 2 <= value <= MAX_ELEMENTS:
+                raise ValueError(
+                    f"{name}={value!r} is invalid: need an integer number of elements in "
+                    f"2..{MAX_ELEMENTS}"
+                )
+        for name in ("lx", "ly"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}={value!r} is invalid: need a finite length > 0")
+        if not isinstance(self.gauss_points, int | np.integer) or not 1 <= self.gauss_points <= 8:
+            raise ValueError(
+                f"gauss_points={self.gauss_points!r} is invalid: need an integer in 1..8"
+            )
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """Shape of a nodal or modal field: the interior nodes, `(nx - 1, ny - 1)`."""
+        return (self.nx - 1, self.ny - 1)
+
+    @property
+    def spacing(self) -> tuple[float, float]:
+        return (self.lx / self.nx, self.ly / self.ny)
+
+    @property
+    def n_unknowns(self) -> int:
+        return (self.nx - 1) * (self.ny - 1)
+
+    def axis(self, which: int, quadrature_order: int = 4) -> Mesh:
+        """The 1D mesh along x (`which=0`) or y (`which=1`)."""
+        n, length = ((self.nx, self.lx), (self.ny, self.ly))[which]
+        return Mesh(n_elements=n, length=length, quadrature_order=quadrature_order)
+
+    def nodes(self) -> tuple[Float[Array, " Nx"], Float[Array, " Ny"]]:
+        """Coordinates of the interior nodes along each axis."""
+        hx, hy = self.spacing
+        return hx * jnp.arange(1, self.nx), hy * jnp.arange(1, self.ny)
+
+    def mass_eigenvalues(self) -> tuple[Array, Array, Array, Array]:
+        """`(μx, κx, μy, κy)`: eigenvalues of the 1D mass and stiffness matrices on the
+        sine vectors, `μ = h/3 (2 + cos θ_k)`, `κ = 2/h (1 - cos θ_k)`, `θ_k = π k / n`."""
+        out = []
+        for n, h in ((self.nx, self.spacing[0]), (self.ny, self.spacing[1])):
+            theta = jnp.pi * jnp.arange(1, n) / n
+            out += [h / 3.0 * (2.0 + jnp.cos(theta)), 2.0 / h * (1.0 - jnp.cos(theta))]
+        return tuple(out)
+
+    def mass(self) -> Float[Array, "Nx Ny"]:
+        """Eigenvalues of `M = Mx ⊗ My` on the modal basis: `‖u‖²_L2 = Σ mass ∘ Z²`."""
+        mx, _, my, _ = self.mass_eigenvalues()
+        return mx[:, None] * my[None, :]
+
+    def diffusion_rates(self, a1, a3) -> Float[Array, "Nx Ny"]:
+        """Modal rates of `-M⁻¹(a1 K + a3 M)`: `-(a1 (κx/μx + κy/μy) + a3)`."""
+        mx, kx, my, ky = self.mass_eigenvalues()
+        return -(a1 * ((kx / mx)[:, None] + (ky / my)[None, :]) + a3)
+
+    def interpolate(self, function) -> Float[Array, "Nx Ny"]:
+        """Nodal values `f(ξ_i, η_j)` at the interior nodes (the Q1 interpolant)."""
+        xs, ys = self.nodes()
+        return function(xs[:, None], ys[None, :])
+
+
+def dst(x: Float[Array, "..."], axis: int) -> Float[Array, "..."]:
+    """Orthonormal DST-I along `axis` (its own inverse), by an FFT of the odd extension.
+
+    `X_k = sqrt(2/(N+1)) Σ_j x_j sin(π j k / (N+1))`, `j, k = 1..N`.
+    """
+    x = jnp.moveaxis(x, axis, -1)
+    n = x.shape[-1]
+    zero = jnp.zeros_like(x[..., :1])
+    odd = jnp.concatenate([zero, x, zero, -x[..., ::-1]], axis=-1)
+    out = -0.5 * jnp.fft.rfft(odd, axis=-1).imag[..., 1 : n + 1] * math.sqrt(2.0 / (n + 1))
+    return jnp.moveaxis(out, -1, axis)
+
+
+def to_nodal(modal: Float[Array, "... Nx Ny"]) -> Float[Array, "... Nx Ny"]:
+    """Nodal values `U = Sx Z Sy` of modal coefficients `Z` (and back: the same map)."""
+    return dst(dst(modal, -2), -1)
+
+
+to_modal = to_nodal
+
+
+def along(matrix: Tridiagonal, u: Float[Array, "Nx Ny"], axis: int) -> Float[Array, "Nx Ny"]:
+    """Apply a 1D tridiagonal matrix along `axis` of a nodal field."""
+    if axis == 1:
+        return matrix.matvec(u)
+    return matrix.matvec(u.T).T
+
+
+class Kronecker(eqx.Module):
+    """`Σ_k A_k ⊗ B_k` with tridiagonal factors, applied in O(n): `Σ_k A_k U B_kᵀ`."""
+
+    x_factors: tuple[Tridiagonal, ...]
+    y_factors: tuple[Tridiagonal, ...]
+
+    def __call__(self, u: Float[Array, "Nx Ny"]) -> Float[Array, "Nx Ny"]:
+        out = jnp.zeros_like(u)
+        for a, b in zip(self.x_factors, self.y_factors, strict=True):
+            out = out + along(a, along(b, u, 1), 0)
+        return out
+
+    def to_dense(self) -> Float[Array, "n n"]:
+        """The matrix on `vec(U)` (row-major: index `i * Ny + j`), for tests."""
+        return sum(
+            jnp.kron(a.to_dense(), b.to_dense())
+            for a, b in zip(self.x_factors, self.y_factors, strict=True)
+        )
+
+
+def weighted_advection(mesh: Mesh, coefficient) -> Tridiagonal:
+    """Bands of `∫ κ(ξ) φ_j' φ_i dξ` for `κ` at the Gauss points (`_fem.assemble_advection`
+    with a weight: the 1D factor of a separable velocity component)."""
+    _, weights = mesh.quadrature()
+    values, slopes = mesh.local_basis()
+    kw = weights * jnp.asarray(coefficient, dtype=weights.dtype)
+    return _assemble(jnp.einsum("eq,qa,b->eab", kw, values, slopes))
+
+
+class ConstantWind(eqx.Module):
+    """A uniform velocity `a2 = (vx, vy)`."""
+
+    vx: Float[ArrayLike, ""]
+    vy: Float[ArrayLike, ""]
+
+    def __init__(self, vx=0.15, vy=0.05):
+        self.vx = float_leaf(vx)
+        self.vy = float_leaf(vy)
+
+    def __check_init__(self):
+        check_scalar("vx", self.vx)
+        check_scalar("vy", self.vy)
+
+    def operator(self, grid: Grid) -> Kronecker:
+        """`Adv_ij = ∫ (a2·∇φ_j) φ_i = vx Gx ⊗ My + vy Mx ⊗ Gy`."""
+        mx_, my_ = grid.axis(0), grid.axis(1)
+        gx, gy = assemble_advection(mx_), assemble_advection(my_)
+        mx, my = assemble_weighted_mass(mx_), assemble_weighted_mass(my_)
+        return Kronecker((self.vx * gx, mx), (my, self.vy * gy))
+
+    def __call__(self, xi, eta):
+        return jnp.broadcast_to(self.vx, jnp.shape(xi)), jnp.broadcast_to(self.vy, jnp.shape(xi))
+
+
+class Swirl(eqx.Module):
+    """A divergence-free cellular vortex filling the rectangle.
+
+    Stream function `ψ = strength · sin(π ξ/lx) sin(π η/ly)`, velocity
+    `(∂ψ/∂η, -∂ψ/∂ξ)`: counter-clockwise for `strength < 0`, tangent to the boundary
+    (no flux through it). Each component is a product of a function of `ξ` and one of `η`,
+    so the advection matrix stays a sum of Kronecker products (weighted 1D matrices).
+    `strength = 0.05` gives a largest speed of `π · 0.05 ≈ 0.16` on the unit square.
+    """
+
+    strength: Float[ArrayLike, ""]
+
+    def __init__(self, strength=0.05):
+        self.strength = float_leaf(strength)
+
+    def __check_init__(self):
+        check_scalar("strength", self.strength)
+
+    def __call__(self, xi, eta, lx=1.0, ly=1.0):
+        kx, ky = jnp.pi / lx, jnp.pi / ly
+        vx = self.strength * ky * jnp.sin(kx * xi) * jnp.cos(ky * eta)
+        vy = -self.strength * kx * jnp.cos(kx * xi) * jnp.sin(ky * eta)
+        return vx, vy
+
+    def operator(self, grid: Grid) -> Kronecker:
+        mesh_x, mesh_y = grid.axis(0, quadrature_order=6), grid.axis(1, quadrature_order=6)
+        (px, _), (py, _) = mesh_x.quadrature(), mesh_y.quadrature()
+        kx, ky = jnp.pi / grid.lx, jnp.pi / grid.ly
+        # vx = s ky sin(kx ξ) cos(ky η): (∫ sin φ_j' φ_i) ⊗ (∫ cos ψ_j ψ_i)
+        ax = weighted_advection(mesh_x, jnp.sin(kx * px))
+        bx = assemble_weighted_mass(mesh_y, jnp.cos(ky * py))
+        # vy = -s kx cos(kx ξ) sin(ky η): (∫ cos φ_j φ_i) ⊗ (∫ sin ψ_j' ψ_i)
+        ay = assemble_weighted_mass(mesh_x, jnp.cos(kx * px))
+        by = weighted_advection(mesh_y, jnp.sin(ky * py))
+        return Kronecker(((self.strength * ky) * ax, (-self.strength * kx) * ay), (bx, by))
+
+
+def wind_speed_bound(wind, grid: Grid):
+    """An upper bound of `|a2|` over the rectangle (sets the default time step)."""
+    if isinstance(wind, Swirl):
+        return jnp.abs(wind.strength) * jnp.pi * jnp.hypot(1.0 / grid.lx, 1.0 / grid.ly)
+    return jnp.hypot(wind.vx, wind.vy)

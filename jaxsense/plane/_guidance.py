@@ -1,0 +1,121 @@
+"""The paper's guidance laws as velocity commands for vehicles in the plane.
+
+A policy maps the current error field and vehicle states to a commanded velocity per
+vehicle (and, for Case 1, a held target point); `_vehicles` turns commands into bounded
+accelerations. The noise-free output error is `ε_k = c_k e`; with noise the laws read the
+nominal error `ē` as in 1D (3.9).
+"""
+
+from __future__ import annotations
+
+import abc
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import ArrayLike, Float
+
+from .._checks import check_scalar, float_leaf
+from ._sensors import sensor_terms
+
+
+class AbstractPlanePolicy(eqx.Module):
+    """`command(model, step, error, y) -> (v_cmd [m, 2], target [m, 2])`."""
+
+    @abc.abstractmethod
+    def command(self, model, step, error_nodal, y):
+        """Commanded velocities and the (held) target points at the start of `step`."""
+
+
+class FixedVehicles(AbstractPlanePolicy):
+    """Vehicles hold their initial positions (the baseline)."""
+
+    def command(self, model, step, error_nodal, y):
+        return jnp.zeros_like(y["pos"]), y["target"]
+
+
+class LargestError(AbstractPlanePolicy):
+    """Case 1 (3.5) for vehicles: every `period`, each vehicle's target becomes the point of
+    its support where `|c e|` is largest; in between it steers there at
+    `(target - p) / settle_time` (within the vehicle limits). The period is rounded to a
+    whole number of solver steps."""
+
+    period: Float[ArrayLike, ""]
+    settle_time: Float[ArrayLike, ""]
+
+    def __init__(self, period=0.5, settle_time=1.0):
+        self.period = float_leaf(period)
+        self.settle_time = float_leaf(settle_time)
+
+    def __check_init__(self):
+        check_scalar("period", self.period, positive=True)
+        check_scalar("settle_time", self.settle_time, positive=True)
+
+    def command(self, model, step, error_nodal, y):
+        p = y["pos"]
+        terms = sensor_terms(model.grid, model.shape, p)
+        output = jnp.abs(terms.c * terms.observe(error_nodal))  # (m, P, Q)
+        m, n_p, n_q = output.shape
+        best = jnp.argmax(output.reshape(m, -1), axis=1)
+        px, py = terms.points
+        rows = jnp.arange(m)
+        candidate = jnp.stack([px[rows, best // n_q], py[rows, best % n_q]], axis=1)
+        candidate = jnp.clip(candidate, model.low, model.high)
+        every = jnp.maximum(jnp.round(self.period / model.dt), 1.0)
+        switch = jnp.mod(step, every) == 0
+        target = jnp.where(switch, candidate, y["target"])
+        return (target - p) / self.settle_time, target
+
+
+class ErrorGradient(AbstractPlanePolicy):
+    """Case 2 (3.13), (3.16) in the plane: `v_cmd,k = -γ ∇_{s_k} F_k`,
+    `F_k(s) = ∫ c(ξ - s)² ē² g` (g = 1), the 2D form of `-2γ <∂C_k/∂s ē, C_k ē>_g`.
+    `reverse=True` flips the sign (the 1D study's "reversed" law).
+
+    `form` says how `∇_s F` is evaluated. `"by_parts"` (the default) moves the derivative
+    onto the field, `∇_s F = ∫ c² ∇_ξ(ē²)` (exact in the continuum: `c²` vanishes on the
+    support's edge): the command is then as smooth in `s` as `c²` is (C¹), so gradients of
+    whole runs through it are accurate. `"direct"` differentiates the shape, `∫ ∇_s(c²) ē²`,
+    by autodiff: the paper's reading, but `∇_s c²` is only C⁰ in `s`, and its kinks crossing
+    the Gauss points make run gradients ~1e-3 accurate (NOTES: the 1D pitfall). Both agree
+    as the mesh is refined.
+    """
+
+    gain: Float[ArrayLike, ""]
+    reverse: bool = eqx.field(static=True, default=False)
+    form: str = eqx.field(static=True, default="by_parts")
+
+    def __init__(self, gain=1.0, reverse: bool = False, form: str = "by_parts"):
+        self.gain = float_leaf(gain)
+        self.reverse = reverse
+        self.form = form
+
+    def __check_init__(self):
+        check_scalar("gain", self.gain, nonnegative=True)
+        if self.form not in ("by_parts", "direct"):
+            raise ValueError(f"form={self.form!r} is invalid: choose 'by_parts' or 'direct'")
+
+    def integrand_gradient(self, model, error_nodal, positions):
+        """`∇_{s_k} F_k` for every sensor, `(m, 2)`."""
+        terms = sensor_terms(model.grid, model.shape, positions)
+        values = terms.observe(error_nodal)
+        if self.form == "by_parts":
+            gx, gy = terms.windows.sample_gradient(error_nodal, model.grid.spacing)
+            weight = terms.c**2 * terms.weights * 2.0 * values
+            return jnp.stack(
+                [jnp.sum(weight * gx, axis=(1, 2)), jnp.sum(weight * gy, axis=(1, 2))], axis=1
+            )
+
+        squared = values**2
+
+        def integrand(q):
+            return jnp.sum(
+                sensor_terms(model.grid, model.shape, q).c ** 2 * terms.weights * squared
+            )
+
+        return jax.grad(integrand)(positions)
+
+    def command(self, model, step, error_nodal, y):
+        gradient = self.integrand_gradient(model, error_nodal, y["pos"])
+        sign = 1.0 if self.reverse else -1.0
+        return sign * self.gain * gradient, y["target"]

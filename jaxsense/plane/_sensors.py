@@ -1,0 +1,222 @@
+"""Radial sensors in the plane and the terms they add, computed on their supports only.
+
+Sensor `k` at `s_k ∈ R²` sees the disc `|ξ - s_k| <= r` through the radial version of the
+paper's smoothed box, `c(ξ; s) = c₁(|ξ - s| / r)` (flat to `0.6 r`, the C¹ cubic ramp to
+zero at `r`), and its noise enters through the radial quartic `d`. The integrals
+`∫ c² u φ_i`, `∫ c u` and the Case 2 integrand are evaluated by a composite Gauss rule on
+a fixed-size window of `W x W` elements that covers the support: O(m W²) work per
+evaluation instead of O(n m). Since `c²` is C¹ in `ξ - s` and vanishes with its slope at
+the window's edges, every such sum is C¹ in the positions (the window jumping by one
+element adds or drops only points where the integrand is zero): time stepping and
+autodiff see a smooth operator, without the exact piecewise integration of the 1D code
+(disc-square intersections have no cheap closed form).
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float, Int
+
+from .._checks import check_scalar, float_leaf, is_concrete
+from ._grid import Grid
+
+
+def _ramp(z):
+    """The paper's C¹ cubic from 1 (at z <= 0) to 0 (at z >= 1)."""
+    z = jnp.clip(z, 0.0, 1.0)
+    return 1.0 - 3.0 * z**2 + 2.0 * z**3
+
+
+class RadialSmoothedBox(eqx.Module):
+    """`c(ξ; s) = 1` for `|ξ - s| <= f r`, the cubic ramp to 0 at `|ξ - s| = r`."""
+
+    radius: Float[ArrayLike, ""]
+    flat_fraction: float = eqx.field(static=True, default=0.6)
+    # A static upper bound of `radius`: it sizes the windows (a traced radius, e.g. under
+    # vmap or grad, then still has a fixed window). Default: the radius at construction.
+    support_bound: float = eqx.field(static=True, default=0.1)
+
+    def __init__(self, radius=0.1, flat_fraction: float = 0.6, support_bound=None):
+        self.radius = float_leaf(radius)
+        self.flat_fraction = flat_fraction
+        if support_bound is None:
+            if not is_concrete(radius):
+                raise ValueError("support_bound is required when radius is traced")
+            support_bound = float(np.max(np.asarray(radius)))
+        self.support_bound = float(support_bound)
+
+    def __check_init__(self):
+        check_scalar("radius", self.radius, positive=True)
+        if is_concrete(self.radius) and float(np.max(self.radius)) > self.support_bound:
+            raise ValueError(
+                f"radius={self.radius!r} is invalid: above support_bound={self.support_bound!r}"
+            )
+        if not 0.0 <= self.flat_fraction < 1.0:
+            raise ValueError(
+                f"flat_fraction={self.flat_fraction!r} is invalid: need 0 <= value < 1"
+            )
+
+    def __call__(self, dx, dy):
+        """Value at the offset `(dx, dy) = ξ - s` (broadcasting)."""
+        # sqrt of a sum of squares has an infinite derivative at 0: the shape is flat there,
+        # so a safe radius (never 0) changes nothing but keeps gradients finite.
+        rho = jnp.sqrt(jnp.maximum(dx**2 + dy**2, 1e-300)) / self.radius
+        return _ramp((rho - self.flat_fraction) / (1.0 - self.flat_fraction))
+
+
+class RadialNoiseProfile(eqx.Module):
+    """`d = σ_min + (σ_max - σ_min)(2ρ² - ρ⁴)`, `ρ = min(|ξ - s| / r, 1)` (1D: NOTES item 2)."""
+
+    radius: Float[ArrayLike, ""]
+    sigma_min: Float[ArrayLike, ""]
+    sigma_max: Float[ArrayLike, ""]
+
+    def __init__(self, radius=0.1, sigma_min=0.1, sigma_max=1.0):
+        self.radius = float_leaf(radius)
+        self.sigma_min = float_leaf(sigma_min)
+        self.sigma_max = float_leaf(sigma_max)
+
+    def __check_init__(self):
+        check_scalar("radius", self.radius, positive=True)
+        if is_concrete(self.sigma_min, self.sigma_max):
+            lo, hi = float(self.sigma_min), float(self.sigma_max)
+            if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 <= lo <= hi):
+                raise ValueError(
+                    f"sigma_min={self.sigma_min!r}, sigma_max={self.sigma_max!r} are invalid: "
+                    "need finite 0 <= sigma_min <= sigma_max"
+                )
+
+    def __call__(self, dx, dy):
+        rho2 = jnp.minimum((dx**2 + dy**2) / self.radius**2, 1.0)
+        return self.sigma_min + (self.sigma_max - self.sigma_min) * (2.0 * rho2 - rho2**2)
+
+
+class Windows(eqx.Module):
+    """Where each sensor's support lies: a `size x size` block of elements per sensor.
+
+    `size = ceil(2 r / h) + 1` per axis covers a disc of radius `r` wherever its centre
+    is; `starts[k]` is the block's first element (a constant of the step: integer, no
+    gradient). Sampling reads the block's `size + 1` nodes from the zero-padded nodal
+    field; spreading adds the block's loads back.
+    """
+
+    starts: Int[Array, "m 2"]
+    size: tuple[int, int] = eqx.field(static=True)
+    gauss_points: int = eqx.field(static=True)
+
+    def points(self, grid: Grid) -> tuple[Array, Array, Array, Array]:
+        """`(px, py, wx, wy)`: per sensor, the Gauss points along each axis
+        (`m x size*G`) and their weights (the element widths included)."""
+        g, w = np.polynomial.legendre.leggauss(self.gauss_points)
+        g, w = (g + 1.0) / 2.0, w / 2.0
+        out = []
+        for axis in (0, 1):
+            h = grid.spacing[axis]
+            local = (np.arange(self.size[axis])[:, None] + g[None, :]).reshape(-1)
+            points = h * (self.starts[:, axis, None] + jnp.asarray(local)[None, :])
+            out.append(points)
+        weights = [jnp.asarray(np.tile(w, self.size[a]) * grid.spacing[a]) for a in (0, 1)]
+        return out[0], out[1], weights[0], weights[1]
+
+    def _basis(self, axis: int, slope: bool = False) -> np.ndarray:
+        """Values (or slopes, per unit of the element width) of the block's `size + 1`
+        hats at its Gauss points: `(size*G, size+1)`."""
+        g, _ = np.polynomial.legendre.leggauss(self.gauss_points)
+        t = (g + 1.0) / 2.0
+        n = self.size[axis]
+        out = np.zeros((n * self.gauss_points, n + 1))
+        for e in range(n):
+            rows = slice(e * self.gauss_points, (e + 1) * self.gauss_points)
+            out[rows, e], out[rows, e + 1] = (-1.0, 1.0) if slope else (1.0 - t, t)
+        return out
+
+    def _blocks(self, nodal):
+        padded = jnp.pad(nodal, 1)
+        block = (self.size[0] + 1, self.size[1] + 1)
+        return jax.vmap(lambda start: jax.lax.dynamic_slice(padded, start, block))(self.starts)
+
+    def sample(self, nodal: Float[Array, "Nx Ny"]) -> Float[Array, "m P Q"]:
+        """Values of a nodal field at every sensor's Gauss points."""
+        bx, by = jnp.asarray(self._basis(0)), jnp.asarray(self._basis(1))
+        return jnp.einsum("pa,kab,qb->kpq", bx, self._blocks(nodal), by)
+
+    def sample_gradient(self, nodal, spacing) -> tuple[Array, Array]:
+        """`(∂u/∂ξ, ∂u/∂η)` of a nodal field at every sensor's Gauss points."""
+        bx, by = jnp.asarray(self._basis(0)), jnp.asarray(self._basis(1))
+        dx, dy = (jnp.asarray(self._basis(a, slope=True)) / spacing[a] for a in (0, 1))
+        blocks = self._blocks(nodal)
+        return (
+            jnp.einsum("pa,kab,qb->kpq", dx, blocks, by),
+            jnp.einsum("pa,kab,qb->kpq", bx, blocks, dy),
+        )
+
+    def spread(self, values: Float[Array, "m P Q"], shape) -> Float[Array, "Nx Ny"]:
+        """Loads `Σ_k Σ_q values_kq φ_i(ξ_q)` (values already weighted) on the interior nodes."""
+        bx, by = jnp.asarray(self._basis(0)), jnp.asarray(self._basis(1))
+        rows = self.starts[:, 0, None] + jnp.arange(self.size[0] + 1)[None, :]
+        cols = self.starts[:, 1, None] + jnp.arange(self.size[1] + 1)[None, :]
+        blocks = jnp.einsum("pa,kpq,qb->kab", bx, values, by)
+        padded = jnp.zeros((shape[0] + 2, shape[1] + 2), values.dtype)
+        padded = padded.at[rows[:, :, None], cols[:, None, :]].add(blocks)
+        return padded[1:-1, 1:-1]
+
+
+def windows(grid: Grid, radius: float, positions: Float[Array, "m 2"]) -> Windows:
+    """The blocks covering each support of radius at most `radius` (a static float)."""
+    r = float(radius)
+    size = tuple(
+        min(math.ceil(2.0 * r / h - 1e-9) + 1, n)
+        for h, n in zip(grid.spacing, (grid.nx, grid.ny), strict=True)
+    )
+    h = jnp.asarray(grid.spacing)
+    first = jnp.floor((jax.lax.stop_gradient(positions) - r) / h).astype(jnp.int32)
+    limit = jnp.asarray([grid.nx - size[0], grid.ny - size[1]], jnp.int32)
+    return Windows(jnp.clip(first, 0, limit), size, grid.gauss_points)
+
+
+class SensorTerms(eqx.Module):
+    """The sensors' shapes evaluated on their windows at given positions."""
+
+    windows: Windows
+    c: Float[Array, "m P Q"]  # c(ξ_q; s_k) at the Gauss points
+    weights: Float[Array, "m P Q"]  # Gauss weights (area elements)
+    points: tuple[Array, Array]  # (px, py): per sensor, the points along each axis
+
+    def observe(self, nodal: Float[Array, "Nx Ny"]) -> Float[Array, "m P Q"]:
+        return self.windows.sample(nodal)
+
+    def gram(self, nodal: Float[Array, "Nx Ny"]) -> Float[Array, "Nx Ny"]:
+        """`(Q u)_i = Σ_k ∫ c_k² u φ_i`: the Galerkin form of `C*C u`."""
+        values = self.c**2 * self.weights * self.observe(nodal)
+        return self.windows.spread(values, nodal.shape)
+
+
+def sensor_terms(grid: Grid, shape: RadialSmoothedBox, positions) -> SensorTerms:
+    win = windows(grid, shape.support_bound, positions)
+    px, py, wx, wy = win.points(grid)
+    dx = px[:, :, None] - positions[:, 0, None, None]
+    dy = py[:, None, :] - positions[:, 1, None, None]
+    return SensorTerms(win, shape(dx, dy), wx[None, :, None] * wy[None, None, :], (px, py))
+
+
+def check_positions(grid: Grid, radius, positions, name: str = "positions") -> np.ndarray:
+    """Concrete `(m, 2)` positions whose supports lie inside the rectangle."""
+    p = np.asarray(positions, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 1:
+        raise ValueError(f"{name} has shape {p.shape}: need (m, 2) with m >= 1 sensors")
+    r = float(np.max(np.asarray(radius)))
+    lo, hi = np.array([r, r]), np.array([grid.lx - r, grid.ly - r])
+    if not np.all(np.isfinite(p)) or np.any(p < lo - 1e-12) or np.any(p > hi + 1e-12):
+        raise ValueError(
+            f"{name}={p.tolist()!r} is invalid: every support (radius {r:g}) must lie inside "
+            f"the rectangle, i.e. each position in [{r:g}, {grid.lx - r:g}] x "
+            f"[{r:g}, {grid.ly - r:g}]"
+        )
+    if hi[0] < lo[0] or hi[1] < lo[1]:
+        raise ValueError(f"radius={r!r} is invalid: a support does not fit in the rectangle")
+    return p

@@ -1,0 +1,337 @@
+"""Simulation in the plane: the process, the `L = C*` observer and the vehicles together.
+
+The Galerkin system (modal basis of `_grid`) for the true field `x` and the observer error
+`e = x - x̂` (noise-free, `x̂(0) = 0`):
+
+    M x' = -(a1 K + a3 M) x - Adv x,        M e' = -(a1 K + a3 M) e - Adv e - Q(s) e,
+
+with `Q(s)` the Galerkin form of `C*C` (`_sensors.SensorTerms.gram`). The diffusion is
+diagonal in the modal basis and integrated exactly by the exponential RK4 of the 1D engine
+(`DiagonalExponentialRK`, ETDRK4-B); advection, the sensor terms and the vehicles are its
+explicit part. `PlaneStepper` wraps that solver as a diffrax solver and adds the vehicles'
+sampled-data autopilot (`_vehicles`): commands are held over each step.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import ClassVar
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float, Int
+
+from .._checks import check_memory, check_scalar, float_leaf
+from .._integrators import DiagonalExponentialRK, DiagonalLinearTerm
+from ._grid import ConstantWind, Grid, Kronecker, Swirl, to_modal, to_nodal, wind_speed_bound
+from ._guidance import AbstractPlanePolicy, FixedVehicles
+from ._sensors import RadialSmoothedBox, check_positions, sensor_terms
+from ._vehicles import Vehicles, acceleration, braking_cap, check_separation, project
+
+
+class Blob(eqx.Module):
+    """`x(0) = amplitude · sin(π ξ/lx) sin(π η/ly) · exp(-|ξ - centre|² / (2 width²))`: a
+    Gaussian blob, made to vanish on the boundary as the paper's `sin · exp` does in 1D."""
+
+    center: Float[ArrayLike, "2"]
+    width: Float[ArrayLike, ""]
+    amplitude: Float[ArrayLike, ""]
+
+    def __init__(self, center=(0.3, 0.4), width=0.1, amplitude=1.0):
+        self.center = float_leaf(center)
+        self.width = float_leaf(width)
+        self.amplitude = float_leaf(amplitude)
+
+    def __check_init__(self):
+        check_scalar("width", self.width, positive=True)
+        check_scalar("amplitude", self.amplitude)
+        if np.shape(self.center) != (2,):
+            raise ValueError(f"center={self.center!r} is invalid: need two coordinates")
+
+    def __call__(self, xi, eta, lx=1.0, ly=1.0):
+        r2 = (xi - self.center[0]) ** 2 + (eta - self.center[1]) ** 2
+        bump = jnp.sin(jnp.pi * xi / lx) * jnp.sin(jnp.pi * eta / ly)
+        return self.amplitude * bump * jnp.exp(-r2 / (2.0 * self.width**2))
+
+
+class PlaneProcess(eqx.Module):
+    """`x_t = ∇·(a1 ∇x) - a2(ξ)·∇x - a3 x` with Dirichlet boundary and `x(0)` given."""
+
+    diffusion: Float[ArrayLike, ""]
+    decay: Float[ArrayLike, ""]
+    wind: ConstantWind | Swirl
+    initial: Callable  # (ξ, η, lx, ly) -> x(0) at those points; a Blob by default
+
+    def __init__(self, diffusion=5e-3, decay=3e-3, wind=None, initial=None):
+        self.diffusion = float_leaf(diffusion)
+        self.decay = float_leaf(decay)
+        self.wind = ConstantWind() if wind is None else wind
+        self.initial = Blob() if initial is None else initial
+
+    def __check_init__(self):
+        check_scalar("diffusion", self.diffusion, positive=True)
+        check_scalar("decay", self.decay, nonnegative=True)
+        if not isinstance(self.wind, ConstantWind | Swirl):
+            raise TypeError(f"wind={self.wind!r} is invalid: need a ConstantWind or a Swirl")
+        if not callable(self.initial):
+            raise TypeError(f"initial={self.initial!r} is invalid: need a function (ξ, η, lx, ly)")
+
+
+class PlaneScenario(eqx.Module):
+    """Everything a planar run needs. Sizes (grid, sensor count, saves) are static.
+
+    `dt=None` takes `min(0.05, 0.5 h / max|a2|)`: half the advective CFL number, inside the
+    explicit part's RK4 stability region (|λ h| <= 2.8 on the imaginary axis against the
+    largest advective eigenvalue `≈ √3 |a2| / h` of `M⁻¹Adv`); `t_final` is rounded to a
+    whole number of steps by shrinking `dt`.
+    """
+
+    grid: Grid
+    process: PlaneProcess
+    positions: Float[Array, "m 2"]
+    shape: RadialSmoothedBox
+    vehicles: Vehicles
+    policy: AbstractPlanePolicy
+    t_final: float = eqx.field(static=True, default=10.0)
+    dt: float = eqx.field(static=True, default=0.05)
+    num_saves: int = eqx.field(static=True, default=101)
+
+    def __init__(
+        self,
+        grid: Grid | None = None,
+        process: PlaneProcess | None = None,
+        positions=((0.5, 0.5),),
+        shape: RadialSmoothedBox | None = None,
+        vehicles: Vehicles | None = None,
+        policy: AbstractPlanePolicy | None = None,
+        t_final: float = 10.0,
+        dt: float | None = None,
+        num_saves: int = 101,
+    ):
+        self.grid = Grid(64, 64) if grid is None else grid
+        self.process = PlaneProcess() if process is None else process
+        self.shape = RadialSmoothedBox() if shape is None else shape
+        self.vehicles = Vehicles() if vehicles is None else vehicles
+        self.policy = FixedVehicles() if policy is None else policy
+        if isinstance(positions, jax.Array | jax.core.Tracer):
+            self.positions = positions
+        else:
+            p = check_positions(self.grid, self.shape.radius, positions)
+            check_separation(p, self.vehicles)
+            self.positions = np.asarray(p)
+        if not (isinstance(t_final, int | float) and math.isfinite(t_final) and t_final > 0):
+            raise ValueError(f"t_final={t_final!r} is invalid: need a finite time > 0")
+        if dt is not None and not (isinstance(dt, int | float) and 0 < dt <= t_final):
+            raise ValueError(f"dt={dt!r} is invalid: need None or 0 < dt <= t_final")
+        if not isinstance(num_saves, int) or num_saves < 2:
+            raise ValueError(f"num_saves={num_saves!r} is invalid: need an integer >= 2")
+        if dt is None:
+            # Resolved here, while the wind is concrete: the step count fixes array shapes.
+            speed = float(wind_speed_bound(self.process.wind, self.grid))
+            dt = min(0.05, 0.5 * min(self.grid.spacing) / max(speed, 1e-12))
+        n = max(1, math.ceil(t_final / dt - 1e-9))
+        self.t_final, self.dt, self.num_saves = float(t_final), float(t_final) / n, num_saves
+        # Three fields of the grid's size per stage and the saves' fields dominate memory.
+        check_memory(
+            f"a {self.grid.nx} x {self.grid.ny} planar run",
+            8 * self.grid.n_unknowns * (2 * num_saves + 40),
+            "use a coarser grid or fewer saves",
+        )
+
+    def steps(self) -> tuple[int, float]:
+        """`(number of steps, dt)`; the step divides `t_final`."""
+        return round(self.t_final / self.dt), self.dt
+
+
+class PlaneModel(eqx.Module):
+    """What the vector field and the autopilot read at every step (diffrax's `args`)."""
+
+    grid: Grid
+    shape: RadialSmoothedBox
+    vehicles: Vehicles
+    policy: AbstractPlanePolicy
+    wind: Kronecker
+    mass: Float[Array, "Nx Ny"]
+    low: Float[Array, "2"]
+    high: Float[Array, "2"]
+    dt: Float[Array, ""]
+
+    def vector_field(self, t, y, args):
+        """The explicit part: advection, the sensors' `-Q(s) e`, and the vehicles."""
+        del t, args
+        x, e = to_nodal(y["x"]), to_nodal(y["e"])
+        terms = sensor_terms(self.grid, self.shape, y["pos"])
+        rx = -self.wind(x)
+        re = -self.wind(e) - terms.gram(e)
+        zero = jnp.zeros_like
+        return dict(
+            x=to_modal(rx) / self.mass,
+            e=to_modal(re) / self.mass,
+            pos=y["vel"],
+            vel=y["accel"],
+            accel=zero(y["accel"]),
+            target=zero(y["target"]),
+            contacts=zero(y["contacts"]),
+        )
+
+    def hold(self, t0, y):
+        """The autopilot at the start of a step: the held acceleration and target."""
+        step = jnp.round(t0 / self.dt)
+        v_cmd, target = self.policy.command(self, step, to_nodal(y["e"]), y)
+        v_cmd, braking = braking_cap(
+            v_cmd, y["pos"], y["vel"], self.low, self.high, self.vehicles, self.dt
+        )
+        accel = acceleration(v_cmd, y["vel"], self.vehicles, self.dt, braking)
+        return {**y, "accel": accel, "target": target}
+
+    def project(self, y):
+        p, v, contacts = project(y["pos"], y["vel"], self.low, self.high, self.vehicles)
+        return {**y, "pos": p, "vel": v, "contacts": y["contacts"] + contacts}
+
+
+class PlaneStepper(diffrax.AbstractSolver):
+    """`DiagonalExponentialRK` with the vehicles' sampled-data autopilot around each step.
+
+    `args` must be a `PlaneModel`: before the step its `hold` fixes the acceleration (and
+    Case 1 target) for the step; after it, `project` enforces the admissible set. Fixed,
+    equal steps (`diffrax.ConstantStepSize`).
+    """
+
+    inner: DiagonalExponentialRK = DiagonalExponentialRK()
+
+    term_structure: ClassVar = DiagonalExponentialRK.term_structure
+    interpolation_cls: ClassVar = diffrax.LocalLinearInterpolation
+
+    def order(self, terms):
+        return 4
+
+    def init(self, terms, t0, t1, y0, args):
+        return self.inner.init(terms, t0, t1, y0, args)
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        held = args.hold(t0, y0)
+        y1, _, dense, state, result = self.inner.step(
+            terms, t0, t1, held, args, solver_state, made_jump
+        )
+        y1 = args.project(y1)
+        return y1, None, dict(y0=held, y1=y1), state, result
+
+    def func(self, terms, t0, y0, args):
+        return self.inner.func(terms, t0, y0, args)
+
+
+class PlaneTrajectory(eqx.Module):
+    """A finished planar run, sampled at `num_saves` uniform times.
+
+    `error_norms[j] = ‖e(t_j)‖_L2`; `states` and `errors` are nodal fields at the interior
+    nodes (`None` unless `simulate(..., save_fields=True)`); `contacts` counts the vehicles
+    moved by the last-resort projection over the run (`_vehicles`).
+    """
+
+    times: Float[Array, " k"]
+    error_norms: Float[Array, " k"]
+    sensor_positions: Float[Array, "k m 2"]
+    velocities: Float[Array, "k m 2"]
+    accelerations: Float[Array, "k m 2"]
+    states: Float[Array, "k Nx Ny"] | None
+    errors: Float[Array, "k Nx Ny"] | None
+    contacts: Float[Array, ""]
+    num_steps: Int[Array, ""]
+    result: Int[Array, ""]
+    dt: float = eqx.field(static=True)
+
+    @property
+    def estimates(self):
+        return None if self.states is None else self.states - self.errors
+
+
+def initial_state(scenario: PlaneScenario) -> dict:
+    grid = scenario.grid
+    xs, ys = grid.nodes()
+    x0 = scenario.process.initial(xs[:, None], ys[None, :], grid.lx, grid.ly)
+    z0 = to_modal(x0)
+    p = jnp.asarray(scenario.positions, dtype=z0.dtype)
+    zero = jnp.zeros_like(p)
+    return dict(x=z0, e=z0, pos=p, vel=zero, accel=zero, target=p, contacts=jnp.zeros(()))
+
+
+def model(scenario: PlaneScenario) -> PlaneModel:
+    grid = scenario.grid
+    r = scenario.shape.radius
+    _, dt = scenario.steps()
+    return PlaneModel(
+        grid=grid,
+        shape=scenario.shape,
+        vehicles=scenario.vehicles,
+        policy=scenario.policy,
+        wind=scenario.process.wind.operator(grid),
+        mass=grid.mass(),
+        low=jnp.stack([r, r]).astype(jnp.float64) * jnp.ones(2),
+        high=jnp.asarray([grid.lx, grid.ly]) - r,
+        dt=jnp.asarray(dt),
+    )
+
+
+@eqx.filter_jit
+def _simulate(scenario: PlaneScenario, save_fields: bool) -> PlaneTrajectory:
+    n_steps, dt = scenario.steps()
+    args = model(scenario)
+    rates = scenario.grid.diffusion_rates(scenario.process.diffusion, scenario.process.decay)
+    linear = DiagonalLinearTerm(rates={"x": rates, "e": rates}).with_step(dt)
+    terms = diffrax.MultiTerm(linear, diffrax.ODETerm(args.vector_field))
+    y0 = initial_state(scenario)
+    times = jnp.linspace(0.0, scenario.t_final, scenario.num_saves)
+    mass = args.mass
+
+    def observed(t, y, args):
+        out = dict(
+            norm=jnp.sqrt(jnp.sum(mass * y["e"] ** 2)),
+            pos=y["pos"],
+            vel=y["vel"],
+            accel=y["accel"],
+            contacts=y["contacts"],
+        )
+        if save_fields:
+            out["x"], out["e"] = to_nodal(y["x"]), to_nodal(y["e"])
+        return out
+
+    solution = diffrax.diffeqsolve(
+        terms,
+        PlaneStepper(),
+        t0=0.0,
+        t1=scenario.t_final,
+        dt0=dt,
+        y0=y0,
+        args=args,
+        saveat=diffrax.SaveAt(ts=times, fn=observed),
+        stepsize_controller=diffrax.ConstantStepSize(),
+        max_steps=n_steps + 1,
+        throw=False,
+    )
+    ys = solution.ys
+    finite = jnp.all(jnp.isfinite(ys["norm"]))
+    result = jnp.where(finite, solution.result._value, -1)
+    return PlaneTrajectory(
+        times=times,
+        error_norms=ys["norm"],
+        sensor_positions=ys["pos"],
+        velocities=ys["vel"],
+        accelerations=ys["accel"],
+        states=ys.get("x"),
+        errors=ys.get("e"),
+        contacts=ys["contacts"][-1],
+        num_steps=solution.stats["num_steps"],
+        result=result,
+        dt=dt,
+    )
+
+
+def simulate(scenario: PlaneScenario, *, save_fields: bool = False) -> PlaneTrajectory:
+    """Run a planar scenario (jit-compiled; `jax.grad` and `jax.vmap` go through it)."""
+    if not isinstance(scenario, PlaneScenario):
+        raise TypeError(f"scenario={type(scenario).__name__} is invalid: need a PlaneScenario")
+    return _simulate(scenario, save_fields)
