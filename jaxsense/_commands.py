@@ -27,6 +27,7 @@ from ._options import (
     OPTION_META,
     SWEEP_POLICIES,
 )
+from .plane import _cli as plane_cli
 
 REPRODUCTION_FILES = (
     "fig2_1.png",
@@ -610,4 +611,6 @@ COMMANDS = {
     "simulate": Command(simulate, lambda args: [] if args.output is None else [args.output.name]),
     "montecarlo": Command(montecarlo, lambda args: list(MONTECARLO_FILES)),
     "sweep": Command(sweep, lambda args: list(SWEEP_FILES)),
+    "plane simulate": Command(plane_cli.simulate, plane_cli.files),
+    "plane animate": Command(plane_cli.animate, plane_cli.files),
 }

@@ -53,6 +53,27 @@ def save_figure(path: Path, figure, dpi: int = 120) -> None:
     write_bytes(path, buffer.getvalue())
 
 
+def save_animation(path: Path, animation, fps: int) -> None:
+    """`animation.save` to `path` (GIF through pillow, MP4 through ffmpeg), atomically:
+    the writers need a file name, so a temporary one in the same directory, renamed."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    writer = "pillow" if path.suffix == ".gif" else "ffmpeg"
+    handle, temporary = tempfile.mkstemp(
+        dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix
+    )
+    os.close(handle)
+    try:
+        animation.save(temporary, writer=writer, fps=fps)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    finally:
+        plt.close(animation._fig)
+
+
 def check_writable_directory(name: str, directory: Path) -> None:
     """Raise `ValueError` unless `directory` is, or can be created as, a writable directory.
 

@@ -1,4 +1,4 @@
-"""Command line: `jaxsense reproduce | compare | simulate | montecarlo | sweep`.
+"""Command line: `jaxsense reproduce | compare | simulate | montecarlo | sweep | plane`.
 
 A thin layer: the options are data (`_options`), what each subcommand computes and writes
 is `_commands`; here are the parser and the skeleton every subcommand shares (outputs
@@ -24,6 +24,7 @@ from ._commands import (  # noqa: F401  (the file lists are part of the CLI's in
 )
 from ._io import PARTS, Output
 from ._options import FILTER_PRIOR_VARIANCE, MONTECARLO_POLICIES, SWEEP_POLICIES  # noqa: F401
+from .plane import _cli as plane_cli
 
 DEFAULTS = o.DEFAULTS  # kept: `jaxsense.cli.DEFAULTS` was the StudyConfig() of the options
 
@@ -172,6 +173,17 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (help, description, options) in SUBCOMMANDS.items():
         p = sub.add_parser(name, formatter_class=_Defaults, help=help, description=description)
         o.add_options(p, options)
+    plane = sub.add_parser(
+        "plane", help="the plane: a 2D field watched by sensor vehicles (simulate, animate)",
+        description="Diffusion-advection on a rectangle, sensor vehicles with speed and "
+        "acceleration limits, the paper's laws as their commands (jaxsense.plane).",
+    )  # fmt: skip
+    plane_sub = plane.add_subparsers(dest="plane_command", required=True, parser_class=_Parser)
+    for name, (help, description, options) in plane_cli.SUBCOMMANDS.items():
+        p = plane_sub.add_parser(
+            name, formatter_class=_Defaults, help=help, description=description
+        )
+        o.add_options(p, options)
     return parser
 
 
@@ -180,7 +192,7 @@ def _output(args) -> Output | None:
     of the command's files in it may be overwritten without `--force`."""
     from ._io import check_writable_directory
 
-    if args.command == "simulate":
+    if args.command in ("simulate", "plane simulate"):
         if args.output is None:
             return None
         directory, option = args.output.parent, "--output"
@@ -193,13 +205,15 @@ def _output(args) -> Output | None:
         raise FileExistsError(
             f"refusing to overwrite {', '.join(existing)}; pass --force to replace"
         )
-    return Output(directory, resumable=args.command != "simulate")
+    return Output(directory, resumable=args.command not in ("simulate", "plane simulate"))
 
 
 def main(argv: list[str] | None = None) -> int:
     # The arguments are parsed before JAX is imported: --help and argument errors answer
     # at once.
     args = build_parser().parse_args(argv)
+    if args.command == "plane":
+        args.command = f"plane {args.plane_command}"
     import jax
     import matplotlib
 

@@ -338,3 +338,10 @@ def test_case2_by_parts_agrees_with_the_direct_gradient_as_the_mesh_is_refined()
         direct = ErrorGradient(form="direct").integrand_gradient(model, field, positions)
         gaps.append(float(jnp.max(jnp.abs(by_parts - direct)) / jnp.max(jnp.abs(direct))))
     assert gaps[-1] < 1e-2 and gaps[2] < gaps[1] < gaps[0], gaps
+
+
+def test_swirl_turns_counter_clockwise_for_positive_strength():
+    swirl = Swirl(0.05)
+    vx_top, _ = swirl(0.5, 0.8)
+    _, vy_right = swirl(0.8, 0.5)
+    assert vx_top < 0 and vy_right > 0

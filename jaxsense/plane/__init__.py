@@ -4,28 +4,31 @@
 `Swirl`, a `Blob` initial field), the sensors (`RadialSmoothedBox` at `positions`), the
 vehicles' limits (`Vehicles`) and a guidance law (`FixedVehicles`, `LargestError` — Case 1,
 `ErrorGradient` — Case 2); `simulate` runs it and returns a `PlaneTrajectory`.
+
+Names load on first use (PEP 562), as in `jaxsense`: the command line imports no JAX
+before it has parsed its arguments.
 """
 
-from ._grid import ConstantWind, Grid, Swirl
-from ._guidance import AbstractPlanePolicy, ErrorGradient, FixedVehicles, LargestError
-from ._sensors import RadialNoiseProfile, RadialSmoothedBox
-from ._simulate import Blob, PlaneProcess, PlaneScenario, PlaneTrajectory, simulate
-from ._vehicles import Vehicles
+import importlib as _importlib
 
-__all__ = [
-    "AbstractPlanePolicy",
-    "Blob",
-    "ConstantWind",
-    "ErrorGradient",
-    "FixedVehicles",
-    "Grid",
-    "LargestError",
-    "PlaneProcess",
-    "PlaneScenario",
-    "PlaneTrajectory",
-    "RadialNoiseProfile",
-    "RadialSmoothedBox",
-    "Swirl",
-    "Vehicles",
-    "simulate",
-]
+_HOMES = {
+    "_grid": ("ConstantWind", "Grid", "Swirl"),
+    "_guidance": ("AbstractPlanePolicy", "ErrorGradient", "FixedVehicles", "LargestError"),
+    "_sensors": ("RadialNoiseProfile", "RadialSmoothedBox"),
+    "_simulate": ("Blob", "PlaneProcess", "PlaneScenario", "PlaneTrajectory", "simulate"),
+    "_vehicles": ("Vehicles",),
+}
+_WHERE = {name: module for module, names in _HOMES.items() for name in names}
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name):
+    if name in _WHERE:
+        value = getattr(_importlib.import_module(f".{_WHERE[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

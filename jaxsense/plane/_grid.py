@@ -197,8 +197,8 @@ class Swirl(eqx.Module):
     """A divergence-free cellular vortex filling the rectangle.
 
     Stream function `ψ = strength · sin(π ξ/lx) sin(π η/ly)`, velocity
-    `(∂ψ/∂η, -∂ψ/∂ξ)`: counter-clockwise for `strength < 0`, tangent to the boundary
-    (no flux through it). Each component is a product of a function of `ξ` and one of `η`,
+    `(∂ψ/∂η, -∂ψ/∂ξ)`, tangent to the boundary (no flux through it), counter-clockwise
+    for `strength > 0`. Each component is a product of a function of `ξ` and one of `η`,
     so the advection matrix stays a sum of Kronecker products (weighted 1D matrices).
     `strength = 0.05` gives a largest speed of `π · 0.05 ≈ 0.16` on the unit square.
     """

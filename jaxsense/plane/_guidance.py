@@ -70,7 +70,9 @@ class LargestError(AbstractPlanePolicy):
 class ErrorGradient(AbstractPlanePolicy):
     """Case 2 (3.13), (3.16) in the plane: `v_cmd,k = -γ ∇_{s_k} F_k`,
     `F_k(s) = ∫ c(ξ - s)² ē² g` (g = 1), the 2D form of `-2γ <∂C_k/∂s ē, C_k ē>_g`.
-    `reverse=True` flips the sign (the 1D study's "reversed" law).
+    `reverse=True` flips the sign (the 1D study's "reversed" law). The default `gain=10`
+    is a scale, not a tuned value: on the default blob it asks for about twice `v_max`
+    at the start, so that the command saturates where the error is large.
 
     `form` says how `∇_s F` is evaluated. `"by_parts"` (the default) moves the derivative
     onto the field, `∇_s F = ∫ c² ∇_ξ(ē²)` (exact in the continuum: `c²` vanishes on the
@@ -85,7 +87,7 @@ class ErrorGradient(AbstractPlanePolicy):
     reverse: bool = eqx.field(static=True, default=False)
     form: str = eqx.field(static=True, default="by_parts")
 
-    def __init__(self, gain=1.0, reverse: bool = False, form: str = "by_parts"):
+    def __init__(self, gain=10.0, reverse: bool = False, form: str = "by_parts"):
         self.gain = float_leaf(gain)
         self.reverse = reverse
         self.form = form

@@ -1,0 +1,88 @@
+"""`jaxsense plane simulate | animate`, in-process."""
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from jaxsense.cli import build_parser
+from jaxsense.plane import ErrorGradient, LargestError, PlaneScenario
+from jaxsense.plane._cli import scenario
+
+SMALL = ["--grid", "16", "--t-final", "1", "--saves", "5"]
+
+
+def test_simulate_writes_the_documented_json(cli, tmp_path):
+    result = cli("plane", "simulate", *SMALL, "--policy", "case2-reversed")
+    assert result.returncode == 0, result.stderr
+    payload = json.loads(result.stdout)
+    assert {"config", "t", "error_l2", "sensor_positions", "solver"} <= set(payload)
+    assert np.shape(payload["sensor_positions"]) == (5, 2, 2)  # [K][m][2]
+    assert len(payload["t"]) == len(payload["error_l2"]) == 5
+    assert payload["config"]["policy"] == "case2-reversed"
+    assert payload["solver"]["succeeded"] and payload["solver"]["num_steps"] > 0
+
+    target = tmp_path / "run.json"
+    assert cli("plane", "simulate", *SMALL, "--output", str(target)).returncode == 0
+    assert json.loads(target.read_text())["error_l2"][0] == pytest.approx(payload["error_l2"][0])
+    refused = cli("plane", "simulate", *SMALL, "--output", str(target))
+    assert refused.returncode == 2 and "--force" in refused.stderr
+
+
+def test_animate_writes_a_gif_and_figures(cli, tmp_path):
+    result = cli("plane", "animate", *SMALL, "--out", str(tmp_path), "--policy", "case1")
+    assert result.returncode == 0, result.stderr
+    for name in ("plane_animation.gif", "plane_snapshots.png", "plane_error.png", "plane_run.json"):
+        assert (tmp_path / name).stat().st_size > 0
+    with Image.open(tmp_path / "plane_animation.gif") as gif:
+        assert gif.n_frames == 5
+    assert cli("plane", "animate", *SMALL, "--out", str(tmp_path)).returncode == 2
+
+
+@pytest.mark.parametrize(
+    "arguments, message",
+    [
+        (["--positions", "0.05,0.5"], "support"),
+        (["--positions", "0.5,0.5", "0.52,0.5"], "min_separation"),
+        (["--grid", "8", "8", "8"], "--grid"),
+        (["--positions", "0.5"], "not a point"),
+        (["--grid", "1"], "below the minimum"),
+        (["--radius", "-1"], "not a finite number > 0"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(cli, arguments, message):
+    result = cli("plane", "simulate", *SMALL, *arguments)
+    assert result.returncode == 2
+    assert message in result.stderr and result.stderr.count("\n") == 1
+
+
+def test_option_defaults_are_the_api_defaults():
+    args = build_parser().parse_args(["plane", "simulate"])
+    ours = scenario(args)
+    api = PlaneScenario(positions=ours.positions)
+    for leaf in (
+        "process.diffusion",
+        "process.decay",
+        "process.wind.vx",
+        "process.wind.vy",
+        "process.initial.width",
+        "process.initial.center",
+        "shape.radius",
+        "vehicles.max_speed",
+        "vehicles.max_acceleration",
+        "vehicles.response_time",
+        "vehicles.min_separation",
+    ):
+        get = eval(f"lambda s: s.{leaf}")  # noqa: S307  (a fixed list of attribute paths)
+        np.testing.assert_array_equal(get(ours), get(api), err_msg=leaf)
+    case2 = scenario(build_parser().parse_args(["plane", "simulate", "--policy", "case2"]))
+    case1 = scenario(build_parser().parse_args(["plane", "simulate", "--policy", "case1"]))
+    assert float(case2.policy.gain) == float(ErrorGradient().gain)
+    assert float(case1.policy.period) == float(LargestError().period)
+    assert (ours.grid, ours.t_final, ours.dt, ours.num_saves) == (
+        api.grid,
+        api.t_final,
+        api.dt,
+        api.num_saves,
+    )
