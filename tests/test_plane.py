@@ -111,6 +111,7 @@ class Gaussian(eqx.Module):
         return self.at(0.0, 0.0, (0.0, 0.0), xi, eta)
 
 
+@pytest.mark.slow
 def test_gaussian_converges_at_second_order():
     a1, wind, t = 1e-3, (0.1, 0.05), 1.0
     errors = []
@@ -223,7 +224,11 @@ START = ((0.35, 0.4), (0.5, 0.55), (0.62, 0.4))
 
 @pytest.mark.parametrize(
     "policy",
-    [LargestError(), ErrorGradient(30.0), ErrorGradient(30.0, reverse=True)],
+    [
+        pytest.param(LargestError(), marks=pytest.mark.slow),
+        pytest.param(ErrorGradient(30.0), marks=pytest.mark.slow),
+        ErrorGradient(30.0, reverse=True),
+    ],
     ids=["case1", "case2", "case2-reversed"],
 )
 def test_vehicles_respect_their_limits(policy):
@@ -274,6 +279,24 @@ def _final_cost(positions, policy):
     return jnp.sum(simulate_plane(scenario).error_norms ** 2)
 
 
+def test_directional_derivative_against_central_differences():
+    """The fast tier's gradient check: reverse mode along one direction, Case 2 on a
+    coarse grid (the slow tier checks every entry, and under vmap)."""
+    grid, policy = Grid(16, 16), ErrorGradient(30.0)
+
+    def cost(p):
+        scenario = PlaneScenario(grid, positions=p, policy=policy, t_final=1.0, num_saves=3)
+        return jnp.sum(simulate_plane(scenario).error_norms ** 2)
+
+    start = jnp.array([[0.4, 0.45], [0.6, 0.55]])
+    direction = jnp.array([[1.0, -0.5], [0.3, 0.8]])
+    automatic = jnp.vdot(jax.grad(cost)(start), direction)
+    h = 1e-5
+    central = (cost(start + h * direction) - cost(start - h * direction)) / (2 * h)
+    np.testing.assert_allclose(automatic, central, rtol=1e-5)
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("policy", [FixedVehicles(), ErrorGradient(30.0)], ids=["fixed", "case2"])
 def test_gradient_against_central_differences(policy):
     start = jnp.array([[0.4, 0.45], [0.6, 0.55]])
@@ -289,6 +312,7 @@ def test_gradient_against_central_differences(policy):
     np.testing.assert_allclose(automatic, central, rtol=2e-5, atol=1e-10)
 
 
+@pytest.mark.slow
 def test_vmap_and_batched_gradients_match_member_by_member():
     starts = jnp.array(
         [[[0.4, 0.45], [0.6, 0.55]], [[0.3, 0.3], [0.7, 0.7]], [[0.5, 0.35], [0.5, 0.65]]]
@@ -324,6 +348,7 @@ def test_bad_input_is_refused_with_a_clear_message(build, match):
         build()
 
 
+@pytest.mark.slow
 def test_case2_by_parts_agrees_with_the_direct_gradient_as_the_mesh_is_refined():
     """`∫ c² ∇(ē²)` (default) and autodiff's `∫ ∇_s(c²) ē²` are one law in the continuum."""
     from types import SimpleNamespace

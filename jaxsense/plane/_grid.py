@@ -140,15 +140,28 @@ def along(matrix: Tridiagonal, u: Float[Array, "Nx Ny"], axis: int) -> Float[Arr
 
 
 class Kronecker(eqx.Module):
-    """`Σ_k A_k ⊗ B_k` with tridiagonal factors, applied in O(n): `Σ_k A_k U B_kᵀ`."""
+    """`Σ_k A_k ⊗ B_k` with tridiagonal factors, applied in O(n): `Σ_k A_k U B_kᵀ`.
+
+    Applied as the 9-point stencil it is, `(Σ_k A_k ⊗ B_k) U = Σ_{a,b ∈ {-1,0,1}} W_ab ∘
+    U[i+a, j+b]` with `W_ab = Σ_k A_k[band a] ⊗ B_k[band b]`: one pass over the padded
+    field that XLA fuses (measured 10x faster here than two banded products per term,
+    whose transposes and concatenations it does not fuse).
+    """
 
     x_factors: tuple[Tridiagonal, ...]
     y_factors: tuple[Tridiagonal, ...]
 
     def __call__(self, u: Float[Array, "Nx Ny"]) -> Float[Array, "Nx Ny"]:
+        nx, ny = u.shape
+        padded = jnp.pad(u, 1)
         out = jnp.zeros_like(u)
-        for a, b in zip(self.x_factors, self.y_factors, strict=True):
-            out = out + along(a, along(b, u, 1), 0)
+        for a in (-1, 0, 1):
+            for b in (-1, 0, 1):
+                weight = sum(
+                    _band(fa, a)[:, None] * _band(fb, b)[None, :]
+                    for fa, fb in zip(self.x_factors, self.y_factors, strict=True)
+                )
+                out = out + weight * padded[1 + a : 1 + a + nx, 1 + b : 1 + b + ny]
         return out
 
     def to_dense(self) -> Float[Array, "n n"]:
@@ -157,6 +170,11 @@ class Kronecker(eqx.Module):
             jnp.kron(a.to_dense(), b.to_dense())
             for a, b in zip(self.x_factors, self.y_factors, strict=True)
         )
+
+
+def _band(matrix: Tridiagonal, offset: int):
+    """Row `i`'s coefficient of `u[i + offset]`."""
+    return {-1: matrix.lower, 0: matrix.diagonal, 1: matrix.upper}[offset]
 
 
 def weighted_advection(mesh: Mesh, coefficient) -> Tridiagonal:

@@ -20,17 +20,18 @@ from ._sensors import sensor_terms
 
 
 class AbstractPlanePolicy(eqx.Module):
-    """`command(model, step, error, y) -> (v_cmd [m, 2], target [m, 2])`."""
+    """`command(model, tick, error, y) -> (v_cmd [m, 2], target [m, 2])`."""
 
     @abc.abstractmethod
-    def command(self, model, step, error_nodal, y):
-        """Commanded velocities and the (held) target points at the start of `step`."""
+    def command(self, model, tick, error_nodal, y):
+        """Commanded velocities and the (held) target points at the start of control
+        period number `tick`."""
 
 
 class FixedVehicles(AbstractPlanePolicy):
     """Vehicles hold their initial positions (the baseline)."""
 
-    def command(self, model, step, error_nodal, y):
+    def command(self, model, tick, error_nodal, y):
         return jnp.zeros_like(y["pos"]), y["target"]
 
 
@@ -38,7 +39,7 @@ class LargestError(AbstractPlanePolicy):
     """Case 1 (3.5) for vehicles: every `period`, each vehicle's target becomes the point of
     its support where `|c e|` is largest; in between it steers there at
     `(target - p) / settle_time` (within the vehicle limits). The period is rounded to a
-    whole number of solver steps."""
+    whole number of control periods (`PlaneScenario.control_period`)."""
 
     period: Float[ArrayLike, ""]
     settle_time: Float[ArrayLike, ""]
@@ -51,7 +52,7 @@ class LargestError(AbstractPlanePolicy):
         check_scalar("period", self.period, positive=True)
         check_scalar("settle_time", self.settle_time, positive=True)
 
-    def command(self, model, step, error_nodal, y):
+    def command(self, model, tick, error_nodal, y):
         p = y["pos"]
         terms = sensor_terms(model.grid, model.shape, p)
         output = jnp.abs(terms.c * terms.observe(error_nodal))  # (m, P, Q)
@@ -61,8 +62,8 @@ class LargestError(AbstractPlanePolicy):
         rows = jnp.arange(m)
         candidate = jnp.stack([px[rows, best // n_q], py[rows, best % n_q]], axis=1)
         candidate = jnp.clip(candidate, model.low, model.high)
-        every = jnp.maximum(jnp.round(self.period / model.dt), 1.0)
-        switch = jnp.mod(step, every) == 0
+        every = jnp.maximum(jnp.round(self.period / model.control_period), 1).astype(tick.dtype)
+        switch = tick % every == 0
         target = jnp.where(switch, candidate, y["target"])
         return (target - p) / self.settle_time, target
 
@@ -117,7 +118,7 @@ class ErrorGradient(AbstractPlanePolicy):
 
         return jax.grad(integrand)(positions)
 
-    def command(self, model, step, error_nodal, y):
+    def command(self, model, tick, error_nodal, y):
         gradient = self.integrand_gradient(model, error_nodal, y["pos"])
         sign = 1.0 if self.reverse else -1.0
         return sign * self.gain * gradient, y["target"]

@@ -158,11 +158,14 @@ class Windows(eqx.Module):
     def spread(self, values: Float[Array, "m P Q"], shape) -> Float[Array, "Nx Ny"]:
         """Loads `Σ_k Σ_q values_kq φ_i(ξ_q)` (values already weighted) on the interior nodes."""
         bx, by = jnp.asarray(self._basis(0)), jnp.asarray(self._basis(1))
-        rows = self.starts[:, 0, None] + jnp.arange(self.size[0] + 1)[None, :]
-        cols = self.starts[:, 1, None] + jnp.arange(self.size[1] + 1)[None, :]
         blocks = jnp.einsum("pa,kpq,qb->kab", bx, values, by)
         padded = jnp.zeros((shape[0] + 2, shape[1] + 2), values.dtype)
-        padded = padded.at[rows[:, :, None], cols[:, None, :]].add(blocks)
+        # One block at a time (m is small): a dynamic slice, add, update in place. A
+        # scatter-add of all blocks was measured several times slower on CPU.
+        for k in range(blocks.shape[0]):
+            start = (self.starts[k, 0], self.starts[k, 1])
+            current = jax.lax.dynamic_slice(padded, start, blocks.shape[1:])
+            padded = jax.lax.dynamic_update_slice(padded, current + blocks[k], start)
         return padded[1:-1, 1:-1]
 
 

@@ -84,10 +84,16 @@ class PlaneProcess(eqx.Module):
 class PlaneScenario(eqx.Module):
     """Everything a planar run needs. Sizes (grid, sensor count, saves) are static.
 
-    `dt=None` takes `min(0.05, 0.5 h / max|a2|)`: half the advective CFL number, inside the
-    explicit part's RK4 stability region (|λ h| <= 2.8 on the imaginary axis against the
-    largest advective eigenvalue `≈ √3 |a2| / h` of `M⁻¹Adv`); `t_final` is rounded to a
-    whole number of steps by shrinking `dt`.
+    Time is in two levels. The vehicles' autopilot runs every `control_period` (commands
+    held in between: a sampled-data loop, as on a real vehicle); the solver takes `dt`, a
+    whole fraction of it, so that refining `dt` converges at the integrator's order to one
+    and the same closed loop. `dt` (an upper bound; default `h / max|a2|`, advective CFL
+    number 1, inside the explicit part's RK4 stability region: |λ dt| <= 2.8 on the
+    imaginary axis against the largest advective eigenvalue `≈ √3 |a2| / h` of `M⁻¹Adv`;
+    on 128², 4 vehicles, it keeps ‖e(t)‖ within 2e-7 of a 4x finer step, see
+    `benchmarks/plane.py`) is shrunk to divide the control period, and the control period to divide
+    `t_final`. Saves fall on steps (exact) when the save interval is a multiple of `dt`,
+    as at the defaults; otherwise they are interpolated linearly.
     """
 
     grid: Grid
@@ -99,6 +105,7 @@ class PlaneScenario(eqx.Module):
     t_final: float = eqx.field(static=True, default=10.0)
     dt: float = eqx.field(static=True, default=0.05)
     num_saves: int = eqx.field(static=True, default=101)
+    control_period: float = eqx.field(static=True, default=0.05)
 
     def __init__(
         self,
@@ -111,6 +118,7 @@ class PlaneScenario(eqx.Module):
         t_final: float = 10.0,
         dt: float | None = None,
         num_saves: int = 101,
+        control_period: float = 0.05,
     ):
         self.grid = Grid(64, 64) if grid is None else grid
         self.process = PlaneProcess() if process is None else process
@@ -129,12 +137,19 @@ class PlaneScenario(eqx.Module):
             raise ValueError(f"dt={dt!r} is invalid: need None or 0 < dt <= t_final")
         if not isinstance(num_saves, int) or num_saves < 2:
             raise ValueError(f"num_saves={num_saves!r} is invalid: need an integer >= 2")
+        if not (isinstance(control_period, int | float) and 0 < control_period <= t_final):
+            raise ValueError(
+                f"control_period={control_period!r} is invalid: need 0 < value <= t_final"
+            )
+        # Resolved here, while the wind is concrete: the step count fixes array shapes.
+        periods = max(1, math.ceil(t_final / control_period - 1e-9))
+        control = float(t_final) / periods
         if dt is None:
-            # Resolved here, while the wind is concrete: the step count fixes array shapes.
             speed = float(wind_speed_bound(self.process.wind, self.grid))
-            dt = min(0.05, 0.5 * min(self.grid.spacing) / max(speed, 1e-12))
-        n = max(1, math.ceil(t_final / dt - 1e-9))
-        self.t_final, self.dt, self.num_saves = float(t_final), float(t_final) / n, num_saves
+            dt = min(self.grid.spacing) / max(speed, 1e-12)
+        per_period = max(1, math.ceil(control / dt - 1e-9))
+        self.t_final, self.num_saves = float(t_final), num_saves
+        self.control_period, self.dt = control, control / per_period
         # Three fields of the grid's size per stage and the saves' fields dominate memory.
         check_memory(
             f"a {self.grid.nx} x {self.grid.ny} planar run",
@@ -145,6 +160,10 @@ class PlaneScenario(eqx.Module):
     def steps(self) -> tuple[int, float]:
         """`(number of steps, dt)`; the step divides `t_final`."""
         return round(self.t_final / self.dt), self.dt
+
+    @property
+    def steps_per_control(self) -> int:
+        return round(self.control_period / self.dt)
 
 
 class PlaneModel(eqx.Module):
@@ -159,34 +178,40 @@ class PlaneModel(eqx.Module):
     low: Float[Array, "2"]
     high: Float[Array, "2"]
     dt: Float[Array, ""]
+    control_period: Float[Array, ""]
+    steps_per_control: int = eqx.field(static=True)
 
     def vector_field(self, t, y, args):
-        """The explicit part: advection, the sensors' `-Q(s) e`, and the vehicles."""
+        """The explicit part: advection, the sensors' `-Q(s) e`, and the vehicles. The true
+        field `x` is carried only when it is saved: noise-free, `e` does not depend on it."""
         del t, args
-        x, e = to_nodal(y["x"]), to_nodal(y["e"])
+        e = to_nodal(y["e"])
         terms = sensor_terms(self.grid, self.shape, y["pos"])
-        rx = -self.wind(x)
-        re = -self.wind(e) - terms.gram(e)
-        zero = jnp.zeros_like
-        return dict(
-            x=to_modal(rx) / self.mass,
-            e=to_modal(re) / self.mass,
-            pos=y["vel"],
-            vel=y["accel"],
-            accel=zero(y["accel"]),
-            target=zero(y["target"]),
-            contacts=zero(y["contacts"]),
-        )
+        out = {name: jnp.zeros_like(value) for name, value in y.items()}
+        out["e"] = to_modal(-self.wind(e) - terms.gram(e)) / self.mass
+        if "x" in y:
+            out["x"] = to_modal(-self.wind(to_nodal(y["x"]))) / self.mass
+        out["pos"], out["vel"] = y["vel"], y["accel"]
+        return out
 
     def hold(self, t0, y):
-        """The autopilot at the start of a step: the held acceleration and target."""
-        step = jnp.round(t0 / self.dt)
-        v_cmd, target = self.policy.command(self, step, to_nodal(y["e"]), y)
-        v_cmd, braking = braking_cap(
-            v_cmd, y["pos"], y["vel"], self.low, self.high, self.vehicles, self.dt
-        )
-        accel = acceleration(v_cmd, y["vel"], self.vehicles, self.dt, braking)
-        return {**y, "accel": accel, "target": target}
+        """The autopilot, at the start of every control period: the acceleration (and
+        Case 1 target) held until the next one."""
+        step = jnp.round(t0 / self.dt).astype(jnp.int32)
+
+        def command(y):
+            tick = step // self.steps_per_control
+            v_cmd, target = self.policy.command(self, tick, to_nodal(y["e"]), y)
+            period = self.control_period
+            v_cmd, braking = braking_cap(
+                v_cmd, y["pos"], y["vel"], self.low, self.high, self.vehicles, period
+            )
+            accel = acceleration(v_cmd, y["vel"], self.vehicles, period, braking)
+            return {**y, "accel": accel, "target": target}
+
+        if self.steps_per_control == 1:
+            return command(y)
+        return jax.lax.cond(step % self.steps_per_control == 0, command, lambda y: y, y)
 
     def project(self, y):
         p, v, contacts = project(y["pos"], y["vel"], self.low, self.high, self.vehicles)
@@ -249,14 +274,15 @@ class PlaneTrajectory(eqx.Module):
         return None if self.states is None else self.states - self.errors
 
 
-def initial_state(scenario: PlaneScenario) -> dict:
+def initial_state(scenario: PlaneScenario, with_field: bool = True) -> dict:
     grid = scenario.grid
     xs, ys = grid.nodes()
     x0 = scenario.process.initial(xs[:, None], ys[None, :], grid.lx, grid.ly)
     z0 = to_modal(x0)
     p = jnp.asarray(scenario.positions, dtype=z0.dtype)
     zero = jnp.zeros_like(p)
-    return dict(x=z0, e=z0, pos=p, vel=zero, accel=zero, target=p, contacts=jnp.zeros(()))
+    state = dict(e=z0, pos=p, vel=zero, accel=zero, target=p, contacts=jnp.zeros(()))
+    return {"x": z0, **state} if with_field else state  # x̂(0) = 0: e(0) = x(0)
 
 
 def model(scenario: PlaneScenario) -> PlaneModel:
@@ -273,6 +299,8 @@ def model(scenario: PlaneScenario) -> PlaneModel:
         low=jnp.stack([r, r]).astype(jnp.float64) * jnp.ones(2),
         high=jnp.asarray([grid.lx, grid.ly]) - r,
         dt=jnp.asarray(dt),
+        control_period=jnp.asarray(scenario.control_period),
+        steps_per_control=scenario.steps_per_control,
     )
 
 
@@ -281,9 +309,10 @@ def _simulate(scenario: PlaneScenario, save_fields: bool) -> PlaneTrajectory:
     n_steps, dt = scenario.steps()
     args = model(scenario)
     rates = scenario.grid.diffusion_rates(scenario.process.diffusion, scenario.process.decay)
-    linear = DiagonalLinearTerm(rates={"x": rates, "e": rates}).with_step(dt)
+    y0 = initial_state(scenario, with_field=save_fields)
+    stiff = {name: rates for name in ("x", "e") if name in y0}
+    linear = DiagonalLinearTerm(rates=stiff).with_step(dt)
     terms = diffrax.MultiTerm(linear, diffrax.ODETerm(args.vector_field))
-    y0 = initial_state(scenario)
     times = jnp.linspace(0.0, scenario.t_final, scenario.num_saves)
     mass = args.mass
 

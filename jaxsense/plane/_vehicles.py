@@ -1,20 +1,21 @@
 """Sensor vehicles: double integrators with speed and acceleration limits, kept apart.
 
 Each vehicle `k` has a position `p_k` and a velocity `v_k`, `p' = v`, `v' = a`. A guidance
-law asks for a velocity `v_cmd`; the vehicle's autopilot is a sampled-data loop at the
-solver's step `dt`: at the start of each step it
+law asks for a velocity `v_cmd`; the vehicle's autopilot is a sampled-data loop of period
+`dt` (`PlaneScenario.control_period`; the solver's steps divide it): at the start of each
+period it
 
 1. caps `v_cmd` so that the vehicle can still brake before a wall of the admissible box or
    the separation circle of another vehicle (approach speed `<= sqrt(a_max · gap)`: half
    the braking distance that `a_max` needs, so a lagging vehicle still stops in time),
 2. saturates it to `|v_cmd| <= v_max`, and
-3. holds the acceleration `a = Δ · min(1/τ, a_max / |Δ|)`, `Δ = v_cmd - v`, over the step
+3. holds the acceleration `a = Δ · min(1/τ, a_max / |Δ|)`, `Δ = v_cmd - v`, over the period
    (`τ = max(response_time, dt)`; `τ = dt` for a vehicle whose command step 1 capped, so
    that it brakes at full `a_max` rather than lagging).
 
-Because `dt <= τ`, the velocity over the step is a convex combination of `v` and `v_cmd`:
+Because `dt <= τ`, the velocity over the period is a convex combination of `v` and `v_cmd`:
 `|v| <= v_max` and `|a| <= a_max` hold exactly, at every instant. Positions are then
-quadratic in time over the step (the RK4 stages integrate them exactly).
+quadratic in time (the solver's RK4 stages integrate them exactly).
 
 A last-resort projection after each step puts positions back into the admissible box and
 at least `min_separation` apart, removing the velocity component that points into the
