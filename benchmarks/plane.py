@@ -2,13 +2,14 @@
 
 - **single**: a 128 x 128 grid, 4 vehicles, T = 10, each guidance law (fixed, Case 1,
   Case 2 reversed), through the public `jaxsense.plane.simulate` (compiled once, then the
-  median of 5 runs). Target <= 5 s (aim <= 1 s) on 2 cores.
+  median of 5 runs; batches: of 2, per-step horizons: of 3). Target <= 5 s (aim <= 1 s) on 2 cores.
 - **batch**: 64 scenarios (the 4 vehicles' starting points shifted member by member) in
   one `jax.vmap`ped call, Case 2 reversed. Target <= 60 s. `per member / single` says how
   well a batch amortises.
 - **per step**: Case 2 reversed on n x n grids, n = 32 ... 512 (unknowns N = (n-1)^2), as
   the difference of two horizons over their step counts (set-up and the call's fixed
-  cost cancel); the log-log slope against N (target <= 1 + log factor: O(N log N)).
+  cost cancel; the step is the default, so it shrinks like h); the log-log slope against
+  N (target: O(N log N), a slope of 1 and a little).
 
 Writes `results/plane.json`. Run: `python benchmarks/plane.py` (about 5 minutes here).
 """
@@ -50,10 +51,10 @@ def scenario(n=128, policy="case2-reversed", t_final=10.0, positions=START, save
     )
 
 
-def median_wall(function, *args) -> float:
+def median_wall(function, *args, repeats=REPEATS) -> float:
     jax.block_until_ready(function(*args))  # compile and warm up
     times = []
-    for _ in range(REPEATS):
+    for _ in range(repeats):
         start = time.perf_counter()
         jax.block_until_ready(function(*args))
         times.append(time.perf_counter() - start)
@@ -83,7 +84,7 @@ def batch(members=64) -> dict:
         return plane.simulate(s).error_norms
 
     batched = jax.jit(jax.vmap(run))
-    wall = median_wall(batched, starts)
+    wall = median_wall(batched, starts, repeats=2)
     one = median_wall(jax.jit(run), starts[0])
     print(
         f"batch of {members}: {wall:.2f} s, {wall / members:.3f} s per member; single {one:.3f} s"
@@ -102,7 +103,10 @@ def per_step(sizes=(32, 64, 128, 256, 512)) -> dict:
     for n in sizes:
         t1, t2 = 1.0, 3.0
         short, long = scenario(n, t_final=t1, saves=2), scenario(n, t_final=t2, saves=2)
-        walls = [median_wall(lambda sc: plane.simulate(sc).error_norms, s) for s in (short, long)]
+        walls = [
+            median_wall(lambda sc: plane.simulate(sc).error_norms, s, repeats=3)
+            for s in (short, long)
+        ]
         steps = long.steps()[0] - short.steps()[0]
         rows.append(
             {"n": n, "unknowns": (n - 1) ** 2, "seconds_per_step": (walls[1] - walls[0]) / steps}

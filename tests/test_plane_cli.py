@@ -86,3 +86,26 @@ def test_option_defaults_are_the_api_defaults():
         api.dt,
         api.num_saves,
     )
+
+
+def test_simulate_with_the_kalman_gain_writes_the_expected_error(cli):
+    result = cli(
+        "plane",
+        "simulate",
+        *SMALL,
+        "--outputs",
+        "averaged",
+        "--gain",
+        "kalman",
+        "--modes",
+        "4",
+        "4",
+        "--policy",
+        "case2-reversed",
+    )
+    assert result.returncode == 0, result.stderr
+    payload = json.loads(result.stdout)
+    assert len(payload["expected_error_l2"]) == 5
+    assert payload["expected_error_l2"][-1] < payload["expected_error_l2"][0]
+    refused = cli("plane", "simulate", *SMALL, "--gain", "kalman")
+    assert refused.returncode == 2 and "--outputs averaged" in refused.stderr

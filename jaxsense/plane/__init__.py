@@ -12,6 +12,7 @@ before it has parsed its arguments.
 import importlib as _importlib
 
 _HOMES = {
+    "_filtering": ("PlaneFilter",),
     "_grid": ("ConstantWind", "Grid", "Swirl"),
     "_guidance": ("AbstractPlanePolicy", "ErrorGradient", "FixedVehicles", "LargestError"),
     "_sensors": ("RadialNoiseProfile", "RadialSmoothedBox"),

@@ -72,13 +72,29 @@ MODEL = [
     Option("--dt", {"type": positive, "default": None,
                     "help": "time step (default: min(0.05, half the advective CFL step))"}),
     Option("--saves", {"type": int_at_least(2), "default": 101, "help": "saved times"}),
+    Option("--outputs", {
+        "choices": ("distributed", "averaged"), "default": "distributed",
+        "help": "distributed: the paper's output c x on each support, gain C*; averaged: one "
+        "output ∫ c_k x + v_k per vehicle, gain --gain"}),
+    Option("--gain", {
+        "choices": ("adjoint", "kalman"), "default": "adjoint",
+        "help": "with --outputs averaged: C* or the reduced-rank Kalman-Bucy gain"}),
+    Option("--modes", {"type": int_at_least(1), "nargs": 2, "default": [12, 12],
+                       "metavar": ("KX", "KY"), "help": "Kalman gain: the lowest modes kept"}),
+    Option("--process-noise", {"type": nonnegative_float, "default": 1e-3,
+                               "help": "Kalman gain: process noise intensity q"}),
+    Option("--measurement-noise", {"type": positive, "default": 1e-3,
+                                   "help": "Kalman gain: measurement noise intensity r"}),
+    Option("--prior-variance", {"type": nonnegative_float, "default": 1e-2,
+                                "help": "Kalman gain: prior variance p0 of the initial error"}),
 ]  # fmt: skip
 
 SUBCOMMANDS = {
     "simulate": (
         "run one planar simulation and write JSON",
         "Run one simulation in the plane and write JSON with config, t, error_l2, "
-        "sensor_positions ([K][m][2]), velocities and solver statistics (to stdout without "
+        "sensor_positions ([K][m][2]), velocities, expected_error_l2 (Kalman gain: "
+        "sqrt(tr(M P)) of its reduced covariance) and solver statistics (to stdout without "
         "--output).",
         [*MODEL,
          Option("--output", {"type": Path, "default": None, "help": "JSON file (default: stdout)"}),
@@ -114,6 +130,7 @@ def scenario(args: Namespace):
         FixedVehicles,
         Grid,
         LargestError,
+        PlaneFilter,
         PlaneProcess,
         PlaneScenario,
         RadialSmoothedBox,
@@ -132,7 +149,22 @@ def scenario(args: Namespace):
         "case2": ErrorGradient(args.gamma),
         "case2-reversed": ErrorGradient(args.gamma, reverse=True),
     }[args.policy]
+    if args.outputs == "distributed" and args.gain != "adjoint":
+        raise ValueError(
+            f"--gain={args.gain} is invalid with --outputs distributed: use "
+            "--outputs averaged (the paper's distributed output has no Kalman gain)"
+        )
+    filter_ = None
+    if args.outputs == "averaged":
+        filter_ = PlaneFilter(
+            args.gain,
+            tuple(args.modes),
+            args.process_noise,
+            args.measurement_noise,
+            args.prior_variance,
+        )
     return PlaneScenario(
+        filter=filter_,
         grid=Grid(nx, ny, lx, ly),
         process=PlaneProcess(args.diffusion, args.decay, wind, Blob(args.blob, args.blob_width)),
         positions=tuple(args.positions),
@@ -175,6 +207,11 @@ def _run(args: Namespace, save_fields: bool):
         "error_l2": run.error_norms.tolist(),
         "sensor_positions": run.sensor_positions.tolist(),
         "velocities": run.velocities.tolist(),
+        **(
+            {}
+            if run.expected_error_norms is None
+            else {"expected_error_l2": run.expected_error_norms.tolist()}
+        ),
         "solver": {
             "name": "plane ETDRK4 (modal diffusion exact, fixed step)",
             "dt": scenario_.dt,

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from .._checks import check_scalar, float_leaf
+from .._checks import check_scalar, float_leaf, is_concrete
 from .._fem import Mesh, Tridiagonal, _assemble, assemble_advection, assemble_weighted_mass
 
 # Elements per side: at least 2 (one interior node); at most what a sane memory holds
@@ -111,22 +111,25 @@ class Grid(eqx.Module):
         return function(xs[:, None], ys[None, :])
 
 
-def dst(x: Float[Array, "..."], axis: int) -> Float[Array, "..."]:
-    """Orthonormal DST-I along `axis` (its own inverse), by an FFT of the odd extension.
-
-    `X_k = sqrt(2/(N+1)) Σ_j x_j sin(π j k / (N+1))`, `j, k = 1..N`.
-    """
-    x = jnp.moveaxis(x, axis, -1)
+def dst(x: Float[Array, "..."]) -> Float[Array, "..."]:
+    """Orthonormal DST-I along the last axis (its own inverse), by a real FFT of the
+    zero-padded input: `X_k = sqrt(2/(N+1)) Σ_j x_j sin(π j k / (N+1))`, `j, k = 1..N`
+    (`-Im` of the length-`2(N+1)` transform of `(0, x, 0, ..., 0)`)."""
     n = x.shape[-1]
-    zero = jnp.zeros_like(x[..., :1])
-    odd = jnp.concatenate([zero, x, zero, -x[..., ::-1]], axis=-1)
-    out = -0.5 * jnp.fft.rfft(odd, axis=-1).imag[..., 1 : n + 1] * math.sqrt(2.0 / (n + 1))
-    return jnp.moveaxis(out, -1, axis)
+    padded = jnp.pad(x, [(0, 0)] * (x.ndim - 1) + [(1, 0)])
+    spectrum = jnp.fft.rfft(padded, n=2 * (n + 1), axis=-1)
+    return -spectrum.imag[..., 1 : n + 1] * math.sqrt(2.0 / (n + 1))
 
 
 def to_nodal(modal: Float[Array, "... Nx Ny"]) -> Float[Array, "... Nx Ny"]:
-    """Nodal values `U = Sx Z Sy` of modal coefficients `Z` (and back: the same map)."""
-    return dst(dst(modal, -2), -1)
+    """Nodal values `U = Sx Z Sy` of modal coefficients `Z` (and back: the same map).
+
+    Both passes run along the last (contiguous) axis with explicit transposes between
+    them: an FFT along the first axis of a freshly computed field (a stencil's output)
+    was measured 5x slower on 511 x 511, XLA reading it across the grain.
+    """
+    once = jnp.swapaxes(dst(modal), -1, -2)
+    return jnp.swapaxes(dst(once), -1, -2)
 
 
 to_modal = to_nodal
@@ -248,8 +251,15 @@ class Swirl(eqx.Module):
         return Kronecker(((self.strength * ky) * ax, (-self.strength * kx) * ay), (bx, by))
 
 
-def wind_speed_bound(wind, grid: Grid):
-    """An upper bound of `|a2|` over the rectangle (sets the default time step)."""
+def wind_speed_bound(wind, grid: Grid) -> float:
+    """An upper bound of `|a2|` over the rectangle (sets the default time step). The wind's
+    leaves must be concrete (NumPy), since the bound fixes the number of steps."""
+    leaves = (wind.strength,) if isinstance(wind, Swirl) else (wind.vx, wind.vy)
+    if not is_concrete(*leaves):
+        raise ValueError(
+            "dt=None needs a concrete wind (it fixes the number of steps): give dt when the "
+            "wind is traced (under jit, vmap or grad over the wind)"
+        )
     if isinstance(wind, Swirl):
-        return jnp.abs(wind.strength) * jnp.pi * jnp.hypot(1.0 / grid.lx, 1.0 / grid.ly)
-    return jnp.hypot(wind.vx, wind.vy)
+        return float(abs(np.asarray(wind.strength)) * np.pi * np.hypot(1 / grid.lx, 1 / grid.ly))
+    return float(np.hypot(np.asarray(wind.vx), np.asarray(wind.vy)))

@@ -96,6 +96,10 @@ class RadialNoiseProfile(eqx.Module):
         return self.sigma_min + (self.sigma_max - self.sigma_min) * (2.0 * rho2 - rho2**2)
 
 
+# Blocks of fewer elements per side than this interpolate by a dense basis matrix.
+DENSE_BLOCK = 48
+
+
 class Windows(eqx.Module):
     """Where each sensor's support lies: a `size x size` block of elements per sensor.
 
@@ -123,17 +127,54 @@ class Windows(eqx.Module):
         weights = [jnp.asarray(np.tile(w, self.size[a]) * grid.spacing[a]) for a in (0, 1)]
         return out[0], out[1], weights[0], weights[1]
 
-    def _basis(self, axis: int, slope: bool = False) -> np.ndarray:
-        """Values (or slopes, per unit of the element width) of the block's `size + 1`
-        hats at its Gauss points: `(size*G, size+1)`."""
+    def _fractions(self) -> np.ndarray:
+        """The Gauss points' positions in an element, as fractions of its width."""
         g, _ = np.polynomial.legendre.leggauss(self.gauss_points)
-        t = (g + 1.0) / 2.0
-        n = self.size[axis]
+        return (g + 1.0) / 2.0
+
+    def _basis(self, axis: int) -> np.ndarray:
+        """Values of the block's `size + 1` hats at its Gauss points: `(size*G, size+1)`."""
+        t, n = self._fractions(), self.size[axis]
         out = np.zeros((n * self.gauss_points, n + 1))
         for e in range(n):
             rows = slice(e * self.gauss_points, (e + 1) * self.gauss_points)
-            out[rows, e], out[rows, e + 1] = (-1.0, 1.0) if slope else (1.0 - t, t)
+            out[rows, e], out[rows, e + 1] = 1.0 - t, t
         return out
+
+    def to_points(self, nodes: Array, axis: int, space: int, slope_scale=None) -> Array:
+        """Values (or, with `slope_scale = 1/h`, slopes) at the Gauss points along array
+        axis `axis` (spatial direction `space`: 0 is x) of a field given at the block's
+        `size + 1` nodes there.
+
+        Small blocks multiply by the dense basis matrix (a GEMM: measured 2x faster at 27
+        elements); from `DENSE_BLOCK` elements on, each point reads its own element's two
+        nodes, O(points) work instead of O(points x nodes), most of it zeros."""
+        if slope_scale is None and self.size[space] < DENSE_BLOCK:
+            basis = jnp.asarray(self._basis(space))
+            return jnp.moveaxis(jnp.tensordot(basis, nodes, axes=([1], [axis])), 0, axis)
+        a = jnp.moveaxis(nodes, axis, -1)
+        left, right = a[..., :-1, None], a[..., 1:, None]
+        if slope_scale is None:
+            t = jnp.asarray(self._fractions())
+            out = (1.0 - t) * left + t * right
+        else:
+            out = jnp.broadcast_to(
+                (right - left) * slope_scale, (*left.shape[:-1], self.gauss_points)
+            )
+        return jnp.moveaxis(out.reshape(*a.shape[:-1], -1), -1, axis)
+
+    def to_nodes(self, values: Array, axis: int, space: int) -> Array:
+        """The transpose of `to_points` (values): loads on the block's nodes."""
+        if self.size[space] < DENSE_BLOCK:
+            basis = jnp.asarray(self._basis(space))
+            return jnp.moveaxis(jnp.tensordot(basis, values, axes=([0], [axis])), 0, axis)
+        v = jnp.moveaxis(values, axis, -1)
+        v = v.reshape(*v.shape[:-1], -1, self.gauss_points)
+        t = jnp.asarray(self._fractions())
+        left, right = jnp.sum(v * (1.0 - t), axis=-1), jnp.sum(v * t, axis=-1)
+        pad = [(0, 0)] * (left.ndim - 1)
+        out = jnp.pad(left, [*pad, (0, 1)]) + jnp.pad(right, [*pad, (1, 0)])
+        return jnp.moveaxis(out, -1, axis)
 
     def _blocks(self, nodal):
         padded = jnp.pad(nodal, 1)
@@ -142,23 +183,18 @@ class Windows(eqx.Module):
 
     def sample(self, nodal: Float[Array, "Nx Ny"]) -> Float[Array, "m P Q"]:
         """Values of a nodal field at every sensor's Gauss points."""
-        bx, by = jnp.asarray(self._basis(0)), jnp.asarray(self._basis(1))
-        return jnp.einsum("pa,kab,qb->kpq", bx, self._blocks(nodal), by)
+        return self.to_points(self.to_points(self._blocks(nodal), 1, 0), 2, 1)
 
     def sample_gradient(self, nodal, spacing) -> tuple[Array, Array]:
         """`(∂u/∂ξ, ∂u/∂η)` of a nodal field at every sensor's Gauss points."""
-        bx, by = jnp.asarray(self._basis(0)), jnp.asarray(self._basis(1))
-        dx, dy = (jnp.asarray(self._basis(a, slope=True)) / spacing[a] for a in (0, 1))
         blocks = self._blocks(nodal)
-        return (
-            jnp.einsum("pa,kab,qb->kpq", dx, blocks, by),
-            jnp.einsum("pa,kab,qb->kpq", bx, blocks, dy),
-        )
+        along_x = self.to_points(blocks, 1, 0, slope_scale=1.0 / spacing[0])
+        along_y = self.to_points(blocks, 2, 1, slope_scale=1.0 / spacing[1])
+        return self.to_points(along_x, 2, 1), self.to_points(along_y, 1, 0)
 
     def spread(self, values: Float[Array, "m P Q"], shape) -> Float[Array, "Nx Ny"]:
         """Loads `Σ_k Σ_q values_kq φ_i(ξ_q)` (values already weighted) on the interior nodes."""
-        bx, by = jnp.asarray(self._basis(0)), jnp.asarray(self._basis(1))
-        blocks = jnp.einsum("pa,kpq,qb->kab", bx, values, by)
+        blocks = self.to_nodes(self.to_nodes(values, 2, 1), 1, 0)
         padded = jnp.zeros((shape[0] + 2, shape[1] + 2), values.dtype)
         # One block at a time (m is small): a dynamic slice, add, update in place. A
         # scatter-add of all blocks was measured several times slower on CPU.

@@ -27,8 +27,9 @@ from jaxtyping import Array, ArrayLike, Float, Int
 
 from .._checks import check_memory, check_scalar, float_leaf
 from .._integrators import DiagonalExponentialRK, DiagonalLinearTerm
+from ._filtering import PlaneFilter, block_outputs, modal_advection
 from ._grid import ConstantWind, Grid, Kronecker, Swirl, to_modal, to_nodal, wind_speed_bound
-from ._guidance import AbstractPlanePolicy, FixedVehicles
+from ._guidance import AbstractPlanePolicy, FixedVehicles, LargestError
 from ._sensors import RadialSmoothedBox, check_positions, sensor_terms
 from ._vehicles import Vehicles, acceleration, braking_cap, check_separation, project
 
@@ -106,6 +107,7 @@ class PlaneScenario(eqx.Module):
     dt: float = eqx.field(static=True, default=0.05)
     num_saves: int = eqx.field(static=True, default=101)
     control_period: float = eqx.field(static=True, default=0.05)
+    filter: PlaneFilter | None = None
 
     def __init__(
         self,
@@ -119,12 +121,21 @@ class PlaneScenario(eqx.Module):
         dt: float | None = None,
         num_saves: int = 101,
         control_period: float = 0.05,
+        filter: PlaneFilter | None = None,
     ):
         self.grid = Grid(64, 64) if grid is None else grid
         self.process = PlaneProcess() if process is None else process
         self.shape = RadialSmoothedBox() if shape is None else shape
         self.vehicles = Vehicles() if vehicles is None else vehicles
         self.policy = FixedVehicles() if policy is None else policy
+        if filter is not None and not isinstance(filter, PlaneFilter):
+            raise TypeError(f"filter={filter!r} is invalid: need None or a PlaneFilter")
+        if filter is not None and isinstance(self.policy, LargestError):
+            raise ValueError(
+                "policy=LargestError (Case 1) is invalid with a filter: it steers to the "
+                "largest distributed output error, which averaged outputs do not measure"
+            )
+        self.filter = filter
         if isinstance(positions, jax.Array | jax.core.Tracer):
             self.positions = positions
         else:
@@ -145,7 +156,7 @@ class PlaneScenario(eqx.Module):
         periods = max(1, math.ceil(t_final / control_period - 1e-9))
         control = float(t_final) / periods
         if dt is None:
-            speed = float(wind_speed_bound(self.process.wind, self.grid))
+            speed = wind_speed_bound(self.process.wind, self.grid)
             dt = min(self.grid.spacing) / max(speed, 1e-12)
         per_period = max(1, math.ceil(control / dt - 1e-9))
         self.t_final, self.num_saves = float(t_final), num_saves
@@ -180,6 +191,9 @@ class PlaneModel(eqx.Module):
     dt: Float[Array, ""]
     control_period: Float[Array, ""]
     steps_per_control: int = eqx.field(static=True)
+    filter: PlaneFilter | None = None
+    advection_block: Float[Array, "r r"] | None = None  # the Kalman gain's F_r (advection)
+    noise_block: Float[Array, " r"] | None = None  # q g on the block's modes
 
     def vector_field(self, t, y, args):
         """The explicit part: advection, the sensors' `-Q(s) e`, and the vehicles. The true
@@ -188,11 +202,35 @@ class PlaneModel(eqx.Module):
         e = to_nodal(y["e"])
         terms = sensor_terms(self.grid, self.shape, y["pos"])
         out = {name: jnp.zeros_like(value) for name, value in y.items()}
-        out["e"] = to_modal(-self.wind(e) - terms.gram(e)) / self.mass
+        if self.filter is None:  # distributed outputs, L = C*: the paper's observer
+            out["e"] = to_modal(-self.wind(e) - terms.gram(e)) / self.mass
+        else:
+            out["e"], out_p = self._filtered(e, terms, y)
+            if out_p is not None:
+                out["P"] = out_p
         if "x" in y:
             out["x"] = to_modal(-self.wind(to_nodal(y["x"]))) / self.mass
         out["pos"], out["vel"] = y["vel"], y["accel"]
         return out
+
+    def _filtered(self, e, terms, y):
+        """Averaged outputs `ε_k = ∫ c_k e` and the correction of the gain; the Kalman
+        gain's Riccati rate (its diffusion part is in the linear term)."""
+        weights = terms.c * terms.weights
+        output_error = jnp.sum(weights * terms.observe(e), axis=(1, 2))  # (m,)
+        if self.filter.gain == "adjoint":  # L = C*: the loads Σ_k c_k ε_k
+            load = terms.windows.spread(weights * output_error[:, None, None], e.shape)
+            return to_modal(-self.wind(e) - load) / self.mass, None
+        kx, ky = self.filter.block(self.grid)
+        h = block_outputs(terms.windows, weights, self.grid, (kx, ky))  # (m, r)
+        p = y["P"]
+        r = self.filter.measurement_noise
+        ph = p @ h.T
+        correction = (ph @ output_error / r).reshape(kx, ky)
+        rate = (to_modal(-self.wind(e)) / self.mass).at[:kx, :ky].add(-correction)
+        a = self.advection_block
+        riccati = -(a @ p) - (p @ a.T) + jnp.diag(self.noise_block) - (ph @ ph.T) / r
+        return rate, riccati
 
     def hold(self, t0, y):
         """The autopilot, at the start of every control period: the acceleration (and
@@ -255,6 +293,9 @@ class PlaneTrajectory(eqx.Module):
     `error_norms[j] = ‖e(t_j)‖_L2`; `states` and `errors` are nodal fields at the interior
     nodes (`None` unless `simulate(..., save_fields=True)`); `contacts` counts the vehicles
     moved by the last-resort projection over the run (`_vehicles`).
+    `expected_error_norms` is `sqrt(tr(M P))` of the Kalman gain's reduced covariance (the
+    error the filter's model expects; `None` for other gains), `final_covariance` its
+    `P_r(T)` on the block's modes (row-major `(i, j)`).
     """
 
     times: Float[Array, " k"]
@@ -264,6 +305,8 @@ class PlaneTrajectory(eqx.Module):
     accelerations: Float[Array, "k m 2"]
     states: Float[Array, "k Nx Ny"] | None
     errors: Float[Array, "k Nx Ny"] | None
+    expected_error_norms: Float[Array, " k"] | None
+    final_covariance: Float[Array, "r r"] | None
     contacts: Float[Array, ""]
     num_steps: Int[Array, ""]
     result: Int[Array, ""]
@@ -301,7 +344,21 @@ def model(scenario: PlaneScenario) -> PlaneModel:
         dt=jnp.asarray(dt),
         control_period=jnp.asarray(scenario.control_period),
         steps_per_control=scenario.steps_per_control,
+        **_filter_parts(scenario),
     )
+
+
+def _filter_parts(scenario: PlaneScenario) -> dict:
+    f = scenario.filter
+    if f is None or f.gain != "kalman":
+        return {"filter": f}
+    block = f.block(scenario.grid)
+    wind = scenario.process.wind.operator(scenario.grid)
+    return {
+        "filter": f,
+        "advection_block": modal_advection(scenario.grid, wind, block),
+        "noise_block": (f.process_noise * f.spectrum(scenario.grid)).reshape(-1),
+    }
 
 
 @eqx.filter_jit
@@ -311,6 +368,14 @@ def _simulate(scenario: PlaneScenario, save_fields: bool) -> PlaneTrajectory:
     rates = scenario.grid.diffusion_rates(scenario.process.diffusion, scenario.process.decay)
     y0 = initial_state(scenario, with_field=save_fields)
     stiff = {name: rates for name in ("x", "e") if name in y0}
+    kalman = scenario.filter is not None and scenario.filter.gain == "kalman"
+    if kalman:
+        kx, ky = scenario.filter.block(scenario.grid)
+        block_rates = rates[:kx, :ky].reshape(-1)
+        stiff["P"] = block_rates[:, None] + block_rates[None, :]
+        prior = scenario.filter.prior_variance * scenario.filter.spectrum(scenario.grid)
+        y0["P"] = jnp.diag(prior.reshape(-1))
+        block_mass = args.mass[:kx, :ky].reshape(-1)
     linear = DiagonalLinearTerm(rates=stiff).with_step(dt)
     terms = diffrax.MultiTerm(linear, diffrax.ODETerm(args.vector_field))
     times = jnp.linspace(0.0, scenario.t_final, scenario.num_saves)
@@ -326,8 +391,15 @@ def _simulate(scenario: PlaneScenario, save_fields: bool) -> PlaneTrajectory:
         )
         if save_fields:
             out["x"], out["e"] = to_nodal(y["x"]), to_nodal(y["e"])
+        if kalman:  # the reduced model's expected error, sqrt(tr(M P))
+            out["expected"] = jnp.sqrt(jnp.sum(block_mass * jnp.diag(y["P"])))
         return out
 
+    saves = diffrax.SubSaveAt(ts=times, fn=observed)
+    if kalman:  # and the final covariance
+        saveat = diffrax.SaveAt(subs=[saves, diffrax.SubSaveAt(t1=True, fn=lambda t, y, a: y["P"])])
+    else:
+        saveat = diffrax.SaveAt(subs=saves)
     solution = diffrax.diffeqsolve(
         terms,
         PlaneStepper(),
@@ -336,12 +408,12 @@ def _simulate(scenario: PlaneScenario, save_fields: bool) -> PlaneTrajectory:
         dt0=dt,
         y0=y0,
         args=args,
-        saveat=diffrax.SaveAt(ts=times, fn=observed),
+        saveat=saveat,
         stepsize_controller=diffrax.ConstantStepSize(),
         max_steps=n_steps + 1,
         throw=False,
     )
-    ys = solution.ys
+    ys = solution.ys[0] if kalman else solution.ys
     finite = jnp.all(jnp.isfinite(ys["norm"]))
     result = jnp.where(finite, solution.result._value, -1)
     return PlaneTrajectory(
@@ -352,6 +424,8 @@ def _simulate(scenario: PlaneScenario, save_fields: bool) -> PlaneTrajectory:
         accelerations=ys["accel"],
         states=ys.get("x"),
         errors=ys.get("e"),
+        expected_error_norms=ys.get("expected"),
+        final_covariance=solution.ys[1][-1] if kalman else None,
         contacts=ys["contacts"][-1],
         num_steps=solution.stats["num_steps"],
         result=result,

@@ -1,0 +1,113 @@
+"""Filters in the plane: averaged outputs, the `C*` gain and a reduced-rank Kalman–Bucy gain.
+
+Measurement model (as for the 1D filters, `docs/optimal_filtering.md`): one averaged
+output per vehicle, `y_k = ∫ c_k x dξ + v_k`, `v` white with intensity `r I`. Process
+noise is a smooth random field, white in time: in the modal (sine) basis of `_grid`
+its modes are independent with intensities `q · g_ij`, `g_ij = exp(-½ ℓ² π² (i²/lx² +
+j²/ly²))` (a squared-exponential spectrum of length scale `ℓ`); the prior of the initial
+error is `p0 · g_ij` on the same modes.
+
+**Why reduced rank.** The full covariance of a 128 x 128 grid has 2.6·10⁸ entries. The
+Kalman–Bucy gain is computed from the Riccati equation restricted to the `Kx x Ky`
+lowest modes (a spectral Galerkin projection of the covariance: `P ≈ [[P_r, 0], [0, 0]]`),
+
+    P_r' = F_r P_r + P_r F_rᵀ + Q_r - P_r H_rᵀ R⁻¹ H_r P_r,    K = P_r H_rᵀ R⁻¹,
+
+with `F_r` the modal block of `-M⁻¹(a1 K + a3 M + Adv)` and `H_r` the outputs of the
+lowest modes at the current positions; the gain corrects those modes only. Noise and
+prior live mostly there (their spectrum falls like a Gaussian), diffusion damps the rest
+fastest, and the advection's coupling out of the block is what the truncation neglects:
+`tests/test_plane_filtering.py` measures that against the full Riccati solution on a
+small grid. The diagonal of `F_r` (the diffusion) is integrated exactly
+(`DiagonalExponentialRK`), like the field.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float
+
+from .._checks import check_scalar, float_leaf
+from ._grid import Grid, Kronecker
+
+GAINS = ("adjoint", "kalman")
+
+
+class PlaneFilter(eqx.Module):
+    """Averaged outputs and the observer gain: `"adjoint"` (`L = C*`) or `"kalman"` (the
+    reduced-rank Kalman–Bucy gain on the `modes = (Kx, Ky)` lowest modes). The noise
+    intensities set the Kalman gain (runs are noise-free: they show what the gain does to
+    the error)."""
+
+    gain: str = eqx.field(static=True, default="kalman")
+    modes: tuple[int, int] = eqx.field(static=True, default=(12, 12))
+    process_noise: Float[ArrayLike, ""] = eqx.field(default=1e-3, converter=float_leaf)
+    measurement_noise: Float[ArrayLike, ""] = eqx.field(default=1e-3, converter=float_leaf)
+    prior_variance: Float[ArrayLike, ""] = eqx.field(default=1e-2, converter=float_leaf)
+    length_scale: Float[ArrayLike, ""] = eqx.field(default=0.1, converter=float_leaf)
+
+    def __check_init__(self):
+        if self.gain not in GAINS:
+            raise ValueError(f"gain={self.gain!r} is invalid: choose one of {GAINS}")
+        if len(self.modes) != 2 or not all(
+            isinstance(k, int | np.integer) and k >= 1 for k in self.modes
+        ):
+            raise ValueError(f"modes={self.modes!r} is invalid: need two integers >= 1")
+        check_scalar("process_noise", self.process_noise, nonnegative=True)
+        check_scalar("measurement_noise", self.measurement_noise, positive=True)
+        check_scalar("prior_variance", self.prior_variance, nonnegative=True)
+        check_scalar("length_scale", self.length_scale, nonnegative=True)
+
+    def block(self, grid: Grid) -> tuple[int, int]:
+        """The modes actually kept (at most every mode of the grid)."""
+        return min(self.modes[0], grid.nx - 1), min(self.modes[1], grid.ny - 1)
+
+    def spectrum(self, grid: Grid) -> Float[Array, "Kx Ky"]:
+        kx, ky = self.block(grid)
+        i = jnp.arange(1, kx + 1)[:, None] / grid.lx
+        j = jnp.arange(1, ky + 1)[None, :] / grid.ly
+        return jnp.exp(-0.5 * (self.length_scale * jnp.pi) ** 2 * (i**2 + j**2))
+
+
+def sine_columns(n: int, k: int) -> np.ndarray:
+    """The first `k` orthonormal DST-I vectors of length `n - 1`, padded with the boundary
+    zeros: `(n + 1, k)`, row `i` is node `i` (0 and `n` on the boundary)."""
+    nodes = np.arange(0, n + 1)[:, None]
+    modes = np.arange(1, k + 1)[None, :]
+    return np.sqrt(2.0 / n) * np.sin(np.pi * nodes * modes / n)
+
+
+def modal_advection(grid: Grid, wind: Kronecker, block: tuple[int, int]) -> Array:
+    """The `r x r` block (`r = Kx Ky`, row-major modes) of `M⁻¹ Adv` in the modal basis:
+    `Σ_k (Sx A_k Sx)[:Kx, :Kx] ⊗ (Sy B_k Sy)[:Ky, :Ky]`, rows divided by `μx μy`."""
+    kx, ky = block
+    sx = jnp.asarray(sine_columns(grid.nx, kx)[1:-1])
+    sy = jnp.asarray(sine_columns(grid.ny, ky)[1:-1])
+    total = sum(
+        jnp.kron(sx.T @ a.to_dense() @ sx, sy.T @ b.to_dense() @ sy)
+        for a, b in zip(wind.x_factors, wind.y_factors, strict=True)
+    )
+    mx, _, my, _ = grid.mass_eigenvalues()
+    mass = (mx[:kx, None] * my[None, :ky]).reshape(-1)
+    return total / mass[:, None]
+
+
+def block_outputs(windows, c_weights, grid: Grid, block: tuple[int, int]) -> Array:
+    """`H[k, (i, j)] = ∫ c_k ψ_ij` for the block's modes `ψ_ij` (nodal values
+    `Sx[:, i] Sy[:, j]ᵀ`), from each sensor's window: `(m, Kx Ky)`."""
+    kx, ky = block
+    sx, sy = jnp.asarray(sine_columns(grid.nx, kx)), jnp.asarray(sine_columns(grid.ny, ky))
+    rows = (windows.size[0] + 1, kx)
+    cols = (windows.size[1] + 1, ky)
+
+    def one(start, weights):
+        zero = jnp.zeros((), start.dtype)
+        wx = jax.lax.dynamic_slice(sx, (start[0], zero), rows)  # window nodes x modes
+        wy = jax.lax.dynamic_slice(sy, (start[1], zero), cols)
+        at_x, at_y = windows.to_points(wx, 0, 0), windows.to_points(wy, 0, 1)  # points x modes
+        return (at_x.T @ weights @ at_y).reshape(-1)
+
+    return jax.vmap(one)(windows.starts, c_weights)
