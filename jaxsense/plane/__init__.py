@@ -12,9 +12,16 @@ before it has parsed its arguments.
 import importlib as _importlib
 
 _HOMES = {
+    "_design": ("PlaneDesign", "optimal_path", "optimal_placement"),
     "_filtering": ("PlaneFilter",),
     "_grid": ("ConstantWind", "Grid", "Swirl"),
-    "_guidance": ("AbstractPlanePolicy", "ErrorGradient", "FixedVehicles", "LargestError"),
+    "_guidance": (
+        "AbstractPlanePolicy",
+        "ErrorGradient",
+        "FixedVehicles",
+        "LargestError",
+        "PlannedVelocities",
+    ),
     "_sensors": ("RadialNoiseProfile", "RadialSmoothedBox"),
     "_simulate": ("Blob", "PlaneProcess", "PlaneScenario", "PlaneTrajectory", "simulate"),
     "_vehicles": ("Vehicles",),

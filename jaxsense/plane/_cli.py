@@ -248,7 +248,10 @@ def animate(args: Namespace, out) -> str:
     indices = np.linspace(0, len(times) - 1, 5).round().astype(int).tolist()
     snapshots = plot.figure_plane_snapshots(times, states, errors, tracks, extent, radius, indices)
     figure, ax = plot.plt.subplots(figsize=(6, 4))
-    plot.plot_curves(times, {args.policy: run.error_norms}, ax, log=True)
+    curves = {args.policy: run.error_norms}
+    if run.expected_error_norms is not None:
+        curves["expected by the Kalman model, sqrt(tr(M P))"] = run.expected_error_norms
+    plot.plot_curves(times, curves, ax, log=True)
     ax.set_ylabel("‖e(t)‖ (L2)")
     figure.tight_layout()
     out.figures({"plane_snapshots.png": snapshots, "plane_error.png": figure})

@@ -13,7 +13,7 @@ import abc
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import ArrayLike, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from .._checks import check_scalar, float_leaf
 from ._sensors import sensor_terms
@@ -122,3 +122,20 @@ class ErrorGradient(AbstractPlanePolicy):
         gradient = self.integrand_gradient(model, error_nodal, y["pos"])
         sign = 1.0 if self.reverse else -1.0
         return sign * self.gain * gradient, y["target"]
+
+
+class PlannedVelocities(AbstractPlanePolicy):
+    """An open-loop plan: each vehicle asks for the velocity interpolated linearly between
+    knots spread uniformly over `[0, t_final]` (`velocities[j, k]` is vehicle `k`'s at
+    knot `j`). The autopilot still applies the limits. `optimal_path` designs them."""
+
+    velocities: Float[Array, "knots m 2"]
+    t_final: float = eqx.field(static=True)
+
+    def command(self, model, tick, error_nodal, y):
+        knots = self.velocities.shape[0]
+        where = tick * model.control_period / self.t_final * (knots - 1)
+        left = jnp.clip(jnp.floor(where), 0, knots - 2).astype(jnp.int32)
+        fraction = jnp.clip(where - left, 0.0, 1.0)
+        v = (1 - fraction) * self.velocities[left] + fraction * self.velocities[left + 1]
+        return v, y["target"]

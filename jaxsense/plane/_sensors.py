@@ -181,8 +181,15 @@ class Windows(eqx.Module):
         block = (self.size[0] + 1, self.size[1] + 1)
         return jax.vmap(lambda start: jax.lax.dynamic_slice(padded, start, block))(self.starts)
 
+    @property
+    def _dense(self) -> bool:
+        return max(self.size) < DENSE_BLOCK
+
     def sample(self, nodal: Float[Array, "Nx Ny"]) -> Float[Array, "m P Q"]:
         """Values of a nodal field at every sensor's Gauss points."""
+        if self._dense:  # one contraction (measured faster than two tensordots here)
+            bx, by = jnp.asarray(self._basis(0)), jnp.asarray(self._basis(1))
+            return jnp.einsum("pa,kab,qb->kpq", bx, self._blocks(nodal), by)
         return self.to_points(self.to_points(self._blocks(nodal), 1, 0), 2, 1)
 
     def sample_gradient(self, nodal, spacing) -> tuple[Array, Array]:
@@ -194,7 +201,11 @@ class Windows(eqx.Module):
 
     def spread(self, values: Float[Array, "m P Q"], shape) -> Float[Array, "Nx Ny"]:
         """Loads `Σ_k Σ_q values_kq φ_i(ξ_q)` (values already weighted) on the interior nodes."""
-        blocks = self.to_nodes(self.to_nodes(values, 2, 1), 1, 0)
+        if self._dense:
+            bx, by = jnp.asarray(self._basis(0)), jnp.asarray(self._basis(1))
+            blocks = jnp.einsum("pa,kpq,qb->kab", bx, values, by)
+        else:
+            blocks = self.to_nodes(self.to_nodes(values, 2, 1), 1, 0)
         padded = jnp.zeros((shape[0] + 2, shape[1] + 2), values.dtype)
         # One block at a time (m is small): a dynamic slice, add, update in place. A
         # scatter-add of all blocks was measured several times slower on CPU.

@@ -91,10 +91,10 @@ class PlaneScenario(eqx.Module):
     and the same closed loop. `dt` (an upper bound; default `h / max|a2|`, advective CFL
     number 1, inside the explicit part's RK4 stability region: |λ dt| <= 2.8 on the
     imaginary axis against the largest advective eigenvalue `≈ √3 |a2| / h` of `M⁻¹Adv`;
-    on 128², 4 vehicles, it keeps ‖e(t)‖ within 2e-7 of a 4x finer step, see
-    `benchmarks/plane.py`) is shrunk to divide the control period, and the control period to divide
-    `t_final`. Saves fall on steps (exact) when the save interval is a multiple of `dt`,
-    as at the defaults; otherwise they are interpolated linearly.
+    on 128², 4 vehicles, fixed or Case 2, ‖e(t)‖ stays within 2e-7 of an 8x finer step)
+    is shrunk to divide the control period, and the control period to divide `t_final`.
+    Saves fall on steps (exact) when the save interval is a multiple of `dt`, as at the
+    defaults; otherwise they are interpolated linearly.
     """
 
     grid: Grid
@@ -136,7 +136,7 @@ class PlaneScenario(eqx.Module):
                 "largest distributed output error, which averaged outputs do not measure"
             )
         self.filter = filter
-        if isinstance(positions, jax.Array | jax.core.Tracer):
+        if isinstance(positions, jax.core.Tracer):  # validated where it was concrete
             self.positions = positions
         else:
             p = check_positions(self.grid, self.shape.radius, positions)
@@ -161,11 +161,15 @@ class PlaneScenario(eqx.Module):
         per_period = max(1, math.ceil(control / dt - 1e-9))
         self.t_final, self.num_saves = float(t_final), num_saves
         self.control_period, self.dt = control, control / per_period
-        # Three fields of the grid's size per stage and the saves' fields dominate memory.
+        # Fields of the grid's size per stage, the saved fields and, for the Kalman gain,
+        # a few covariances of the kept modes dominate memory.
+        kept = 0
+        if filter is not None and filter.gain == "kalman":
+            kept = math.prod(filter.block(self.grid))
         check_memory(
             f"a {self.grid.nx} x {self.grid.ny} planar run",
-            8 * self.grid.n_unknowns * (2 * num_saves + 40),
-            "use a coarser grid or fewer saves",
+            8 * (self.grid.n_unknowns * (2 * num_saves + 40) + 12 * kept**2),
+            "use a coarser grid, fewer saves or fewer Kalman modes",
         )
 
     def steps(self) -> tuple[int, float]:

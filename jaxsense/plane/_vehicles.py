@@ -73,7 +73,9 @@ def braking_cap(v_cmd, p, v, low, high, vehicles: Vehicles, dt):
 
     def allowed(gap):
         gap = jnp.maximum(gap - reach, 0.0)
-        return jnp.minimum(jnp.sqrt(a * gap), gap / (2.0 * dt))
+        # A floor under the root keeps its derivative finite where the gap closes (0 x inf
+        # would be NaN in reverse mode); it changes the cap by at most 1e-15.
+        return jnp.minimum(jnp.sqrt(jnp.maximum(a * gap, 1e-30)), gap / (2.0 * dt))
 
     for axis in (0, 1):
         toward_low = -v_cmd[:, axis]

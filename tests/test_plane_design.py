@@ -1,0 +1,67 @@
+"""Gradient designs in the plane: placements and open-loop paths improve on their starts
+and respect the admissible set; the planned policy's interpolation."""
+
+from types import SimpleNamespace
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsense.plane import (
+    FixedVehicles,
+    Grid,
+    PlaneScenario,
+    PlannedVelocities,
+    optimal_path,
+    optimal_placement,
+    simulate,
+)
+
+BASE = PlaneScenario(
+    Grid(16, 16),
+    positions=((0.45, 0.45), (0.45, 0.6)),
+    t_final=3.0,
+    num_saves=7,
+    policy=FixedVehicles(),
+)
+
+
+def test_planned_velocities_interpolate_between_knots():
+    plan = PlannedVelocities(jnp.array([[[0.0, 0.1]], [[0.2, -0.1]]]), t_final=2.0)
+    model = SimpleNamespace(control_period=jnp.asarray(0.5))
+    y = {"target": jnp.zeros((1, 2))}
+    v, _ = plan.command(model, jnp.asarray(2), None, y)  # t = 1: half way
+    np.testing.assert_allclose(v, [[0.1, 0.0]])
+    v, _ = plan.command(model, jnp.asarray(4), None, y)  # t = 2: the last knot
+    np.testing.assert_allclose(v, [[0.2, -0.1]])
+
+
+@pytest.mark.slow
+def test_optimal_placement_improves_and_stays_admissible():
+    design = optimal_placement(BASE, iterations=6, learning_rate=0.02)
+    history = np.asarray(design.history)
+    assert design.objective < history[0] and design.objective == history.min()
+    p = np.asarray(design.positions)
+    assert p.min() >= 0.1 - 1e-12 and p.max() <= 0.9 + 1e-12
+    assert np.linalg.norm(p[0] - p[1]) >= 0.1 - 1e-12
+    # The design's objective is what a run at the placement gives.
+    run = simulate(PlaneScenario(BASE.grid, positions=p, t_final=3.0, num_saves=7))
+    np.testing.assert_allclose(
+        design.objective, jnp.trapezoid(run.error_norms**2, run.times), rtol=1e-10
+    )
+
+
+@pytest.mark.slow
+def test_optimal_path_improves_on_rest():
+    design = optimal_path(BASE, knots=4, iterations=6)
+    history = np.asarray(design.history)
+    assert design.objective < history[0]  # history[0]: at rest, the fixed vehicles
+    speeds = np.linalg.norm(np.asarray(design.policy.velocities), axis=-1)
+    assert speeds.max() < 0.2
+
+
+def test_bad_design_settings_are_refused():
+    with pytest.raises(ValueError, match="iterations=0 is invalid"):
+        optimal_placement(BASE, iterations=0)
+    with pytest.raises(ValueError, match="knots=1 is invalid"):
+        optimal_path(BASE, knots=1)
