@@ -279,9 +279,10 @@ def _final_cost(positions, policy):
     return jnp.sum(simulate_plane(scenario).error_norms ** 2)
 
 
+@pytest.mark.slow
 def test_directional_derivative_against_central_differences():
-    """The fast tier's gradient check: reverse mode along one direction, Case 2 on a
-    coarse grid (the slow tier checks every entry, and under vmap)."""
+    """Reverse mode along one direction, Case 2 on a coarse grid (and below: every entry,
+    and under vmap)."""
     grid, policy = Grid(16, 16), ErrorGradient(30.0)
 
     def cost(p):
