@@ -179,6 +179,7 @@ def test_blob_is_carried_by_the_wind():
     np.testing.assert_allclose(moved, 2.0 * np.array(wind), atol=0.02)
 
 
+@pytest.mark.slow
 def test_sensor_gram_converges_to_scikit_fem():
     """`(Q u)_i = ∫ c(ξ - s)² u φ_i` against scikit-fem at a 30th-order rule (its own
     error ~1e-5 here: `c²` has kinks in its second derivative). The composite rule
@@ -256,6 +257,7 @@ def test_vehicles_respect_their_limits(policy):
     assert speed_change.max() <= 1.0 * (run.times[1] - run.times[0]) * (1 + 1e-9)
 
 
+@pytest.mark.slow
 def test_fixed_vehicles_stay_and_sensors_reduce_the_error():
     no_sensor = PlaneScenario(
         SMALL,

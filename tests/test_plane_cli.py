@@ -30,6 +30,7 @@ def test_simulate_writes_the_documented_json(cli, tmp_path):
     assert refused.returncode == 2 and "--force" in refused.stderr
 
 
+@pytest.mark.slow
 def test_animate_writes_a_gif_and_figures(cli, tmp_path):
     result = cli("plane", "animate", *SMALL, "--out", str(tmp_path), "--policy", "case1")
     assert result.returncode == 0, result.stderr
@@ -88,6 +89,7 @@ def test_option_defaults_are_the_api_defaults():
     )
 
 
+@pytest.mark.slow
 def test_simulate_with_the_kalman_gain_writes_the_expected_error(cli):
     result = cli(
         "plane",

@@ -118,6 +118,7 @@ def test_truncation_error_falls_as_modes_are_added():
     assert actual[1] < 0.05, actual
 
 
+@pytest.mark.slow
 def test_kalman_and_adjoint_gains_run_and_the_kalman_covariance_shrinks():
     grid = Grid(16, 16)
     runs = {
