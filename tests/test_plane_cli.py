@@ -111,3 +111,12 @@ def test_simulate_with_the_kalman_gain_writes_the_expected_error(cli):
     assert payload["expected_error_l2"][-1] < payload["expected_error_l2"][0]
     refused = cli("plane", "simulate", *SMALL, "--gain", "kalman")
     assert refused.returncode == 2 and "--outputs averaged" in refused.stderr
+
+
+def test_mp4_without_ffmpeg_is_refused_before_the_run(cli, tmp_path, monkeypatch):
+    import shutil
+
+    monkeypatch.setattr(shutil, "which", lambda name: None)
+    result = cli("plane", "animate", *SMALL, "--out", str(tmp_path), "--mp4")
+    assert result.returncode == 2 and "ffmpeg" in result.stderr
+    assert not (tmp_path / "plane_animation.gif").exists()

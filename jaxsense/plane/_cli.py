@@ -235,7 +235,12 @@ def simulate(args: Namespace, out) -> str:
 
 
 def animate(args: Namespace, out) -> str:
+    import shutil
+
     import numpy as np
+
+    if args.mp4 and shutil.which("ffmpeg") is None:  # refused before the run
+        raise ValueError("--mp4 needs ffmpeg on the PATH (the GIF needs only pillow)")
 
     from .. import plot
     from .._io import save_animation
