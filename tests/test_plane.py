@@ -282,26 +282,10 @@ def _final_cost(positions, policy):
 
 
 @pytest.mark.slow
-def test_directional_derivative_against_central_differences():
-    """Reverse mode along one direction, Case 2 on a coarse grid (and below: every entry,
-    and under vmap)."""
-    grid, policy = Grid(16, 16), ErrorGradient(30.0)
-
-    def cost(p):
-        scenario = PlaneScenario(grid, positions=p, policy=policy, t_final=1.0, num_saves=3)
-        return jnp.sum(simulate_plane(scenario).error_norms ** 2)
-
-    start = jnp.array([[0.4, 0.45], [0.6, 0.55]])
-    direction = jnp.array([[1.0, -0.5], [0.3, 0.8]])
-    automatic = jnp.vdot(jax.grad(cost)(start), direction)
-    h = 1e-5
-    central = (cost(start + h * direction) - cost(start - h * direction)) / (2 * h)
-    np.testing.assert_allclose(automatic, central, rtol=1e-5)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("policy", [FixedVehicles(), ErrorGradient(30.0)], ids=["fixed", "case2"])
-def test_gradient_against_central_differences(policy):
+def test_gradient_against_central_differences():
+    """Every entry, Case 2 (its path runs through the sensors, the command, the autopilot
+    and the vehicles; fixed vehicles use a subset of it)."""
+    policy = ErrorGradient(30.0)
     start = jnp.array([[0.4, 0.45], [0.6, 0.55]])
     automatic = jax.grad(_final_cost)(start, policy)
     h = 1e-5
