@@ -61,9 +61,9 @@ def _safe_norm(v, axis=-1, keepdims=False):
 
 def braking_cap(v_cmd, p, v, low, high, vehicles: Vehicles, dt):
     """Cap each vehicle's approach speed to walls and neighbours at `sqrt(a_max · gap)`
-    (and at `gap / (2 dt)`, so that one step never crosses a constraint), where the gap
-    is reduced by one step of travel at the vehicle's present speed (the command acts only
-    from the next step on).
+    (and at `gap / (2 dt)`, so that one control period `dt` never crosses a constraint),
+    where the gap is reduced by one period of travel at the vehicle's present speed (the
+    new command acts only from the next period on).
 
     Returns the capped commands and which vehicles were capped: those brake at full
     `a_max` instead of following their response time."""
@@ -81,9 +81,9 @@ def braking_cap(v_cmd, p, v, low, high, vehicles: Vehicles, dt):
         toward_low = -v_cmd[:, axis]
         allowed_low = allowed(p[:, axis] - low[axis])
         allowed_high = allowed(high[axis] - p[:, axis])
-        v = jnp.where(toward_low > allowed_low, -allowed_low, v_cmd[:, axis])
-        v = jnp.where(v > allowed_high, allowed_high, v)
-        v_cmd = v_cmd.at[:, axis].set(v)
+        component = jnp.where(toward_low > allowed_low, -allowed_low, v_cmd[:, axis])
+        component = jnp.where(component > allowed_high, allowed_high, component)
+        v_cmd = v_cmd.at[:, axis].set(component)
     m = p.shape[0]
     for k in range(m):
         for j in range(m):
