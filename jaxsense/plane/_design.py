@@ -14,11 +14,10 @@ model expects). Gradients run through the whole solve, the vehicles included.
 from __future__ import annotations
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
-import optax
 from jaxtyping import Array, Float
 
+from ..design import _check_iterations, _descend  # the 1D designs' projected Adam
 from ._guidance import FixedVehicles, PlannedVelocities
 from ._simulate import PlaneScenario, simulate
 from ._vehicles import project
@@ -39,42 +38,12 @@ class PlaneDesign(eqx.Module):
     history: Float[Array, " iterations+1"]
 
 
-def _check(iterations, learning_rate):
-    if not isinstance(iterations, int) or iterations < 1:
-        raise ValueError(f"iterations={iterations!r} is invalid: need an integer >= 1")
-    if not learning_rate > 0:
-        raise ValueError(f"learning_rate={learning_rate!r} is invalid: need a value > 0")
-
-
-def _descend(cost, start, iterations, learning_rate, constrain):
-    optimizer = optax.adam(optax.cosine_decay_schedule(learning_rate, iterations))
-    value_and_grad = eqx.filter_jit(jax.value_and_grad(cost))
-
-    @eqx.filter_jit
-    def step(params, state, grads):
-        updates, state = optimizer.update(grads, state, params)
-        return constrain(optax.apply_updates(params, updates)), state
-
-    params, state = start, optimizer.init(start)
-    history, iterates = [], []
-    for _ in range(iterations):
-        value, grads = value_and_grad(params)
-        history.append(value)
-        iterates.append(params)
-        params, state = step(params, state, grads)
-    history.append(eqx.filter_jit(cost)(params))
-    iterates.append(params)
-    history = jnp.stack(history)
-    best = int(jnp.argmin(history))
-    return iterates[best], history
-
-
 def optimal_placement(
     scenario: PlaneScenario, *, iterations: int = 25, learning_rate: float = 0.01
 ) -> PlaneDesign:
     """The best placement of fixed vehicles from `scenario.positions` (projected Adam;
     `learning_rate` in units of length, cosine-decayed)."""
-    _check(iterations, learning_rate)
+    _check_iterations(iterations, learning_rate)
     fixed = eqx.tree_at(lambda s: s.policy, scenario, FixedVehicles())
     r = scenario.shape.support_bound
     low = jnp.array([r, r])
@@ -87,7 +56,7 @@ def optimal_placement(
         return project(p, jnp.zeros_like(p), low, high, scenario.vehicles)[0]
 
     start = jnp.asarray(scenario.positions, float)
-    best, history = _descend(cost, start, iterations, learning_rate, constrain)
+    history, best = _descend(cost, start, iterations, learning_rate, constrain, lambda it: it)
     return PlaneDesign(best, FixedVehicles(), jnp.min(history), history)
 
 
@@ -102,7 +71,7 @@ def optimal_path(
 ) -> PlaneDesign:
     """The best open-loop velocity plan from the scenario's positions (Adam on `u`,
     starting at rest: the fixed vehicles' objective is the history's first entry)."""
-    _check(iterations, learning_rate)
+    _check_iterations(iterations, learning_rate)
     if not isinstance(knots, int) or knots < 2:
         raise ValueError(f"knots={knots!r} is invalid: need an integer >= 2")
 
@@ -110,7 +79,7 @@ def optimal_path(
         return objective(eqx.tree_at(lambda s: s.policy, scenario, planned_velocities(u, scenario)))
 
     start = jnp.zeros((knots, len(scenario.positions), 2))
-    best, history = _descend(cost, start, iterations, learning_rate, lambda u: u)
+    history, best = _descend(cost, start, iterations, learning_rate, lambda u: u, lambda it: it)
     return PlaneDesign(
         jnp.asarray(scenario.positions),
         planned_velocities(best, scenario),
