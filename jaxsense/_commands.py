@@ -612,5 +612,7 @@ COMMANDS = {
     "montecarlo": Command(montecarlo, lambda args: list(MONTECARLO_FILES)),
     "sweep": Command(sweep, lambda args: list(SWEEP_FILES)),
     "plane simulate": Command(plane_cli.simulate, plane_cli.files),
+    "plane montecarlo": Command(plane_cli.montecarlo, plane_cli.files),
+    "plane compare": Command(plane_cli.compare, plane_cli.files),
     "plane animate": Command(plane_cli.animate, plane_cli.files),
 }

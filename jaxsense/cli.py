@@ -1,4 +1,5 @@
-"""Command line: `jaxsense reproduce | compare | simulate | montecarlo | sweep | plane`.
+"""Command line: `jaxsense reproduce | compare | simulate | montecarlo | sweep | plane`
+(`plane simulate | montecarlo | compare | animate`).
 
 A thin layer: the options are data (`_options`), what each subcommand computes and writes
 is `_commands`; here are the parser and the skeleton every subcommand shares (outputs
@@ -174,7 +175,9 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, formatter_class=_Defaults, help=help, description=description)
         o.add_options(p, options)
     plane = sub.add_parser(
-        "plane", help="the plane: a 2D field watched by sensor vehicles (simulate, animate)",
+        "plane",
+        help="the plane: a 2D field watched by sensor vehicles (simulate, montecarlo, "
+        "compare, animate)",
         description="Diffusion-advection on a rectangle, sensor vehicles with speed and "
         "acceleration limits, the paper's laws as their commands (jaxsense.plane).",
     )  # fmt: skip

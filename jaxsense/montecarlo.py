@@ -186,9 +186,26 @@ def run_ensemble(
             factor = _prior_factor(prior)
         scenario = _planned_for(scenario, gain, prior)
     check_ensemble(scenario, runs, chunk_size, gain)
+    fingerprint = scenario if gain is None else (scenario, gain, prior)
+    columns = run_chunks(
+        lambda keys: _batch(scenario, keys, gain, prior, factor),
+        fingerprint,
+        runs=runs,
+        seed=seed,
+        chunk_size=chunk_size,
+        progress=progress,
+        parts=parts,
+    )
+    return Ensemble(scenario.save_times(), *columns)
+
+
+def run_chunks(batch, fingerprint, *, runs, seed, chunk_size, progress, parts) -> list[Array]:
+    """The columns `_FIELDS` of `batch(keys)` over all of an ensemble's keys, in chunks of
+    equal size (the last padded and trimmed: one compilation), each kept under `parts`
+    (when given) as it completes and loaded from there on a later call with the same
+    `fingerprint`, runs, seed and chunk size (see `run_ensemble`)."""
     size = min(chunk_size, runs)
     keys = run_keys(seed, runs)
-    fingerprint = scenario if gain is None else (scenario, gain, prior)
     store = None if parts is None else _ChunkStore(Path(parts), fingerprint, runs, seed, size)
     done = []
     for start in progress(range(0, runs, size)):
@@ -198,12 +215,11 @@ def run_ensemble(
             valid = chunk.shape[0]
             if valid < size:
                 chunk = jnp.concatenate([chunk, keys[: size - valid]])
-            kept = [np.asarray(a[:valid]) for a in _batch(scenario, chunk, gain, prior, factor)]
+            kept = [np.asarray(a[:valid]) for a in batch(chunk)]
             if store is not None:
                 store.save(start, kept)
         done.append(kept)
-    columns = [jnp.asarray(np.concatenate(column)) for column in zip(*done, strict=True)]
-    return Ensemble(scenario.save_times(), *columns)
+    return [jnp.asarray(np.concatenate(column)) for column in zip(*done, strict=True)]
 
 
 class _ChunkStore:

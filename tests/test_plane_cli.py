@@ -1,4 +1,4 @@
-"""`jaxsense plane simulate | animate`, in-process."""
+"""`jaxsense plane simulate | montecarlo | compare | animate`, in-process."""
 
 import json
 
@@ -7,7 +7,7 @@ import pytest
 from PIL import Image
 
 from jaxsense.cli import build_parser
-from jaxsense.plane import ErrorGradient, LargestError, PlaneScenario
+from jaxsense.plane import ErrorGradient, LargestError, PlaneNoise, PlaneScenario
 from jaxsense.plane._cli import scenario
 
 SMALL = ["--grid", "16", "--t-final", "1", "--saves", "5"]
@@ -81,6 +81,9 @@ def test_option_defaults_are_the_api_defaults():
     case1 = scenario(build_parser().parse_args(["plane", "simulate", "--policy", "case1"]))
     assert float(case2.policy.gain) == float(ErrorGradient().gain)
     assert float(case1.policy.period) == float(LargestError().period)
+    noisy = scenario(args, noise=True).noise
+    for name in ("process_intensity", "measurement_intensity", "length_scale"):
+        assert float(getattr(noisy, name)) == float(getattr(PlaneNoise(), name)), name
     assert (ours.grid, ours.t_final, ours.dt, ours.num_saves) == (
         api.grid,
         api.t_final,
@@ -120,3 +123,54 @@ def test_mp4_without_ffmpeg_is_refused_before_the_run(cli, tmp_path, monkeypatch
     result = cli("plane", "animate", *SMALL, "--out", str(tmp_path), "--mp4")
     assert result.returncode == 2 and "ffmpeg" in result.stderr
     assert not (tmp_path / "plane_animation.gif").exists()
+
+
+TINY = ["--grid", "8", "--t-final", "1", "--saves", "5", "--no-progress"]
+
+
+@pytest.mark.slow
+def test_montecarlo_writes_statistics_with_standard_errors(cli, tmp_path):
+    options = [*TINY, "--runs", "4", "--chunk-size", "2", "--policy", "case2"]
+    result = cli("plane", "montecarlo", *options, "--out", str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    payload = json.loads((tmp_path / "plane_montecarlo.json").read_text())
+    assert payload["runs"] == 4 and payload["failures"] == 0
+    assert payload["statistics"]["runs"] == 4 and len(payload["statistics"]["error_mean"]) == 5
+    assert payload["integrated_squared_error_mean"] > 0
+    assert 0 < payload["integrated_squared_error_standard_error"]
+    assert np.shape(payload["statistics"]["position_mean"]) == (5, 2, 2)
+    assert (tmp_path / "plane_montecarlo.png").stat().st_size > 0
+    assert not (tmp_path / "parts").exists()  # finished: the resumable parts are gone
+    assert cli("plane", "montecarlo", *options, "--out", str(tmp_path)).returncode == 2
+
+
+@pytest.mark.slow
+def test_compare_pairs_policies_and_observers_on_the_same_noise(cli, tmp_path):
+    result = cli(
+        "plane", "compare", *TINY, "--runs", "3", "--policies", "fixed", "case1", "designed",
+        "--observers", "distributed", "kalman", "--modes", "3", "3", "--design-iterations", "2",
+        "--out", str(tmp_path),
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    payload = json.loads((tmp_path / "plane_compare.json").read_text())
+    pairs = [(row["policy"], row["observer"]) for row in payload["rows"]]
+    assert pairs == [
+        ("fixed", "distributed"),
+        ("case1", "distributed"),
+        ("designed", "distributed"),
+        ("fixed", "kalman"),
+        ("designed", "kalman"),
+    ]
+    assert (
+        payload["skipped"][0]["policy"] == "case1"
+        and "distributed" in payload["skipped"][0]["reason"]
+    )
+    for row in payload["rows"]:
+        assert row["runs"] == 3 and row["integrated_squared_error_standard_error"] > 0
+        if row["policy"] == "fixed":
+            assert row["difference_from_fixed_mean"] == 0.0
+    designed = payload["rows"][2]
+    assert designed["design_objective"] > 0
+    table = (tmp_path / "plane_compare.md").read_text()
+    assert table.count("\n| ") == 5 + 1  # the header and one line per row
+    assert (tmp_path / "plane_compare.png").stat().st_size > 0

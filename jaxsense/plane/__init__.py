@@ -3,7 +3,8 @@
 `PlaneScenario` holds the model (`Grid`, `PlaneProcess` with a `ConstantWind` or a
 `Swirl`, a `Blob` initial field), the sensors (`RadialSmoothedBox` at `positions`), the
 vehicles' limits (`Vehicles`) and a guidance law (`FixedVehicles`, `LargestError` — Case 1,
-`ErrorGradient` — Case 2); `simulate` runs it and returns a `PlaneTrajectory`.
+`ErrorGradient` — Case 2), optionally a `PlaneFilter` and a `PlaneNoise`; `simulate` runs
+it and returns a `PlaneTrajectory`, `run_ensemble` a Monte Carlo ensemble of noisy runs.
 
 Names load on first use (PEP 562), as in `jaxsense`: the command line imports no JAX
 before it has parsed its arguments.
@@ -12,9 +13,11 @@ before it has parsed its arguments.
 import importlib as _importlib
 
 _HOMES = {
-    "_design": ("PlaneDesign", "optimal_path", "optimal_placement"),
+    "_design": ("PlaneDesign", "optimal_path", "optimal_placement", "receding_horizon"),
     "_filtering": ("PlaneFilter",),
     "_grid": ("ConstantWind", "Grid", "Swirl"),
+    "_montecarlo": ("run_ensemble",),
+    "_noise": ("PlaneNoise",),
     "_guidance": (
         "AbstractPlanePolicy",
         "ErrorGradient",

@@ -1,4 +1,5 @@
-"""`jaxsense plane simulate | animate`: the options (as data, no JAX) and what each writes.
+"""`jaxsense plane simulate | montecarlo | compare | animate`: the options (as data, no
+JAX) and what each writes.
 
 The model options default to the Python API's defaults (`PlaneScenario()` and its parts),
 stated once here for the parser; `tests/test_plane_cli.py` checks that they agree.
@@ -12,10 +13,22 @@ import time
 from argparse import Namespace
 from pathlib import Path
 
-from .._options import FORCE, Option, finite_float, flag, int_at_least, nonnegative_float
+from .._options import (
+    FORCE,
+    NO_PROGRESS,
+    Option,
+    finite_float,
+    flag,
+    int_at_least,
+    nonnegative_float,
+)
 from .._options import positive_float as positive
 
-POLICIES = ("fixed", "case1", "case2", "case2-reversed")
+POLICIES = ("fixed", "case1", "case2", "case2-reversed", "designed", "rhc")
+DESIGNED = ("designed", "rhc")  # planned before the run, from the model alone
+# The observers of `compare`: the paper's distributed outputs with C*, or one averaged
+# output per vehicle with C* or the Kalman gain.
+OBSERVERS = ("distributed", "adjoint", "kalman")
 ANIMATION_FILES = (
     "plane_animation.gif",
     "plane_snapshots.png",
@@ -39,7 +52,9 @@ MODEL = [
     Option("--policy", {
         "choices": POLICIES, "default": "case1",
         "help": "guidance: vehicles at rest, Case 1 (steer to the largest |c e| of the support, "
-        "re-chosen every --switch-period), Case 2 (3.16) as printed, or with the sign reversed"}),
+        "re-chosen every --switch-period), Case 2 (3.16) as printed or with the sign "
+        "reversed, a gradient-designed open-loop path (--knots, --design-iterations) or the "
+        "receding-horizon plan (--update-period, --horizon, --rhc-iterations)"}),
     Option("--positions", {
         "type": point, "nargs": "+", "default": [(0.45, 0.4), (0.45, 0.6)], "metavar": "X,Y",
         "help": "initial vehicle positions (one X,Y per vehicle)"}),
@@ -87,6 +102,30 @@ MODEL = [
                                    "help": "Kalman gain: measurement noise intensity r"}),
     Option("--prior-variance", {"type": nonnegative_float, "default": 1e-2,
                                 "help": "Kalman gain: prior variance p0 of the initial error"}),
+    Option("--knots", {"type": int_at_least(2), "default": 11,
+                       "help": "designed: velocity knots over [0, T]"}),
+    Option("--design-iterations", {"type": int_at_least(1), "default": 20,
+                                   "help": "designed: Adam iterations"}),
+    Option("--update-period", {"type": positive, "default": 1.0,
+                               "help": "rhc: time between re-plans (divides T)"}),
+    Option("--horizon", {"type": positive, "default": 2.0,
+                         "help": "rhc: planning horizon (a multiple of --update-period)"}),
+    Option("--rhc-iterations", {"type": int_at_least(1), "default": 5,
+                                "help": "rhc: Adam iterations per update"}),
+]  # fmt: skip
+NOISE_HELP = (
+    " The runs see process noise of intensity --process-noise (a smooth random field, "
+    "length scale 0.1) and output noise of intensity --measurement-noise (the Kalman gain's "
+    "model is the same noise); designs use the noise-free model only, so the runs are out "
+    "of sample."
+)
+ENSEMBLE = [
+    Option("--runs", {"type": int_at_least(1), "default": 64, "help": "Monte Carlo runs"}),
+    Option("--seed", {"type": int_at_least(0), "default": 0,
+                      "help": "run i uses jax.random.split(key(seed), runs)[i]"}),
+    Option("--chunk-size", {"type": int_at_least(1), "default": 16,
+                            "help": "runs vmapped together"}),
+    NO_PROGRESS,
 ]  # fmt: skip
 
 SUBCOMMANDS = {
@@ -99,6 +138,36 @@ SUBCOMMANDS = {
         [*MODEL,
          Option("--output", {"type": Path, "default": None, "help": "JSON file (default: stdout)"}),
          flag("--force", "overwrite an existing --output")],
+    ),
+    "montecarlo": (
+        "a Monte Carlo ensemble of noisy planar runs",
+        "Run --runs noisy simulations of one planar scenario and write "
+        "plane_montecarlo.json (mean, standard deviation and quantiles of ||e(t)|| and of "
+        "the tracks; the integrated squared error with its standard error) and "
+        "plane_montecarlo.png. Finished chunks are kept: an interrupted run resumes."
+        + NOISE_HELP,
+        [*MODEL, *ENSEMBLE,
+         Option("--out", {"type": Path, "default": Path("plane_montecarlo"),
+                          "help": "output directory (created if missing)"}),
+         FORCE],
+    ),
+    "compare": (
+        "compare guidance laws and observers on the same noise",
+        "Run every --policies x --observers pair on the same --runs noise samples (common "
+        "random numbers) and write plane_compare.json, plane_compare.md (the table: "
+        "integrated squared error and final error with standard errors, and the paired "
+        "difference from the fixed vehicles) and plane_compare.png. Case 1 needs the "
+        "distributed outputs and is skipped with the averaged observers." + NOISE_HELP,
+        [*MODEL, *ENSEMBLE,
+         Option("--policies", {"choices": POLICIES, "nargs": "+", "default": list(POLICIES),
+                               "help": "guidance laws (--policy is ignored)"}),
+         Option("--observers", {"choices": OBSERVERS, "nargs": "+", "default": list(OBSERVERS),
+                                "help": "distributed outputs with C*, or averaged outputs "
+                                "with C* (adjoint) or the Kalman gain (--outputs and --gain "
+                                "are ignored)"}),
+         Option("--out", {"type": Path, "default": Path("plane_compare"),
+                          "help": "output directory (created if missing)"}),
+         FORCE],
     ),
     "animate": (
         "animate one planar run: field, estimate, error and vehicle tracks",
@@ -118,11 +187,17 @@ SUBCOMMANDS = {
 def files(args: Namespace) -> list[str]:
     if args.plane_command == "simulate":
         return [] if args.output is None else [args.output.name]
+    if args.plane_command == "montecarlo":
+        return ["plane_montecarlo.json", "plane_montecarlo.png"]
+    if args.plane_command == "compare":
+        return ["plane_compare.json", "plane_compare.md", "plane_compare.png"]
     return list(ANIMATION_FILES) + (["plane_animation.mp4"] if args.mp4 else [])
 
 
-def scenario(args: Namespace):
-    """The `PlaneScenario` of the options (validated by its constructors)."""
+def scenario(args: Namespace, noise: bool = False):
+    """The `PlaneScenario` of the options (validated by its constructors; a designed
+    policy's vehicles at rest, see `designed`), with `noise` a `PlaneNoise` of the
+    options' intensities."""
     from . import (
         Blob,
         ConstantWind,
@@ -131,6 +206,7 @@ def scenario(args: Namespace):
         Grid,
         LargestError,
         PlaneFilter,
+        PlaneNoise,
         PlaneProcess,
         PlaneScenario,
         RadialSmoothedBox,
@@ -145,6 +221,8 @@ def scenario(args: Namespace):
     wind = ConstantWind(*args.wind) if args.swirl is None else Swirl(args.swirl)
     policy = {
         "fixed": FixedVehicles(),
+        "designed": FixedVehicles(),
+        "rhc": FixedVehicles(),
         "case1": LargestError(period=args.switch_period),
         "case2": ErrorGradient(args.gamma),
         "case2-reversed": ErrorGradient(args.gamma, reverse=True),
@@ -176,11 +254,45 @@ def scenario(args: Namespace):
         t_final=args.t_final,
         dt=args.dt,
         num_saves=args.saves,
+        noise=PlaneNoise(args.process_noise, args.measurement_noise) if noise else None,
     )
 
 
+def designed(args: Namespace, scenario_):
+    """`(scenario, design)`: the scenario with the designed or receding-horizon plan as its
+    policy (from the noise-free model), or unchanged (`design` None) for the other laws."""
+    import equinox as eqx
+
+    from . import optimal_path, receding_horizon
+
+    if args.policy not in DESIGNED:
+        return scenario_, None
+    if args.policy == "designed":
+        design = optimal_path(scenario_, knots=args.knots, iterations=args.design_iterations)
+    else:
+        design = receding_horizon(
+            scenario_,
+            update_period=args.update_period,
+            horizon=args.horizon,
+            iterations=args.rhc_iterations,
+        )
+    return eqx.tree_at(lambda s: s.policy, scenario_, design.policy), design
+
+
+def _design_fields(design) -> dict:
+    if design is None:
+        return {}
+    return {
+        "design": {
+            "objective": float(design.objective),
+            "history": [float(v) for v in design.history],
+            "knot_velocities": design.policy.velocities.tolist(),
+        }
+    }
+
+
 def _config(args: Namespace) -> dict:
-    skip = {"command", "plane_command", "output", "out", "force", "fps", "mp4"}
+    skip = {"command", "plane_command", "output", "out", "force", "fps", "mp4", "no_progress"}
     config = {k: v for k, v in vars(args).items() if k not in skip}
     config["positions"] = [list(p) for p in args.positions]
     config["blob"] = list(args.blob)
@@ -190,8 +302,8 @@ def _config(args: Namespace) -> dict:
 def _run(args: Namespace, save_fields: bool):
     from . import simulate
 
-    scenario_ = scenario(args)
     start = time.perf_counter()
+    scenario_, design = designed(args, scenario(args))
     run = simulate(scenario_, save_fields=save_fields)
     run.error_norms.block_until_ready()
     wall = time.perf_counter() - start
@@ -222,6 +334,7 @@ def _run(args: Namespace, save_fields: bool):
             "succeeded": True,
             "wall_time_s": wall,
         },
+        **_design_fields(design),
     }
     return scenario_, run, payload
 
@@ -265,3 +378,192 @@ def animate(args: Namespace, out) -> str:
         save_animation(out.directory / f"plane_animation{suffix}", animation, args.fps)
     out.json("plane_run.json", payload)
     return f"wrote {', '.join(files(args))} to {out.directory}"
+
+
+def _ensemble(args: Namespace, scenario_, parts, label: str):
+    """The ensemble of `scenario_` and its statistics, with a progress bar."""
+    import sys
+
+    from tqdm import tqdm
+
+    from ..montecarlo import statistics
+    from ._montecarlo import run_ensemble
+
+    bar = tqdm(desc=f"{label} runs", total=args.runs, unit="run", disable=args.no_progress,
+               file=sys.stderr)  # fmt: skip
+
+    def progress(starts):
+        for first in starts:
+            yield first
+            bar.update(min(args.chunk_size, args.runs - first))
+
+    ensemble = run_ensemble(
+        scenario_,
+        runs=args.runs,
+        seed=args.seed,
+        chunk_size=args.chunk_size,
+        progress=progress,
+        parts=parts,
+    )
+    bar.close()
+    return ensemble, statistics(ensemble)
+
+
+def _summary(stats) -> dict:
+    """The scalar results of an ensemble, with standard errors."""
+    import numpy as np
+
+    ok = stats.runs - stats.failures
+    final = stats.error_runs[:, -1]
+    return {
+        "runs": stats.runs,
+        "failures": stats.failures,
+        "integrated_squared_error_mean": float(stats.integrated_squared_error_mean),
+        "integrated_squared_error_standard_error": float(
+            stats.integrated_squared_error_std / np.sqrt(ok)
+        ),
+        "final_error_mean": float(np.nanmean(final)),
+        "final_error_standard_error": float(np.nanstd(final, ddof=1) / np.sqrt(ok))
+        if ok > 1
+        else 0.0,
+    }
+
+
+def montecarlo(args: Namespace, out) -> str:
+    from .. import plot
+
+    start = time.perf_counter()
+    scenario_, design = designed(args, scenario(args, noise=True))
+    _, stats = _ensemble(args, scenario_, out.parts / args.policy, args.policy)
+    wall = time.perf_counter() - start
+    out.json(
+        "plane_montecarlo.json",
+        {
+            "config": _config(args),
+            "statistics": stats.as_dict(),
+            **_summary(stats),
+            **_design_fields(design),
+            "wall_time_s": wall,
+        },
+    )
+    figure, ax = plot.plt.subplots(figsize=(6, 4))
+    _band(ax, stats, args.policy)
+    ax.set_ylabel("‖e(t)‖ (L2)")
+    ax.set_title(f"{args.runs} runs: mean and 5–95 % band")
+    ax.legend()
+    figure.tight_layout()
+    out.figures({"plane_montecarlo.png": figure})
+    return f"wrote {', '.join(files(args))} to {out.directory}"
+
+
+def _band(ax, stats, name: str):
+    from .. import plot
+
+    (line,) = plot.plot_curves(stats.times, {name: stats.error_mean}, ax, legend=False)
+    low, high = stats.quantile_levels.index(0.05), stats.quantile_levels.index(0.95)
+    ax.fill_between(
+        stats.times,
+        stats.error_quantiles[low],
+        stats.error_quantiles[high],
+        color=line.get_color(),
+        alpha=0.2,
+        linewidth=0,
+    )
+
+
+def compare(args: Namespace, out) -> str:
+    import numpy as np
+
+    from .. import plot
+
+    start = time.perf_counter()
+    rows, skipped, curves = [], [], {}
+    for observer in args.observers:
+        args.outputs = "distributed" if observer == "distributed" else "averaged"
+        args.gain = "kalman" if observer == "kalman" else "adjoint"
+        base = {}
+        for policy in args.policies:
+            if policy == "case1" and observer != "distributed":
+                skipped.append({"policy": policy, "observer": observer,
+                                "reason": "Case 1 needs the distributed outputs"})  # fmt: skip
+                continue
+            args.policy = policy
+            scenario_, design = designed(args, scenario(args, noise=True))
+            label = f"{policy}, {observer}"
+            _, stats = _ensemble(args, scenario_, out.parts / f"{policy}-{observer}", label)
+            row = {"policy": policy, "observer": observer, **_summary(stats)}
+            if design is not None:
+                row["design_objective"] = float(design.objective)
+            base[policy] = stats.integrated_squared_error_runs
+            curves[(policy, observer)] = stats
+            rows.append(row)
+        if "fixed" in base:  # paired differences: the same noise in every run
+            for row in rows:
+                if row["observer"] == observer:
+                    diff = base[row["policy"]] - base["fixed"]
+                    ok = np.isfinite(diff)
+                    row["difference_from_fixed_mean"] = float(diff[ok].mean())
+                    row["difference_from_fixed_standard_error"] = (
+                        float(diff[ok].std(ddof=1) / np.sqrt(ok.sum())) if ok.sum() > 1 else 0.0
+                    )
+    wall = time.perf_counter() - start
+    config = _config(args)
+    for name in ("policy", "outputs", "gain"):
+        config.pop(name, None)
+    out.json(
+        "plane_compare.json",
+        {
+            "config": config,
+            "rows": rows,
+            "skipped": skipped,
+            "t": np.asarray(stats_times(curves)).tolist(),
+            "error_mean": {f"{p}, {o}": s.error_mean.tolist() for (p, o), s in curves.items()},
+            "wall_time_s": wall,
+        },
+    )
+    out.text("plane_compare.md", compare_table(rows, args.runs))
+    observers = [o for o in args.observers if any(r["observer"] == o for r in rows)]
+    figure, axes = plot.plt.subplots(
+        1, len(observers), figsize=(5 * len(observers), 4), squeeze=False, sharey=True
+    )
+    labels = {}  # one legend for all panels, below them: the curves stay visible
+    for ax, observer in zip(axes[0], observers, strict=True):
+        means = {p: s.error_mean for (p, o), s in curves.items() if o == observer}
+        lines = plot.plot_curves(stats_times(curves), means, ax, log=True, legend=False)
+        labels.update({line.get_label(): line for line in lines})
+        ax.set_title(f"{observer}: mean of {args.runs} runs")
+    axes[0][0].set_ylabel("‖e(t)‖ (L2)")
+    figure.legend(labels.values(), labels.keys(), loc="lower center", ncol=3, frameon=False)
+    figure.tight_layout(rect=(0, 0.06 * (1 + (len(labels) - 1) // 3), 1, 1))
+    out.figures({"plane_compare.png": figure})
+    return f"wrote {', '.join(files(args))} to {out.directory}"
+
+
+def stats_times(curves: dict):
+    return next(iter(curves.values())).times
+
+
+def compare_table(rows: list[dict], runs: int) -> str:
+    """The comparison as a Markdown table (± one standard error over `runs` runs)."""
+    lines = [
+        f"Mean over {runs} noisy runs ± one standard error; Δ is the paired difference of "
+        "∫‖e‖² dt from the fixed vehicles with the same observer and noise.",
+        "",
+        "| observer | policy | ∫‖e‖² dt | ‖e(T)‖ | Δ ∫‖e‖² dt vs fixed |",
+        "|---|---|---|---|---|",
+    ]
+    for row in rows:
+        diff = (
+            f"{row['difference_from_fixed_mean']:+.3e} ± "
+            f"{row['difference_from_fixed_standard_error']:.1e}"
+            if "difference_from_fixed_mean" in row
+            else "–"
+        )
+        lines.append(
+            f"| {row['observer']} | {row['policy']} | "
+            f"{row['integrated_squared_error_mean']:.4e} ± "
+            f"{row['integrated_squared_error_standard_error']:.1e} | "
+            f"{row['final_error_mean']:.4f} ± {row['final_error_standard_error']:.4f} | "
+            f"{diff} |"
+        )
+    return "\n".join(lines) + "\n"

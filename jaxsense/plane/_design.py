@@ -1,20 +1,32 @@
-"""Gradient designs in the plane (optax): placements of fixed vehicles and open-loop paths.
+"""Gradient designs in the plane (optax): placements, open-loop paths, receding horizon.
 
 The objective is `∫_0^T ‖e‖² dt` of the noise-free run (trapezoid over the saves), or,
 with a Kalman filter, `∫_0^T tr(M P) dt` of its reduced covariance (what the filter's
-model expects). Gradients run through the whole solve, the vehicles included.
+model expects). A scenario's `PlaneNoise` is ignored: designs use the model only, never a
+noise sample, so Monte Carlo runs of a design are out of sample. Gradients run through the
+whole solve, the vehicles included.
 
 - `optimal_placement`: Adam on the positions of fixed vehicles, each step followed by
   the projection onto the admissible set (box and separation, `_vehicles.project`).
 - `optimal_path`: Adam on unconstrained knots `u`; the commanded velocity at a knot is
   `v_max u / sqrt(1 + |u|²)` (inside the speed limit, smooth), interpolated linearly in
   time (`PlannedVelocities`); the autopilot enforces the limits and the separation.
+- `receding_horizon`: the same knots, one per update period, chosen online: at every
+  update `t_k` a few Adam steps on the horizon's `∫_{t_k}^{t_k+H}` move the knots of
+  `(t_k, t_k + H]`, and the first of them is then executed (frozen). Each evaluation
+  re-runs the model from `t = 0` with the executed past frozen, which gives the state at
+  `t_k` exactly (the model is deterministic and the plan open loop) at the price of a
+  whole run per gradient; the plan is what the 1D planner (`jaxsense.plan`) computes.
 """
 
 from __future__ import annotations
 
+import math
+
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import optax
 from jaxtyping import Array, Float
 
 from ..design import _check_iterations, _descend  # the 1D designs' projected Adam
@@ -23,10 +35,21 @@ from ._simulate import PlaneScenario, simulate
 from ._vehicles import project
 
 
-def objective(scenario: PlaneScenario) -> Float[Array, ""]:
-    run = simulate(scenario)
+def noise_free(scenario: PlaneScenario) -> PlaneScenario:
+    """The scenario without its `PlaneNoise` (the model the designs use)."""
+    return eqx.tree_at(lambda s: s.noise, scenario, None, is_leaf=lambda x: x is None)
+
+
+def _squared_norms(scenario: PlaneScenario):
+    run = simulate(noise_free(scenario))
     norms = run.error_norms if run.expected_error_norms is None else run.expected_error_norms
-    return jnp.trapezoid(norms**2, run.times)
+    return run.times, norms**2
+
+
+def objective(scenario: PlaneScenario) -> Float[Array, ""]:
+    """`∫_0^T ‖e‖² dt` of the noise-free run, or `∫_0^T tr(M P) dt` with a Kalman filter."""
+    times, squared = _squared_norms(scenario)
+    return jnp.trapezoid(squared, times)
 
 
 class PlaneDesign(eqx.Module):
@@ -85,4 +108,73 @@ def optimal_path(
         planned_velocities(best, scenario),
         jnp.min(history),
         history,
+    )
+
+
+@eqx.filter_jit
+def _window_value_and_grad(scenario: PlaneScenario, u, start, end):
+    """The objective over `[start, end]` (the save intervals inside it) and its gradient."""
+
+    def cost(u):
+        planned = eqx.tree_at(lambda s: s.policy, scenario, planned_velocities(u, scenario))
+        times, squared = _squared_norms(planned)
+        inside = (times[:-1] >= start - 1e-9) & (times[1:] <= end + 1e-9)
+        return jnp.sum(jnp.where(inside, 0.5 * (squared[1:] + squared[:-1]) * jnp.diff(times), 0))
+
+    return jax.value_and_grad(cost)(u)
+
+
+def receding_horizon(
+    scenario: PlaneScenario,
+    *,
+    update_period: float = 1.0,
+    horizon: float = 2.0,
+    iterations: int = 5,
+    learning_rate: float = 0.2,
+) -> PlaneDesign:
+    """The receding-horizon plan from the scenario's positions (module docstring).
+
+    `update_period` must divide `t_final` and be a multiple of the save interval, and
+    `horizon` a whole number of update periods. `history[k]` is the whole run's objective
+    after update `k` (`0`: at rest); `objective` is the final plan's.
+    """
+    _check_iterations(iterations, learning_rate)
+    t_final = scenario.t_final
+    save_interval = t_final / (scenario.num_saves - 1)
+    for name, value, unit, what in (
+        ("update_period", update_period, save_interval, "the save interval"),
+        ("horizon", horizon, update_period, "update_period"),
+    ):
+        ratio = value / unit if isinstance(value, int | float) and value > 0 else math.nan
+        if not (math.isfinite(ratio) and abs(ratio - round(ratio)) < 1e-9 and ratio >= 1):
+            raise ValueError(f"{name}={value!r} is invalid: need a whole multiple of {what}")
+    updates = t_final / update_period
+    if abs(updates - round(updates)) > 1e-9:
+        raise ValueError(
+            f"update_period={update_period!r} is invalid: need a divisor of t_final={t_final}"
+        )
+    updates, ahead = round(updates), round(horizon / update_period)
+    m = len(scenario.positions)
+    knot = jnp.arange(updates + 1)[:, None, None]
+    u = jnp.zeros((updates + 1, m, 2))
+    optimizer = optax.adam(learning_rate)
+    history = [
+        objective(eqx.tree_at(lambda s: s.policy, scenario, planned_velocities(u, scenario)))
+    ]
+    for k in range(updates):
+        last = min(k + ahead, updates)
+        free = ((knot > k) | (knot == 0)) & (knot <= last)  # knot 0 is free at the first update
+        start, end = jnp.asarray(k * update_period), jnp.asarray(last * update_period)
+        state = optimizer.init(u)
+        for _ in range(iterations):
+            _, grad = _window_value_and_grad(scenario, u, start, end)
+            step, state = optimizer.update(jnp.where(free, grad, 0.0), state, u)
+            u = optax.apply_updates(u, step)
+        u = jnp.where(knot > last, u[last], u)  # warm start: the plan's last knot repeated
+        history.append(
+            objective(eqx.tree_at(lambda s: s.policy, scenario, planned_velocities(u, scenario)))
+        )
+    history = jnp.stack(history)
+    return PlaneDesign(
+        jnp.asarray(scenario.positions), planned_velocities(u, scenario), history[-1], history
     )

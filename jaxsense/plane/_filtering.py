@@ -2,10 +2,11 @@
 
 Measurement model (as for the 1D filters, `docs/optimal_filtering.md`): one averaged
 output per vehicle, `y_k = ∫ c_k x dξ + v_k`, `v` white with intensity `r I`. Process
-noise is a smooth random field, white in time: in the modal (sine) basis of `_grid`
-its modes are independent with intensities `q · g_ij`, `g_ij = exp(-½ ℓ² π² (i²/lx² +
-j²/ly²))` (a squared-exponential spectrum of length scale `ℓ`); the prior of the initial
-error is `p0 · g_ij` on the same modes.
+noise is a smooth random field, white in time, whose L2-orthonormal sine modes are
+independent with intensities `q · g_ij`, `g_ij = exp(-½ ℓ² π² (i²/lx² + j²/ly²))` (a
+squared-exponential spectrum of length scale `ℓ`, `_grid.noise_spectrum`); the prior of
+the initial error is `p0 · g_ij` on the same modes. `PlaneNoise` draws that field and the
+output noise for Monte Carlo runs.
 
 **Why reduced rank.** The full covariance of a 128 x 128 grid has 2.6·10⁸ entries. The
 Kalman–Bucy gain is computed from the Riccati equation restricted to the `Kx x Ky`
@@ -31,7 +32,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from .._checks import check_scalar, float_leaf
-from ._grid import Grid, Kronecker
+from ._grid import Grid, Kronecker, noise_spectrum
 
 GAINS = ("adjoint", "kalman")
 
@@ -39,8 +40,8 @@ GAINS = ("adjoint", "kalman")
 class PlaneFilter(eqx.Module):
     """Averaged outputs and the observer gain: `"adjoint"` (`L = C*`) or `"kalman"` (the
     reduced-rank Kalman–Bucy gain on the `modes = (Kx, Ky)` lowest modes). The noise
-    intensities set the Kalman gain (runs are noise-free: they show what the gain does to
-    the error)."""
+    intensities and the prior are the Kalman gain's model; the noise a run actually sees
+    is the scenario's `PlaneNoise` (none by default)."""
 
     gain: str = eqx.field(static=True, default="kalman")
     modes: tuple[int, int] = eqx.field(static=True, default=(12, 12))
@@ -66,10 +67,8 @@ class PlaneFilter(eqx.Module):
         return min(self.modes[0], grid.nx - 1), min(self.modes[1], grid.ny - 1)
 
     def spectrum(self, grid: Grid) -> Float[Array, "Kx Ky"]:
-        kx, ky = self.block(grid)
-        i = jnp.arange(1, kx + 1)[:, None] / grid.lx
-        j = jnp.arange(1, ky + 1)[None, :] / grid.ly
-        return jnp.exp(-0.5 * (self.length_scale * jnp.pi) ** 2 * (i**2 + j**2))
+        """Modal intensities per unit `q` (and `p0`) on the kept modes."""
+        return noise_spectrum(grid, self.length_scale, self.block(grid))
 
 
 def sine_columns(n: int, k: int) -> np.ndarray:

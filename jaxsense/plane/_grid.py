@@ -111,6 +111,22 @@ class Grid(eqx.Module):
         return function(xs[:, None], ys[None, :])
 
 
+def noise_spectrum(grid: Grid, length_scale, block: tuple[int, int] | None = None) -> Array:
+    """Modal intensities (per unit intensity `q`) of a smooth random field white in time,
+    `w = Σ_ij sqrt(q g_ij) φ_ij dW_ij/dt` with `φ_ij` the L2-orthonormal sine modes of
+    the rectangle and `g_ij = exp(-½ ℓ² π² (i²/lx² + j²/ly²))` (a squared-exponential
+    spectrum of length scale `ℓ`), on the lowest `block` modes (default: all of them).
+
+    The modal coefficients `Z` of `_grid` are those of nodal values, `φ_ij` has
+    coefficient `1 / sqrt(hx hy)` in them: the intensities are `g_ij / (hx hy)`, so that `q`
+    means the same field whatever the grid."""
+    kx, ky = grid.shape if block is None else block
+    i = jnp.arange(1, kx + 1)[:, None] / grid.lx
+    j = jnp.arange(1, ky + 1)[None, :] / grid.ly
+    hx, hy = grid.spacing
+    return jnp.exp(-0.5 * (length_scale * jnp.pi) ** 2 * (i**2 + j**2)) / (hx * hy)
+
+
 def dst(x: Float[Array, "..."]) -> Float[Array, "..."]:
     """Orthonormal DST-I along the last axis (its own inverse), by a real FFT of the
     zero-padded input: `X_k = sqrt(2/(N+1)) Σ_j x_j sin(π j k / (N+1))`, `j, k = 1..N`

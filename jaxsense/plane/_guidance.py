@@ -2,8 +2,9 @@
 
 A policy maps the current error field and vehicle states to a commanded velocity per
 vehicle (and, for Case 1, a held target point); `_vehicles` turns commands into bounded
-accelerations. The noise-free output error is `ε_k = c_k e`; with noise the laws read the
-nominal error `ē` as in 1D (3.9).
+accelerations. `error_nodal` is the error field the estimator can compute: `e` without
+noise, the nominal error `ē = x̄ - x̂` with it (1D: (3.9)); Case 1 reads the measured output
+error `c_k e + d_k ν_k` (`PlaneModel.output_error`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
 from .._checks import check_scalar, float_leaf
+from ._grid import to_nodal
 from ._sensors import sensor_terms
 
 
@@ -37,9 +39,9 @@ class FixedVehicles(AbstractPlanePolicy):
 
 class LargestError(AbstractPlanePolicy):
     """Case 1 (3.5) for vehicles: every `period`, each vehicle's target becomes the point of
-    its support where `|c e|` is largest; in between it steers there at
-    `(target - p) / settle_time` (within the vehicle limits). The period is rounded to a
-    whole number of control periods (`PlaneScenario.control_period`)."""
+    its support where the output error `|c e|` (with noise: as measured) is largest; in
+    between it steers there at `(target - p) / settle_time` (within the vehicle limits).
+    The period is rounded to a whole number of control periods (`PlaneScenario.control_period`)."""
 
     period: Float[ArrayLike, ""]
     settle_time: Float[ArrayLike, ""]
@@ -55,7 +57,10 @@ class LargestError(AbstractPlanePolicy):
     def command(self, model, tick, error_nodal, y):
         p = y["pos"]
         terms = sensor_terms(model.grid, model.shape, p)
-        output = jnp.abs(terms.c * terms.observe(error_nodal))  # (m, P, Q)
+        if model.key is None:
+            output = jnp.abs(terms.c * terms.observe(error_nodal))  # (m, P, Q)
+        else:  # what the vehicles measure: the last period's report
+            output = jnp.abs(model.output_error(terms, to_nodal(y["e"]), y))
         m, n_p, n_q = output.shape
         best = jnp.argmax(output.reshape(m, -1), axis=1)
         px, py = terms.points

@@ -1,11 +1,16 @@
 """Simulation in the plane: the process, the `L = C*` observer and the vehicles together.
 
 The Galerkin system (modal basis of `_grid`) for the true field `x` and the observer error
-`e = x - x̂` (noise-free, `x̂(0) = 0`):
+`e = x - x̂` (`x̂(0) = 0`), noise-free:
 
     M x' = -(a1 K + a3 M) x - Adv x,        M e' = -(a1 K + a3 M) e - Adv e - Q(s) e,
 
-with `Q(s)` the Galerkin form of `C*C` (`_sensors.SensorTerms.gram`). The diffusion is
+with `Q(s)` the Galerkin form of `C*C` (`_sensors.SensorTerms.gram`). With a `PlaneNoise`
+both receive the process noise and `e` the gain times the output noise (`_noise`); the
+run then also carries the process's deviation from its noise-free nominal, `d = x - x̄`
+(same dynamics, driven by the noise alone), because the laws read what the estimator
+can compute, the nominal error `ē = x̄ - x̂ = e - d` (1D: (3.9)), and Case 1 the
+measured output error. The diffusion is
 diagonal in the modal basis and integrated exactly by the exponential RK4 of the 1D engine
 (`DiagonalExponentialRK`, ETDRK4-B); advection, the sensor terms and the vehicles are its
 explicit part. `PlaneStepper` wraps that solver as a diffrax solver and adds the vehicles'
@@ -30,7 +35,8 @@ from .._integrators import DiagonalExponentialRK, DiagonalLinearTerm
 from ._filtering import PlaneFilter, block_outputs, modal_advection
 from ._grid import ConstantWind, Grid, Kronecker, Swirl, to_modal, to_nodal, wind_speed_bound
 from ._guidance import AbstractPlanePolicy, FixedVehicles, LargestError
-from ._sensors import RadialSmoothedBox, check_positions, sensor_terms
+from ._noise import PlaneNoise, process_increment, report_noise
+from ._sensors import RadialNoiseProfile, RadialSmoothedBox, check_positions, sensor_terms
 from ._vehicles import Vehicles, acceleration, braking_cap, check_separation, project
 
 
@@ -108,6 +114,7 @@ class PlaneScenario(eqx.Module):
     num_saves: int = eqx.field(static=True, default=101)
     control_period: float = eqx.field(static=True, default=0.05)
     filter: PlaneFilter | None = None
+    noise: PlaneNoise | None = None
 
     def __init__(
         self,
@@ -122,6 +129,7 @@ class PlaneScenario(eqx.Module):
         num_saves: int = 101,
         control_period: float = 0.05,
         filter: PlaneFilter | None = None,
+        noise: PlaneNoise | None = None,
     ):
         self.grid = Grid(64, 64) if grid is None else grid
         self.process = PlaneProcess() if process is None else process
@@ -136,6 +144,9 @@ class PlaneScenario(eqx.Module):
                 "largest distributed output error, which averaged outputs do not measure"
             )
         self.filter = filter
+        if noise is not None and not isinstance(noise, PlaneNoise):
+            raise TypeError(f"noise={noise!r} is invalid: need None or a PlaneNoise")
+        self.noise = noise
         if isinstance(positions, jax.core.Tracer):  # validated where it was concrete
             self.positions = positions
         else:
@@ -198,6 +209,21 @@ class PlaneModel(eqx.Module):
     filter: PlaneFilter | None = None
     advection_block: Float[Array, "r r"] | None = None  # the Kalman gain's F_r (advection)
     noise_block: Float[Array, " r"] | None = None  # q g on the block's modes
+    key: Array | None = None  # the noise's PRNG key (None: noise-free)
+    process_scale: Float[Array, "Nx Ny"] | None = None  # per-step std of each mode
+    report_scale: Float[Array, ""] | None = None  # std of a period's mean output noise
+    noise_shape: RadialNoiseProfile | None = None  # d(ξ; s) of distributed outputs
+
+    def output_error(self, terms, e, y) -> Float[Array, "m P Q"]:
+        """The distributed output error the vehicles report, `c_k e + d(·; s_k) ν_k`, at
+        their Gauss points (`ν`: the period's output noise, when there is noise)."""
+        error = terms.c * terms.observe(e)
+        if self.key is None:
+            return error
+        px, py = terms.points
+        dx = px[:, :, None] - y["pos"][:, 0, None, None]
+        dy = py[:, None, :] - y["pos"][:, 1, None, None]
+        return error + self.noise_shape(dx, dy) * y["nu"][:, None, None]
 
     def vector_field(self, t, y, args):
         """The explicit part: advection, the sensors' `-Q(s) e`, and the vehicles. The true
@@ -207,13 +233,19 @@ class PlaneModel(eqx.Module):
         terms = sensor_terms(self.grid, self.shape, y["pos"])
         out = {name: jnp.zeros_like(value) for name, value in y.items()}
         if self.filter is None:  # distributed outputs, L = C*: the paper's observer
-            out["e"] = to_modal(-self.wind(e) - terms.gram(e)) / self.mass
+            if self.key is None:
+                correction = terms.gram(e)
+            else:  # C* of the measured output error
+                values = terms.c * terms.weights * self.output_error(terms, e, y)
+                correction = terms.windows.spread(values, e.shape)
+            out["e"] = to_modal(-self.wind(e) - correction) / self.mass
         else:
             out["e"], out_p = self._filtered(e, terms, y)
             if out_p is not None:
                 out["P"] = out_p
-        if "x" in y:
-            out["x"] = to_modal(-self.wind(to_nodal(y["x"]))) / self.mass
+        for name in ("x", "dev"):
+            if name in y:
+                out[name] = to_modal(-self.wind(to_nodal(y[name]))) / self.mass
         out["pos"], out["vel"] = y["vel"], y["accel"]
         return out
 
@@ -222,6 +254,8 @@ class PlaneModel(eqx.Module):
         gain's Riccati rate (its diffusion part is in the linear term)."""
         weights = terms.c * terms.weights
         output_error = jnp.sum(weights * terms.observe(e), axis=(1, 2))  # (m,)
+        if self.key is not None:
+            output_error = output_error + y["nu"]
         if self.filter.gain == "adjoint":  # L = C*: the loads Σ_k c_k ε_k
             load = terms.windows.spread(weights * output_error[:, None, None], e.shape)
             return to_modal(-self.wind(e) - load) / self.mass, None
@@ -243,17 +277,30 @@ class PlaneModel(eqx.Module):
 
         def command(y):
             tick = step // self.steps_per_control
-            v_cmd, target = self.policy.command(self, tick, to_nodal(y["e"]), y)
+            nominal = y["e"] - y["dev"] if "dev" in y else y["e"]
+            v_cmd, target = self.policy.command(self, tick, to_nodal(nominal), y)
             period = self.control_period
             v_cmd, braking = braking_cap(
                 v_cmd, y["pos"], y["vel"], self.low, self.high, self.vehicles, period
             )
             accel = acceleration(v_cmd, y["vel"], self.vehicles, period, braking)
-            return {**y, "accel": accel, "target": target}
+            held = {**y, "accel": accel, "target": target}
+            if self.key is not None:  # the coming period's output noise
+                m = y["pos"].shape[0]
+                held["nu"] = report_noise(self.key, tick, m, self.report_scale, y["nu"].dtype)
+            return held
 
         if self.steps_per_control == 1:
             return command(y)
         return jax.lax.cond(step % self.steps_per_control == 0, command, lambda y: y, y)
+
+    def add_process_noise(self, t0, y):
+        """The step's process-noise increment, on the true field and so on the error."""
+        if self.key is None:
+            return y
+        step = jnp.round(t0 / self.dt).astype(jnp.int32)
+        increment = process_increment(self.key, step, self.process_scale)
+        return {**y, **{k: y[k] + increment for k in ("e", "x", "dev") if k in y}}
 
     def project(self, y):
         p, v, contacts = project(y["pos"], y["vel"], self.low, self.high, self.vehicles)
@@ -264,7 +311,8 @@ class PlaneStepper(diffrax.AbstractSolver):
     """`DiagonalExponentialRK` with the vehicles' sampled-data autopilot around each step.
 
     `args` must be a `PlaneModel`: before the step its `hold` fixes the acceleration (and
-    Case 1 target) for the step; after it, `project` enforces the admissible set. Fixed,
+    Case 1 target) for the step; after it, the process noise is added and `project`
+    enforces the admissible set. Fixed,
     equal steps (`diffrax.ConstantStepSize`).
     """
 
@@ -284,7 +332,7 @@ class PlaneStepper(diffrax.AbstractSolver):
         y1, _, dense, state, result = self.inner.step(
             terms, t0, t1, held, args, solver_state, made_jump
         )
-        y1 = args.project(y1)
+        y1 = args.project(args.add_process_noise(t0, y1))
         return y1, None, dict(y0=held, y1=y1), state, result
 
     def func(self, terms, t0, y0, args):
@@ -322,6 +370,7 @@ class PlaneTrajectory(eqx.Module):
 
 
 def initial_state(scenario: PlaneScenario, with_field: bool = True) -> dict:
+    """The run's state at `t = 0` (modal fields; `nu`, the output noise, with noise)."""
     grid = scenario.grid
     xs, ys = grid.nodes()
     x0 = scenario.process.initial(xs[:, None], ys[None, :], grid.lx, grid.ly)
@@ -329,13 +378,26 @@ def initial_state(scenario: PlaneScenario, with_field: bool = True) -> dict:
     p = jnp.asarray(scenario.positions, dtype=z0.dtype)
     zero = jnp.zeros_like(p)
     state = dict(e=z0, pos=p, vel=zero, accel=zero, target=p, contacts=jnp.zeros(()))
+    if scenario.noise is not None:  # output noise; the process's noise-driven deviation
+        state.update(nu=jnp.zeros(p.shape[0], z0.dtype), dev=jnp.zeros_like(z0))
     return {"x": z0, **state} if with_field else state  # x̂(0) = 0: e(0) = x(0)
 
 
-def model(scenario: PlaneScenario) -> PlaneModel:
+def model(scenario: PlaneScenario, key=None) -> PlaneModel:
     grid = scenario.grid
     r = scenario.shape.radius
     _, dt = scenario.steps()
+    noise = scenario.noise
+    noise_parts = {}
+    if noise is not None:
+        rates = grid.diffusion_rates(scenario.process.diffusion, scenario.process.decay)
+        shape = noise.noise_shape
+        noise_parts = dict(
+            key=key,
+            process_scale=noise.step_scale(grid, rates, dt),
+            report_scale=jnp.sqrt(noise.measurement_intensity / scenario.control_period),
+            noise_shape=RadialNoiseProfile(scenario.shape.radius) if shape is None else shape,
+        )
     return PlaneModel(
         grid=grid,
         shape=scenario.shape,
@@ -349,6 +411,7 @@ def model(scenario: PlaneScenario) -> PlaneModel:
         control_period=jnp.asarray(scenario.control_period),
         steps_per_control=scenario.steps_per_control,
         **_filter_parts(scenario),
+        **noise_parts,
     )
 
 
@@ -366,12 +429,12 @@ def _filter_parts(scenario: PlaneScenario) -> dict:
 
 
 @eqx.filter_jit
-def _simulate(scenario: PlaneScenario, save_fields: bool) -> PlaneTrajectory:
+def _simulate(scenario: PlaneScenario, save_fields: bool, key=None) -> PlaneTrajectory:
     n_steps, dt = scenario.steps()
-    args = model(scenario)
+    args = model(scenario, key)
     rates = scenario.grid.diffusion_rates(scenario.process.diffusion, scenario.process.decay)
     y0 = initial_state(scenario, with_field=save_fields)
-    stiff = {name: rates for name in ("x", "e") if name in y0}
+    stiff = {name: rates for name in ("x", "e", "dev") if name in y0}
     kalman = scenario.filter is not None and scenario.filter.gain == "kalman"
     if kalman:
         kx, ky = scenario.filter.block(scenario.grid)
@@ -437,8 +500,21 @@ def _simulate(scenario: PlaneScenario, save_fields: bool) -> PlaneTrajectory:
     )
 
 
-def simulate(scenario: PlaneScenario, *, save_fields: bool = False) -> PlaneTrajectory:
-    """Run a planar scenario (jit-compiled; `jax.grad` and `jax.vmap` go through it)."""
+def simulate(scenario: PlaneScenario, *, save_fields: bool = False, key=None) -> PlaneTrajectory:
+    """Run a planar scenario (jit-compiled; `jax.grad` and `jax.vmap` go through it).
+
+    With `scenario.noise`, `key` (`jax.random.key(seed)`) draws the noise: the same key
+    gives the same run, and `jax.vmap` over keys gives an ensemble (`plane.run_ensemble`).
+    """
     if not isinstance(scenario, PlaneScenario):
         raise TypeError(f"scenario={type(scenario).__name__} is invalid: need a PlaneScenario")
-    return _simulate(scenario, save_fields)
+    if scenario.noise is None and key is not None:
+        raise ValueError("key was given but scenario.noise is None: the run is noise-free")
+    if scenario.noise is not None:
+        if key is None:
+            raise ValueError(
+                "scenario.noise is set: pass key=jax.random.key(seed) to draw its noise"
+            )
+        if not jax.dtypes.issubdtype(getattr(key, "dtype", None), jax.dtypes.prng_key):
+            raise TypeError(f"key={key!r} is invalid: need a typed key, jax.random.key(seed)")
+    return _simulate(scenario, save_fields, key)

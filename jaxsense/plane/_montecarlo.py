@@ -1,0 +1,82 @@
+"""Monte Carlo ensembles in the plane: one `vmap`ped, chunked batch of noisy runs.
+
+Run `i` of an ensemble with seed `S` uses `jax.random.split(jax.random.key(S), R)[i]`
+(as in 1D, `jaxsense.montecarlo`), so a run is reproducible on its own, an ensemble does
+not depend on the chunk size, and ensembles of different policies with the same seed see
+the same noise (common random numbers: paired differences have small standard errors).
+The result is a `jaxsense.montecarlo.Ensemble` (positions `[runs, k, m, 2]`);
+`jaxsense.montecarlo.statistics` summarises it.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._checks import check_memory
+from ..montecarlo import Ensemble, run_chunks
+from ._simulate import PlaneScenario, _simulate
+
+
+@eqx.filter_jit
+def _batch(scenario: PlaneScenario, keys):
+    def one(key):
+        run = _simulate(scenario, False, key)
+        integrated = jnp.trapezoid(run.error_norms**2, run.times)
+        return run.error_norms, run.sensor_positions, integrated, run.result
+
+    return jax.vmap(one)(keys)
+
+
+def run_ensemble(
+    scenario: PlaneScenario,
+    *,
+    runs: int,
+    seed: int = 0,
+    chunk_size: int = 16,
+    progress: Callable[[Iterable], Iterable] = lambda it: it,
+    parts: str | os.PathLike | None = None,
+) -> Ensemble:
+    """`runs` noisy simulations of `scenario`, vmapped in chunks of `chunk_size`.
+
+    `integrated_squared_error` is `∫_0^T ‖e‖² dt` (trapezoid over the saves). A run whose
+    solve fails is kept with its `result` code. With `parts` (a directory) finished
+    chunks are kept as they complete and an interrupted ensemble resumes from them, bit for
+    bit (as `jaxsense.run_ensemble`).
+    """
+    if not isinstance(scenario, PlaneScenario):
+        raise TypeError(f"scenario={type(scenario).__name__} is invalid: need a PlaneScenario")
+    if scenario.noise is None:
+        raise ValueError("scenario.noise is None: a Monte Carlo ensemble needs a PlaneNoise")
+    if not isinstance(runs, int | np.integer) or runs < 1:
+        raise ValueError(f"runs={runs!r} is invalid: need an integer >= 1")
+    if not isinstance(chunk_size, int | np.integer) or chunk_size < 1:
+        raise ValueError(f"chunk_size={chunk_size!r} is invalid: need an integer >= 1")
+    size = min(chunk_size, runs)
+    grid = scenario.grid
+    # A run's stages hold a few dozen fields; the result keeps every run's norms and paths.
+    check_memory(
+        f"an ensemble of {runs} planar runs in chunks of {size}",
+        8
+        * (
+            size * 60 * grid.n_unknowns
+            + runs * scenario.num_saves * (1 + 6 * len(scenario.positions))
+        ),
+        "reduce the chunk size, the runs or the grid",
+    )
+    columns = run_chunks(
+        lambda keys: _batch(scenario, keys),
+        scenario,
+        runs=runs,
+        seed=seed,
+        chunk_size=size,
+        progress=progress,
+        parts=parts,
+    )
+    times = jnp.linspace(0.0, scenario.t_final, scenario.num_saves)
+    return Ensemble(times, *columns)
