@@ -13,6 +13,15 @@ import tempfile
 from pathlib import Path
 
 
+def _publish(temporary: str, path: Path) -> None:
+    """Give the temporary file the permissions a new file gets here (`mkstemp` makes it
+    private, 0600), then rename it over `path`."""
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(temporary, 0o666 & ~mask)
+    os.replace(temporary, path)
+
+
 def write_bytes(path: Path, data: bytes) -> None:
     """Write `data` to `path` atomically (temporary file in the same directory, renamed)."""
     path = Path(path)
@@ -23,7 +32,7 @@ def write_bytes(path: Path, data: bytes) -> None:
             file.write(data)
             file.flush()
             os.fsync(file.fileno())
-        os.replace(temporary, path)
+        _publish(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
         raise
@@ -66,7 +75,7 @@ def save_animation(path: Path, animation, fps: int) -> None:
     os.close(handle)
     try:
         animation.save(temporary, writer=writer, fps=fps)
-        os.replace(temporary, path)
+        _publish(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
         raise

@@ -70,3 +70,16 @@ def test_unwritable_outputs_are_refused_before_any_compute(tmp_path):
         _io.check_writable_directory("--out", afile / "below")
     _io.check_writable_directory("--out", tmp_path / "new" / "deeper")  # creatable: fine
     assert not (tmp_path / "new").exists()  # and nothing was created by the check
+
+
+def test_results_get_the_permissions_of_any_new_file(tmp_path):
+    """`mkstemp` makes its file private (0600); a result must not stay so."""
+    old = os.umask(0o022)
+    try:
+        _io.write_text(tmp_path / "a.json", "{}\n")
+        assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o644
+        os.umask(0o077)
+        _io.write_text(tmp_path / "b.json", "{}\n")
+        assert (tmp_path / "b.json").stat().st_mode & 0o777 == 0o600
+    finally:
+        os.umask(old)
