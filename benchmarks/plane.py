@@ -4,14 +4,23 @@
   Case 2 reversed), through the public `jaxsense.plane.simulate` (compiled once, then the
   median of 5 runs; batches: of 2, per-step horizons: of 3). Target <= 5 s (aim <= 1 s) on 2 cores.
 - **batch**: 64 scenarios (the 4 vehicles' starting points shifted member by member) in
-  one `jax.vmap`ped call, Case 2 reversed. Target <= 60 s. `per member / single` says how
-  well a batch amortises.
+  one compiled call, Case 2 reversed: `jax.vmap` of all 64, and `jax.lax.map` over
+  vmapped groups of 16 (`batch_size=16`: a group's fields fit the caches better). Target
+  <= 60 s. `per member / single` says how well a batch amortises.
 - **per step**: Case 2 reversed on n x n grids, n = 32 ... 512 (unknowns N = (n-1)^2), as
   the difference of two horizons over their step counts (set-up and the call's fixed
   cost cancel; the step is the default, so it shrinks like h); the log-log slope against
   N (target: O(N log N), a slope of 1 and a little).
+- **work-precision**: the single run (Case 2 reversed and fixed) at steps `τ/k`
+  (`τ = 0.05` the control period, k = 1 … 4) against `τ/16`: the largest deviation of
+  `‖e(t)‖` over the saves relative to its largest value, and the wall time. The step's
+  only choice is this one (the control period fixes the closed loop), so it sets the
+  default: `dt` is the largest divisor of `τ` with an advective CFL number `|a₂| dt / h`
+  of at most 1.25.
 
-Writes `results/plane.json`. Run: `python benchmarks/plane.py` (about 5 minutes here).
+Writes `results/plane.json` and `results/plane_work_precision.png`. Run:
+`python benchmarks/plane.py` (about 12 minutes here; `... plane.py batch` reruns the batch
+section alone).
 """
 
 from __future__ import annotations
@@ -19,6 +28,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -30,6 +40,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxsense import plane  # noqa: E402
+from jaxsense.plane._grid import wind_speed_bound  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 START = ((0.35, 0.35), (0.35, 0.65), (0.65, 0.35), (0.65, 0.65))
@@ -85,16 +96,22 @@ def batch(members=64) -> dict:
 
     batched = jax.jit(jax.vmap(run))
     wall = median_wall(batched, starts, repeats=2)
+    grouped = jax.jit(lambda p: jax.lax.map(run, p, batch_size=16))
+    wall_grouped = median_wall(grouped, starts, repeats=2)
     one = median_wall(jax.jit(run), starts[0])
     print(
-        f"batch of {members}: {wall:.2f} s, {wall / members:.3f} s per member; single {one:.3f} s"
+        f"batch of {members}: vmap {wall:.2f} s, lax.map of 16 {wall_grouped:.2f} s; "
+        f"single {one:.3f} s"
     )
     return {
         "members": members,
         "seconds": wall,
         "per_member_seconds": wall / members,
+        "grouped_16_seconds": wall_grouped,
+        "grouped_16_per_member_seconds": wall_grouped / members,
         "single_seconds": one,
         "per_member_over_single": wall / members / one,
+        "grouped_per_member_over_single": wall_grouped / members / one,
     }
 
 
@@ -120,7 +137,57 @@ def per_step(sizes=(32, 64, 128, 256, 512)) -> dict:
     return {"rows": rows, "slope": slope, f"slope_n_ge_{sizes[-3]}": big}
 
 
+def work_precision(divisions=(1, 2, 3, 4), reference=16) -> dict:
+    rows = []
+    for name in ("case2-reversed", "fixed"):
+        base = scenario(policy=name)
+        tau = base.control_period
+
+        def at(k, base=base, tau=tau):
+            return plane.PlaneScenario(
+                grid=base.grid, positions=START, policy=base.policy, dt=tau / k
+            )
+
+        exact = np.asarray(plane.simulate(at(reference)).error_norms)
+        for k in divisions:
+            s = at(k)
+            norms = np.asarray(plane.simulate(s).error_norms)
+            wall = median_wall(lambda sc: plane.simulate(sc).error_norms, s, repeats=3)
+            cfl = wind_speed_bound(s.process.wind, s.grid) * s.dt / min(s.grid.spacing)
+            error = float(np.max(np.abs(norms - exact)) / np.max(exact))
+            rows.append(
+                {"policy": name, "dt": s.dt, "cfl": cfl, "seconds": wall, "deviation": error}
+            )
+            print(f"{name} dt {s.dt:.4f} (CFL {cfl:.2f}): {wall:.3f} s, deviation {error:.1e}")
+    return {"reference_dt": tau / reference, "rows": rows}
+
+
+def plot_work_precision(result: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, ax = plt.subplots(figsize=(5.5, 4))
+    for name in ("case2-reversed", "fixed"):
+        rows = [r for r in result["rows"] if r["policy"] == name]
+        ax.loglog([r["deviation"] for r in rows], [r["seconds"] for r in rows], "o-", label=name)
+        for r in rows:
+            ax.annotate(f"CFL {r['cfl']:.2f}", (r["deviation"], r["seconds"]), fontsize=7)
+    ax.set_xlabel("largest deviation of ‖e(t)‖ from dt = τ/16, relative")
+    ax.set_ylabel("wall seconds per simulation")
+    ax.set_title("128 x 128, 4 vehicles, T = 10")
+    ax.legend()
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+
+
 def main() -> None:
+    if sys.argv[1:] == ["batch"]:  # rerun the batch section only, into the existing JSON
+        results = json.loads((RESULTS / "plane.json").read_text())
+        results["batch_64"] = batch()
+        (RESULTS / "plane.json").write_text(json.dumps(results, indent=1) + "\n")
+        return
     results = {
         "machine": {
             "platform": platform.platform(),
@@ -131,9 +198,11 @@ def main() -> None:
         "single_128x128_4_vehicles_T10": single(),
         "batch_64": batch(),
         "per_step": per_step(),
+        "work_precision": work_precision(),
     }
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "plane.json").write_text(json.dumps(results, indent=1) + "\n")
+    plot_work_precision(results["work_precision"], RESULTS / "plane_work_precision.png")
 
 
 if __name__ == "__main__":

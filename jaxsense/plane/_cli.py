@@ -85,7 +85,8 @@ MODEL = [
                                "help": "Case 1: period of choosing a new target"}),
     Option("--t-final", {"type": positive, "default": 10.0, "help": "final time T"}),
     Option("--dt", {"type": positive, "default": None,
-                    "help": "time step (default: min(0.05, half the advective CFL step))"}),
+                    "help": "time step, an upper bound (default: the largest divisor of the "
+                    "control period 0.05 with an advective CFL number |a2| dt / h <= 1.25)"}),
     Option("--saves", {"type": int_at_least(2), "default": 101, "help": "saved times"}),
     Option("--outputs", {
         "choices": ("distributed", "averaged"), "default": "distributed",

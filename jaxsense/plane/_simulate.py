@@ -39,6 +39,9 @@ from ._noise import PlaneNoise, process_increment, report_noise
 from ._sensors import RadialNoiseProfile, RadialSmoothedBox, check_positions, sensor_terms
 from ._vehicles import Vehicles, acceleration, braking_cap, check_separation, project
 
+# The default step's advective CFL bound (PlaneScenario): RK4 is stable to about 1.6.
+MAX_CFL = 1.25
+
 
 class Blob(eqx.Module):
     """`x(0) = amplitude · sin(π ξ/lx) sin(π η/ly) · exp(-|ξ - centre|² / (2 width²))`: a
@@ -94,11 +97,12 @@ class PlaneScenario(eqx.Module):
     Time is in two levels. The vehicles' autopilot runs every `control_period` (commands
     held in between: a sampled-data loop, as on a real vehicle); the solver takes `dt`, a
     whole fraction of it, so that refining `dt` converges at the integrator's order to one
-    and the same closed loop. `dt` (an upper bound; default `h / max|a2|`, advective CFL
-    number 1, inside the explicit part's RK4 stability region: |λ dt| <= 2.8 on the
-    imaginary axis against the largest advective eigenvalue `≈ √3 |a2| / h` of `M⁻¹Adv`;
-    on 128², 4 vehicles, fixed or Case 2, ‖e(t)‖ stays within 2e-7 of an 8x finer step)
-    is shrunk to divide the control period, and the control period to divide `t_final`.
+    and the same closed loop. `dt` (an upper bound; default `1.25 h / max|a2|`, an
+    advective CFL number of at most 1.25, inside the explicit part's RK4 stability region:
+    |λ dt| <= 2.8 on the imaginary axis against the largest advective eigenvalue
+    `≈ √3 |a2| / h` of `M⁻¹Adv`, i.e. CFL <= 1.6; the accuracy it buys is measured in
+    `benchmarks/plane.py`'s work-precision section) is shrunk to divide the control
+    period, and the control period to divide `t_final`.
     Saves fall on steps (exact) when the save interval is a multiple of `dt`, as at the
     defaults; otherwise they are interpolated linearly.
     """
@@ -168,7 +172,7 @@ class PlaneScenario(eqx.Module):
         control = float(t_final) / periods
         if dt is None:
             speed = wind_speed_bound(self.process.wind, self.grid)
-            dt = min(self.grid.spacing) / max(speed, 1e-12)
+            dt = MAX_CFL * min(self.grid.spacing) / max(speed, 1e-12)
         per_period = max(1, math.ceil(control / dt - 1e-9))
         self.t_final, self.num_saves = float(t_final), num_saves
         self.control_period, self.dt = control, control / per_period
