@@ -17,7 +17,9 @@ def test_simulate_writes_the_documented_json(cli, tmp_path):
     result = cli("plane", "simulate", *SMALL, "--policy", "case2-reversed")
     assert result.returncode == 0, result.stderr
     payload = json.loads(result.stdout)
-    assert {"config", "t", "error_l2", "sensor_positions", "solver"} <= set(payload)
+    assert {"config", "t", "error_l2", "sensor_positions", "solver", "control_effort"} <= set(
+        payload
+    )
     assert np.shape(payload["sensor_positions"]) == (5, 2, 2)  # [K][m][2]
     assert len(payload["t"]) == len(payload["error_l2"]) == 5
     assert payload["config"]["policy"] == "case2-reversed"

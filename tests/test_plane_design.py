@@ -65,3 +65,34 @@ def test_bad_design_settings_are_refused():
         optimal_placement(BASE, iterations=0)
     with pytest.raises(ValueError, match="knots=1 is invalid"):
         optimal_path(BASE, knots=1)
+
+
+def test_control_effort_is_the_exact_integral_of_the_held_accelerations():
+    plan = PlannedVelocities(jnp.array([[[0.2, 0.0]], [[-0.1, 0.15]]]), t_final=1.0)
+    scenario = PlaneScenario(
+        Grid(8, 8), positions=((0.5, 0.5),), policy=plan, t_final=1.0, dt=0.05, num_saves=21
+    )
+    run = simulate(scenario)  # every step saved: a save holds the step's acceleration
+    held = np.sum(np.asarray(run.accelerations) ** 2, axis=(1, 2))
+    expected = np.concatenate([[0.0], np.cumsum(held[1:]) * 0.05])
+    np.testing.assert_allclose(run.control_effort, expected, rtol=1e-12, atol=1e-15)
+    assert expected[-1] > 0
+    rest = simulate(PlaneScenario(Grid(8, 8), positions=((0.5, 0.5),), t_final=1.0))
+    assert np.all(np.asarray(rest.control_effort) == 0)
+
+
+@pytest.mark.slow
+def test_a_mobility_cost_buys_a_cheaper_path():
+    small = PlaneScenario(Grid(8, 8), positions=((0.45, 0.45),), t_final=2.0, num_saves=5)
+    free = optimal_path(small, knots=3, iterations=12)
+    thrifty = optimal_path(small, knots=3, iterations=12, mobility_cost=5e-4)
+
+    def effort(design):
+        planned = PlaneScenario(
+            small.grid, positions=small.positions, policy=design.policy, t_final=2.0, num_saves=5
+        )
+        return float(simulate(planned).control_effort[-1])
+
+    assert 0 < effort(thrifty) < effort(free)
+    with pytest.raises(ValueError, match="mobility_cost=-1"):
+        optimal_path(small, mobility_cost=-1.0)

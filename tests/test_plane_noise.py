@@ -90,6 +90,7 @@ def test_the_same_key_gives_the_same_run_and_vmap_matches_single_runs():
         (lambda: _scenario(noise=1e-3), "noise=0.001 is invalid"),
         (lambda: receding_horizon(_scenario(), update_period=0.3), "update_period"),
         (lambda: receding_horizon(_scenario(), horizon=0.5), "horizon"),
+        (lambda: receding_horizon(_scenario(), mobility_cost=-1.0), "mobility_cost"),
     ],
 )
 def test_bad_input_is_refused_with_a_clear_message(build, match):

@@ -113,6 +113,9 @@ MODEL = [
                          "help": "rhc: planning horizon (a multiple of --update-period)"}),
     Option("--rhc-iterations", {"type": int_at_least(1), "default": 5,
                                 "help": "rhc: Adam iterations per update"}),
+    Option("--mobility-cost", {"type": nonnegative_float, "default": 0.0,
+                               "help": "designed, rhc: weight of the vehicles' effort "
+                               "∫ Σ|u|² dt (u: acceleration) added to ∫‖e‖² dt"}),
 ]  # fmt: skip
 NOISE_HELP = (
     " The runs see process noise of intensity --process-noise (a smooth random field, "
@@ -133,7 +136,8 @@ SUBCOMMANDS = {
     "simulate": (
         "run one planar simulation and write JSON",
         "Run one simulation in the plane and write JSON with config, t, error_l2, "
-        "sensor_positions ([K][m][2]), velocities, expected_error_l2 (Kalman gain: "
+        "sensor_positions ([K][m][2]), velocities, control_effort (∫ Σ|u|² dt so far), "
+        "expected_error_l2 (Kalman gain: "
         "sqrt(tr(M P)) of its reduced covariance) and solver statistics (to stdout without "
         "--output).",
         [*MODEL,
@@ -269,13 +273,19 @@ def designed(args: Namespace, scenario_):
     if args.policy not in DESIGNED:
         return scenario_, None
     if args.policy == "designed":
-        design = optimal_path(scenario_, knots=args.knots, iterations=args.design_iterations)
+        design = optimal_path(
+            scenario_,
+            knots=args.knots,
+            iterations=args.design_iterations,
+            mobility_cost=args.mobility_cost,
+        )
     else:
         design = receding_horizon(
             scenario_,
             update_period=args.update_period,
             horizon=args.horizon,
             iterations=args.rhc_iterations,
+            mobility_cost=args.mobility_cost,
         )
     return eqx.tree_at(lambda s: s.policy, scenario_, design.policy), design
 
@@ -320,6 +330,7 @@ def _run(args: Namespace, save_fields: bool):
         "error_l2": run.error_norms.tolist(),
         "sensor_positions": run.sensor_positions.tolist(),
         "velocities": run.velocities.tolist(),
+        "control_effort": run.control_effort.tolist(),
         **(
             {}
             if run.expected_error_norms is None

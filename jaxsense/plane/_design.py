@@ -2,9 +2,10 @@
 
 The objective is `∫_0^T ‖e‖² dt` of the noise-free run (trapezoid over the saves), or,
 with a Kalman filter, `∫_0^T tr(M P) dt` of its reduced covariance (what the filter's
-model expects). A scenario's `PlaneNoise` is ignored: designs use the model only, never a
-noise sample, so Monte Carlo runs of a design are out of sample. Gradients run through the
-whole solve, the vehicles included.
+model expects), plus `mobility_cost · ∫_0^T Σ_k |u_k|² dt`, the vehicles' accelerations'
+energy (`PlaneTrajectory.control_effort`; zero by default). A scenario's `PlaneNoise` is
+ignored: designs use the model only, never a noise sample, so Monte Carlo runs of a
+design are out of sample. Gradients run through the whole solve, the vehicles included.
 
 - `optimal_placement`: Adam on the positions of fixed vehicles, each step followed by
   the projection onto the admissible set (box and separation, `_vehicles.project`).
@@ -40,16 +41,23 @@ def noise_free(scenario: PlaneScenario) -> PlaneScenario:
     return eqx.tree_at(lambda s: s.noise, scenario, None, is_leaf=lambda x: x is None)
 
 
-def _squared_norms(scenario: PlaneScenario):
+def _costs(scenario: PlaneScenario):
+    """The save times, the squared error norms there and the control effort so far."""
     run = simulate(noise_free(scenario))
     norms = run.error_norms if run.expected_error_norms is None else run.expected_error_norms
-    return run.times, norms**2
+    return run.times, norms**2, run.control_effort
 
 
-def objective(scenario: PlaneScenario) -> Float[Array, ""]:
-    """`∫_0^T ‖e‖² dt` of the noise-free run, or `∫_0^T tr(M P) dt` with a Kalman filter."""
-    times, squared = _squared_norms(scenario)
-    return jnp.trapezoid(squared, times)
+def objective(scenario: PlaneScenario, mobility_cost=0.0) -> Float[Array, ""]:
+    """`∫_0^T ‖e‖² dt` of the noise-free run (`∫_0^T tr(M P) dt` with a Kalman filter)
+    plus `mobility_cost · ∫_0^T Σ_k |u_k|² dt`."""
+    times, squared, effort = _costs(scenario)
+    return jnp.trapezoid(squared, times) + mobility_cost * effort[-1]
+
+
+def _check_mobility_cost(mobility_cost) -> None:
+    if not (isinstance(mobility_cost, int | float) and 0 <= mobility_cost < math.inf):
+        raise ValueError(f"mobility_cost={mobility_cost!r} is invalid: need a finite number >= 0")
 
 
 class PlaneDesign(eqx.Module):
@@ -90,16 +98,23 @@ def planned_velocities(controls, scenario: PlaneScenario) -> PlannedVelocities:
 
 
 def optimal_path(
-    scenario: PlaneScenario, *, knots: int = 11, iterations: int = 30, learning_rate: float = 0.2
+    scenario: PlaneScenario,
+    *,
+    knots: int = 11,
+    iterations: int = 30,
+    learning_rate: float = 0.2,
+    mobility_cost: float = 0.0,
 ) -> PlaneDesign:
     """The best open-loop velocity plan from the scenario's positions (Adam on `u`,
     starting at rest: the fixed vehicles' objective is the history's first entry)."""
     _check_iterations(iterations, learning_rate)
+    _check_mobility_cost(mobility_cost)
     if not isinstance(knots, int) or knots < 2:
         raise ValueError(f"knots={knots!r} is invalid: need an integer >= 2")
 
     def cost(u):
-        return objective(eqx.tree_at(lambda s: s.policy, scenario, planned_velocities(u, scenario)))
+        planned = eqx.tree_at(lambda s: s.policy, scenario, planned_velocities(u, scenario))
+        return objective(planned, mobility_cost)
 
     start = jnp.zeros((knots, len(scenario.positions), 2))
     history, best = _descend(cost, start, iterations, learning_rate, lambda u: u, lambda it: it)
@@ -112,14 +127,15 @@ def optimal_path(
 
 
 @eqx.filter_jit
-def _window_value_and_grad(scenario: PlaneScenario, u, start, end):
+def _window_value_and_grad(scenario: PlaneScenario, u, start, end, mobility_cost):
     """The objective over `[start, end]` (the save intervals inside it) and its gradient."""
 
     def cost(u):
         planned = eqx.tree_at(lambda s: s.policy, scenario, planned_velocities(u, scenario))
-        times, squared = _squared_norms(planned)
+        times, squared, effort = _costs(planned)
         inside = (times[:-1] >= start - 1e-9) & (times[1:] <= end + 1e-9)
-        return jnp.sum(jnp.where(inside, 0.5 * (squared[1:] + squared[:-1]) * jnp.diff(times), 0))
+        error = 0.5 * (squared[1:] + squared[:-1]) * jnp.diff(times)
+        return jnp.sum(jnp.where(inside, error + mobility_cost * jnp.diff(effort), 0.0))
 
     return jax.value_and_grad(cost)(u)
 
@@ -131,6 +147,7 @@ def receding_horizon(
     horizon: float = 2.0,
     iterations: int = 5,
     learning_rate: float = 0.2,
+    mobility_cost: float = 0.0,
 ) -> PlaneDesign:
     """The receding-horizon plan from the scenario's positions (module docstring).
 
@@ -139,6 +156,7 @@ def receding_horizon(
     after update `k` (`0`: at rest); `objective` is the final plan's.
     """
     _check_iterations(iterations, learning_rate)
+    _check_mobility_cost(mobility_cost)
     t_final = scenario.t_final
     save_interval = t_final / (scenario.num_saves - 1)
     for name, value, unit, what in (
@@ -158,22 +176,23 @@ def receding_horizon(
     knot = jnp.arange(updates + 1)[:, None, None]
     u = jnp.zeros((updates + 1, m, 2))
     optimizer = optax.adam(learning_rate)
-    history = [
-        objective(eqx.tree_at(lambda s: s.policy, scenario, planned_velocities(u, scenario)))
-    ]
+
+    def whole(u):
+        planned = eqx.tree_at(lambda s: s.policy, scenario, planned_velocities(u, scenario))
+        return objective(planned, mobility_cost)
+
+    history = [whole(u)]
     for k in range(updates):
         last = min(k + ahead, updates)
         free = ((knot > k) | (knot == 0)) & (knot <= last)  # knot 0 is free at the first update
         start, end = jnp.asarray(k * update_period), jnp.asarray(last * update_period)
         state = optimizer.init(u)
         for _ in range(iterations):
-            _, grad = _window_value_and_grad(scenario, u, start, end)
+            _, grad = _window_value_and_grad(scenario, u, start, end, jnp.asarray(mobility_cost))
             step, state = optimizer.update(jnp.where(free, grad, 0.0), state, u)
             u = optax.apply_updates(u, step)
         u = jnp.where(knot > last, u[last], u)  # warm start: the plan's last knot repeated
-        history.append(
-            objective(eqx.tree_at(lambda s: s.policy, scenario, planned_velocities(u, scenario)))
-        )
+        history.append(whole(u))
     history = jnp.stack(history)
     return PlaneDesign(
         jnp.asarray(scenario.positions), planned_velocities(u, scenario), history[-1], history

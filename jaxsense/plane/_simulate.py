@@ -251,6 +251,7 @@ class PlaneModel(eqx.Module):
             if name in y:
                 out[name] = to_modal(-self.wind(to_nodal(y[name]))) / self.mass
         out["pos"], out["vel"] = y["vel"], y["accel"]
+        out["effort"] = jnp.sum(y["accel"] ** 2)  # held over the step: integrated exactly
         return out
 
     def _filtered(self, e, terms, y):
@@ -349,6 +350,8 @@ class PlaneTrajectory(eqx.Module):
     `error_norms[j] = ‖e(t_j)‖_L2`; `states` and `errors` are nodal fields at the interior
     nodes (`None` unless `simulate(..., save_fields=True)`); `contacts` counts the vehicles
     moved by the last-resort projection over the run (`_vehicles`).
+    `control_effort[j]` is the vehicles' mobility cost so far, `∫_0^{t_j} Σ_k |u_k|² dt`
+    with `u_k` the acceleration (the double integrator's input), exact.
     `expected_error_norms` is `sqrt(tr(M P))` of the Kalman gain's reduced covariance (the
     error the filter's model expects; `None` for other gains), `final_covariance` its
     `P_r(T)` on the block's modes (row-major `(i, j)`).
@@ -359,6 +362,7 @@ class PlaneTrajectory(eqx.Module):
     sensor_positions: Float[Array, "k m 2"]
     velocities: Float[Array, "k m 2"]
     accelerations: Float[Array, "k m 2"]
+    control_effort: Float[Array, " k"]
     states: Float[Array, "k Nx Ny"] | None
     errors: Float[Array, "k Nx Ny"] | None
     expected_error_norms: Float[Array, " k"] | None
@@ -381,7 +385,9 @@ def initial_state(scenario: PlaneScenario, with_field: bool = True) -> dict:
     z0 = to_modal(x0)
     p = jnp.asarray(scenario.positions, dtype=z0.dtype)
     zero = jnp.zeros_like(p)
-    state = dict(e=z0, pos=p, vel=zero, accel=zero, target=p, contacts=jnp.zeros(()))
+    state = dict(
+        e=z0, pos=p, vel=zero, accel=zero, target=p, contacts=jnp.zeros(()), effort=jnp.zeros(())
+    )
     if scenario.noise is not None:  # output noise; the process's noise-driven deviation
         state.update(nu=jnp.zeros(p.shape[0], z0.dtype), dev=jnp.zeros_like(z0))
     return {"x": z0, **state} if with_field else state  # x̂(0) = 0: e(0) = x(0)
@@ -459,6 +465,7 @@ def _simulate(scenario: PlaneScenario, save_fields: bool, key=None) -> PlaneTraj
             vel=y["vel"],
             accel=y["accel"],
             contacts=y["contacts"],
+            effort=y["effort"],
         )
         if save_fields:
             out["x"], out["e"] = to_nodal(y["x"]), to_nodal(y["e"])
@@ -493,6 +500,7 @@ def _simulate(scenario: PlaneScenario, save_fields: bool, key=None) -> PlaneTraj
         sensor_positions=ys["pos"],
         velocities=ys["vel"],
         accelerations=ys["accel"],
+        control_effort=ys["effort"],
         states=ys.get("x"),
         errors=ys.get("e"),
         expected_error_norms=ys.get("expected"),
