@@ -1,23 +1,14 @@
-"""Test configuration: float64 everywhere, before any array is created, and compiled
-programs kept between runs."""
+"""Test configuration: float64 everywhere, before any array is created."""
 
-import os
 import subprocess
-from pathlib import Path
 
 import jax
 import pytest
 
 jax.config.update("jax_enable_x64", True)
-# Compilation dominates the suite's time. XLA's programs persist on disk (JAX's persistent
-# compilation cache), so a second run, and CI's slow tier after its fast one, reuse those
-# of every shape compiled before. JAX_COMPILATION_CACHE_DIR moves the cache.
-_CACHE = Path(__file__).resolve().parents[1] / ".jax_cache"
-jax.config.update(
-    "jax_compilation_cache_dir", os.environ.get("JAX_COMPILATION_CACHE_DIR", str(_CACHE))
-)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
-jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+# No persistent compilation cache: JAX (0.10.2 here) writes no entry for a program with
+# host callbacks, and every solve has them (equinox's runtime checks, eqx.error_if, inside
+# diffrax). Measured: a whole fast tier left 104 small entries (2 MB), none of the solves.
 
 import matplotlib  # noqa: E402
 

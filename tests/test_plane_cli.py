@@ -132,7 +132,8 @@ TINY = ["--grid", "8", "--t-final", "1", "--saves", "5", "--no-progress"]
 
 @pytest.mark.slow
 def test_montecarlo_writes_statistics_with_standard_errors(cli, tmp_path):
-    options = [*TINY, "--runs", "4", "--chunk-size", "2", "--policy", "case2"]
+    options = [*TINY, "--runs", "4", "--chunk-size", "2", "--policy", "designed"]
+    options += ["--knots", "3", "--design-iterations", "2"]
     result = cli("plane", "montecarlo", *options, "--out", str(tmp_path))
     assert result.returncode == 0, result.stderr
     payload = json.loads((tmp_path / "plane_montecarlo.json").read_text())
@@ -141,6 +142,8 @@ def test_montecarlo_writes_statistics_with_standard_errors(cli, tmp_path):
     assert payload["integrated_squared_error_mean"] > 0
     assert 0 < payload["integrated_squared_error_standard_error"]
     assert np.shape(payload["statistics"]["position_mean"]) == (5, 2, 2)
+    design = payload["design"]  # planned from the noise-free model, before the runs
+    assert len(design["history"]) == 3 and np.shape(design["knot_velocities"]) == (3, 2, 2)
     assert (tmp_path / "plane_montecarlo.png").stat().st_size > 0
     assert not (tmp_path / "parts").exists()  # finished: the resumable parts are gone
     assert cli("plane", "montecarlo", *options, "--out", str(tmp_path)).returncode == 2
@@ -149,30 +152,24 @@ def test_montecarlo_writes_statistics_with_standard_errors(cli, tmp_path):
 @pytest.mark.slow
 def test_compare_pairs_policies_and_observers_on_the_same_noise(cli, tmp_path):
     result = cli(
-        "plane", "compare", *TINY, "--runs", "3", "--policies", "fixed", "case1", "designed",
-        "--observers", "distributed", "kalman", "--modes", "3", "3", "--design-iterations", "2",
-        "--out", str(tmp_path),
+        "plane", "compare", *TINY, "--runs", "3", "--policies", "fixed", "case1",
+        "--observers", "distributed", "kalman", "--modes", "3", "3", "--out", str(tmp_path),
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     payload = json.loads((tmp_path / "plane_compare.json").read_text())
     pairs = [(row["policy"], row["observer"]) for row in payload["rows"]]
-    assert pairs == [
-        ("fixed", "distributed"),
-        ("case1", "distributed"),
-        ("designed", "distributed"),
-        ("fixed", "kalman"),
-        ("designed", "kalman"),
-    ]
-    assert (
-        payload["skipped"][0]["policy"] == "case1"
-        and "distributed" in payload["skipped"][0]["reason"]
-    )
+    assert pairs == [("fixed", "distributed"), ("case1", "distributed"), ("fixed", "kalman")]
+    skipped = payload["skipped"]
+    assert [(s["policy"], s["observer"]) for s in skipped] == [("case1", "kalman")]
+    assert "distributed" in skipped[0]["reason"]
     for row in payload["rows"]:
         assert row["runs"] == 3 and row["integrated_squared_error_standard_error"] > 0
-        if row["policy"] == "fixed":
-            assert row["difference_from_fixed_mean"] == 0.0
-    designed = payload["rows"][2]
-    assert designed["design_objective"] > 0
+    fixed, case1 = payload["rows"][0], payload["rows"][1]
+    assert fixed["difference_from_fixed_mean"] == 0.0
+    paired = case1["difference_from_fixed_mean"]
+    assert paired == pytest.approx(
+        case1["integrated_squared_error_mean"] - fixed["integrated_squared_error_mean"]
+    )
     table = (tmp_path / "plane_compare.md").read_text()
-    assert table.count("\n| ") == 5 + 1  # the header and one line per row
+    assert table.count("\n| ") == 3 + 1  # the header and one line per row
     assert (tmp_path / "plane_compare.png").stat().st_size > 0
