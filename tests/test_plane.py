@@ -129,6 +129,7 @@ def test_gaussian_converges_at_second_order():
     assert np.all(orders > 1.8), (errors, orders)
 
 
+@pytest.mark.slow
 def test_separable_field_reproduces_the_1d_engine():
     """`x(0) = X(ξ) sin(π η)` with wind along ξ stays `X(ξ, t) · sin(π η)`: the first
     discrete sine vector along η is exact, with the rate `a1 κ₁/μ₁`. Its ξ-profile must be

@@ -67,6 +67,7 @@ def test_bad_design_settings_are_refused():
         optimal_path(BASE, knots=1)
 
 
+@pytest.mark.slow
 def test_control_effort_is_the_exact_integral_of_the_held_accelerations():
     plan = PlannedVelocities(jnp.array([[[0.2, 0.0]], [[-0.1, 0.15]]]), t_final=1.0)
     scenario = PlaneScenario(

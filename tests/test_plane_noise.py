@@ -50,23 +50,24 @@ def _assert_silent_noise_changes_nothing(policy, filter_):
     np.testing.assert_allclose(b.sensor_positions, a.sensor_positions, atol=1e-12)
 
 
-def test_zero_intensities_give_the_noise_free_run():
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "policy, gain",
+    [
+        (ErrorGradient(), None),
+        (LargestError(), None),
+        (ErrorGradient(reverse=True), "adjoint"),
+        (ErrorGradient(reverse=True), "kalman"),
+    ],
+)
+def test_zero_intensities_give_the_noise_free_run(policy, gain):
     """Every noise path (process, output reports, the nominal error the laws read) with
     zero intensities changes nothing: the noisy run is the noise-free one."""
-    _assert_silent_noise_changes_nothing(ErrorGradient(), None)
+    filter_ = None if gain is None else PlaneFilter(gain, modes=(4, 4))
+    _assert_silent_noise_changes_nothing(policy, filter_)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("gain", ["kalman", "adjoint", None])
-def test_zero_intensities_give_the_noise_free_run_for_every_observer(gain):
-    if gain is None:
-        _assert_silent_noise_changes_nothing(LargestError(), None)
-    else:
-        _assert_silent_noise_changes_nothing(
-            ErrorGradient(reverse=True), PlaneFilter(gain, modes=(4, 4))
-        )
-
-
 def test_the_same_key_gives_the_same_run_and_vmap_matches_single_runs():
     scenario = _scenario(policy=ErrorGradient(), noise=PlaneNoise())
     keys = _keys(2)
