@@ -172,10 +172,7 @@ def run_ensemble(
     """
     if scenario.noise is None:
         raise ValueError("scenario.noise is None: a Monte Carlo ensemble needs noise")
-    if not isinstance(runs, int | np.integer) or runs < 1:
-        raise ValueError(f"runs={runs!r} is invalid: need an integer >= 1")
-    if not isinstance(chunk_size, int | np.integer) or chunk_size < 1:
-        raise ValueError(f"chunk_size={chunk_size!r} is invalid: need an integer >= 1")
+    check_counts(runs, chunk_size)
     if prior is not None and gain is None:
         raise ValueError("prior is invalid without a gain: give gain=jaxsense.Gain(...)")
     factor = None
@@ -197,6 +194,13 @@ def run_ensemble(
         parts=parts,
     )
     return Ensemble(scenario.save_times(), *columns)
+
+
+def check_counts(runs, chunk_size) -> None:
+    """Raise `ValueError` unless the run count and chunk size are integers >= 1."""
+    for name, value in (("runs", runs), ("chunk_size", chunk_size)):
+        if not isinstance(value, int | np.integer) or value < 1:
+            raise ValueError(f"{name}={value!r} is invalid: need an integer >= 1")
 
 
 def run_chunks(batch, fingerprint, *, runs, seed, chunk_size, progress, parts) -> list[Array]:

@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import optax
 from jaxtyping import Array, Float
 
+from .._checks import check_scalar
 from ..design import _check_iterations, _descend  # the 1D designs' projected Adam
 from ._guidance import FixedVehicles, PlannedVelocities
 from ._simulate import PlaneScenario, simulate
@@ -55,9 +56,9 @@ def objective(scenario: PlaneScenario, mobility_cost=0.0) -> Float[Array, ""]:
     return jnp.trapezoid(squared, times) + mobility_cost * effort[-1]
 
 
-def _check_mobility_cost(mobility_cost) -> None:
-    if not (isinstance(mobility_cost, int | float) and 0 <= mobility_cost < math.inf):
-        raise ValueError(f"mobility_cost={mobility_cost!r} is invalid: need a finite number >= 0")
+def _planned(scenario: PlaneScenario, controls) -> PlaneScenario:
+    """The scenario following the plan of the unconstrained controls."""
+    return eqx.tree_at(lambda s: s.policy, scenario, planned_velocities(controls, scenario))
 
 
 class PlaneDesign(eqx.Module):
@@ -108,13 +109,12 @@ def optimal_path(
     """The best open-loop velocity plan from the scenario's positions (Adam on `u`,
     starting at rest: the fixed vehicles' objective is the history's first entry)."""
     _check_iterations(iterations, learning_rate)
-    _check_mobility_cost(mobility_cost)
+    check_scalar("mobility_cost", mobility_cost, nonnegative=True)
     if not isinstance(knots, int) or knots < 2:
         raise ValueError(f"knots={knots!r} is invalid: need an integer >= 2")
 
     def cost(u):
-        planned = eqx.tree_at(lambda s: s.policy, scenario, planned_velocities(u, scenario))
-        return objective(planned, mobility_cost)
+        return objective(_planned(scenario, u), mobility_cost)
 
     start = jnp.zeros((knots, len(scenario.positions), 2))
     history, best = _descend(cost, start, iterations, learning_rate, lambda u: u, lambda it: it)
@@ -131,8 +131,7 @@ def _window_value_and_grad(scenario: PlaneScenario, u, start, end, mobility_cost
     """The objective over `[start, end]` (the save intervals inside it) and its gradient."""
 
     def cost(u):
-        planned = eqx.tree_at(lambda s: s.policy, scenario, planned_velocities(u, scenario))
-        times, squared, effort = _costs(planned)
+        times, squared, effort = _costs(_planned(scenario, u))
         inside = (times[:-1] >= start - 1e-9) & (times[1:] <= end + 1e-9)
         error = 0.5 * (squared[1:] + squared[:-1]) * jnp.diff(times)
         return jnp.sum(jnp.where(inside, error + mobility_cost * jnp.diff(effort), 0.0))
@@ -156,7 +155,7 @@ def receding_horizon(
     after update `k` (`0`: at rest); `objective` is the final plan's.
     """
     _check_iterations(iterations, learning_rate)
-    _check_mobility_cost(mobility_cost)
+    check_scalar("mobility_cost", mobility_cost, nonnegative=True)
     t_final = scenario.t_final
     save_interval = t_final / (scenario.num_saves - 1)
     for name, value, unit, what in (
@@ -177,11 +176,7 @@ def receding_horizon(
     u = jnp.zeros((updates + 1, m, 2))
     optimizer = optax.adam(learning_rate)
 
-    def whole(u):
-        planned = eqx.tree_at(lambda s: s.policy, scenario, planned_velocities(u, scenario))
-        return objective(planned, mobility_cost)
-
-    history = [whole(u)]
+    history = [objective(_planned(scenario, u), mobility_cost)]
     for k in range(updates):
         last = min(k + ahead, updates)
         free = ((knot > k) | (knot == 0)) & (knot <= last)  # knot 0 is free at the first update
@@ -192,7 +187,7 @@ def receding_horizon(
             step, state = optimizer.update(jnp.where(free, grad, 0.0), state, u)
             u = optax.apply_updates(u, step)
         u = jnp.where(knot > last, u[last], u)  # warm start: the plan's last knot repeated
-        history.append(whole(u))
+        history.append(objective(_planned(scenario, u), mobility_cost))
     history = jnp.stack(history)
     return PlaneDesign(
         jnp.asarray(scenario.positions), planned_velocities(u, scenario), history[-1], history

@@ -16,10 +16,9 @@ from collections.abc import Callable, Iterable
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from .._checks import check_memory
-from ..montecarlo import Ensemble, run_chunks
+from ..montecarlo import Ensemble, check_counts, run_chunks
 from ._simulate import PlaneScenario, _simulate
 
 
@@ -53,10 +52,7 @@ def run_ensemble(
         raise TypeError(f"scenario={type(scenario).__name__} is invalid: need a PlaneScenario")
     if scenario.noise is None:
         raise ValueError("scenario.noise is None: a Monte Carlo ensemble needs a PlaneNoise")
-    if not isinstance(runs, int | np.integer) or runs < 1:
-        raise ValueError(f"runs={runs!r} is invalid: need an integer >= 1")
-    if not isinstance(chunk_size, int | np.integer) or chunk_size < 1:
-        raise ValueError(f"chunk_size={chunk_size!r} is invalid: need an integer >= 1")
+    check_counts(runs, chunk_size)
     size = min(chunk_size, runs)
     grid = scenario.grid
     # A run's stages hold a few dozen fields; the result keeps every run's norms and paths.
