@@ -187,7 +187,9 @@ def _designs(base, gain, config, settings, design_settings, prior_of, progress) 
     )
     placed = _with(base, positions=placement.positions)
     paths = {}
-    for speed in settings.speeds:
+    # The sweep's speeds and the table's own v_max (the path every other stage scores),
+    # also when the sweep leaves it out.
+    for speed in sorted({*settings.speeds, config.max_speed}):
         # Adam's step is set on u (v = v_max tanh u): scaled by v_max_paper / v_max, the
         # first step changes the velocities by the same amount at every speed limit (else
         # at v_max = 2 the first step overshoots and the path never leaves rest).

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -15,11 +16,13 @@ from jaxsense.comparison import DesignSettings
 SMALL = ["--elements", "16", "--model-elements", "8", "--t-final", "2", "--saves", "11"]
 SMALL += ["--noise-step", "0.01", "--runs", "4", "--train-runs", "4"]
 SMALL += ["--placement-iterations", "3", "--path-iterations", "3", "--layout", "one sensor"]
+SMALL += ["--max-speeds", "0.4"]  # the path at the table's v_max = 0.2 is designed too
 CONFIG = dataclasses.replace(
     paper.StudyConfig(), elements=16, model_elements=8, t_final=2.0, saves=11, noise_step=0.01,
     runs=4,
 )  # fmt: skip
-SETTINGS = fc.FilterComparisonSettings(train_runs=4, test_runs=4)
+SETTINGS = fc.FilterComparisonSettings(train_runs=4, test_runs=4, speeds=(0.4,))
+STAGES = ("_designs", "_certify", "_exact", "_out_of_sample")
 DESIGN = DesignSettings(placement_iterations=3, path_iterations=3)
 
 
@@ -53,9 +56,10 @@ def small_comparison(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_a_rerun_resumes_every_stage_unchanged(small_comparison, monkeypatch):
-    result, parts = small_comparison
-    for stage in ("_designs", "_certify", "_exact", "_out_of_sample"):
+def test_a_rerun_resumes_every_stage_unchanged(small_comparison, monkeypatch, tmp_path):
+    result, kept = small_comparison
+    parts = shutil.copytree(kept, tmp_path / "parts")  # the other comparison below wipes it
+    for stage in STAGES:
         monkeypatch.setattr(fc, stage, lambda *a, **k: pytest.fail("a kept stage was recomputed"))
     again = fc.run_filter_comparison(
         CONFIG, js.KALMAN, SETTINGS, DESIGN, layouts={"one sensor": (0.5,)}, parts=parts
@@ -92,20 +96,29 @@ def test_scores_are_the_filters_and_the_tuning_is_the_training_optimum(small_com
     # The certification grid spans the admissible interval with 2 * 41 - 1 points.
     cert = entry["certification"]["chosen"]
     assert cert["grid_size"] == 81 and np.isclose(cert["grid_spacing"], 0.8 / 80)
+    # The sweep's one speed and the table's own v_max, which the sweep leaves out.
+    assert set(entry["designs"]["chosen"]["paths"]) == {"0.2", "0.4"}
+    assert set(entry["exact"]["chosen"]["speeds"]) == {"0.4"}
     for speed, path in entry["designs"]["chosen"]["paths"].items():
         assert path["largest_speed"] <= float(speed) * (1 + 1e-12)
 
 
 @pytest.mark.slow
-def test_compare_gain_kalman_cli_writes_its_tables(small_comparison, tmp_path, capsys):
-    # The same small comparison through main() (in-process: the compiled functions above
-    # are reused), then a second run refuses to overwrite without --force.
+def test_compare_gain_kalman_cli_writes_its_tables(small_comparison, tmp_path, capsys, monkeypatch):
+    # The same small comparison through main(), resumed from the fixture's finished stages:
+    # the CLI's options must give the library's settings exactly (the stages' fingerprint),
+    # or a stage would be recomputed. A second run refuses to overwrite without --force.
+    result, parts = small_comparison
     out = tmp_path / "cmp"
+    shutil.copytree(parts, out / ".parts")
+    for stage in STAGES:
+        monkeypatch.setattr(fc, stage, lambda *a, **k: pytest.fail("a kept stage was recomputed"))
     assert main(["compare", "--gain", "kalman", "--out", str(out), "--no-progress", *SMALL]) == 0
     summary = json.loads((out / "comparison.json").read_text())
     assert summary["gains"] == {"adjoint": "C*", "chosen": "Kalman-Bucy"}
     entry = summary["layouts"]["one sensor"]
     assert set(entry["rankings"]) == {"16", "40", "160"}
+    assert entry["designs"] == result["layouts"]["one sensor"]["designs"]
     assert entry["split"]["total"] > 0
     table = (out / "comparison.md").read_text()
     assert "Kalman-Bucy against C*" in table and "Out of sample" in table
