@@ -262,7 +262,7 @@ def plan_filter(scenario: Scenario, gain: Gain = KALMAN, prior=None) -> OpenLoop
     model = _model(scenario)
     prior = prior(model.mesh) if callable(prior) else prior
     _check(model, gain, prior)
-    return _plan_filter(scenario, gain, prior)
+    return _plan_filter_jit(scenario, gain, prior)
 
 
 def _plan_filter(scenario, gain, prior) -> OpenLoopGuidance:
@@ -286,6 +286,10 @@ def _plan_filter(scenario, gain, prior) -> OpenLoopGuidance:
 
     settings = SolverSettings("etdrk4", dt=scenario.solver.dt)
     return plan_with(scenario, prediction, jnp.stack(start), settings)
+
+
+# Compiled once per shape (like `jaxsense.plan`): eager, every call compiles anew.
+_plan_filter_jit = eqx.filter_jit(_plan_filter)
 
 
 def _planned_for(scenario: Scenario, gain: Gain, prior) -> Scenario:

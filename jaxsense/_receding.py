@@ -32,6 +32,10 @@ def plan(
     prediction model's mesh) is added to the known initial error's `ebar_0 ebar_0^T`
     (see `covariance.initial_second_moment`).
     """
+    return _plan_jit(scenario, initial_covariance)
+
+
+def _plan(scenario: Scenario, initial_covariance) -> OpenLoopGuidance:
     model = _model(scenario)
     observer = Observer(eqx.tree_at(lambda s: s.policy, model, FixedGuidance()))
     settings = scenario.solver
@@ -53,6 +57,11 @@ def plan(
 
     start = initial_second_moment(model, initial_covariance)
     return plan_with(scenario, prediction, start, settings)
+
+
+# Compiled once per shape: an eager `lax.scan` over the updates would trace and compile
+# the whole planner again at every call.
+_plan_jit = eqx.filter_jit(_plan)
 
 
 def _model(scenario: Scenario) -> Scenario:
