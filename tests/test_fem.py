@@ -34,10 +34,11 @@ def dense(t: Tridiagonal) -> np.ndarray:
     return np.asarray(t.to_dense())
 
 
-def close(actual, expected, rtol=EXACT):
-    """`assert_allclose` with an absolute floor at `rtol` times the largest expected entry."""
+def close(actual, expected, rtol=EXACT, scale=None):
+    """`assert_allclose` with an absolute floor at `rtol` times `scale` (by default the
+    largest expected entry)."""
     expected = np.asarray(expected)
-    scale = max(np.max(np.abs(expected)), 1e-300)
+    scale = max(np.max(np.abs(expected)), 1e-300) if scale is None else scale
     np.testing.assert_allclose(np.asarray(actual), expected, rtol=rtol, atol=rtol * scale)
 
 
@@ -53,7 +54,9 @@ def test_constant_matrices_are_the_textbook_tridiagonals(n, order):
     close(dense(assemble_mass(mesh)), h / 6 * ref.tridiag(m, 1, 4, 1))
     close(dense(assemble_stiffness(mesh)), ref.tridiag(m, -1, 2, -1) / h)
     # NOTES item 1: sub-diagonal -1/2, super-diagonal +1/2 (G_ij = ∫ phi_j' phi_i).
-    close(dense(assemble_advection(mesh)), 0.5 * ref.tridiag(m, -1, 0, 1))
+    # Its zero diagonal is a cancellation of terms of size 1/2: exact up to their rounding
+    # (on n = 2 the whole 1 x 1 matrix is that diagonal).
+    close(dense(assemble_advection(mesh)), 0.5 * ref.tridiag(m, -1, 0, 1), scale=0.5)
 
 
 def test_one_point_quadrature_is_not_exact_for_the_mass_matrix():
