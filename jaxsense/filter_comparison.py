@@ -109,6 +109,9 @@ def check(base: Scenario, gain: Gain, settings: FilterComparisonSettings, config
         value = getattr(settings, name)
         if not isinstance(value, int) or value < 2:
             raise ValueError(f"{name}={value!r} is invalid: need an integer >= 2")
+    for v in settings.speeds:
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"speeds contains {v!r}: need finite speeds > 0")
     if not settings.prior_variance > 0:
         raise ValueError(
             f"prior_variance={settings.prior_variance!r} is invalid for the filter comparison: "
@@ -327,6 +330,8 @@ def run_filter_comparison(
         variance=settings.prior_variance,
         length_scale=settings.prior_length_scale,
     )
+    for positions in layouts.values():  # every argument, before any compute
+        check(honest_scenario(positions, config), gain, settings, config)
     out: dict = {"gains": {k: _gain_name(g) for k, g in gains.items()}, "layouts": {}}
     for layout, positions in layouts.items():
         base = honest_scenario(positions, config)

@@ -46,6 +46,18 @@ def test_the_cli_default_prior_is_the_comparisons():
     assert cli.FILTER_PRIOR_VARIANCE == fc.FilterComparisonSettings.prior_variance
 
 
+@pytest.mark.parametrize(
+    "change, message",
+    [({"speeds": (0.4, 0.0)}, r"speeds contains 0\.0"), ({"train_runs": 1}, r"train_runs=1")],
+)
+def test_the_library_refuses_bad_settings_before_any_compute(change, message, monkeypatch):
+    for stage in STAGES:
+        monkeypatch.setattr(fc, stage, lambda *a, **k: pytest.fail("computed before the check"))
+    bad = dataclasses.replace(SETTINGS, **change)
+    with pytest.raises(ValueError, match=message):
+        fc.run_filter_comparison(CONFIG, js.KALMAN, bad, DESIGN, layouts={"one": (0.5,)})
+
+
 @pytest.fixture(scope="module")
 def small_comparison(tmp_path_factory):
     parts = tmp_path_factory.mktemp("parts")
