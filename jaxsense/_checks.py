@@ -43,6 +43,19 @@ def check_scalar(name: str, value, *, positive: bool = False, nonnegative: bool 
         raise ValueError(f"{name}={value!r} is invalid: need a finite scalar {allowed}".rstrip())
 
 
+def check_noise_range(sigma_min, sigma_max) -> None:
+    """Raise `ValueError` unless `0 <= sigma_min <= sigma_max`, both finite (a noise
+    profile's levels at the centre and at the rim)."""
+    if not is_concrete(sigma_min, sigma_max):
+        return
+    lo, hi = float(sigma_min), float(sigma_max)
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 <= lo <= hi):
+        raise ValueError(
+            f"sigma_min={lo!r}, sigma_max={hi!r} are invalid: "
+            "need finite 0 <= sigma_min <= sigma_max"
+        )
+
+
 def machine_memory() -> int:
     """Physical memory of this machine in bytes (16 GiB when the system does not say)."""
     import os

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from ._checks import check_scalar, float_leaf, is_concrete
+from ._checks import check_noise_range, check_scalar, float_leaf, is_concrete
 from ._fem import Mesh, Tridiagonal, assemble_weighted_mass, at_quadrature, load_vector
 
 
@@ -112,13 +112,7 @@ class QuarticNoiseProfile(AbstractShape):
     def __check_init__(self):
         check_scalar("half_width", self.half_width, positive=True)
         _check_bound(self.half_width, self.support_bound)
-        if is_concrete(self.sigma_min, self.sigma_max):
-            lo, hi = float(self.sigma_min), float(self.sigma_max)
-            if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 <= lo <= hi):
-                raise ValueError(
-                    f"sigma_min={self.sigma_min!r}, sigma_max={self.sigma_max!r} are invalid: "
-                    "need finite 0 <= sigma_min <= sigma_max"
-                )
+        check_noise_range(self.sigma_min, self.sigma_max)
 
     def __call__(self, xi, center):
         r = jnp.minimum(jnp.abs(jnp.asarray(xi) - jnp.asarray(center)) / self.half_width, 1.0)

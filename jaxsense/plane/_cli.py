@@ -491,18 +491,20 @@ def compare(args: Namespace, out) -> str:
     start = time.perf_counter()
     rows, skipped, curves = [], [], {}
     for observer in args.observers:
-        args.outputs = "distributed" if observer == "distributed" else "averaged"
-        args.gain = "kalman" if observer == "kalman" else "adjoint"
+        outputs = "distributed" if observer == "distributed" else "averaged"
+        gain = "kalman" if observer == "kalman" else "adjoint"
         base = {}
         for policy in args.policies:
             if policy == "case1" and observer != "distributed":
                 skipped.append({"policy": policy, "observer": observer,
                                 "reason": "Case 1 needs the distributed outputs"})  # fmt: skip
                 continue
-            args.policy = policy
-            scenario_, design = designed(args, scenario(args, noise=True))
+            # Each cell is a `plane montecarlo` run with these three options (a copy: the
+            # command's own namespace stays as parsed).
+            cell = Namespace(**{**vars(args), "outputs": outputs, "gain": gain, "policy": policy})
+            scenario_, design = designed(cell, scenario(cell, noise=True))
             label = f"{policy}, {observer}"
-            _, stats = _ensemble(args, scenario_, out.parts / f"{policy}-{observer}", label)
+            _, stats = _ensemble(cell, scenario_, out.parts / f"{policy}-{observer}", label)
             row = {"policy": policy, "observer": observer, **_summary(stats)}
             if design is not None:
                 row["design_objective"] = float(design.objective)

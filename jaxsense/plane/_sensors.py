@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
-from .._checks import check_scalar, float_leaf, is_concrete
+from .._checks import check_noise_range, check_scalar, float_leaf, is_concrete
 from ._grid import Grid
 
 
@@ -83,13 +83,7 @@ class RadialNoiseProfile(eqx.Module):
 
     def __check_init__(self):
         check_scalar("radius", self.radius, positive=True)
-        if is_concrete(self.sigma_min, self.sigma_max):
-            lo, hi = float(self.sigma_min), float(self.sigma_max)
-            if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 <= lo <= hi):
-                raise ValueError(
-                    f"sigma_min={self.sigma_min!r}, sigma_max={self.sigma_max!r} are invalid: "
-                    "need finite 0 <= sigma_min <= sigma_max"
-                )
+        check_noise_range(self.sigma_min, self.sigma_max)
 
     def __call__(self, dx, dy):
         rho2 = jnp.minimum((dx**2 + dy**2) / self.radius**2, 1.0)
