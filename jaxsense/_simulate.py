@@ -32,6 +32,7 @@ from ._guidance import (
 )
 from ._observer import Observer, error_norm
 from ._problem import Scenario, SolverSettings
+from ._shark import UnrolledShARK
 from .results import Result, result_code
 
 
@@ -116,9 +117,11 @@ class _Solver(eqx.Module):
                 diffrax.ODETerm(self.observer.vector_field),
                 diffrax.ControlTerm(self.observer.diffusion, self.brownian),
             )
-            # Strong order 1.5 for additive noise; ShARK itself refuses a diffusion that
-            # reads the state, even only through the noise-free sensor positions.
-            solver = diffrax.GeneralShARK()
+            # GeneralShARK (strong order 1.5 for additive noise; ShARK itself refuses a
+            # diffusion that reads the state, even only through the noise-free sensor
+            # positions), its stages written out: the same numbers (1e-15 on a paper run)
+            # at 1.6x less per run and 2.7x less per member of a batch (_shark.py).
+            solver = UnrolledShARK(reuse_first_diffusion=True)
             controller = diffrax.ConstantStepSize()
             dt0 = self.brownian.dt
         sol = diffrax.diffeqsolve(
@@ -156,9 +159,9 @@ def simulate(
     Without noise (`scenario.noise is None`), continuous policies (fixed, Case 2) are one
     adaptive ODE solve of the whole system. With noise, the true state, the nominal
     process (3.9) and the estimate form an SDE with additive noise, integrated with
-    diffrax's GeneralShARK (strong order 1.5 for additive noise) at the fixed step
-    `noise.time_step` on a `GridBrownianPath` drawn from `key`; the same key gives the
-    same run, bit for bit.
+    GeneralShARK (strong order 1.5 for additive noise; written out in
+    `_shark.UnrolledShARK`) at the fixed step `noise.time_step` on a `GridBrownianPath`
+    drawn from `key`; the same key gives the same run, bit for bit.
 
     Case 1 is a switched system (3.6)-(3.8): one solve per interval of constant positions,
     the state carried across each switch unchanged (Assumption 3.1), the jump of (3.5)

@@ -18,6 +18,7 @@ import functools
 import textwrap
 from pathlib import Path
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -349,6 +350,50 @@ def test_same_seed_same_run_different_seed_different_run(policy):
     if policy == "case2":
         # the estimate, hence ebar and the velocity, depend on the measurement noise
         assert np.all(np.asarray(a.sensor_positions[1:] != c.sensor_positions[1:]))
+
+
+@pytest.mark.parametrize("policy", ["fixed", "case2"])
+def test_the_noisy_step_is_diffrax_general_shark(policy, monkeypatch):
+    # `_shark.UnrolledShARK` writes GeneralShARK's stages out and skips the diffusion at
+    # the first stage (equal to the one at y0 here, where the diffusion reads only the
+    # sensor positions): the same run as diffrax's own solver, to rounding.
+    from jaxsense import _simulate
+
+    scenario, key = make_scenario(policy, noise(1e-2, 1e-2)), jax.random.key(3)
+    ours = simulate.__wrapped__(scenario, key)
+    made = []
+    monkeypatch.setattr(
+        _simulate, "UnrolledShARK", lambda **_: made.append(1) or diffrax.GeneralShARK()
+    )
+    theirs = simulate.__wrapped__(scenario, key)
+    assert made  # the reference did run diffrax's solver
+    for x, y in zip(leaves(ours), leaves(theirs), strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("reuse", [False, True])
+def test_unrolled_shark_on_a_diffusion_that_reads_the_state(reuse):
+    # Multiplicative noise: written out in full the stages are GeneralShARK's; the
+    # reuse_first_diffusion shortcut, valid only for jaxsense's kind of diffusion, is not.
+    from jaxsense._shark import UnrolledShARK
+
+    def g(t, y, args):
+        return jnp.array([[0.3 * y[0], 0.1], [0.2 * jnp.cos(t), 0.4 * y[1] ** 2]])
+
+    path = GridBrownianPath.sample(jax.random.key(0), 0.0, 0.01, 100, 2)
+
+    def solve(solver):
+        terms = diffrax.MultiTerm(
+            diffrax.ODETerm(lambda t, y, args: -y + jnp.sin(t)), diffrax.ControlTerm(g, path)
+        )
+        saveat = diffrax.SaveAt(ts=jnp.linspace(0.0, 1.0, 11))
+        return diffrax.diffeqsolve(
+            terms, solver, 0.0, 1.0, 0.01, jnp.array([1.0, -0.5]), saveat=saveat
+        ).ys
+
+    ours, theirs = solve(UnrolledShARK(reuse_first_diffusion=reuse)), solve(diffrax.GeneralShARK())
+    gap = float(jnp.max(jnp.abs(ours - theirs)))
+    assert (gap > 1e-6) if reuse else (gap < 1e-13), gap
 
 
 @pytest.mark.parametrize(
