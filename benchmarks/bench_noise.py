@@ -5,9 +5,12 @@ Compares, for the paper's two-sensor Case 2 scenario on [0, 10] with the fixed s
 
 - `ode`: the noise-free drift alone, diffrax `Ralston` (2 drift evaluations per step, as
   GeneralShARK makes), constant step: the baseline;
-- `sde_grid`: `jaxsense.simulate` with noise, GeneralShARK on a `GridBrownianPath`;
+- `sde_grid`: `jaxsense.simulate` with noise (GeneralShARK written out) on a `GridBrownianPath`;
 - `sde_tree`: the same SDE on diffrax's `VirtualBrownianTree` (tolerance dt/8);
-- `sde_grid_batch64`: per-run time of a vmapped batch of 64 seeds (Monte Carlo use).
+- `sde_grid_batch64`: per-run time of a vmapped batch of 64 seeds (Monte Carlo use);
+- `shark_general` / `shark_unrolled` (and `_batch64_per_run`): the bare solve on the grid
+  path with diffrax's `GeneralShARK` against `jaxsense._shark.UnrolledShARK` (what
+  `simulate` uses: the same tableau, its stages written out), same terms, same path.
 
 Run: `python benchmarks/bench_noise.py` (writes benchmarks/results/noise.json).
 """
@@ -15,6 +18,7 @@ Run: `python benchmarks/bench_noise.py` (writes benchmarks/results/noise.json).
 from __future__ import annotations
 
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -30,6 +34,8 @@ import numpy as np  # noqa: E402
 
 import jaxsense as js  # noqa: E402
 from jaxsense import paper  # noqa: E402
+from jaxsense._shark import UnrolledShARK  # noqa: E402
+from jaxsense.brownian import GridBrownianPath  # noqa: E402
 
 REPEATS = 5
 
@@ -100,6 +106,24 @@ def main() -> None:
             max_steps=scenario.steps + 1,
         ).ys["cost"]
 
+    def shark(solver):
+        @eqx.filter_jit
+        def solve(key):
+            path = GridBrownianPath.sample(key, 0.0, dt, scenario.steps, 1 + scenario.sensors.count)
+            terms = diffrax.MultiTerm(
+                diffrax.ODETerm(observer.vector_field),
+                diffrax.ControlTerm(observer.diffusion, path),
+            )
+            return diffrax.diffeqsolve(
+                terms, solver, 0.0, scenario.t_final, dt, y0, saveat=saveat,
+                max_steps=scenario.steps + 1,
+            ).ys["cost"]  # fmt: skip
+
+        return solve, eqx.filter_jit(jax.vmap(solve))
+
+    general, general_batch = shark(diffrax.GeneralShARK())
+    unrolled, unrolled_batch = shark(UnrolledShARK(reuse_first_diffusion=True))
+
     @eqx.filter_jit
     def sde_batch(keys):
         return jax.vmap(lambda k: js.simulate(scenario, k).integrated_squared_error)(keys)
@@ -111,7 +135,13 @@ def main() -> None:
         "sde_grid": median_time(sde_grid, key),
         "sde_tree": median_time(sde_tree, key),
         "sde_grid_batch64_per_run": median_time(sde_batch, keys) / 64,
+        "shark_general": median_time(general, key),
+        "shark_unrolled": median_time(unrolled, key),
+        "shark_general_batch64_per_run": median_time(general_batch, keys) / 64,
+        "shark_unrolled_batch64_per_run": median_time(unrolled_batch, keys) / 64,
     }
+    gaps = np.abs(np.asarray(general(key)) - np.asarray(unrolled(key)))
+    unrolled_vs_general = float(gaps.max() / np.abs(np.asarray(general(key))).max())
     ratios = {f"{name}/ode": t / results["ode"] for name, t in results.items() if name != "ode"}
     report = {
         "machine": {
@@ -128,7 +158,14 @@ def main() -> None:
             "elements": scenario.mesh.n_elements,
         },
         "seconds": results,
-        "ratios": ratios,
+        "ratios": {
+            **ratios,
+            "shark_general/shark_unrolled": results["shark_general"] / results["shark_unrolled"],
+            "shark_general_batch/shark_unrolled_batch": results["shark_general_batch64_per_run"]
+            / results["shark_unrolled_batch64_per_run"],
+        },
+        "unrolled_vs_general_max_relative_gap": unrolled_vs_general,
+        "load_average": os.getloadavg(),
         "target": "sde_grid/ode <= 3",
     }
     out = Path(__file__).parent / "results" / "noise.json"

@@ -120,7 +120,8 @@ class _Solver(eqx.Module):
             # GeneralShARK (strong order 1.5 for additive noise; ShARK itself refuses a
             # diffusion that reads the state, even only through the noise-free sensor
             # positions), its stages written out: the same numbers (1e-15 on a paper run)
-            # at 1.6x less per run and 2.7x less per member of a batch (_shark.py).
+            # at 1.4x less per run and 2.2x less per member of a batch (_shark.py;
+            # benchmarks/bench_noise.py).
             solver = UnrolledShARK(reuse_first_diffusion=True)
             controller = diffrax.ConstantStepSize()
             dt0 = self.brownian.dt
