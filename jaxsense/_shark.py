@@ -6,7 +6,8 @@ the state only through the sensor positions, which carry no noise. diffrax's
 noise) integrates it, but its generic stochastic Runge-Kutta loop runs the stages in a
 `lax.scan` with a `lax.cond` per stage and writes each stage into stacked arrays: on this
 system, where one drift evaluation is a few microseconds, that machinery costs more than
-the evaluations (measured: ~50 µs a step for ~15 µs of evaluations).
+the evaluations (measured on the paper's Case 2 run: ~50 µs a step, of which its two
+drift evaluations are ~10 µs).
 
 `UnrolledShARK` is the same tableau, its three stages written out:
 
