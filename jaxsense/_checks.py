@@ -43,6 +43,13 @@ def check_scalar(name: str, value, *, positive: bool = False, nonnegative: bool 
         raise ValueError(f"{name}={value!r} is invalid: need a finite scalar {allowed}".rstrip())
 
 
+def check_speeds(name: str, speeds) -> None:
+    """Raise `ValueError` unless every entry of the speed list `name` is finite and > 0."""
+    for v in speeds:
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"{name} contains {v!r}: need finite speeds > 0")
+
+
 def check_noise_range(sigma_min, sigma_max) -> None:
     """Raise `ValueError` unless `0 <= sigma_min <= sigma_max`, both finite (a noise
     profile's levels at the centre and at the rim)."""

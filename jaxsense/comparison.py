@@ -32,6 +32,7 @@ from pathlib import Path
 import equinox as eqx
 import numpy as np
 
+from ._checks import check_speeds
 from ._defaults import DesignSettings
 from ._guidance import AbstractGuidance, FixedGuidance, LyapunovGuidance, SwitchingGuidance
 from ._problem import Scenario
@@ -345,9 +346,7 @@ def speed_sweep(
     comparison's own). Returns JSON-ready numbers.
     """
     speeds = [float(v) for v in speeds]
-    for v in speeds:
-        if not (np.isfinite(v) and v > 0):
-            raise ValueError(f"max_speeds contains {v!r}: need finite speeds > 0")
+    check_speeds("max_speeds", speeds)
     placements = dict(placements or {})
     out: dict = {"speeds": speeds, "window_period": WINDOW_PERIOD, "layouts": {}}
     for layout, positions in layouts.items():

@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._checks import check_memory
+from ._checks import check_memory, check_speeds
 from ._defaults import DesignSettings, StudyConfig
 from ._filtering import (
     Gain,
@@ -109,9 +109,7 @@ def check(base: Scenario, gain: Gain, settings: FilterComparisonSettings, config
         value = getattr(settings, name)
         if not isinstance(value, int) or value < 2:
             raise ValueError(f"{name}={value!r} is invalid: need an integer >= 2")
-    for v in settings.speeds:
-        if not (np.isfinite(v) and v > 0):
-            raise ValueError(f"speeds contains {v!r}: need finite speeds > 0")
+    check_speeds("speeds", settings.speeds)
     if not settings.prior_variance > 0:
         raise ValueError(
             f"prior_variance={settings.prior_variance!r} is invalid for the filter comparison: "
@@ -330,11 +328,11 @@ def run_filter_comparison(
         variance=settings.prior_variance,
         length_scale=settings.prior_length_scale,
     )
-    for positions in layouts.values():  # every argument, before any compute
-        check(honest_scenario(positions, config), gain, settings, config)
+    bases = {layout: honest_scenario(p, config) for layout, p in layouts.items()}
+    for base in bases.values():  # every argument, before any compute
+        check(base, gain, settings, config)
     out: dict = {"gains": {k: _gain_name(g) for k, g in gains.items()}, "layouts": {}}
-    for layout, positions in layouts.items():
-        base = honest_scenario(positions, config)
+    for layout, base in bases.items():
         entry: dict = {"designs": {}, "certification": {}, "exact": {}}
         for key, g in gains.items():
             design = stage(
