@@ -16,7 +16,12 @@ import importlib.util as _util
 import sys as _sys
 import types as _types
 
+from . import _xla_flags
+
 __version__ = "0.1.0"
+
+# Before JAX starts its backend: see _xla_flags (one CPU flag; JAXSENSE_XLA_FLAGS=0 opts out).
+_xla_flags.apply()
 
 # Where each public name lives.
 _HOMES = {
