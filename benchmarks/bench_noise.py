@@ -12,6 +12,10 @@ Compares, for the paper's two-sensor Case 2 scenario on [0, 10] with the fixed s
   path with diffrax's `GeneralShARK` against `jaxsense._shark.UnrolledShARK` (what
   `simulate` uses: the same tableau, its stages written out), same terms, same path.
 
+- `xla_flag`: the batch of 64 and the single run again, each in a fresh process with and
+  without the XLA flag that `import jaxsense` sets (`jaxsense/_xla_flags.py`:
+  `JAXSENSE_XLA_FLAGS=0` turns it off), alternating, 3 processes each.
+
 Run: `python benchmarks/bench_noise.py` (writes benchmarks/results/noise.json).
 """
 
@@ -20,6 +24,8 @@ from __future__ import annotations
 import json
 import os
 import platform
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -48,6 +54,49 @@ def median_time(fn, *args) -> float:
         jax.block_until_ready(fn(*args))
         times.append(time.perf_counter() - start)
     return float(np.median(times))
+
+
+def flag_run() -> dict:
+    """`simulate` with noise, single and per member of a vmapped batch of 64 (this process)."""
+    scenario = paper.make_scenario((0.475, 0.525), "case2", paper.StudyConfig(), noisy=True)
+    single = eqx.filter_jit(lambda key: js.simulate(scenario, key).integrated_squared_error)
+    batch = eqx.filter_jit(
+        jax.vmap(lambda key: js.simulate(scenario, key).integrated_squared_error)
+    )
+    key = jax.random.key(0)
+    return {
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "sde_grid": median_time(single, key),
+        "sde_grid_batch64_per_run": median_time(batch, jax.random.split(key, 64)) / 64,
+    }
+
+
+def flag_ablation(processes: int = 3) -> dict:
+    """`flag_run` in fresh processes, with and without jaxsense's XLA flag, alternating."""
+    runs = {"with_flag": [], "without_flag": []}
+    for _ in range(processes):
+        for name, value in (("with_flag", "1"), ("without_flag", "0")):
+            env = {**os.environ, "JAXSENSE_XLA_FLAGS": value}
+            out = subprocess.run(
+                [sys.executable, __file__, "--flag-run"],
+                env=env, check=True, capture_output=True, text=True,
+            ).stdout  # fmt: skip
+            runs[name].append(json.loads(out.strip().splitlines()[-1]))
+    medians = {
+        name: {
+            key: float(np.median([r[key] for r in rs]))
+            for key in ("sde_grid", "sde_grid_batch64_per_run")
+        }
+        for name, rs in runs.items()
+    }
+    return {
+        "runs": runs,
+        "medians_s": medians,
+        "without_over_with": {
+            key: medians["without_flag"][key] / medians["with_flag"][key]
+            for key in medians["with_flag"]
+        },
+    }
 
 
 def main() -> None:
@@ -167,6 +216,7 @@ def main() -> None:
         "unrolled_vs_general_max_relative_gap": unrolled_vs_general,
         "load_average": os.getloadavg(),
         "target": "sde_grid/ode <= 3",
+        "xla_flag": flag_ablation(),
     }
     out = Path(__file__).parent / "results" / "noise.json"
     out.parent.mkdir(exist_ok=True)
@@ -175,4 +225,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    if "--flag-run" in sys.argv:
+        print(json.dumps(flag_run()))
+    else:
+        main()
