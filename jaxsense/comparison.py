@@ -14,10 +14,11 @@ policy the same speed limit `v_max` (`StudyConfig.max_speed`):
   and the receding-horizon law, `|v| <= v_max` by construction.
 
 The designs (placement, open-loop path) and the receding-horizon predictions use the
-reduced model of `StudyConfig.model_elements`; every policy is evaluated on the full
-mesh. Noise-free, the designs minimise the realised `∫ ||e||^2 dt` from the paper's known
-initial condition; with noise, the expected `∫ tr(M P) dt`. Noisy runs share their seeds
-across policies, so paired differences are reported.
+reduced model of `StudyConfig.model_elements`, solved by the library's fixed-step engine
+(`design_model`); every policy is evaluated on the full mesh, with `StudyConfig.solver`.
+Noise-free, the designs minimise the realised `∫ ||e||^2 dt` from the paper's known initial
+condition; with noise, the expected `∫ tr(M P) dt`. Noisy runs share their seeds across
+policies, so paired differences are reported.
 
 `speed_sweep` repeats the speed-limited policies, noise-free, at other speed limits.
 """
@@ -35,7 +36,7 @@ import numpy as np
 from ._checks import check_speeds
 from ._defaults import DesignSettings
 from ._guidance import AbstractGuidance, FixedGuidance, LyapunovGuidance, SwitchingGuidance
-from ._problem import Scenario
+from ._problem import Scenario, SolverSettings
 from ._receding import plan
 from ._sensors import admissible_bounds
 from ._simulate import expected_error, simulate
@@ -143,6 +144,18 @@ def placement_starts(positions: Iterable[float], config: StudyConfig) -> np.ndar
     return np.stack([positions, spread, shifted])
 
 
+def design_model(scenario: Scenario) -> Scenario:
+    """`scenario` as the designs and the receding-horizon planner solve it: with the
+    library's fixed-step engine (`SolverSettings()`: ETDRK4 at dt 0.025, the covariance in
+    the diffusion modes), whatever solver the policies are evaluated with.
+
+    The engine is the cheapest at every accuracy below 1e-5 (benchmarks/README.md,
+    "Work-precision"); an optimiser's objective needs no more. On the paper's Tsit5
+    settings the path designs spent 37-51 s each in the covariance solve, 6-23 s this way.
+    """
+    return eqx.tree_at(lambda s: s.solver, scenario, SolverSettings())
+
+
 def _with_policy(scenario: Scenario, policy: AbstractGuidance) -> Scenario:
     # Built again, not `eqx.tree_at`: the scenario's own checks (a noisy Case 1's sample
     # window within its period, the memory of its intervals) see the new policy.
@@ -185,12 +198,13 @@ def design_scenarios(
     """
     positions = list(positions)
     base = make_scenario(positions, "fixed", config, noisy=noisy)
+    designed = design_model(base)
     tuned_gain = min(tuning, key=tuning.get)
     laws = paper_laws(config, tuned_gain)
     scenarios = {name: _with_policy(base, law) for name, law in laws.items()}
     objective = "expected" if noisy else "realised"
     placement = optimal_placement(
-        base,
+        designed,
         placement_starts(positions, config),
         objective=objective,
         iterations=settings.placement_iterations,
@@ -218,19 +232,23 @@ def design_scenarios(
     # The path objective is not convex: two starts, at rest and along the tuned Case 2
     # path (its noise-free run on the design model), and the better result is kept.
     knot_times = np.linspace(0.0, config.t_final, settings.path_knots)
-    model = eqx.tree_at(lambda s: s.noise, base.with_elements(config.model_elements), None)
+    model = eqx.tree_at(lambda s: s.noise, designed.with_elements(config.model_elements), None)
     case2_run = simulate(_with_policy(model, laws["case2-reversed-tuned"]))
     starts = {"rest": None, "tuned Case 2 path": knot_velocities_of(case2_run, knot_times)}
-    paths = {name: best_path(base, f"open-loop path from {name}", v) for name, v in starts.items()}
+    paths = {
+        name: best_path(designed, f"open-loop path from {name}", v) for name, v in starts.items()
+    }
     chosen = min(paths, key=lambda name: float(paths[name].objective))
     path = paths[chosen]
     scenarios["open-loop"] = _with_policy(base, path.policy)
     # Does motion still help once the sensors are placed optimally? The same design,
     # started from the optimal placement (so it starts no worse than that placement).
-    placed_path = best_path(scenarios["fixed-optimal"], "open-loop path from the placement")
+    placed_path = best_path(
+        design_model(scenarios["fixed-optimal"]), "open-loop path from the placement"
+    )
     scenarios["open-loop-placed"] = _with_policy(scenarios["fixed-optimal"], placed_path.policy)
     # The receding-horizon path depends on P only: plan it once, then every run follows it.
-    rhc_path = plan(_with_policy(base, make_policy("rhc", config)))
+    rhc_path = plan(_with_policy(designed, make_policy("rhc", config)))
     scenarios["rhc"] = _with_policy(base, rhc_path)
     records = {
         "objective": objective,
@@ -354,7 +372,7 @@ def speed_sweep(
         base = make_scenario(positions, "fixed", config)
         if layout not in placements:
             placements[layout] = optimal_placement(
-                base,
+                design_model(base),
                 placement_starts(positions, config),
                 objective="realised",
                 iterations=settings.placement_iterations,
@@ -378,7 +396,7 @@ def speed_sweep(
                 for name in ("case1", "case1-window", "case2-reversed-tuned")
             }
             path = optimal_path(
-                placed,
+                design_model(placed),
                 max_speed=v,
                 knots=settings.path_knots,
                 objective="realised",
@@ -389,7 +407,7 @@ def speed_sweep(
             values["open-loop-placed"] = _realised(
                 _with_policy(placed, path.policy), f"path, v_max={v:g}, {layout}"
             )
-            rhc = plan(_with_policy(base, make_policy("rhc", limited)))
+            rhc = plan(_with_policy(design_model(base), make_policy("rhc", limited)))
             values["rhc"] = _realised(_with_policy(base, rhc), f"rhc, v_max={v:g}, {layout}")
             entry["speeds"][repr(v)] = {
                 "integrated_squared_error": values,

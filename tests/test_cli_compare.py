@@ -138,3 +138,15 @@ def test_simulate_with_the_receding_horizon_policy(tmp_path, cli):
     paths = np.asarray(record["sensor_positions"])
     speed = np.abs(np.diff(paths, axis=0)) / np.diff(record["t"])[:, None]
     assert 0 < speed.max() <= 0.1 * (1 + 1e-9)
+
+
+def test_designs_solve_their_model_with_the_fixed_step_engine():
+    from jaxsense.comparison import design_model
+    from jaxsense.paper import StudyConfig, make_scenario
+    from jaxsense.problem import SolverSettings
+
+    base = make_scenario((0.5,), "fixed", StudyConfig())
+    assert base.solver.solver == "tsit5"  # what the policies are evaluated with
+    designed = design_model(base)
+    assert designed.solver == SolverSettings() and designed.solver.fixed_step
+    assert designed.mesh == base.mesh and designed.noise == base.noise
