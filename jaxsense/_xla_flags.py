@@ -17,7 +17,8 @@ not `import jax`). `import jaxsense` therefore appends
 - `XLA_FLAGS` already sets `xla_cpu_experimental_ynn_fusion_type` (your choice wins),
 - `JAXSENSE_XLA_FLAGS=0` is set in the environment (jaxsense leaves `XLA_FLAGS` alone), or
 - the installed jaxlib is not 0.10.x, the version on which the flag was measured (an
-  unknown flag would abort the process when XLA parses it).
+  unknown flag in `XLA_FLAGS` aborts the process when XLA parses it; the wheels of 0.10.0
+  and 0.10.1 were checked to know the flag and its `-` syntax, 0.10.2 is the one measured).
 
 If JAX's backend started before `import jaxsense`, the flag has no effect (harmless).
 It applies to the whole process (also to your own JAX code on the CPU).
