@@ -151,7 +151,7 @@ def design_model(scenario: Scenario) -> Scenario:
 
     The engine is the cheapest at every accuracy below 1e-5 (benchmarks/README.md,
     "Work-precision"); an optimiser's objective needs no more. On the paper's Tsit5
-    settings the path designs spent 37-51 s each in the covariance solve, 6-23 s this way.
+    settings the path designs spent 37-51 s each in the covariance solve, 5-16 s this way.
     """
     return eqx.tree_at(lambda s: s.solver, scenario, SolverSettings())
 

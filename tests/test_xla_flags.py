@@ -1,9 +1,10 @@
 """The one XLA flag `import jaxsense` sets (jaxsense/_xla_flags.py): when, and its effect."""
 
 import os
+import subprocess
+import sys
 
 import jax
-import jax.numpy as jnp
 import pytest
 
 from jaxsense import _xla_flags
@@ -45,8 +46,22 @@ def test_batched_reductions_are_not_handed_to_ynnpack():
     if jax.default_backend() != "cpu":
         pytest.skip("a CPU backend flag")
     # A reduction as large as Case 2's velocity under vmap (64 members x 2 sensors x 160
-    # Gauss points): with XLA's default it compiles to a YNN fusion (checked by hand with
-    # JAXSENSE_XLA_FLAGS=0: one `__ynn_fusion`).
-    x = jnp.ones((64, 2, 80, 2))
-    f = jax.jit(lambda x: jnp.sum(jnp.clip(jnp.abs(x - 0.3) * 2.0, 0.0, 1.0) ** 2, axis=(1, 2, 3)))
-    assert "__ynn_fusion" not in f.lower(x).compile().as_text()
+    # Gauss points): here, with the flag, no YNN fusion; without it, one (a fresh process).
+    assert _ynn_fusions(os.environ) == 0
+    others = os.environ["XLA_FLAGS"].replace(_xla_flags.FLAG, "").strip()  # conftest's
+    assert _ynn_fusions(os.environ | {"JAXSENSE_XLA_FLAGS": "0", "XLA_FLAGS": others}) >= 1
+
+
+YNN_PROBE = """
+import jaxsense, jax, jax.numpy as jnp
+x = jnp.ones((64, 2, 80, 2))
+f = jax.jit(lambda x: jnp.sum(jnp.clip(jnp.abs(x - 0.3) * 2.0, 0.0, 1.0) ** 2, axis=(1, 2, 3)))
+print(f.lower(x).compile().as_text().count("__ynn_fusion"))
+"""
+
+
+def _ynn_fusions(environ) -> int:
+    done = subprocess.run(
+        [sys.executable, "-c", YNN_PROBE], env=environ, capture_output=True, text=True, check=True
+    )
+    return int(done.stdout.split()[-1])
