@@ -370,9 +370,10 @@ def speed_sweep(
     for layout, positions in layouts.items():
         positions = list(positions)
         base = make_scenario(positions, "fixed", config)
+        designed = design_model(base)  # what the placement, paths and plans solve
         if layout not in placements:
             placements[layout] = optimal_placement(
-                design_model(base),
+                designed,
                 placement_starts(positions, config),
                 objective="realised",
                 iterations=settings.placement_iterations,
@@ -381,6 +382,7 @@ def speed_sweep(
                 progress=lambda it, desc=f"placement, {layout}": progress(it, desc),
             ).positions
         placed = eqx.tree_at(lambda s: s.sensors.positions, base, np.asarray(placements[layout]))
+        designed_placed = design_model(placed)
         entry = {
             "placement": np.asarray(placements[layout]).tolist(),
             "fixed-optimal": _realised(placed, f"fixed-optimal, {layout}"),
@@ -396,7 +398,7 @@ def speed_sweep(
                 for name in ("case1", "case1-window", "case2-reversed-tuned")
             }
             path = optimal_path(
-                design_model(placed),
+                designed_placed,
                 max_speed=v,
                 knots=settings.path_knots,
                 objective="realised",
@@ -407,7 +409,7 @@ def speed_sweep(
             values["open-loop-placed"] = _realised(
                 _with_policy(placed, path.policy), f"path, v_max={v:g}, {layout}"
             )
-            rhc = plan(_with_policy(design_model(base), make_policy("rhc", limited)))
+            rhc = plan(_with_policy(designed, make_policy("rhc", limited)))
             values["rhc"] = _realised(_with_policy(base, rhc), f"rhc, v_max={v:g}, {layout}")
             entry["speeds"][repr(v)] = {
                 "integrated_squared_error": values,
