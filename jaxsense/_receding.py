@@ -64,6 +64,14 @@ def _plan(scenario: Scenario, initial_covariance) -> OpenLoopGuidance:
 _plan_jit = eqx.filter_jit(_plan)
 
 
+def _lower_plan(scenario: Scenario, initial_covariance=None):
+    """`plan`'s program, lowered, not run (see `jaxsense.simulate.lower`)."""
+    return _plan_jit.lower(scenario, initial_covariance)
+
+
+plan.lower = _lower_plan
+
+
 def _model(scenario: Scenario) -> Scenario:
     policy = scenario.policy
     if not isinstance(policy, RecedingHorizonGuidance):

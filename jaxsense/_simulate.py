@@ -199,6 +199,19 @@ def _simulate_eager(scenario, key=None, *, brownian=None, throw=True) -> Traject
 simulate.__wrapped__ = _simulate_eager
 
 
+def _lower_simulate(scenario, key=None, *, brownian=None, throw=True):
+    """`simulate`'s program for these arguments, lowered, not run (like `jax.jit`'s
+    `.lower`): its `.compile()` fills the cache that a later `simulate` of a scenario of
+    the same structure and shapes reads, so that call runs without compiling (e.g.
+    compiled on another thread meanwhile: `_ahead.CompileAhead`)."""
+    return _integrate_jit.lower(
+        scenario, key, brownian, throw, _interval_count(scenario), fixed_steps(scenario)
+    )
+
+
+simulate.lower = _lower_simulate
+
+
 def _interval_count(scenario: Scenario) -> int:
     # Static: the number of Case 1 intervals fixes the shape of the scan.
     if isinstance(scenario.policy, AbstractSwitchedGuidance):
@@ -518,3 +531,12 @@ def _expected(scenario, initial_covariance, throw, steps: int = 0) -> ExpectedEr
 
 
 _expected_jit = eqx.filter_jit(_expected)
+
+
+def _lower_expected_error(scenario, *, initial_covariance=None, throw=True):
+    """`expected_error`'s program, lowered, not run (see `simulate.lower`)."""
+    check_predictable(scenario)
+    return _expected_jit.lower(scenario, initial_covariance, throw, grid_steps(scenario))
+
+
+expected_error.lower = _lower_expected_error

@@ -28,11 +28,13 @@ from __future__ import annotations
 import dataclasses
 import os
 from collections.abc import Callable, Iterable
+from concurrent.futures import Future
 from pathlib import Path
 
 import equinox as eqx
 import numpy as np
 
+from ._ahead import CompileAhead
 from ._checks import check_speeds
 from ._defaults import DesignSettings
 from ._guidance import AbstractGuidance, FixedGuidance, LyapunovGuidance, SwitchingGuidance
@@ -183,6 +185,16 @@ def check_laws(
                 _with_policy(base, law)
 
 
+def paper_scenarios(
+    positions: Iterable[float], config: StudyConfig, tuning: dict[float, float], *, noisy: bool
+) -> dict[str, Scenario]:
+    """The scenarios of the paper's laws under the speed limit (`paper_laws`, the reversed
+    Case 2 tuned by `tuning`): they need no design."""
+    base = make_scenario(list(positions), "fixed", config, noisy=noisy)
+    laws = paper_laws(config, min(tuning, key=tuning.get))
+    return {name: _with_policy(base, law) for name, law in laws.items()}
+
+
 def design_scenarios(
     positions: Iterable[float],
     config: StudyConfig,
@@ -191,18 +203,23 @@ def design_scenarios(
     noisy: bool,
     tuning: dict[float, float],
     progress: Callable[[Iterable, str], Iterable] = lambda it, desc: it,
+    compiling: dict[str, Future | None] | None = None,
 ) -> tuple[dict[str, Scenario], dict]:
     """One scenario per compared policy (designs solved here) and the design records.
 
     `tuning` is `tune_reversed_case2`'s table; its best gain is used in both settings.
+    `compiling`: futures of `design_programs`' programs being compiled ahead (claimed
+    before each is run, `CompileAhead.claim`).
     """
     positions = list(positions)
+    compiling = compiling or {}
+    programs = design_programs(positions, config, settings, noisy=noisy, tuning=tuning)
     base = make_scenario(positions, "fixed", config, noisy=noisy)
     designed = design_model(base)
     tuned_gain = min(tuning, key=tuning.get)
-    laws = paper_laws(config, tuned_gain)
-    scenarios = {name: _with_policy(base, law) for name, law in laws.items()}
+    scenarios = paper_scenarios(positions, config, tuning, noisy=noisy)
     objective = "expected" if noisy else "realised"
+    CompileAhead.claim(compiling.get("placement"))
     placement = optimal_placement(
         designed,
         placement_starts(positions, config),
@@ -232,8 +249,9 @@ def design_scenarios(
     # The path objective is not convex: two starts, at rest and along the tuned Case 2
     # path (its noise-free run on the design model), and the better result is kept.
     knot_times = np.linspace(0.0, config.t_final, settings.path_knots)
-    model = eqx.tree_at(lambda s: s.noise, designed.with_elements(config.model_elements), None)
-    case2_run = simulate(_with_policy(model, laws["case2-reversed-tuned"]))
+    CompileAhead.claim(compiling.get("tuned Case 2 path"))
+    case2_run = simulate(*programs["tuned Case 2 path"][1])
+    CompileAhead.claim(compiling.get("path"))
     starts = {"rest": None, "tuned Case 2 path": knot_velocities_of(case2_run, knot_times)}
     paths = {
         name: best_path(designed, f"open-loop path from {name}", v) for name, v in starts.items()
@@ -248,7 +266,8 @@ def design_scenarios(
     )
     scenarios["open-loop-placed"] = _with_policy(scenarios["fixed-optimal"], placed_path.policy)
     # The receding-horizon path depends on P only: plan it once, then every run follows it.
-    rhc_path = plan(_with_policy(designed, make_policy("rhc", config)))
+    CompileAhead.claim(compiling.get("rhc"))
+    rhc_path = plan(*programs["rhc"][1])
     scenarios["rhc"] = _with_policy(base, rhc_path)
     records = {
         "objective": objective,
@@ -274,6 +293,54 @@ def design_scenarios(
     return {name: scenarios[name] for name in COMPARED}, records
 
 
+def design_programs(
+    positions: Iterable[float],
+    config: StudyConfig,
+    settings: DesignSettings = DesignSettings(),
+    *,
+    noisy: bool,
+    tuning: dict[float, float],
+) -> dict[str, tuple[Callable, tuple, dict]]:
+    """The programs `design_scenarios` runs, as `(lower, args, keywords)` in the order it
+    runs them (see `CompileAhead`): the placement's objective, the tuned Case 2 path on
+    the design model (a start of the path design), the path's objective, the
+    receding-horizon plan."""
+    positions = list(positions)
+    designed = design_model(make_scenario(positions, "fixed", config, noisy=noisy))
+    law = paper_laws(config, min(tuning, key=tuning.get))["case2-reversed-tuned"]
+    model = eqx.tree_at(lambda s: s.noise, designed.with_elements(config.model_elements), None)
+    objective = {"objective": "expected" if noisy else "realised"}
+    reduced = {**objective, "model_elements": config.model_elements}
+    path = {**reduced, "max_speed": config.max_speed, "knots": settings.path_knots}
+    return {
+        "placement": (
+            optimal_placement.lower,
+            (designed, placement_starts(positions, config)),
+            reduced,
+        ),
+        "tuned Case 2 path": (simulate.lower, (_with_policy(model, law),), {}),
+        "path": (optimal_path.lower, (designed,), path),
+        "rhc": (plan.lower, (_with_policy(designed, make_policy("rhc", config)),), {}),
+    }
+
+
+def evaluation_programs(
+    scenarios: dict[str, Scenario], config: StudyConfig, *, noisy: bool
+) -> dict[tuple[str, str], tuple[Callable, Scenario, dict]]:
+    """What `run_comparison` runs for each compared policy, as `(lower, scenario,
+    keywords)` keyed by `(policy, "run" or "expected")` (see `CompileAhead`)."""
+    if noisy:
+        run = (run_ensemble.lower, {"runs": config.runs, "seed": config.seed})
+    else:
+        run = (simulate.lower, {"throw": False})
+    programs = {}
+    for name, scenario in scenarios.items():
+        programs[name, "run"] = (run[0], scenario, run[1])
+        if name in PREDICTABLE:
+            programs[name, "expected"] = (expected_error.lower, scenario, {})
+    return programs
+
+
 DEFAULT_CONFIG = StudyConfig()
 
 
@@ -285,6 +352,7 @@ def run_comparison(
     noisy: bool = True,
     progress: Callable[[Iterable, str], Iterable] = lambda it, desc: it,
     parts: str | os.PathLike | None = None,
+    compile_ahead: bool = True,
 ) -> dict:
     """Design and evaluate every compared policy for every layout, noise-free and noisy.
 
@@ -294,45 +362,96 @@ def run_comparison(
     With `parts` (a directory) the Monte Carlo ensembles keep their finished chunks
     there and a rerun resumes them (`run_ensemble(parts=...)`); the designs are
     recomputed (deterministic, so the resumed ensembles are the same ones).
+
+    The work is ordered so that compiling overlaps running: after the Case 2 tuning, the
+    noisy ensembles of the paper's laws (they need no design: runtime-bound), then the
+    designs, then the remaining evaluations. With `compile_ahead` a background thread
+    compiles the programs in that order (`CompileAhead`) while the main thread runs: the
+    same programs and numbers as without it, in less time.
     """
     settings_list = ["noise-free"] + (["noisy"] if noisy else [])
-    out: dict = {}
-    tunings = {
-        layout: tune_reversed_case2(positions, config)
-        for layout, positions in progress(list(layouts.items()), "tuning Case 2")
-    }
-    for setting in settings_list:
-        out[setting] = {}
-        for layout, positions in layouts.items():
+    cases = [(setting, layout) for setting in settings_list for layout in layouts]
+    results: dict = {case: {} for case in cases}
+
+    def evaluate(setting, layout, name, scenario, compiling):
+        CompileAhead.claim(compiling.get((name, "run")))
+        if setting == "noise-free":
+            trajectory = simulate(scenario, throw=False)
+            check_success(trajectory, f"{name}, {layout}")
+            result = {"trajectory": trajectory}
+        else:
+            ensemble = run_ensemble(
+                scenario,
+                runs=config.runs,
+                seed=config.seed,
+                parts=None if parts is None else Path(parts) / layout / name,
+            )
+            result = {"statistics": statistics(ensemble)}
+        if name in PREDICTABLE:
+            CompileAhead.claim(compiling.get((name, "expected")))
+            result["expected"] = expected_error(scenario)
+        results[setting, layout][name] = result
+
+    def submit_evaluations(case, scenarios):
+        programs = evaluation_programs(scenarios, config, noisy=case[0] == "noisy")
+        return {
+            key: ahead.submit(lower, scenario, **keywords)
+            for key, (lower, scenario, keywords) in programs.items()
+        }
+
+    with CompileAhead(compile_ahead) as ahead:
+        tunings = {
+            layout: tune_reversed_case2(positions, config)
+            for layout, positions in progress(list(layouts.items()), "tuning Case 2")
+        }
+        early = {
+            case: paper_scenarios(layouts[case[1]], config, tunings[case[1]], noisy=True)
+            for case in cases
+            if case[0] == "noisy"
+        }
+        early_compiling = {case: submit_evaluations(case, early[case]) for case in early}
+        design_compiling = {
+            case: {
+                name: ahead.submit(lower, *args, **keywords)
+                for name, (lower, args, keywords) in design_programs(
+                    layouts[case[1]],
+                    config,
+                    settings,
+                    noisy=case[0] == "noisy",
+                    tuning=tunings[case[1]],
+                ).items()
+            }
+            for case in cases
+        }
+        for (setting, layout), scenarios in early.items():
+            for name in progress(list(scenarios), f"{setting}, {layout}, the paper's laws"):
+                evaluate(setting, layout, name, scenarios[name], early_compiling[setting, layout])
+        designs = {}
+        for setting, layout in cases:
             scenarios, records = design_scenarios(
-                positions,
+                layouts[layout],
                 config,
                 settings,
                 noisy=setting == "noisy",
                 tuning=tunings[layout],
                 progress=progress,
+                compiling=design_compiling[setting, layout],
             )
-            results = {}
-            for name in progress(list(scenarios), f"{setting}, {layout}"):
-                scenario = scenarios[name]
-                if setting == "noise-free":
-                    trajectory = simulate(scenario, throw=False)
-                    check_success(trajectory, f"{name}, {layout}")
-                    results[name] = {"trajectory": trajectory}
-                else:
-                    ensemble = run_ensemble(
-                        scenario,
-                        runs=config.runs,
-                        seed=config.seed,
-                        parts=None if parts is None else Path(parts) / layout / name,
-                    )
-                    results[name] = {"statistics": statistics(ensemble)}
-                if name in PREDICTABLE:
-                    results[name]["expected"] = expected_error(scenario)
+            rest = {n: sc for n, sc in scenarios.items() if n not in results[setting, layout]}
+            designs[setting, layout] = (
+                scenarios,
+                records,
+                rest,
+                submit_evaluations((setting, layout), rest),
+            )
+        out: dict = {setting: {} for setting in settings_list}
+        for (setting, layout), (scenarios, records, rest, compiling) in designs.items():
+            for name in progress(list(rest), f"{setting}, {layout}"):
+                evaluate(setting, layout, name, rest[name], compiling)
             out[setting][layout] = {
                 "scenarios": scenarios,
                 "designs": records,
-                "results": results,
+                "results": {name: results[setting, layout][name] for name in scenarios},
             }
     return out
 

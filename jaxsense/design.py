@@ -23,6 +23,7 @@ whatever mesh the caller chooses.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -171,8 +172,7 @@ def optimal_placement(
     projection onto `[dxi, l - dxi]`. The best iterate of each start is kept. `gain` and
     `prior` go with `objective="filter"` (see `objective_function`).
     """
-    model = eqx.tree_at(lambda s: s.policy, scenario.with_elements(model_elements), FixedGuidance())
-    cost = _PlacementCost(model, objective_function(model, objective, gain=gain, prior=prior))
+    cost = _placement_cost(scenario, objective, model_elements, gain, prior)
     _check_iterations(iterations, learning_rate)
     starts = jnp.atleast_2d(jnp.asarray(starts, float))
     m = scenario.sensors.count
@@ -203,6 +203,41 @@ def optimal_placement(
         final_objectives=final_objectives,
         histories=histories,
     )
+
+
+def _placement_cost(scenario, objective, model_elements, gain, prior) -> _PlacementCost:
+    model = eqx.tree_at(lambda s: s.policy, scenario.with_elements(model_elements), FixedGuidance())
+    return _PlacementCost(model, objective_function(model, objective, gain=gain, prior=prior))
+
+
+def _lower_placement(
+    scenario: Scenario,
+    starts: Float[Array, "k m"],
+    *,
+    objective: str = "expected",
+    model_elements: int | None = None,
+    gain: Gain | None = None,
+    prior: Prior = None,
+):
+    """`optimal_placement`'s programs for these arguments, lowered, not run (see
+    `jaxsense.simulate.lower`); `.compile()` compiles them all."""
+    cost = _placement_cost(scenario, objective, model_elements, gain, prior)
+    return _lower_descent(cost, jnp.atleast_2d(jnp.asarray(starts, float))[0])
+
+
+optimal_placement.lower = _lower_placement
+
+
+class _LoweredPrograms(NamedTuple):
+    parts: tuple
+
+    def compile(self) -> tuple:
+        return tuple(part.compile() for part in self.parts)
+
+
+def _lower_descent(cost, params) -> _LoweredPrograms:
+    """`_descend`'s two programs (the objective with its gradient, and alone), lowered."""
+    return _LoweredPrograms((_value_and_grad.lower(cost, params), _value.lower(cost, params)))
 
 
 def _descend(cost, start, iterations, learning_rate, project, progress):
@@ -272,15 +307,9 @@ def optimal_path(
     positions. The gradient runs through the whole diffrax solve. The best iterate wins.
     `gain` and `prior` go with `objective="filter"` (see `objective_function`).
     """
-    model = scenario.with_elements(model_elements)
-    objective = objective_function(model, objective, gain=gain, prior=prior)
+    cost = _path_cost(scenario, max_speed, knots, objective, model_elements, gain, prior)
     _check_iterations(iterations, learning_rate)
-    _check_speed(max_speed)
-    if not isinstance(knots, int | np.integer) or knots < 2:
-        raise ValueError(f"knots={knots!r} is invalid: need an integer >= 2")
     t_final = scenario.t_final
-    cost = _PathCost(model, objective, max_speed)
-
     shape = (scenario.sensors.count, knots)
     if initial_velocities is None:
         controls = jnp.zeros(shape)
@@ -298,3 +327,31 @@ def optimal_path(
         objective=jnp.min(history),
         history=history,
     )
+
+
+def _path_cost(scenario, max_speed, knots, objective, model_elements, gain, prior) -> _PathCost:
+    model = scenario.with_elements(model_elements)
+    objective = objective_function(model, objective, gain=gain, prior=prior)
+    _check_speed(max_speed)
+    if not isinstance(knots, int | np.integer) or knots < 2:
+        raise ValueError(f"knots={knots!r} is invalid: need an integer >= 2")
+    return _PathCost(model, objective, max_speed)
+
+
+def _lower_path(
+    scenario: Scenario,
+    *,
+    max_speed: float,
+    knots: int = 21,
+    objective: str = "expected",
+    model_elements: int | None = None,
+    gain: Gain | None = None,
+    prior: Prior = None,
+):
+    """`optimal_path`'s programs for these arguments, lowered, not run (see
+    `jaxsense.simulate.lower`); `.compile()` compiles them all."""
+    cost = _path_cost(scenario, max_speed, knots, objective, model_elements, gain, prior)
+    return _lower_descent(cost, jnp.zeros((scenario.sensors.count, knots)))
+
+
+optimal_path.lower = _lower_path

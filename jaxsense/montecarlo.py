@@ -196,6 +196,20 @@ def run_ensemble(
     return Ensemble(scenario.save_times(), *columns)
 
 
+def _lower_ensemble(scenario: Scenario, *, runs: int, seed: int = 0, chunk_size: int = 64):
+    """`run_ensemble`'s program (the paper's observer, `gain=None`) for one chunk,
+    lowered, not run (see `jaxsense.simulate.lower`)."""
+    if scenario.noise is None:
+        raise ValueError("scenario.noise is None: a Monte Carlo ensemble needs noise")
+    check_counts(runs, chunk_size)
+    check_ensemble(scenario, runs, chunk_size, None)
+    # the arguments as `run_chunks` passes them: another signature is another program
+    return _batch.lower(scenario, run_keys(seed, runs)[: min(chunk_size, runs)], None, None, None)
+
+
+run_ensemble.lower = _lower_ensemble
+
+
 def check_counts(runs, chunk_size) -> None:
     """Raise `ValueError` unless the run count and chunk size are integers >= 1."""
     for name, value in (("runs", runs), ("chunk_size", chunk_size)):

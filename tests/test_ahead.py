@@ -1,0 +1,155 @@
+"""Compiling ahead (`_ahead.CompileAhead`, the `.lower` of the entry points): a program
+compiled on the background thread is the one the later call runs, compiled once."""
+
+import logging
+import re
+import threading
+
+import jax
+import numpy as np
+import pytest
+
+import jaxsense
+from jaxsense._ahead import CompileAhead
+from jaxsense.paper import StudyConfig, make_scenario
+
+CONFIG = StudyConfig(elements=12, model_elements=8, t_final=1.0, saves=11, runs=4)
+BACKGROUND = "jaxsense-compile"
+
+
+def scenario(policy="case2", positions=(0.4,), **kw):
+    return make_scenario(list(positions), policy, CONFIG, **kw)
+
+
+@pytest.fixture
+def compiled(caplog):
+    """`compiled(call)`: `call()`'s result and the names of the programs XLA compiled
+    meanwhile, with the thread that compiled each (from JAX's compile log)."""
+
+    def run(call):
+        caplog.clear()
+        # globally: the context manager `jax.log_compiles` holds for this thread only
+        jax.config.update("jax_log_compiles", True)
+        try:
+            with caplog.at_level(logging.WARNING):
+                result = jax.block_until_ready(call())
+        finally:
+            jax.config.update("jax_log_compiles", False)
+        names = []
+        for record in caplog.records:
+            found = re.match(r"Finished XLA compilation of (\S+) in", record.getMessage())
+            if found:
+                names.append((found.group(1), record.threadName.startswith(BACKGROUND)))
+        return result, names
+
+    return run
+
+
+PROGRAMS = {
+    "simulate": (
+        "case2",
+        "jit(_integrate)",
+        lambda s: jaxsense.simulate.lower(s, throw=False),
+        lambda s: jaxsense.simulate(s, throw=False).error_norms,
+    ),
+    "expected_error": (
+        "fixed",
+        "jit(_expected)",
+        jaxsense.expected_error.lower,
+        lambda s: jaxsense.expected_error(s).expected_squared_errors,
+    ),
+}
+
+
+@pytest.mark.parametrize("which", PROGRAMS)
+def test_a_program_compiled_ahead_is_the_one_the_call_runs(which, compiled):
+    policy, program, lower, run = PROGRAMS[which]
+
+    def ahead():
+        with CompileAhead() as background:
+            background.claim(background.submit(lower, scenario(policy, positions=(0.3, 0.65))))
+
+    _, names = compiled(ahead)
+    assert (program, True) in names  # compiled on the background thread
+    # a scenario of the same structure and shapes, other values: not compiled again
+    other = scenario(policy, positions=(0.35, 0.6))
+    got, names = compiled(lambda: run(other))
+    assert program not in {name for name, _ in names}
+    # and the same numbers as an unrelated call compiled afresh
+    jax.clear_caches()
+    want, names = compiled(lambda: run(other))
+    assert (program, False) in names
+    np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.slow  # ~90 s: the planner's and the optimisers' gradient programs
+def test_the_ensemble_plan_and_designs_are_compiled_ahead(compiled):
+    noisy = scenario("case2", noisy=True)
+    rhc = make_scenario([0.4], "rhc", StudyConfig(elements=8, t_final=1.0, saves=11))
+    fixed = scenario("fixed", positions=(0.3, 0.65))
+    design = {"objective": "realised", "model_elements": 8}
+    path = {**design, "max_speed": 0.2, "knots": 3}
+
+    def ahead():
+        with CompileAhead() as background:
+            futures = [
+                background.submit(jaxsense.run_ensemble.lower, noisy, runs=4, seed=3),
+                background.submit(jaxsense.plan.lower, rhc),
+                background.submit(jaxsense.optimal_placement.lower, fixed, [[0.3, 0.65]], **design),
+                background.submit(jaxsense.optimal_path.lower, fixed, **path),
+            ]
+            for future in futures:
+                background.claim(future)
+
+    _, names = compiled(ahead)
+    assert {("jit(_batch)", True), ("jit(_plan)", True)} <= set(names)
+    assert [name for name, _ in names].count("jit(_value_and_grad)") == 2
+    for optimise in (
+        lambda: jaxsense.optimal_placement(fixed, [[0.35, 0.6]], iterations=2, **design),
+        lambda: jaxsense.optimal_path(fixed, iterations=2, **path),
+    ):
+        result, names = compiled(lambda optimise=optimise: optimise().objective)
+        assert not {"jit(_value_and_grad)", "jit(_value)"} & {name for name, _ in names}
+        assert np.isfinite(result)
+    ensemble, names = compiled(lambda: jaxsense.run_ensemble(noisy, runs=4, seed=3))
+    assert "jit(_batch)" not in {name for name, _ in names}
+    assert ensemble.runs == 4 and np.all(np.asarray(ensemble.result) == 0)
+    path, names = compiled(lambda: jaxsense.plan(rhc).knot_velocities)
+    assert "jit(_plan)" not in {name for name, _ in names}
+    assert np.all(np.abs(np.asarray(path)) <= rhc.policy.max_speed)
+
+
+def test_claim_cancels_a_compilation_not_started_and_waits_for_one_in_progress():
+    started, release = threading.Event(), threading.Event()
+
+    class Blocking:
+        def compile(self):
+            started.set()
+            release.wait(10)
+
+    with CompileAhead() as ahead:
+        running = ahead.submit(lambda: Blocking())
+        queued = ahead.submit(lambda: Blocking())
+        assert started.wait(10)
+        ahead.claim(queued)  # not started: cancelled, the caller compiles it itself
+        assert queued.cancelled()
+        threading.Timer(0.2, release.set).start()
+        ahead.claim(running)  # in progress: waited for
+        assert running.done() and not running.cancelled()
+
+
+def test_a_failed_compilation_is_left_to_the_callers_own_call():
+    case2 = scenario("case2")  # its motion reads the measurements: no expected error
+    with CompileAhead() as ahead:
+        future = ahead.submit(jaxsense.expected_error.lower, case2)
+        ahead.claim(future)  # does not raise
+    assert isinstance(future.exception(), ValueError)
+    with pytest.raises(ValueError, match="depends on the measured error"):
+        jaxsense.expected_error(case2)
+
+
+def test_disabled_compiles_nothing_ahead():
+    with CompileAhead(enabled=False) as ahead:
+        future = ahead.submit(jaxsense.simulate.lower, scenario("fixed"))
+        ahead.claim(future)
+    assert future is None
