@@ -25,8 +25,9 @@ class CompileAhead:
     without this class), one in progress is waited for, so no program is compiled twice.
     A failed compilation is not reported here: the caller's own call raises the same
     error, with its own traceback. Use as a context manager; on exit the queue is dropped
-    (a compilation in progress is finished). `enabled=False` compiles nothing ahead
-    (`submit` returns `None`): the same calls, each compiled when first called.
+    (a compilation in progress is finished; after an error it is not waited for).
+    `enabled=False` compiles nothing ahead (`submit` returns `None`): the same calls,
+    each compiled when first called.
     """
 
     def __init__(self, enabled: bool = True):
@@ -46,12 +47,14 @@ class CompileAhead:
         if future is not None and not future.cancel():
             future.exception()  # waits; the error, if any, is the caller's call to raise
 
-    def close(self) -> None:
+    def close(self, wait: bool = True) -> None:
         if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool.shutdown(wait=wait, cancel_futures=True)
 
     def __enter__(self) -> CompileAhead:
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, exc, traceback) -> None:
+        # On an error (Ctrl-C included) the caller's clean-up need not wait for the
+        # compilation in progress (the interpreter joins the thread at exit).
+        self.close(wait=exc_type is None)

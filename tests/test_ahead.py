@@ -153,3 +153,22 @@ def test_disabled_compiles_nothing_ahead():
         future = ahead.submit(jaxsense.simulate.lower, scenario("fixed"))
         ahead.claim(future)
     assert future is None
+
+
+def test_an_error_leaves_without_waiting_for_the_compilation_in_progress():
+    started, release = threading.Event(), threading.Event()
+
+    class Blocking:
+        def compile(self):
+            started.set()
+            release.wait(10)
+
+    with pytest.raises(KeyboardInterrupt):
+        with CompileAhead() as ahead:
+            running = ahead.submit(lambda: Blocking())
+            queued = ahead.submit(lambda: Blocking())
+            assert started.wait(10)
+            raise KeyboardInterrupt
+    assert not running.done() and queued.cancelled()  # left at once, the queue dropped
+    release.set()
+    running.result(timeout=10)
