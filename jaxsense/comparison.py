@@ -213,20 +213,21 @@ def design_scenarios(
     """
     positions = list(positions)
     compiling = compiling or {}
+    # The programs' own arguments are the calls' arguments: what is compiled ahead is what runs.
     programs = design_programs(positions, config, settings, noisy=noisy, tuning=tuning)
     base = make_scenario(positions, "fixed", config, noisy=noisy)
-    designed = design_model(base)
+    _, (designed, starts), placement_keywords = programs["placement"]
+    _, _, path_keywords = programs["path"]
     tuned_gain = min(tuning, key=tuning.get)
     scenarios = paper_scenarios(positions, config, tuning, noisy=noisy)
-    objective = "expected" if noisy else "realised"
+    objective = placement_keywords["objective"]
     CompileAhead.claim(compiling.get("placement"))
     placement = optimal_placement(
         designed,
-        placement_starts(positions, config),
-        objective=objective,
+        starts,
+        **placement_keywords,
         iterations=settings.placement_iterations,
         learning_rate=settings.placement_learning_rate,
-        model_elements=config.model_elements,
         progress=lambda it: progress(it, "placement"),
     )
     scenarios["fixed-optimal"] = eqx.tree_at(
@@ -236,12 +237,9 @@ def design_scenarios(
     def best_path(start: Scenario, desc: str, initial_velocities=None):
         return optimal_path(
             start,
-            max_speed=config.max_speed,
-            knots=settings.path_knots,
-            objective=objective,
+            **path_keywords,
             iterations=settings.path_iterations,
             learning_rate=settings.path_learning_rate,
-            model_elements=config.model_elements,
             initial_velocities=initial_velocities,
             progress=lambda it: progress(it, desc),
         )
