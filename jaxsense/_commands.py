@@ -238,10 +238,11 @@ def montecarlo(args: Namespace, out: Output) -> str:
         for policy in args.policy
     }
     prior_ = prior(args, next(iter(scenarios.values())).mesh)
+    workers = montecarlo.check_workers(args.workers)
     for scenario in scenarios.values():  # every check before the first run
         if gain_ is not None:
             filter_check(scenario, gain_, prior_)
-        montecarlo.check_ensemble(scenario, args.runs, args.chunk_size, gain_)
+        montecarlo.check_ensemble(scenario, args.runs, args.chunk_size, gain_, workers)
     start = time.perf_counter()
     stats = {}
     for policy, scenario in scenarios.items():
@@ -264,6 +265,7 @@ def montecarlo(args: Namespace, out: Output) -> str:
             parts=out.parts / policy,
             gain=gain_,
             prior=prior_,
+            workers=workers,
         )
         chunks.close()
         stats[policy] = montecarlo.statistics(ensemble)
@@ -276,6 +278,7 @@ def montecarlo(args: Namespace, out: Output) -> str:
                 "policies": list(args.policy),
                 "sensors": list(args.sensors),
                 "chunk_size": args.chunk_size,
+                "workers": workers,
                 **filter_fields(args),
                 **config_.as_dict(),
             },

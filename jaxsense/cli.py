@@ -137,6 +137,9 @@ SUBCOMMANDS = {
             o.config_option("runs", help="number R of runs per policy"),
             o.Option("--chunk-size", {"type": o.int_at_least(1), "default": 64,
                                       "help": "runs vmapped together (memory grows with it)"}),
+            o.Option("--workers", {"type": o.int_at_least(1), "default": None,
+                                   "help": "chunks run at once, one thread each (default: one "
+                                           "per CPU core; memory grows with it)"}),
             o.out("montecarlo"), o.FORCE, o.NO_PROGRESS, *o.FILTER,
             *o.MODEL, *o.noise(noisy_by_default=True),
         ],

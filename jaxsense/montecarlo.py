@@ -3,6 +3,11 @@
 Run `i` of an ensemble with seed `S` uses `jax.random.split(jax.random.key(S), R)[i]`, so
 every run is reproducible on its own and an ensemble does not depend on the chunk size.
 
+Chunks run `workers` at a time, each from its own thread: XLA's CPU runtime runs one
+batch of small arrays on one core, so on a machine with several cores the chunks of an
+ensemble run side by side (measured on 2 cores: 256 noisy Case 2 runs in chunks of 64,
+6.3 s one chunk at a time, 3.8-3.9 s two at a time, the same numbers bit for bit).
+
 With a `Gain` the runs are of that filter (`simulate_filter`, averaged outputs) instead of
 the paper's observer; with a prior `Sigma_0` as well, run `i` starts from the error
 `ebar_0 + chol(Sigma_0) z_i`, `z_i` standard normal from `jax.random.fold_in(key_i, 1)` (its
@@ -15,6 +20,7 @@ import hashlib
 import os
 import re
 from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import equinox as eqx
@@ -125,21 +131,28 @@ def _batch(
 
 
 def check_ensemble(
-    scenario: Scenario, runs: int, chunk_size: int = 64, gain: Gain | None = None
+    scenario: Scenario,
+    runs: int,
+    chunk_size: int = 64,
+    gain: Gain | None = None,
+    workers: int = 1,
 ) -> None:
-    """Raise `ValueError` when an ensemble would not fit in this machine's memory: each
-    chunk holds `chunk_size` runs, and the result keeps every run's error norms and paths."""
+    """Raise `ValueError` when an ensemble would not fit in this machine's memory: each of
+    the `workers` chunks in flight holds `chunk_size` runs, and the result keeps every
+    run's error norms and paths."""
     size = min(chunk_size, runs)
+    in_flight = min(workers, -(-runs // size))
     n = scenario.mesh.n_unknowns
     # A filter run keeps its error at every save, and the Kalman gain an n x n Riccati
     # matrix in each stage of the step.
     per_run = scenario.memory_estimate() + scenario.trajectory_bytes()
     if gain is not None:
         per_run += 8 * scenario.num_saves * n + (32 * n * n if gain.kind == "kalman" else 0)
+    at_a_time = f", {in_flight} at a time" if in_flight > 1 else ""
     check_memory(
-        f"an ensemble of {runs} runs in chunks of {size}",
-        size * per_run + 8 * runs * scenario.num_saves * (scenario.sensors.count + 1),
-        "reduce the chunk size, the runs or the saves",
+        f"an ensemble of {runs} runs in chunks of {size}{at_a_time}",
+        in_flight * size * per_run + 8 * runs * scenario.num_saves * (scenario.sensors.count + 1),
+        "reduce the chunk size, the workers, the runs or the saves",
     )
 
 
@@ -153,8 +166,10 @@ def run_ensemble(
     parts: str | os.PathLike | None = None,
     gain: Gain | None = None,
     prior: Float[Array, "n n"] | None = None,
+    workers: int | None = None,
 ) -> Ensemble:
-    """`runs` noisy simulations of `scenario`, vmapped in chunks of `chunk_size`.
+    """`runs` noisy simulations of `scenario`, vmapped in chunks of `chunk_size`, `workers`
+    chunks at a time (`None`: `default_workers()`, one per CPU core on the CPU).
 
     `gain=None` runs the paper's observer (`simulate`); a `Gain` runs that filter
     (`simulate_filter`, see the module docstring), with `prior` the covariance `Sigma_0`
@@ -168,11 +183,14 @@ def run_ensemble(
     a later call with the same scenario, runs, seed and chunk size loads those chunks
     instead of running them again: an interrupted ensemble resumes, and the result is
     identical bit for bit to an uninterrupted one (the same keys through the same
-    compiled batch). Chunks of a different ensemble are never reused.
+    compiled batch). Chunks of a different ensemble are never reused. The result does
+    not depend on `workers` either (each chunk is the same computation, on its own
+    thread).
     """
     if scenario.noise is None:
         raise ValueError("scenario.noise is None: a Monte Carlo ensemble needs noise")
     check_counts(runs, chunk_size)
+    workers = check_workers(workers)
     if prior is not None and gain is None:
         raise ValueError("prior is invalid without a gain: give gain=jaxsense.Gain(...)")
     factor = None
@@ -182,7 +200,7 @@ def run_ensemble(
             prior = jnp.asarray(prior, scenario.sensors.positions.dtype)
             factor = _prior_factor(prior)
         scenario = _planned_for(scenario, gain, prior)
-    check_ensemble(scenario, runs, chunk_size, gain)
+    check_ensemble(scenario, runs, chunk_size, gain, workers)
     fingerprint = scenario if gain is None else (scenario, gain, prior)
     columns = run_chunks(
         lambda keys: _batch(scenario, keys, gain, prior, factor),
@@ -192,6 +210,7 @@ def run_ensemble(
         chunk_size=chunk_size,
         progress=progress,
         parts=parts,
+        workers=workers,
     )
     return Ensemble(scenario.save_times(), *columns)
 
@@ -210,6 +229,27 @@ def _lower_ensemble(scenario: Scenario, *, runs: int, seed: int = 0, chunk_size:
 run_ensemble.lower = _lower_ensemble
 
 
+def default_workers() -> int:
+    """How many chunks of an ensemble run at once by default: on the CPU one per core
+    this process may use (a batch runs on one core, see the module docstring); on an
+    accelerator 1 (its executions queue on one device anyway)."""
+    if jax.default_backend() != "cpu":
+        return 1
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def check_workers(workers) -> int:
+    """`workers`, or `default_workers()` for `None`; `ValueError` unless an integer >= 1."""
+    if workers is None:
+        return default_workers()
+    if isinstance(workers, bool) or not isinstance(workers, int | np.integer) or workers < 1:
+        raise ValueError(f"workers={workers!r} is invalid: need an integer >= 1 (or None)")
+    return int(workers)
+
+
 def check_counts(runs, chunk_size) -> None:
     """Raise `ValueError` unless the run count and chunk size are integers >= 1."""
     for name, value in (("runs", runs), ("chunk_size", chunk_size)):
@@ -217,16 +257,21 @@ def check_counts(runs, chunk_size) -> None:
             raise ValueError(f"{name}={value!r} is invalid: need an integer >= 1")
 
 
-def run_chunks(batch, fingerprint, *, runs, seed, chunk_size, progress, parts) -> list[Array]:
+def run_chunks(
+    batch, fingerprint, *, runs, seed, chunk_size, progress, parts, workers: int = 1
+) -> list[Array]:
     """The columns `_FIELDS` of `batch(keys)` over all of an ensemble's keys, in chunks of
     equal size (the last padded and trimmed: one compilation), each kept under `parts`
     (when given) as it completes and loaded from there on a later call with the same
-    `fingerprint`, runs, seed and chunk size (see `run_ensemble`)."""
+    `fingerprint`, runs, seed and chunk size (see `run_ensemble`). With `workers > 1`,
+    that many chunks run at once, each from its own thread (JAX compiles a program once
+    even when two threads call it first at the same time); `progress` still sees the
+    chunks' starts in order, each once that chunk has finished."""
     size = min(chunk_size, runs)
     keys = run_keys(seed, runs)
     store = None if parts is None else _ChunkStore(Path(parts), fingerprint, runs, seed, size)
-    done = []
-    for start in progress(range(0, runs, size)):
+
+    def chunk_at(start: int) -> list[np.ndarray]:
         kept = None if store is None else store.load(start)
         if kept is None:
             chunk = keys[start : start + size]
@@ -236,7 +281,21 @@ def run_chunks(batch, fingerprint, *, runs, seed, chunk_size, progress, parts) -
             kept = [np.asarray(a[:valid]) for a in batch(chunk)]
             if store is not None:
                 store.save(start, kept)
-        done.append(kept)
+        return kept
+
+    starts = list(range(0, runs, size))
+    workers = min(workers, len(starts))
+    if workers == 1:
+        done = [chunk_at(start) for start in progress(starts)]
+    else:
+        pool = ThreadPoolExecutor(workers, thread_name_prefix="jaxsense-chunk")
+        try:
+            futures = {start: pool.submit(chunk_at, start) for start in starts}
+            done = [futures[start].result() for start in progress(starts)]
+        finally:
+            # On an error (Ctrl-C included) the chunks not yet started are dropped; those
+            # running finish (a compiled call cannot be interrupted) and are kept in `parts`.
+            pool.shutdown(wait=True, cancel_futures=True)
     return [jnp.asarray(np.concatenate(column)) for column in zip(*done, strict=True)]
 
 

@@ -1,6 +1,7 @@
 """Monte Carlo ensembles: chunking, per-run reproducibility, statistics, 1/sqrt(R) errors."""
 
 import functools
+import threading
 
 import jax
 import jax.numpy as jnp
@@ -161,6 +162,72 @@ def test_ensemble_argument_errors():
             ValueError, match=rf"chunk_size={size!r} is invalid: need an integer >= 1"
         ):
             run_ensemble(SMALL, runs=4, chunk_size=size)
+    for workers in (0, 1.5, True):
+        with pytest.raises(
+            ValueError, match=rf"workers={workers!r} is invalid: need an integer >= 1"
+        ):
+            run_ensemble(SMALL, runs=4, workers=workers)
+
+
+def test_chunks_run_side_by_side_with_the_same_numbers(tmp_path, monkeypatch):
+    import jaxsense.montecarlo as montecarlo
+
+    seen = []
+
+    def progress(starts):
+        for start in starts:
+            seen.append(start)
+            yield start
+
+    one_at_a_time = run_ensemble(SMALL, runs=RUNS, seed=SEED, chunk_size=2, workers=1)
+    side_by_side = run_ensemble(
+        SMALL, runs=RUNS, seed=SEED, chunk_size=2, workers=3, progress=progress
+    )
+    assert seen == [0, 2, 4]  # in order, each once its chunk has finished
+    for name in ("error_norms", "sensor_positions", "integrated_squared_error", "result"):
+        np.testing.assert_array_equal(getattr(side_by_side, name), getattr(one_at_a_time, name))
+
+    # the threads really run at once: each chunk waits until all three have started
+    started = threading.Barrier(3, timeout=60)
+    batch = montecarlo._batch
+
+    def once_all_started(*args):
+        started.wait()  # raises BrokenBarrierError if the chunks ran one after another
+        return batch(*args)
+
+    monkeypatch.setattr(montecarlo, "_batch", once_all_started)
+    together = run_ensemble(SMALL, runs=RUNS, seed=SEED, chunk_size=2, workers=3)
+    np.testing.assert_array_equal(together.error_norms, one_at_a_time.error_norms)
+    monkeypatch.setattr(montecarlo, "_batch", batch)
+
+    # interrupted with chunks in flight: what finished is kept, the rest runs on resuming
+    def stop_at_first(starts):
+        for _ in starts:
+            raise KeyboardInterrupt
+            yield
+
+    with pytest.raises(KeyboardInterrupt):
+        run_ensemble(
+            SMALL, runs=RUNS, seed=SEED, chunk_size=2, workers=2, progress=stop_at_first,
+            parts=tmp_path,
+        )  # fmt: skip
+    kept = len(list(tmp_path.rglob("*.npz")))
+    assert kept >= 2  # the two chunks in flight finished and were kept
+    computed = []
+    monkeypatch.setattr(montecarlo, "_batch", lambda *a: computed.append(1) or batch(*a))
+    resumed = run_ensemble(SMALL, runs=RUNS, seed=SEED, chunk_size=2, workers=2, parts=tmp_path)
+    assert len(computed) == 3 - kept
+    np.testing.assert_array_equal(resumed.error_norms, one_at_a_time.error_norms)
+
+
+def test_workers_default_to_the_cores_on_the_cpu():
+    import os
+
+    from jaxsense.montecarlo import check_workers, default_workers
+
+    assert default_workers() == len(os.sched_getaffinity(0))
+    assert check_workers(None) == default_workers()
+    assert check_workers(3) == 3
 
 
 # ----------------------------------------------------------------- 1/sqrt(R)
@@ -294,7 +361,13 @@ def test_an_interrupted_ensemble_resumes_bit_for_bit(tmp_path, monkeypatch):
 
     with pytest.raises(KeyboardInterrupt):
         run_ensemble(
-            SMALL, runs=RUNS, seed=SEED, chunk_size=2, progress=stop_after(2), parts=tmp_path
+            SMALL,
+            runs=RUNS,
+            seed=SEED,
+            chunk_size=2,
+            progress=stop_after(2),
+            parts=tmp_path,
+            workers=1,
         )
     assert len(list(tmp_path.rglob("*.npz"))) == 2  # the two finished chunks were kept
 
