@@ -127,11 +127,6 @@ def _value_and_grad(cost, params):
     return jax.value_and_grad(cost)(params)
 
 
-@eqx.filter_jit
-def _value(cost, params):
-    return cost(params)
-
-
 def _check_iterations(iterations, learning_rate) -> None:
     if not isinstance(iterations, int | np.integer) or iterations < 1:
         raise ValueError(f"iterations={iterations!r} is invalid: need an integer >= 1")
@@ -187,9 +182,7 @@ def optimal_placement(
             f"[{lower:g}, {upper:g}]"
         )
 
-    def project(positions):
-        return optax.projections.projection_box(positions, lower, upper)
-
+    project = _Box(lower, upper)
     runs = [_descend(cost, start, iterations, learning_rate, project, progress) for start in starts]
     histories = jnp.stack([h for h, _ in runs])
     final_positions = jnp.stack([best for _, best in runs])
@@ -236,34 +229,55 @@ class _LoweredPrograms(NamedTuple):
 
 
 def _lower_descent(cost, params) -> _LoweredPrograms:
-    """`_descend`'s two programs (the objective with its gradient, and alone), lowered."""
-    return _LoweredPrograms((_value_and_grad.lower(cost, params), _value.lower(cost, params)))
+    """`_descend`'s program (the objective with its gradient), lowered."""
+    return _LoweredPrograms((_value_and_grad.lower(cost, params),))
 
 
 def _descend(cost, start, iterations, learning_rate, project, progress):
     """Adam (cosine-decayed step) from `start`; the objective history and best iterate.
 
     Starts run one after another rather than under `vmap`: a vmapped adaptive solve
-    steps in lockstep with its slowest member (measured 3x slower here).
+    steps in lockstep with its slowest member (measured 3x slower here). Every value,
+    the last included, comes from the objective-with-gradient program: one program to
+    compile per design, not two (the last gradient is discarded).
     """
-    optimizer = optax.adam(optax.cosine_decay_schedule(learning_rate, iterations))
-
-    @eqx.filter_jit
-    def step(params, state, grads):
-        updates, state = optimizer.update(grads, state, params)
-        return project(optax.apply_updates(params, updates)), state
-
-    params, state = start, optimizer.init(start)
+    params, state = start, _adam(learning_rate, iterations).init(start)
     history, iterates = [], []
     for _ in progress(range(iterations)):
         value, grads = _value_and_grad(cost, params)
         history.append(value)
         iterates.append(params)
-        params, state = step(params, state, grads)
-    history.append(_value(cost, params))
+        params, state = _adam_step(params, state, grads, learning_rate, iterations, project)
+    history.append(_value_and_grad(cost, params)[0])
     iterates.append(params)
     history = jnp.stack(history)
     return history, iterates[int(jnp.argmin(history))]
+
+
+def _adam(learning_rate, iterations):
+    return optax.adam(optax.cosine_decay_schedule(learning_rate, iterations))
+
+
+@eqx.filter_jit
+def _adam_step(params, state, grads, learning_rate, iterations, project):
+    # Module level, with the schedule's numbers and a hashable `project` as static
+    # arguments: designs with the same settings and shapes share one compiled step.
+    updates, state = _adam(learning_rate, iterations).update(grads, state, params)
+    return project(optax.apply_updates(params, updates)), state
+
+
+class _Box(NamedTuple):
+    """The projection onto `[lower, upper]` (hashable: see `_adam_step`)."""
+
+    lower: float
+    upper: float
+
+    def __call__(self, params):
+        return optax.projections.projection_box(params, self.lower, self.upper)
+
+
+def _unconstrained(params):
+    return params
 
 
 class PathResult(eqx.Module):
@@ -321,7 +335,7 @@ def optimal_path(
             )
         ratio = jnp.clip(jnp.asarray(initial_velocities, float) / max_speed, -1 + 1e-6, 1 - 1e-6)
         controls = jnp.arctanh(ratio)
-    history, best = _descend(cost, controls, iterations, learning_rate, lambda u: u, progress)
+    history, best = _descend(cost, controls, iterations, learning_rate, _unconstrained, progress)
     return PathResult(
         policy=open_loop_path(best, t_final, max_speed),
         objective=jnp.min(history),
