@@ -28,6 +28,21 @@ def float_leaf(value):
     return np.asarray(value, dtype=np.float64)
 
 
+def bool_leaf(value):
+    """Converter for a boolean switch that should not be static: like `float_leaf`, a
+    NumPy bool array (JAX arrays and tracers pass through), so that both settings run
+    through one compiled program. Only `True`/`False` (also 1/0, or a boolean array)."""
+    if isinstance(value, jax.Array | jax.core.Tracer):
+        return value
+    if isinstance(value, bool | np.bool_) or (
+        isinstance(value, np.ndarray) and value.dtype == bool and value.ndim == 0
+    ):
+        return np.asarray(value, dtype=bool)
+    if isinstance(value, int | np.integer) and value in (0, 1):
+        return np.asarray(bool(value))
+    raise ValueError(f"{value!r} is invalid: need True or False")
+
+
 def check_scalar(name: str, value, *, positive: bool = False, nonnegative: bool = False):
     """Raise `ValueError` unless `value` is a finite scalar (and > 0 / >= 0 if asked)."""
     if not is_concrete(value):

@@ -28,9 +28,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, ArrayLike, Bool, Float
 
-from ._checks import check_scalar, float_leaf, is_concrete
+from ._checks import bool_leaf, check_scalar, float_leaf, is_concrete
 from ._fem import Mesh, evaluate
 from ._sensors import AbstractShape, output_error, seen_error_energy_rate
 
@@ -226,6 +226,13 @@ class SwitchingGuidance(AbstractSwitchedGuidance):
         return jax.vmap(one)(positions, noise)
 
 
+def _reverse_leaf(value):
+    try:
+        return bool_leaf(value)
+    except ValueError as err:
+        raise ValueError(f"reverse={err}") from None
+
+
 class LyapunovGuidance(AbstractContinuousGuidance):
     """Case 2 (3.16): `ds_i/dt = -2 gamma < ∂C_i/∂s_i ebar, C_i ebar >_{L2,g}`.
 
@@ -240,7 +247,8 @@ class LyapunovGuidance(AbstractContinuousGuidance):
     """
 
     gamma: Float[ArrayLike, ""] = eqx.field(default=1.0, converter=float_leaf)
-    reverse: bool = eqx.field(static=True, default=False)
+    # A leaf, not static: the law and its reverse run through one compiled program.
+    reverse: Bool[ArrayLike, ""] = eqx.field(default=False, converter=_reverse_leaf)
     weight: Callable[[Array], Array] | None = eqx.field(static=True, default=None)
     max_speed: float | None = eqx.field(static=True, default=None)
 
@@ -264,7 +272,7 @@ class LyapunovGuidance(AbstractContinuousGuidance):
     def velocity(self, mesh, shape, positions, error, *, t=0.0):
         seen = seen_error_energy_rate(mesh, shape, positions, error, self.weight_at)
         rate = -2.0 * self.gamma * seen
-        rate = -rate if self.reverse else rate
+        rate = jnp.where(self.reverse, -rate, rate)
         if self.max_speed is None:
             return rate
         # Saturation keeps the direction of the law and caps its speed (fair comparisons).

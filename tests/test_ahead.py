@@ -5,6 +5,7 @@ import logging
 import re
 import threading
 
+import equinox as eqx
 import jax
 import numpy as np
 import pytest
@@ -80,6 +81,26 @@ def test_a_program_compiled_ahead_is_the_one_the_call_runs(which, compiled):
     want, names = compiled(lambda: run(other))
     assert (program, False) in names
     np.testing.assert_array_equal(got, want)
+
+
+def test_case2_and_its_reverse_share_one_program(compiled):
+    # `LyapunovGuidance.reverse` is a leaf, not static: the paper's law and its reverse
+    # (and any gain) run through one compiled simulation; the reverse is the same solve
+    # with the sign of the velocity flipped.
+    def run(reverse, gamma=1.0):
+        law = jaxsense.LyapunovGuidance(gamma, reverse=reverse)
+        s = scenario("case2", positions=(0.3, 0.65))
+        return jaxsense.simulate(eqx.tree_at(lambda x: x.policy, s, law), throw=False)
+
+    printed, names = compiled(lambda: run(False))
+    assert ("jit(_integrate)", False) in names  # the first call compiles
+    (reversed_, tuned), names = compiled(lambda: (run(True), run(True, 30.0)))
+    assert "jit(_integrate)" not in {name for name, _ in names}
+    moved = [
+        np.asarray(t.sensor_positions[-1] - t.sensor_positions[0]) for t in (printed, reversed_)
+    ]
+    assert np.all(moved[0] * moved[1] < 0)  # the reverse moves each sensor the other way
+    assert not np.array_equal(tuned.sensor_positions, reversed_.sensor_positions)
 
 
 @pytest.mark.slow  # ~90 s: the planner's and the optimisers' gradient programs

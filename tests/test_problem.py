@@ -227,3 +227,10 @@ def test_max_steps_is_validated(value):
 def test_gamma_message_names_the_reverse_option():
     with pytest.raises(ValueError, match=r"gamma=.*chosen with reverse=True"):
         LyapunovGuidance(-1.0)
+
+
+@pytest.mark.parametrize("value", ["yes", 2, None, 0.5])
+def test_reverse_is_true_or_false(value):
+    with pytest.raises(ValueError, match=r"reverse=.* is invalid: need True or False"):
+        LyapunovGuidance(reverse=value)
+    assert bool(LyapunovGuidance(reverse=1).reverse) and not bool(LyapunovGuidance().reverse)
