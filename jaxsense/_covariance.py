@@ -29,7 +29,7 @@ from ._fem import interpolate
 from ._guidance import AbstractSwitchedGuidance
 from ._integrators import DiagonalExponentialRK, DiagonalLinearTerm, doublings
 from ._observer import Observer
-from ._problem import Scenario, SolverSettings
+from ._problem import Noise, Scenario, SolverSettings
 from ._sensors import noise_input_vectors, project_observer_gain
 from .results import result_code
 
@@ -78,6 +78,24 @@ def initial_second_moment(
             "one row and column per Galerkin unknown"
         )
     return p0 + jnp.asarray(initial_covariance, p0.dtype)
+
+
+def second_moment_view(scenario: Scenario) -> Scenario:
+    """`scenario` as the second-moment solves (`expected_error`, `plan`) read it: only the
+    noise intensities and the process shape enter, so its noise is replaced by a `Noise`
+    with those and the default (static) time step and sample window, and no noise by zero
+    intensities. A noise-free and a noisy scenario of the same sensors and policy then
+    run through one compiled program, with the same numbers as before: zero intensities
+    make the noise inputs exactly zero, as `noise=None` does."""
+    noise = scenario.noise
+    canonical = (
+        Noise(0.0, 0.0)
+        if noise is None
+        else Noise(noise.process_intensity, noise.measurement_intensity, noise.process_shape)
+    )
+    # tree_at, not a new Scenario: the noisy scenario's checks of time steps against
+    # t_final belong to the runs, not to this view.
+    return eqx.tree_at(lambda s: s.noise, scenario, canonical, is_leaf=lambda x: x is None)
 
 
 def check_predictable(scenario: Scenario) -> None:

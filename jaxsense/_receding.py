@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import optax
 from jaxtyping import Array, Float
 
-from ._covariance import ModalBasis, initial_second_moment, predict
+from ._covariance import ModalBasis, initial_second_moment, predict, second_moment_view
 from ._guidance import FixedGuidance, OpenLoopGuidance, RecedingHorizonGuidance
 from ._observer import Observer
 from ._problem import Scenario
@@ -32,7 +32,7 @@ def plan(
     prediction model's mesh) is added to the known initial error's `ebar_0 ebar_0^T`
     (see `covariance.initial_second_moment`).
     """
-    return _plan_jit(scenario, initial_covariance)
+    return _plan_jit(second_moment_view(scenario), initial_covariance)
 
 
 def _plan(scenario: Scenario, initial_covariance) -> OpenLoopGuidance:
@@ -66,7 +66,7 @@ _plan_jit = eqx.filter_jit(_plan)
 
 def _lower_plan(scenario: Scenario, initial_covariance=None):
     """`plan`'s program, lowered, not run (see `jaxsense.simulate.lower`)."""
-    return _plan_jit.lower(scenario, initial_covariance)
+    return _plan_jit.lower(second_moment_view(scenario), initial_covariance)
 
 
 plan.lower = _lower_plan

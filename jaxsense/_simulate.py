@@ -22,6 +22,7 @@ from ._covariance import (
     initial_second_moment,
     predict,
     predict_fixed,
+    second_moment_view,
 )
 from ._fem import interpolate
 from ._guidance import (
@@ -484,7 +485,8 @@ def expected_error(
     check_predictable(scenario)
     if initial_covariance is not None:
         initial_second_moment(scenario, initial_covariance)  # validates the shape eagerly
-    return _expected_jit(scenario, initial_covariance, throw, grid_steps(scenario))
+    view = second_moment_view(scenario)
+    return _expected_jit(view, initial_covariance, throw, grid_steps(view))
 
 
 def _expected(scenario, initial_covariance, throw, steps: int = 0) -> ExpectedError:
@@ -536,7 +538,8 @@ _expected_jit = eqx.filter_jit(_expected)
 def _lower_expected_error(scenario, *, initial_covariance=None, throw=True):
     """`expected_error`'s program, lowered, not run (see `simulate.lower`)."""
     check_predictable(scenario)
-    return _expected_jit.lower(scenario, initial_covariance, throw, grid_steps(scenario))
+    view = second_moment_view(scenario)
+    return _expected_jit.lower(view, initial_covariance, throw, grid_steps(view))
 
 
 expected_error.lower = _lower_expected_error

@@ -12,7 +12,7 @@ import pytest
 
 import jaxsense
 from jaxsense._ahead import CompileAhead
-from jaxsense.paper import StudyConfig, make_scenario
+from jaxsense.paper import StudyConfig, make_noise, make_scenario
 
 CONFIG = StudyConfig(elements=12, model_elements=8, t_final=1.0, saves=11, runs=4)
 BACKGROUND = "jaxsense-compile"
@@ -101,6 +101,43 @@ def test_case2_and_its_reverse_share_one_program(compiled):
     ]
     assert np.all(moved[0] * moved[1] < 0)  # the reverse moves each sensor the other way
     assert not np.array_equal(tuned.sensor_positions, reversed_.sensor_positions)
+
+
+def test_noise_free_and_noisy_expected_errors_share_one_program(compiled):
+    # Only the noise intensities enter the second moment (`second_moment_view`): without
+    # noise they are zero, with the same numbers as `noise=None` bit for bit.
+    from jaxsense._simulate import _expected_jit, grid_steps
+
+    path = jaxsense.OpenLoopGuidance([[0.1, -0.2, 0.0], [0.0, 0.1, 0.2]], 0.5)
+    for policy in ("fixed", path):  # exact save to save; time-stepped
+        quiet = scenario("fixed", positions=(0.3, 0.65))
+        quiet = eqx.tree_at(lambda s: s.policy, quiet, path) if policy is path else quiet
+        noisy = eqx.tree_at(lambda s: s.noise, quiet, make_noise(CONFIG), is_leaf=is_none)
+        first, _ = compiled(lambda s=quiet: jaxsense.expected_error(s))
+        second, names = compiled(lambda s=noisy: jaxsense.expected_error(s))
+        assert "jit(_expected)" not in {name for name, _ in names}, policy
+        assert float(second.integrated_expected_error) > float(first.integrated_expected_error)
+        old = _expected_jit(quiet, None, True, grid_steps(quiet))  # noise=None itself
+        np.testing.assert_array_equal(first.expected_squared_errors, old.expected_squared_errors)
+        np.testing.assert_array_equal(first.final_covariance, old.final_covariance)
+
+
+@pytest.mark.slow  # ~25 s: two planner programs
+def test_noise_free_and_noisy_plans_share_one_program(compiled):
+    from jaxsense._receding import _plan_jit
+
+    quiet = scenario("rhc", positions=(0.3, 0.65))
+    noisy = scenario("rhc", positions=(0.3, 0.65), noisy=True)
+    path, _ = compiled(lambda: jaxsense.plan(quiet))
+    noisy_path, names = compiled(lambda: jaxsense.plan(noisy))
+    assert "jit(_plan)" not in {name for name, _ in names}
+    assert not np.array_equal(path.knot_velocities, noisy_path.knot_velocities)
+    old = _plan_jit(quiet, None)  # noise=None itself
+    np.testing.assert_array_equal(path.knot_velocities, old.knot_velocities)
+
+
+def is_none(x):
+    return x is None
 
 
 @pytest.mark.slow  # ~90 s: the planner's and the optimisers' gradient programs
