@@ -6,7 +6,8 @@ every run is reproducible on its own and an ensemble does not depend on the chun
 Chunks run `workers` at a time, each from its own thread: XLA's CPU runtime runs one
 batch of small arrays on one core, so on a machine with several cores the chunks of an
 ensemble run side by side (measured on 2 cores: 256 noisy Case 2 runs in chunks of 64,
-6.3 s one chunk at a time, 3.8-3.9 s two at a time, the same numbers bit for bit).
+6.3-9.1 s one chunk at a time, 3.8-4.0 s two at a time over six runs each, the same
+numbers bit for bit).
 
 With a `Gain` the runs are of that filter (`simulate_filter`, averaged outputs) instead of
 the paper's observer; with a prior `Sigma_0` as well, run `i` starts from the error
