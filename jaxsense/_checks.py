@@ -28,10 +28,11 @@ def float_leaf(value):
     return np.asarray(value, dtype=np.float64)
 
 
-def bool_leaf(value):
+def bool_leaf(value, name: str = "value"):
     """Converter for a boolean switch that should not be static: like `float_leaf`, a
     NumPy bool array (JAX arrays and tracers pass through), so that both settings run
-    through one compiled program. Only `True`/`False` (also 1/0, or a boolean array)."""
+    through one compiled program. Only `True`/`False` (also 1/0, or a boolean array);
+    `name` is the field the error message names (`functools.partial(bool_leaf, name=...)`)."""
     if isinstance(value, jax.Array | jax.core.Tracer):
         return value
     if isinstance(value, bool | np.bool_) or (
@@ -40,7 +41,7 @@ def bool_leaf(value):
         return np.asarray(value, dtype=bool)
     if isinstance(value, int | np.integer) and value in (0, 1):
         return np.asarray(bool(value))
-    raise ValueError(f"{value!r} is invalid: need True or False")
+    raise ValueError(f"{name}={value!r} is invalid: need True or False")
 
 
 def check_scalar(name: str, value, *, positive: bool = False, nonnegative: bool = False):

@@ -20,6 +20,7 @@ need no change. To offer it by name (CLI, paper study, comparison) add it to
 from __future__ import annotations
 
 import abc
+import functools
 import math
 from collections.abc import Callable
 from typing import ClassVar
@@ -226,13 +227,6 @@ class SwitchingGuidance(AbstractSwitchedGuidance):
         return jax.vmap(one)(positions, noise)
 
 
-def _reverse_leaf(value):
-    try:
-        return bool_leaf(value)
-    except ValueError as err:
-        raise ValueError(f"reverse={err}") from None
-
-
 class LyapunovGuidance(AbstractContinuousGuidance):
     """Case 2 (3.16): `ds_i/dt = -2 gamma < ∂C_i/∂s_i ebar, C_i ebar >_{L2,g}`.
 
@@ -248,7 +242,9 @@ class LyapunovGuidance(AbstractContinuousGuidance):
 
     gamma: Float[ArrayLike, ""] = eqx.field(default=1.0, converter=float_leaf)
     # A leaf, not static: the law and its reverse run through one compiled program.
-    reverse: Bool[ArrayLike, ""] = eqx.field(default=False, converter=_reverse_leaf)
+    reverse: Bool[ArrayLike, ""] = eqx.field(
+        default=False, converter=functools.partial(bool_leaf, name="reverse")
+    )
     weight: Callable[[Array], Array] | None = eqx.field(static=True, default=None)
     max_speed: float | None = eqx.field(static=True, default=None)
 
