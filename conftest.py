@@ -1,6 +1,7 @@
 """Collection for the whole repository (tests/ and notebooks/)."""
 
 import os
+from importlib import metadata
 
 import pytest
 
@@ -11,9 +12,21 @@ import pytest
 # (an adaptive Tsit5 solve, whose step sequence follows the rounding), far below every
 # tolerance here. Set before JAX starts (here, in each pytest-xdist worker, and inherited
 # by the CLI subprocesses and notebook kernels); benchmarks and users keep XLA's default.
-os.environ["XLA_FLAGS"] = (
-    os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
-).strip()
+#
+# XLA's legacy fusion emitters (`--xla_cpu_use_fusion_emitters=false`) compile faster again:
+# measured 2026-12-18 on three test files run serially, twice each, alternating: 186 and
+# 176 s with the default emitters, 133 and 117 s without (-30 %). The compiled code is
+# slower per step (the paper's simulate 13 % in an earlier A/B), which costs the tests
+# nothing and is why the CLI and benchmarks keep the default. The flag is known to the
+# jaxlib 0.10 wheels it was measured on; an unknown flag would abort XLA, so it is only
+# added there.
+_FLAGS = ["--xla_backend_optimization_level=0"]
+try:
+    if metadata.version("jaxlib").split(".")[:2] == ["0", "10"]:
+        _FLAGS.append("--xla_cpu_use_fusion_emitters=false")
+except metadata.PackageNotFoundError:
+    pass
+os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), *_FLAGS]).strip()
 
 
 def pytest_collection_modifyitems(config, items):

@@ -402,9 +402,13 @@ def test_unrolled_shark_on_a_diffusion_that_reads_the_state(reuse):
 def test_nominal_states_are_the_noise_free_solution(policy):
     noisy = noisy_run(policy, 1e-2, 1e-2, seed=3)
     zero = noisy_run(policy, 0.0, 0.0, seed=0)
-    # the nominal rows of the diffusion are zero: its path is that of the zero-noise run
-    np.testing.assert_array_equal(noisy.nominal_states, zero.states)
+    # The nominal rows of the diffusion are zero: the nominal path is that of the
+    # zero-noise run, bit for bit, and the zero-noise run's own state to rounding (they are
+    # different expressions of one step: equal bit for bit with XLA's default CPU emitters,
+    # 1 ulp apart in 6 of 171 entries with the legacy ones the tests compile with).
     np.testing.assert_array_equal(noisy.nominal_states, zero.nominal_states)
+    ulps = 4 * np.finfo(float).eps * float(np.max(np.abs(zero.states)))
+    np.testing.assert_allclose(zero.nominal_states, zero.states, rtol=0, atol=ulps)
     exact = adaptive_run(policy).states
     d = float(np.max(np.abs(noisy.nominal_states - exact)))
     halving = float(
