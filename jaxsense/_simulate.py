@@ -480,7 +480,9 @@ def expected_error(
     `P(0)` is the known initial error's `ebar_0 ebar_0^T` plus `initial_covariance`; the
     noise intensities are the scenario's (`noise=None`: no noise, and with no initial
     covariance the result is the realised error of `simulate`). The policy must not read
-    the measurements: fixed, open loop or receding horizon. Differentiable like `simulate`.
+    the measurements: fixed, open loop or receding horizon. Fixed sensors are solved
+    exactly from save to save with any `SolverSettings` (`num_steps` is then the number of
+    save intervals); moving ones with the scenario's solver. Differentiable like `simulate`.
     """
     check_predictable(scenario)
     if initial_covariance is not None:
@@ -496,8 +498,10 @@ def _expected(scenario, initial_covariance, throw, steps: int = 0) -> ExpectedEr
     observer = Observer(scenario)
     ts = scenario.save_times()
     p0 = initial_second_moment(scenario, initial_covariance)
-    if scenario.solver.fixed_step and isinstance(scenario.policy, FixedGuidance):
-        # Constant coefficients: exact steps from one save to the next.
+    if isinstance(scenario.policy, FixedGuidance):
+        # Constant coefficients: exact steps from one save to the next, whatever the
+        # solver (an adaptive one would only approximate this; Tsit5 at the paper study's
+        # rtol 1e-10 took ~1.3 s a call at n = 80, the exact map ~0.02 s).
         final, integrated, traces, positions = predict_fixed(
             observer, p0, scenario.sensors.positions, scenario.t_final, scenario.num_saves
         )

@@ -20,7 +20,7 @@ from jaxsense import (
     expected_error,
     simulate,
 )
-from jaxsense._covariance import time_invariant_interval
+from jaxsense._covariance import predict, time_invariant_interval
 from jaxsense.covariance import initial_second_moment
 from jaxsense.guidance import OpenLoopGuidance, SwitchingGuidance
 from jaxsense.montecarlo import run_ensemble
@@ -279,21 +279,27 @@ def test_time_invariant_interval_matches_scipy_quadrature():
     np.testing.assert_allclose(c, c_ref, rtol=1e-9)
 
 
-def test_fixed_sensors_are_solved_exactly_whatever_the_step():
-    # Fixed sensors take the exact save-to-save map (predict_fixed): equal to Tsit5 at rtol
-    # 1e-12 in the nodal basis, and independent of SolverSettings.dt.
+def test_fixed_sensors_are_solved_exactly_whatever_the_solver():
+    # Fixed sensors take the exact save-to-save map (predict_fixed) with any solver
+    # settings: equal to the Lyapunov equation time-stepped by Tsit5 at rtol 1e-12 in the
+    # nodal basis (`predict`, what moving sensors get), and independent of the settings.
     base = scenario(noise=NOISE)
-    tight = expected_error(
-        eqx.tree_at(lambda s: s.solver, base, SolverSettings("tsit5", 1e-12, 1e-14))
+    tsit5 = SolverSettings("tsit5", 1e-12, 1e-14)
+    observer = Observer(eqx.tree_at(lambda s: s.solver, base, tsit5))
+    end, (traces, _), (steps, result) = predict(
+        observer,
+        tsit5,
+        0.0,
+        base.t_final,
+        initial_second_moment(base),
+        base.sensors.positions,
+        base.save_times(),
     )
-    for dt in (0.1, 0.025):
-        run = expected_error(eqx.tree_at(lambda s: s.solver, base, SolverSettings(dt=dt)))
-        np.testing.assert_allclose(
-            run.expected_squared_errors, tight.expected_squared_errors, rtol=1e-10
-        )
-        np.testing.assert_allclose(
-            run.integrated_expected_error, tight.integrated_expected_error, rtol=1e-10
-        )
-        np.testing.assert_allclose(run.final_covariance, tight.final_covariance, atol=1e-13)
-        np.testing.assert_allclose(run.sensor_positions, tight.sensor_positions, atol=0)
+    assert int(result) == 0 and int(steps) > 10 * base.num_saves  # really time-stepped
+    for settings in (SolverSettings(dt=0.1), SolverSettings(dt=0.025), tsit5):
+        run = expected_error(eqx.tree_at(lambda s: s.solver, base, settings))
+        np.testing.assert_allclose(run.expected_squared_errors, traces, rtol=1e-10)
+        np.testing.assert_allclose(run.integrated_expected_error, end["cost"], rtol=1e-10)
+        np.testing.assert_allclose(run.final_covariance, end["covariance"], atol=1e-13)
+        np.testing.assert_allclose(run.sensor_positions[-1], base.sensors.positions, atol=0)
         assert int(run.num_steps) == base.num_saves - 1 and bool(run.succeeded)
