@@ -131,9 +131,13 @@ def test_noise_free_and_noisy_plans_share_one_program(compiled):
     path, _ = compiled(lambda: jaxsense.plan(quiet))
     noisy_path, names = compiled(lambda: jaxsense.plan(noisy))
     assert "jit(_plan)" not in {name for name, _ in names}
-    assert not np.array_equal(path.knot_velocities, noisy_path.knot_velocities)
-    old = _plan_jit(quiet, None)  # noise=None itself
-    np.testing.assert_array_equal(path.knot_velocities, old.knot_velocities)
+    # the noise changes the plan (measured 3e-3 at most): far beyond the tolerance below
+    assert np.max(np.abs(noisy_path.knot_velocities - path.knot_velocities)) > 1e-4
+    old = _plan_jit(quiet, None)  # noise=None itself: another program
+    # Bit for bit with XLA's default CPU emitters; under the legacy ones the tests compile
+    # with (conftest.py) the two programs round differently and the planner's Adam steps
+    # carry that to 4e-8 (measured), far below the noisy plan's change.
+    np.testing.assert_allclose(path.knot_velocities, old.knot_velocities, rtol=1e-5, atol=1e-9)
 
 
 def is_none(x):
