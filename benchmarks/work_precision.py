@@ -626,14 +626,14 @@ def cost_ratios() -> dict:
     knots = 0.1 * np.sin(np.linspace(0.0, 3.0, 11))[None] * np.array([[1.0], [-1.0]])
     path = eqx.tree_at(lambda s: s.policy, noisy, js.OpenLoopGuidance(knots, 0.2))
 
-    def expected_path(positions):
+    def expected_path(positions, solver=None):
         s = eqx.tree_at(lambda s: s.sensors.positions, path, positions)
-        return expected_error(s).integrated_expected_error
-
-    def expected(positions, solver=None):
-        s = eqx.tree_at(lambda s: s.sensors.positions, fixed, positions)
         if solver is not None:
             s = eqx.tree_at(lambda s: s.solver, s, js.SolverSettings(solver))
+        return expected_error(s).integrated_expected_error
+
+    def expected(positions):
+        s = eqx.tree_at(lambda s: s.sensors.positions, fixed, positions)
         return expected_error(s).integrated_expected_error
 
     def realised(positions):
@@ -642,7 +642,8 @@ def cost_ratios() -> dict:
 
     positions = args[1]
     # The default (fixed-step) covariance solves and their gradients in both positions,
-    # and the previous engine (Tsit5 in the nodal basis), in the same run.
+    # and the previous engine (Tsit5 in the nodal basis) on the moving path, in the same
+    # run (fixed sensors are solved exactly whatever the solver since 2026-12-18).
     t = medians(
         {
             "forward": (forward, args),
@@ -657,8 +658,8 @@ def cost_ratios() -> dict:
     t_forward, t_gradient, t_simulate = t["forward"], t["gradient"], t["simulate"]
     t_expected, t_expected_grad = t["expected"], t["expected_grad"]
     t_path, t_path_grad = t["path"], t["path_grad"]
-    tsit5 = jax.jit(lambda p: expected(p, "tsit5"))
-    t_expected_tsit5 = medians({"tsit5": (tsit5, (positions,))}, repeats=3)["tsit5"]
+    tsit5 = jax.jit(lambda p: expected_path(p, "tsit5"))
+    t_path_tsit5 = medians({"tsit5": (tsit5, (positions,))}, repeats=3)["tsit5"]
     out = {
         "forward_s": t_forward,
         "gradient_s": t_gradient,
@@ -668,11 +669,11 @@ def cost_ratios() -> dict:
         "expected_error_over_simulate": t_expected / t_simulate,
         "expected_error_gradient_s": t_expected_grad,
         "expected_error_gradient_over_forward": t_expected_grad / t_expected,
-        "expected_error_tsit5_s": t_expected_tsit5,
-        "expected_error_tsit5_over_simulate": t_expected_tsit5 / t_simulate,
         "expected_error_moving_path_s": t_path,
         "expected_error_moving_path_over_simulate": t_path / t_simulate,
         "expected_error_moving_path_gradient_over_forward": t_path_grad / t_path,
+        "expected_error_moving_path_tsit5_s": t_path_tsit5,
+        "expected_error_moving_path_tsit5_over_simulate": t_path_tsit5 / t_simulate,
     }
     log(f"cost ratios: {out}")
     return out
