@@ -301,5 +301,6 @@ def test_fixed_sensors_are_solved_exactly_whatever_the_solver():
         np.testing.assert_allclose(run.expected_squared_errors, traces, rtol=1e-10)
         np.testing.assert_allclose(run.integrated_expected_error, end["cost"], rtol=1e-10)
         np.testing.assert_allclose(run.final_covariance, end["covariance"], atol=1e-13)
-        np.testing.assert_allclose(run.sensor_positions[-1], base.sensors.positions, atol=0)
+        fixed = np.broadcast_to(base.sensors.positions, run.sensor_positions.shape)
+        np.testing.assert_allclose(run.sensor_positions, fixed, atol=0)
         assert int(run.num_steps) == base.num_saves - 1 and bool(run.succeeded)
