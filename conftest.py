@@ -1,9 +1,10 @@
 """Collection for the whole repository (tests/ and notebooks/)."""
 
 import os
-from importlib import metadata
 
 import pytest
+
+from jaxsense import _xla_flags
 
 # The tests are compile-bound: hundreds of small programs, each run a few times, where
 # LLVM's optimisation passes cost more time than they save (measured on two slow tests:
@@ -17,15 +18,12 @@ import pytest
 # measured 2026-12-18 on three test files run serially, twice each, alternating: 186 and
 # 176 s with the default emitters, 133 and 117 s without (-30 %). The compiled code is
 # slower per step (the paper's simulate 13 % in an earlier A/B), which costs the tests
-# nothing and is why the CLI and benchmarks keep the default. The flag is known to the
-# jaxlib 0.10 wheels it was measured on; an unknown flag would abort XLA, so it is only
-# added there.
+# nothing and is why the CLI and benchmarks keep the default. Like jaxsense's own flag it
+# is only added on the jaxlib version it was measured on (an unknown flag aborts XLA).
+# (`import jaxsense` does not start JAX's backend, so these flags still apply.)
 _FLAGS = ["--xla_backend_optimization_level=0"]
-try:
-    if metadata.version("jaxlib").split(".")[:2] == ["0", "10"]:
-        _FLAGS.append("--xla_cpu_use_fusion_emitters=false")
-except metadata.PackageNotFoundError:
-    pass
+if _xla_flags._jaxlib_minor() == _xla_flags._MEASURED_ON:
+    _FLAGS.append("--xla_cpu_use_fusion_emitters=false")
 os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), *_FLAGS]).strip()
 
 
