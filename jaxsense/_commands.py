@@ -18,7 +18,7 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 from . import __version__
-from ._defaults import GUIDANCE_POLICIES, POLICIES, SENSOR_LAYOUTS, DesignSettings
+from ._defaults import GUIDANCE_POLICIES, POLICIES, SENSOR_LAYOUTS, DesignSettings, StudyConfig
 from ._io import Output
 from ._options import (
     DEFAULTS,
@@ -61,9 +61,12 @@ FILTER_COMPARISON_FILES = ("comparison.json", "comparison.md", "comparison_filte
 
 
 def config(args: Namespace):
-    """The `StudyConfig` of the parsed options (the others keep their defaults)."""
+    """The `StudyConfig` of the parsed options: `--preset`'s choices, then every option
+    given (an option a preset sets is None when not given; the others keep their
+    defaults)."""
     given = {name: getattr(args, name) for name in OPTION_META if hasattr(args, name)}
-    return dataclasses.replace(DEFAULTS, **given)
+    given = {name: value for name, value in given.items() if value is not None}
+    return StudyConfig.preset(args.preset, **given)
 
 
 def chosen_policies(args: Namespace, default: list[str]) -> list[str]:
@@ -175,6 +178,7 @@ def simulate(args: Namespace, out: Output | None) -> str:
             "policy": args.policy,
             "sensors": list(args.sensors),
             "noisy": noisy,
+            "preset": args.preset,
             **filter_fields(args),
             **config_.as_dict(),
         },
@@ -279,6 +283,7 @@ def montecarlo(args: Namespace, out: Output) -> str:
                 "sensors": list(args.sensors),
                 "chunk_size": args.chunk_size,
                 "workers": workers,
+                "preset": args.preset,
                 **filter_fields(args),
                 **config_.as_dict(),
             },
@@ -384,6 +389,7 @@ def sweep(args: Namespace, out: Output) -> str:
             "placement": "evenly spaced in [dxi, l - dxi]",
             "shard": args.shard,
             "devices": jax.device_count(),
+            "preset": args.preset,
             **filter_fields(args),
             **config_.as_dict(),
         },

@@ -1,7 +1,11 @@
-"""The study's names and defaults, in plain Python (no JAX): `StudyConfig` is the one
-source of the defaults of the paper study, the comparison and the command line, whose
-options are generated from its fields. Kept free of heavy imports so that
-`jaxsense --help` and argument errors answer at once.
+"""The library's names and defaults, in plain Python (no JAX).
+
+`LIBRARY` holds the numerical defaults that the pytrees (`Mesh`, `SolverSettings`) read;
+`PRESETS` names the sets of choices a study may take instead of them (the paper's study
+integrates with Tsit5 and the paper's two-point Gauss rule); `StudyConfig` is the
+configuration of the studies and of the command line, whose options are generated from its
+fields. Kept free of heavy imports so that `jaxsense --help` and argument errors answer at
+once.
 """
 
 from __future__ import annotations
@@ -10,6 +14,54 @@ import dataclasses
 
 # Every solver name `SolverSettings` accepts (checked against its classes in `_problem`).
 SOLVERS = ("etdrk4", "lawson4", "lawson3", "tsit5", "dopri5", "dopri8", "kvaerno5")
+SENSOR_RULES = ("exact", "gauss")  # checked against `_fem`'s rules
+
+# The library's defaults, read by the pytrees (`Process`, `Mesh`, `Sensors`, `Noise`,
+# `SolverSettings`, `Scenario`, `LyapunovGuidance`) and by `StudyConfig`. The paper's
+# values where it states them; the reasons for the others are in the pytrees' docstrings,
+# docs/reproduction.md and benchmarks/README.md ("Why this default").
+LIBRARY = {
+    "diffusion": 5e-3,  # a1
+    "advection": 0.15,  # a2
+    "decay": 3e-3,  # a3
+    "length": 1.0,  # l
+    "half_width": 0.1,  # dxi = l/10
+    "flat_fraction": 0.6,  # c = 1 on |xi - s| <= 0.6 dxi
+    "sigma_min": 0.1,  # d at the sensor centre (not stated)
+    "sigma_max": 1.0,  # d outside the support (not stated)
+    "elements": 80,
+    "t_final": 10.0,
+    "saves": 201,
+    "gamma": 1.0,
+    "process_noise": 1e-3,
+    "measurement_noise": 1e-3,
+    "noise_step": 0.005,
+    "sample_window": 0.05,
+    "solver": "etdrk4",
+    "rtol": 1e-10,
+    "atol": 1e-12,
+    "dt": 0.025,
+    "max_steps": 200_000,
+    "quadrature": 2,
+    "sensor_rule": "exact",
+}
+# Named sets of choices that differ from `LIBRARY`: `--preset NAME` on the command line,
+# `StudyConfig.preset(NAME)` in Python. "paper": the section-4 study's integrator and
+# quadrature (MATLAB's ode23s there; Tsit5 at rtol 1e-10 here, and the composite two-point
+# Gauss rule for the sensor integrals too), which `reproduce` and `compare` use.
+PRESETS = {
+    "library": {name: LIBRARY[name] for name in ("solver", "sensor_rule")},
+    "paper": {"solver": "tsit5", "sensor_rule": "gauss"},
+}
+# The preset each subcommand uses unless `--preset` is given: the studies keep the paper's
+# choices (their documented numbers), single runs, ensembles and sweeps the library's.
+COMMAND_PRESETS = {
+    "reproduce": "paper",
+    "compare": "paper",
+    "simulate": "library",
+    "montecarlo": "library",
+    "sweep": "library",
+}
 
 POLICIES = ("fixed", "case1", "case2", "case2-reversed")  # the paper's study
 # Every policy a scenario can be given by name. "case1-window": Case 1 with no jump longer
@@ -39,33 +91,46 @@ def _param(default, help: str, *, kind: str, minimum: int | None = None, choices
 class StudyConfig:
     """Every parameter of the section-4 study. Paper values unless marked otherwise.
 
-    This is the one source of the defaults: the options of `jaxsense` are generated from
-    the fields declared with `_param` (name, type, default, allowed range, help).
+    This is the one source of the studies' and the command line's defaults: the options of
+    `jaxsense` are generated from the fields declared with `_param` (name, type, default,
+    allowed range, help). `StudyConfig()` is the paper study (`PRESETS["paper"]`: Tsit5 and
+    the two-point Gauss rule); `StudyConfig.preset("library")` takes the library's
+    integrator and sensor rule instead, as `jaxsense simulate`, `montecarlo` and `sweep` do.
     """
 
-    diffusion: float = _param(5e-3, "a1 (paper)", kind="positive")
-    advection: float = _param(0.15, "a2 (paper)", kind="finite")
-    decay: float = _param(3e-3, "a3 (paper)", kind="finite")
-    length: float = 1.0  # l, paper
-    half_width: float = _param(0.1, "sensor half-support dxi = l/10 (paper)", kind="positive")
-    flat_fraction: float = 0.6  # c = 1 on |xi - s| <= 0.6 dxi, paper
-    sigma_min: float = 0.1  # d at the sensor centre; not stated (unused without noise)
-    sigma_max: float = 1.0  # d outside the support; not stated (unused without noise)
-    elements: int = _param(
-        80, "number n of P1 elements, n - 1 unknowns (paper)", kind="integer", minimum=2
+    diffusion: float = _param(LIBRARY["diffusion"], "a1 (paper)", kind="positive")
+    advection: float = _param(LIBRARY["advection"], "a2 (paper)", kind="finite")
+    decay: float = _param(LIBRARY["decay"], "a3 (paper)", kind="finite")
+    length: float = LIBRARY["length"]  # l, paper
+    half_width: float = _param(
+        LIBRARY["half_width"], "sensor half-support dxi = l/10 (paper)", kind="positive"
     )
-    quadrature: int = _param(
-        2, "Gauss-Legendre points per element for every integral (paper)", kind="integer",
+    flat_fraction: float = LIBRARY["flat_fraction"]  # c = 1 on |xi - s| <= 0.6 dxi, paper
+    sigma_min: float = LIBRARY["sigma_min"]  # not stated (unused without noise)
+    sigma_max: float = LIBRARY["sigma_max"]  # not stated (unused without noise)
+    elements: int = _param(
+        LIBRARY["elements"], "number n of P1 elements, n - 1 unknowns (paper)", kind="integer",
         minimum=2,
     )  # fmt: skip
-    sensor_rule: str = "gauss"  # the paper's composite rule for the sensor integrals too
+    quadrature: int = _param(
+        LIBRARY["quadrature"], "Gauss-Legendre points per element for every integral (paper)",
+        kind="integer", minimum=2,
+    )  # fmt: skip
+    sensor_rule: str = _param(
+        PRESETS["paper"]["sensor_rule"], "quadrature of the sensor integrals: exact "
+        "(piecewise-exact on the supports) or gauss (the paper's composite rule with "
+        "--quadrature points per element)", kind="choice", choices=SENSOR_RULES,
+    )  # fmt: skip
     t_final: float = _param(
-        10.0, "final time T (not stated: 1.5 transport times l/a2)", kind="positive"
+        LIBRARY["t_final"], "final time T (not stated: 1.5 transport times l/a2)", kind="positive"
     )
     saves: int = _param(
-        201, "number K of uniform save times from 0 to T inclusive", kind="integer", minimum=2
+        LIBRARY["saves"], "number K of uniform save times from 0 to T inclusive",
+        kind="integer", minimum=2,
+    )  # fmt: skip
+    gamma: float = _param(
+        LIBRARY["gamma"], "Case 2 gain gamma >= 0 of (3.16) (not stated)", kind="finite"
     )
-    gamma: float = _param(1.0, "Case 2 gain gamma >= 0 of (3.16) (not stated)", kind="finite")
     switch_period: float = _param(
         0.5, "Case 1 switching period dt of (3.5) (not stated: dxi/period = 0.2 > a2)",
         kind="positive",
@@ -75,23 +140,38 @@ class StudyConfig:
         kind="integer", minimum=3,
     )  # fmt: skip
     solver: str = _param(
-        "tsit5", "time integrator (SolverSettings.solver)", kind="choice", choices=SOLVERS
+        PRESETS["paper"]["solver"], "time integrator (SolverSettings.solver)", kind="choice",
+        choices=SOLVERS,
+    )  # fmt: skip
+    rtol: float = _param(
+        LIBRARY["rtol"], "relative tolerance of the adaptive solvers", kind="positive"
     )
-    rtol: float = _param(1e-10, "relative tolerance of the adaptive solvers", kind="positive")
-    atol: float = _param(1e-12, "absolute tolerance of the adaptive solvers", kind="positive")
+    atol: float = _param(
+        LIBRARY["atol"], "absolute tolerance of the adaptive solvers", kind="positive"
+    )
+    dt: float = _param(
+        LIBRARY["dt"], "largest step of the fixed-step solvers (etdrk4, lawson4, lawson3)",
+        kind="positive",
+    )  # fmt: skip
     profile_times: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)  # Figure 4.3 snapshots
     # The noisy study (not in the paper's section 4; see docs/reproduction.md, "Noise").
     process_noise: float = _param(
-        1e-3, "intensity q of the process noise b1 w(t), b1 = 1", kind="nonnegative"
+        LIBRARY["process_noise"],
+        "intensity q of the process noise b1 w(t), b1 = 1",
+        kind="nonnegative",
     )
     measurement_noise: float = _param(
-        1e-3, "intensity r of each sensor's noise v_k(t)", kind="nonnegative"
+        LIBRARY["measurement_noise"],
+        "intensity r of each sensor's noise v_k(t)",
+        kind="nonnegative",
     )
     noise_step: float = _param(
-        0.005, "fixed step of the SDE solver (GeneralShARK)", kind="positive"
+        LIBRARY["noise_step"], "fixed step of the SDE solver (GeneralShARK)", kind="positive"
     )
     sample_window: float = _param(
-        0.05, "Case 1: window over which a sensor averages its noisy output", kind="positive"
+        LIBRARY["sample_window"],
+        "Case 1: window over which a sensor averages its noisy output",
+        kind="positive",
     )
     runs: int = _param(256, "Monte Carlo runs per policy (and layout)", kind="integer", minimum=2)
     seed: int = _param(0, "integer seed of the noise", kind="integer")
@@ -108,6 +188,13 @@ class StudyConfig:
         40, "elements of the reduced model that rhc predicts with and compare designs on",
         kind="integer", minimum=2,
     )  # fmt: skip
+
+    @classmethod
+    def preset(cls, name: str, **changes) -> StudyConfig:
+        """The study's configuration with the choices of `PRESETS[name]` (then `changes`)."""
+        if name not in PRESETS:
+            raise ValueError(f"preset={name!r} is invalid: choose one of {tuple(PRESETS)}")
+        return cls(**{**PRESETS[name], **changes})
 
     def as_dict(self) -> dict:
         """JSON-ready copy (tuples become lists)."""

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-SENSOR_RULES = ("exact", "gauss")
+from ._defaults import LIBRARY, SENSOR_RULES
 
 
 class Mesh(eqx.Module):
@@ -27,9 +27,9 @@ class Mesh(eqx.Module):
     """
 
     n_elements: int = eqx.field(static=True)
-    length: float = eqx.field(static=True, default=1.0)
-    quadrature_order: int = eqx.field(static=True, default=2)
-    sensor_rule: str = eqx.field(static=True, default="exact")
+    length: float = eqx.field(static=True, default=LIBRARY["length"])
+    quadrature_order: int = eqx.field(static=True, default=LIBRARY["quadrature"])
+    sensor_rule: str = eqx.field(static=True, default=LIBRARY["sensor_rule"])
 
     def __check_init__(self):
         if self.sensor_rule not in SENSOR_RULES:

@@ -32,6 +32,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from ._checks import bool_leaf, check_scalar, float_leaf, is_concrete
+from ._defaults import LIBRARY
 from ._fem import Mesh, evaluate
 from ._sensors import AbstractShape, output_error, seen_error_energy_rate
 
@@ -240,7 +241,7 @@ class LyapunovGuidance(AbstractContinuousGuidance):
     `weight` is the density `g(xi) > 0` of (3.11), a function of `xi`; `None` means `g = 1`.
     """
 
-    gamma: Float[ArrayLike, ""] = eqx.field(default=1.0, converter=float_leaf)
+    gamma: Float[ArrayLike, ""] = eqx.field(default=LIBRARY["gamma"], converter=float_leaf)
     # A leaf, not static: the law and its reverse run through one compiled program.
     reverse: Bool[ArrayLike, ""] = eqx.field(
         default=False, converter=functools.partial(bool_leaf, name="reverse")

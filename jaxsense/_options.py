@@ -14,7 +14,15 @@ import dataclasses
 from pathlib import Path
 from typing import NamedTuple
 
-from ._defaults import GUIDANCE_POLICIES, POLICIES, SENSOR_LAYOUTS, DesignSettings, StudyConfig
+from ._defaults import (
+    COMMAND_PRESETS,
+    GUIDANCE_POLICIES,
+    POLICIES,
+    PRESETS,
+    SENSOR_LAYOUTS,
+    DesignSettings,
+    StudyConfig,
+)
 
 DEFAULTS = StudyConfig()
 
@@ -64,6 +72,16 @@ _KINDS = {"positive": positive_float, "finite": finite_float, "nonnegative": non
 OPTION_META = {f.name: f.metadata for f in dataclasses.fields(StudyConfig)}
 
 
+# The fields a preset sets: their options default to None, which `_commands.config` reads
+# as "the value of --preset".
+PRESET_FIELDS = tuple(sorted({name for choices in PRESETS.values() for name in choices}))
+
+
+def _preset_default(name: str) -> str:
+    values = ", ".join(f"{preset}: {choices[name]}" for preset, choices in PRESETS.items())
+    return f" (default: that of --preset; {values})"
+
+
 def config_option(name: str, default=None, help: str | None = None) -> Option:
     """`--name` from the `StudyConfig` field `name`: its type, range, default and help."""
     meta = OPTION_META[name]
@@ -72,6 +90,9 @@ def config_option(name: str, default=None, help: str | None = None) -> Option:
         "default": getattr(DEFAULTS, name) if default is None else default,
         "help": meta["help"] if help is None else help,
     }
+    if name in PRESET_FIELDS and default is None:
+        kwargs["default"] = None
+        kwargs["help"] += _preset_default(name)
     if kind == "choice":
         kwargs["choices"] = meta["choices"]
     elif kind == "integer":
@@ -84,10 +105,22 @@ def config_option(name: str, default=None, help: str | None = None) -> Option:
 MODEL_FIELDS = (
     "t_final", "gamma", "switch_period", "search_points", "elements", "quadrature", "saves",
     "half_width", "diffusion", "advection", "decay", "solver", "rtol", "atol", "max_speed",
-    "model_elements",
+    "model_elements", "sensor_rule", "dt",
 )  # fmt: skip
 NOISE_FIELDS = ("process_noise", "measurement_noise", "noise_step", "sample_window", "seed")
 MODEL = tuple(config_option(name) for name in MODEL_FIELDS)
+
+
+def preset(command: str) -> Option:
+    """`--preset`: the set of numerical choices (`_defaults.PRESETS`) the command starts
+    from; `--solver` and `--sensor-rule` override its values one by one."""
+    return Option(
+        "--preset",
+        {"choices": tuple(PRESETS), "default": COMMAND_PRESETS[command],
+         "help": "numerical choices to start from: library (the Python API's defaults: "
+         "ETDRK4 and the exact sensor rule) or paper (the section-4 study's: Tsit5 at --rtol "
+         "and the two-point Gauss rule)"},
+    )  # fmt: skip
 
 
 def noise(*, noisy_by_default: bool) -> list[Option]:

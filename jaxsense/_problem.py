@@ -21,6 +21,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float
 
 from . import _integrators as integrators
 from ._checks import check_memory, check_scalar, float_leaf, is_concrete
+from ._defaults import LIBRARY
 from ._defaults import SOLVERS as _SOLVER_NAMES
 from ._fem import Mesh
 from ._guidance import (
@@ -79,9 +80,9 @@ class Process(eqx.Module):
     zero in the paper's study and here.
     """
 
-    diffusion: Float[ArrayLike, ""] = eqx.field(default=5e-3, converter=float_leaf)
-    advection: Float[ArrayLike, ""] = eqx.field(default=0.15, converter=float_leaf)
-    decay: Float[ArrayLike, ""] = eqx.field(default=3e-3, converter=float_leaf)
+    diffusion: Float[ArrayLike, ""] = eqx.field(default=LIBRARY["diffusion"], converter=float_leaf)
+    advection: Float[ArrayLike, ""] = eqx.field(default=LIBRARY["advection"], converter=float_leaf)
+    decay: Float[ArrayLike, ""] = eqx.field(default=LIBRARY["decay"], converter=float_leaf)
     initial_condition: Callable[[Array], Array] = eqx.field(
         static=True, default=paper_initial_condition
     )
@@ -115,7 +116,7 @@ class Sensors(eqx.Module):
             raise ValueError("half_width is given twice: pass it or the shapes, not both")
         if half_width is not None:
             check_scalar("half_width", half_width, positive=True)
-        hw = 0.1 if half_width is None else half_width
+        hw = LIBRARY["half_width"] if half_width is None else half_width
         self.shape = SmoothedBox(hw) if shape is None else shape
         self.noise_shape = QuarticNoiseProfile(hw) if noise_shape is None else noise_shape
         p = _concrete(positions)
@@ -180,11 +181,15 @@ class Noise(eqx.Module):
     drives the observer (variance `r / window`).
     """
 
-    process_intensity: Float[ArrayLike, ""] = eqx.field(default=1e-3, converter=float_leaf)
-    measurement_intensity: Float[ArrayLike, ""] = eqx.field(default=1e-3, converter=float_leaf)
+    process_intensity: Float[ArrayLike, ""] = eqx.field(
+        default=LIBRARY["process_noise"], converter=float_leaf
+    )
+    measurement_intensity: Float[ArrayLike, ""] = eqx.field(
+        default=LIBRARY["measurement_noise"], converter=float_leaf
+    )
     process_shape: Callable[[Array], Array] = eqx.field(static=True, default=uniform_field)
-    time_step: float = eqx.field(static=True, default=0.005)
-    sample_window: float = eqx.field(static=True, default=0.05)
+    time_step: float = eqx.field(static=True, default=LIBRARY["noise_step"])
+    sample_window: float = eqx.field(static=True, default=LIBRARY["sample_window"])
 
     def __check_init__(self):
         check_scalar("process_intensity", self.process_intensity, nonnegative=True)
@@ -250,11 +255,11 @@ class SolverSettings(eqx.Module):
     `True` or `False`.
     """
 
-    solver: str = eqx.field(static=True, default="etdrk4")
-    rtol: float = eqx.field(static=True, default=1e-10)
-    atol: float = eqx.field(static=True, default=1e-12)
-    max_steps: int = eqx.field(static=True, default=200_000)
-    dt: float = eqx.field(static=True, default=0.025)
+    solver: str = eqx.field(static=True, default=LIBRARY["solver"])
+    rtol: float = eqx.field(static=True, default=LIBRARY["rtol"])
+    atol: float = eqx.field(static=True, default=LIBRARY["atol"])
+    max_steps: int = eqx.field(static=True, default=LIBRARY["max_steps"])
+    dt: float = eqx.field(static=True, default=LIBRARY["dt"])
     banded: bool | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
@@ -328,10 +333,10 @@ class Scenario(eqx.Module):
 
     sensors: Sensors
     process: Process = Process()
-    mesh: Mesh = Mesh(80)
+    mesh: Mesh = Mesh(LIBRARY["elements"])
     policy: AbstractGuidance = FixedGuidance()
-    t_final: float = eqx.field(static=True, default=10.0)
-    num_saves: int = eqx.field(static=True, default=201)
+    t_final: float = eqx.field(static=True, default=LIBRARY["t_final"])
+    num_saves: int = eqx.field(static=True, default=LIBRARY["saves"])
     solver: SolverSettings = SolverSettings()
     noise: Noise | None = None
 

@@ -20,6 +20,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._checks import check_noise_range, check_scalar, float_leaf, is_concrete
+from ._defaults import LIBRARY
 from ._fem import Mesh, Tridiagonal, assemble_weighted_mass, at_quadrature, load_vector
 
 
@@ -62,7 +63,12 @@ class SmoothedBox(AbstractShape):
     support_bound: float | None = eqx.field(static=True)
     continuous: ClassVar[bool] = True
 
-    def __init__(self, half_width=0.1, flat_fraction: float = 0.6, support_bound=None):
+    def __init__(
+        self,
+        half_width=LIBRARY["half_width"],
+        flat_fraction: float = LIBRARY["flat_fraction"],
+        support_bound=None,
+    ):
         self.half_width = float_leaf(half_width)
         self.flat_fraction = flat_fraction
         self.support_bound = _bound(half_width, support_bound)
@@ -103,7 +109,13 @@ class QuarticNoiseProfile(AbstractShape):
     support_bound: float | None = eqx.field(static=True)
     continuous: ClassVar[bool] = True
 
-    def __init__(self, half_width=0.1, sigma_min=0.1, sigma_max=1.0, support_bound=None):
+    def __init__(
+        self,
+        half_width=LIBRARY["half_width"],
+        sigma_min=LIBRARY["sigma_min"],
+        sigma_max=LIBRARY["sigma_max"],
+        support_bound=None,
+    ):
         self.half_width = float_leaf(half_width)
         self.sigma_min = float_leaf(sigma_min)
         self.sigma_max = float_leaf(sigma_max)

@@ -64,7 +64,7 @@ SUBCOMMANDS = {
             o.flag("--noise", "also run the noisy variant of the study (Monte Carlo; writes "
                   "fig4_2_noisy.png, fig4_4_noisy.png, fig4_5_noisy.png)"),
             o.config_option("runs", help="Monte Carlo runs per policy and layout for --noise"),
-            *o.MODEL, *o.noise(noisy_by_default=True),
+            o.preset("reproduce"), *o.MODEL, *o.noise(noisy_by_default=True),
         ],
     ),
     "compare": (
@@ -99,7 +99,7 @@ SUBCOMMANDS = {
                 "type": o.int_at_least(2), "default": 32,
                 "help": "filter comparison: training draws on which kappa and gamma are "
                 "chosen"}),
-            *o.MODEL, *o.noise(noisy_by_default=True),
+            o.preset("compare"), *o.MODEL, *o.noise(noisy_by_default=True),
         ],
     ),
     "simulate": (
@@ -122,7 +122,7 @@ SUBCOMMANDS = {
             o.flag("--expected", "also write expected_error_l2 (sqrt tr(M P) at every save) "
                   "and integrated_expected_squared_error (needs a policy that does not read "
                   "the measurements)"),
-            *o.MODEL, *o.noise(noisy_by_default=False),
+            o.preset("simulate"), *o.MODEL, *o.noise(noisy_by_default=False),
         ],
     ),
     "montecarlo": (
@@ -141,7 +141,7 @@ SUBCOMMANDS = {
                                    "help": "chunks run at once, one thread each (default: one "
                                            "per CPU core; memory grows with it)"}),
             o.out("montecarlo"), o.FORCE, o.NO_PROGRESS, *o.FILTER,
-            *o.MODEL, *o.noise(noisy_by_default=True),
+            o.preset("montecarlo"), *o.MODEL, *o.noise(noisy_by_default=True),
         ],
     ),
     "sweep": (
@@ -161,7 +161,7 @@ SUBCOMMANDS = {
                 "type": o.positive_float, "nargs": "+", "default": None,
                 "help": "Case 1 periods to cross with the sensor counts"}),
             o.flag("--shard", "split each batch over all JAX devices (jax.sharding)"),
-            o.out("sweep"), o.FORCE, *o.FILTER, *_SWEEP_INTENSITIES, *o.MODEL,
+            o.out("sweep"), o.FORCE, *o.FILTER, *_SWEEP_INTENSITIES, o.preset("sweep"), *o.MODEL,
         ],
     ),
 }  # fmt: skip

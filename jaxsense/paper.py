@@ -99,7 +99,7 @@ def make_scenario(
         policy=make_policy(policy, config),
         t_final=config.t_final,
         num_saves=config.saves,
-        solver=SolverSettings(config.solver, config.rtol, config.atol),
+        solver=SolverSettings(config.solver, config.rtol, config.atol, dt=config.dt),
         noise=make_noise(config) if noisy else None,
     )
 

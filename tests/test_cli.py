@@ -8,6 +8,7 @@ import sys
 import numpy as np
 import pytest
 
+from jaxsense._commands import config as study_config
 from jaxsense.cli import REPRODUCTION_FILES, main
 
 SHORT = ["--t-final", "1", "--saves", "11"]
@@ -128,28 +129,75 @@ def test_reproduce_writes_every_file_and_refuses_overwrite(tmp_path):
 
 def test_every_option_default_is_the_study_config_default():
     # One source of defaults: the options are generated from StudyConfig's fields, so
-    # the command line and the Python API cannot drift apart.
+    # the command line and the Python API cannot drift apart. The options a preset sets
+    # (solver, sensor rule) default to the subcommand's preset.
     import argparse
     import dataclasses
 
+    from jaxsense._defaults import COMMAND_PRESETS
     from jaxsense.cli import build_parser
     from jaxsense.paper import StudyConfig
 
-    defaults = StudyConfig()
     fields = {f.name for f in dataclasses.fields(StudyConfig)}
     parser = build_parser()
     subparsers = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     checked = 0
     for command, sub in subparsers.choices.items():
+        if command not in COMMAND_PRESETS:
+            continue
+        args = parser.parse_args([command])
+        defaults = StudyConfig.preset(COMMAND_PRESETS[command])
+        assert args.preset == COMMAND_PRESETS[command]
+        resolved = study_config(args)
         for action in sub._actions:
             if action.dest not in fields:
                 continue
             expected = getattr(defaults, action.dest)
             if command == "simulate" and action.dest in ("process_noise", "measurement_noise"):
                 expected = 0.0  # simulate is noise-free unless asked
-            assert action.default == expected, (command, action.dest)
+            assert getattr(resolved, action.dest) == expected, (command, action.dest)
             checked += 1
-    assert checked >= 5 * 16  # every model option of every subcommand
+    assert checked >= 5 * 18  # every model option of every subcommand
+
+
+def test_presets_resolve_the_numerical_choices():
+    from jaxsense._defaults import LIBRARY, PRESETS
+    from jaxsense.cli import build_parser
+    from jaxsense.paper import StudyConfig
+
+    parser = build_parser()
+    assert study_config(parser.parse_args(["simulate"])).solver == LIBRARY["solver"] == "etdrk4"
+    assert study_config(parser.parse_args(["simulate"])).sensor_rule == LIBRARY["sensor_rule"]
+    paper = study_config(parser.parse_args(["simulate", "--preset", "paper"]))
+    assert (paper.solver, paper.sensor_rule) == ("tsit5", "gauss") == tuple(
+        PRESETS["paper"][k] for k in ("solver", "sensor_rule")
+    )
+    assert paper == StudyConfig(process_noise=0.0, measurement_noise=0.0)
+    # an option given wins over the preset's value
+    mixed = study_config(parser.parse_args(["reproduce", "--solver", "dopri5"]))
+    assert (mixed.solver, mixed.sensor_rule) == ("dopri5", "gauss")
+    with pytest.raises(ValueError, match="preset='fast' is invalid: choose one of"):
+        StudyConfig.preset("fast")
+
+
+def test_simulate_at_defaults_is_the_python_api_at_defaults(cli):
+    # The command line's defaults are the library's: the same solver, sensor rule and
+    # numbers (rtol 1e-12: two calls of the same compiled program, up to the JSON's
+    # float printing, which round-trips float64 exactly).
+    import jaxsense as js
+
+    for policy, law in (("fixed", js.FixedGuidance()), ("case2", js.LyapunovGuidance())):
+        result = cli("simulate", "--policy", policy)
+        assert result.returncode == 0, result.stderr
+        payload = json.loads(result.stdout)
+        run = js.simulate(js.Scenario(js.Sensors([0.5]), policy=law))
+        np.testing.assert_allclose(payload["error_l2"], run.error_norms, rtol=1e-12, atol=0)
+        np.testing.assert_allclose(
+            payload["sensor_positions"], run.sensor_positions, rtol=1e-12, atol=0
+        )
+        assert payload["solver"]["num_steps"] == int(run.num_steps)
+        assert payload["solver"]["name"] == js.SolverSettings().solver
+        assert payload["config"]["preset"] == "library"
 
 
 def test_options_outside_the_study_config_default_to_the_library_defaults():
@@ -204,9 +252,10 @@ def test_each_option_takes_effect_as_the_library_predicts(policy, option, capsys
     changed = json.loads(capsys.readouterr().out)
 
     name = option[0][2:].replace("-", "_")
-    value = type(getattr(paper.StudyConfig(), name))(option[1])
-    config = dataclasses.replace(paper.StudyConfig(), t_final=1.0, saves=11, **{name: value})
-    predicted = js.simulate(paper.make_scenario([0.5], policy, config))
+    library = paper.StudyConfig.preset("library")  # simulate's preset
+    value = type(getattr(library, name))(option[1])
+    study = dataclasses.replace(library, t_final=1.0, saves=11, **{name: value})
+    predicted = js.simulate(paper.make_scenario([0.5], policy, study))
     np.testing.assert_allclose(changed["error_l2"], predicted.error_norms, rtol=1e-12, atol=0)
     assert changed["config"][name] == value
     moved = np.max(np.abs(np.subtract(changed["error_l2"], default["error_l2"])))
@@ -228,9 +277,9 @@ def test_simulate_kalman_gain_writes_the_expected_error(capsys):
     assert main(["simulate", "--gain", "kalman", "--sensors", "0.3", "0.7", *args]) == 0
     payload = json.loads(capsys.readouterr().out)
     assert payload["config"]["gain"] == "kalman" and payload["config"]["outputs"] == "averaged"
-    config = StudyConfig(t_final=1.0, saves=11, elements=20, process_noise=1e-3,
-                         measurement_noise=1e-3)  # fmt: skip
-    scenario = make_scenario([0.3, 0.7], "fixed", config, noisy=True)
+    study = StudyConfig.preset("library", t_final=1.0, saves=11, elements=20,
+                               process_noise=1e-3, measurement_noise=1e-3)  # fmt: skip
+    scenario = make_scenario([0.3, 0.7], "fixed", study, noisy=True)
     prior = squared_exponential_prior(scenario.mesh, 0.01, 0.1)
     expected = filter_error(scenario, Gain("kalman"), prior=prior)
     np.testing.assert_allclose(

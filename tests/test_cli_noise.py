@@ -206,7 +206,7 @@ def test_simulate_seed_fixes_the_noise(capsys):
 def test_simulate_without_noise_ignores_the_seed(capsys):
     a = simulate_json(capsys, "--seed", "3")
     b = simulate_json(capsys, "--seed", "4")
-    assert a["config"]["noisy"] is False and a["solver"]["name"] == "tsit5"
+    assert a["config"]["noisy"] is False and a["solver"]["name"] == "etdrk4"  # the library's
     assert a["error_l2"] == b["error_l2"]
     # and the noisy run of the same model differs from it
     noisy = simulate_json(capsys, "--measurement-noise", "1e-3", "--seed", "3")

@@ -126,7 +126,7 @@ def test_sweep_member_equals_simulate(swept):
     """The CLI's one-sensor fixed member is the library's run with the same options."""
     out, _ = swept
     member = json.loads((out / "sweep.json").read_text())["members"]["fixed"][0]
-    config = dataclasses.replace(paper.StudyConfig(), elements=20, t_final=1.0, saves=11)
+    config = paper.StudyConfig.preset("library", elements=20, t_final=1.0, saves=11)
     single = simulate(paper.make_scenario([0.5], "fixed", config))
     np.testing.assert_allclose(
         member["integrated_squared_error"], single.integrated_squared_error, rtol=RESTEPPED
