@@ -112,7 +112,44 @@ def gain(args: Namespace):
 def filter_fields(args: Namespace) -> dict:
     """The filter options as written to the JSON config."""
     names = ("outputs", "gain", "gain_scale", "prior_variance", "prior_length_scale")
-    return {name: getattr(args, name) for name in names}
+    fields = {name: getattr(args, name) for name in names}
+    if hasattr(args, "initial_state"):
+        fields["initial_state"] = args.initial_state
+    return fields
+
+
+def with_initial_state(args: Namespace, scenario):
+    """`scenario` with `--initial-state`: unchanged for "paper"; for "prior" the true
+    initial state has the filter's prior mean, zero (as the estimate), so that the initial
+    error is a draw from the prior alone (`ebar_0 = 0`, `P(0) = Sigma_0`)."""
+    if args.initial_state == "paper":
+        return scenario
+    if args.outputs != "averaged" or args.prior_variance == 0:
+        raise ValueError(
+            f"--initial-state prior is invalid with --outputs {args.outputs} and "
+            f"--prior-variance {args.prior_variance}: the true initial state is drawn from "
+            "the filter's prior, which needs --outputs averaged and --prior-variance > 0"
+        )
+    import equinox as eqx
+
+    from ._problem import zero_field
+
+    process = dataclasses.replace(scenario.process, initial_condition=zero_field)
+    return eqx.tree_at(lambda s: s.process, scenario, process)
+
+
+def prior_draw(args: Namespace, prior_):
+    """The initial error of a single run with `--initial-state prior`: a draw from
+    `Sigma_0` with `--seed` (as `run_ensemble` draws each run's); None otherwise."""
+    if args.initial_state == "paper":
+        return None
+    import jax
+
+    from ._filtering import prior_factor
+
+    factor = prior_factor(prior_)
+    key = jax.random.fold_in(jax.random.key(args.seed), 1)
+    return factor @ jax.random.normal(key, (factor.shape[0],), factor.dtype)
 
 
 def prior(args: Namespace, mesh):
@@ -155,6 +192,7 @@ def simulate(args: Namespace, out: Output | None) -> str:
     noisy = config_.process_noise > 0 or config_.measurement_noise > 0
     # The filters need the intensities even for a noise-free run (they set the gains).
     scenario = make_scenario(args.sensors, args.policy, config_, noisy=noisy or gain_ is not None)
+    scenario = with_initial_state(args, scenario)
     key = jax.random.key(config_.seed) if noisy else None
     prior_ = prior(args, scenario.mesh)
     if args.expected:
@@ -168,7 +206,8 @@ def simulate(args: Namespace, out: Output | None) -> str:
     else:
         from ._filtering import simulate_filter
 
-        trajectory = simulate_filter(scenario, gain_, key, prior=prior_)
+        draw = prior_draw(args, prior_)
+        trajectory = simulate_filter(scenario, gain_, key, prior=prior_, initial_error=draw)
         solver_name = "exponential_euler_maruyama (fixed step)" if noisy else "diagonal_etdrk4"
     trajectory.error_norms.block_until_ready()
     wall = time.perf_counter() - start
@@ -199,6 +238,10 @@ def simulate(args: Namespace, out: Output | None) -> str:
     }
     if args.expected:
         payload |= _expected_fields(scenario, gain_, prior_)
+        # The path the expected error used is the run's (planned from the model); a filter's
+        # sample path is stepped with the noise and may differ slightly: kept beside it.
+        payload["sample_sensor_positions"] = payload["sensor_positions"]
+        payload["sensor_positions"] = payload.pop("expected_sensor_positions")
     if out is None:
         return json.dumps(payload, indent=1)
     out.json(args.output.name, payload)
@@ -219,10 +262,15 @@ def _expected_fields(scenario, gain_, prior_) -> dict:
         result = filter_error(scenario, gain_, prior=prior_, throw=False)
     if int(result.result) != 0:
         raise RuntimeError(f"the expected-error solve failed (result {int(result.result)})")
-    return {
+    fields = {
         "expected_error_l2": np.sqrt(np.maximum(result.expected_squared_errors, 0.0)).tolist(),
         "integrated_expected_squared_error": float(result.integrated_expected_error),
+        "expected_sensor_positions": result.sensor_positions.tolist(),
     }
+    if gain_ is not None and gain_.kind == "kalman":  # its own error bound, sqrt tr(M Pi)
+        variances = np.maximum(result.filter_variances, 0.0)
+        fields["filter_error_l2"] = np.sqrt(variances).tolist()
+    return fields
 
 
 def montecarlo(args: Namespace, out: Output) -> str:
@@ -238,7 +286,9 @@ def montecarlo(args: Namespace, out: Output) -> str:
         raise ValueError("--process-noise and --measurement-noise are both 0: nothing is random")
     gain_ = filter_gain(args)
     scenarios = {
-        policy: paper.make_scenario(args.sensors, policy, config_, noisy=True)
+        policy: with_initial_state(
+            args, paper.make_scenario(args.sensors, policy, config_, noisy=True)
+        )
         for policy in args.policy
     }
     prior_ = prior(args, next(iter(scenarios.values())).mesh)

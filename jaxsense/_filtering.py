@@ -598,7 +598,7 @@ def squared_exponential_prior(
     return variance * jnp.exp(-0.5 * (gap / length_scale) ** 2)
 
 
-def _prior_factor(prior: Array) -> Array:
+def prior_factor(prior: Array) -> Array:
     """A Cholesky factor of `Sigma_0`; the jitter keeps a merely semidefinite prior (a smooth
     squared-exponential field is numerically singular) factorisable."""
     n = prior.shape[0]

@@ -215,6 +215,17 @@ def gain(help: str, *, prior_variance: float) -> list[Option]:
     ]  # fmt: skip
 
 
+INITIAL_STATES = ("paper", "prior")
+INITIAL_STATE = Option(
+    "--initial-state",
+    {"choices": INITIAL_STATES, "default": "paper",
+     "help": "with --outputs averaged and --prior-variance > 0, what the filter's prior "
+     "means: paper (the true initial state is the paper's, known to the filter as the "
+     "mean of its prior, P(0) = ebar_0 ebar_0^T + Sigma_0: then the Kalman gain is not "
+     "optimal) or prior (the honest prior: the true initial state is drawn from the "
+     "filter's prior, ebar_0 = 0, P(0) = Pi(0) = Sigma_0, with --seed)"},
+)  # fmt: skip
+
 FILTER = [
     Option(
         "--outputs",

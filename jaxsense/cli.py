@@ -118,7 +118,7 @@ SUBCOMMANDS = {
             o.Option("--output", {"type": Path, "default": None,
                                   "help": "JSON file (default: stdout)"}),
             o.flag("--force", "overwrite an existing --output"),
-            *o.FILTER,
+            *o.FILTER, o.INITIAL_STATE,
             o.flag("--expected", "also write expected_error_l2 (sqrt tr(M P) at every save) "
                   "and integrated_expected_squared_error (needs a policy that does not read "
                   "the measurements)"),
@@ -140,7 +140,7 @@ SUBCOMMANDS = {
             o.Option("--workers", {"type": o.int_at_least(1), "default": None,
                                    "help": "chunks run at once, one thread each (default: one "
                                            "per CPU core; memory grows with it)"}),
-            o.out("montecarlo"), o.FORCE, o.NO_PROGRESS, *o.FILTER,
+            o.out("montecarlo"), o.FORCE, o.NO_PROGRESS, *o.FILTER, o.INITIAL_STATE,
             o.preset("montecarlo"), *o.MODEL, *o.noise(noisy_by_default=True),
         ],
     ),

@@ -44,10 +44,10 @@ from ._defaults import DesignSettings, StudyConfig
 from ._filtering import (
     Gain,
     _check,
-    _prior_factor,
     _simulate_filter,
     filter_error,
     plan_filter,
+    prior_factor,
     squared_exponential_prior,
 )
 from ._guidance import LyapunovGuidance, OpenLoopGuidance
@@ -95,7 +95,8 @@ def honest_scenario(positions: Iterable[float], config: StudyConfig) -> Scenario
     (`ebar_0 = 0`) and the default fixed-step solver."""
     base = make_scenario(positions, "fixed", config, noisy=True)
     base = eqx.tree_at(lambda s: s.solver, base, SolverSettings())
-    return eqx.tree_at(lambda s: s.process, base, type(base.process)(initial_condition=zero_field))
+    process = dataclasses.replace(base.process, initial_condition=zero_field)
+    return eqx.tree_at(lambda s: s.process, base, process)
 
 
 def check(base: Scenario, gain: Gain, settings: FilterComparisonSettings, config) -> None:
@@ -278,7 +279,7 @@ def _draws(scenario: Scenario, prior, runs: int, seed: int):
     policy (paired)."""
     n = scenario.mesh.n_unknowns
     init_key, noise_key = jax.random.split(jax.random.key(seed))
-    errors = jax.random.normal(init_key, (runs, n)) @ _prior_factor(prior).T
+    errors = jax.random.normal(init_key, (runs, n)) @ prior_factor(prior).T
     return errors, jax.random.split(noise_key, runs)
 
 

@@ -32,7 +32,7 @@ from jaxtyping import Array, Float, Int
 
 from ._checks import check_memory
 from ._covariance import initial_error
-from ._filtering import Gain, _check, _planned_for, _prior_factor, _simulate_filter
+from ._filtering import Gain, _check, _planned_for, _simulate_filter, prior_factor
 from ._io import save_npz
 from ._problem import Scenario
 from ._simulate import simulate
@@ -199,7 +199,7 @@ def run_ensemble(
         _check(scenario, gain, prior)
         if prior is not None:
             prior = jnp.asarray(prior, scenario.sensors.positions.dtype)
-            factor = _prior_factor(prior)
+            factor = prior_factor(prior)
         scenario = _planned_for(scenario, gain, prior)
     check_ensemble(scenario, runs, chunk_size, gain, workers)
     fingerprint = scenario if gain is None else (scenario, gain, prior)

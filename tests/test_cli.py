@@ -304,3 +304,50 @@ def test_filter_options_are_checked(capsys):
     assert "--gain-scale 2.0 is invalid: it needs --gain scaled" in capsys.readouterr().err
     assert main(["simulate", "--expected", "--policy", "case2", *SHORT]) == 2
     assert "depends on the measured error" in capsys.readouterr().err
+
+
+HONEST = [
+    "--t-final", "2", "--saves", "21", "--elements", "20", "--sensors", "0.3", "0.7",
+    *FILTER, "--prior-variance", "0.01", "--initial-state", "prior", "--expected",
+]  # fmt: skip
+
+
+def test_the_honest_prior_makes_the_kalman_gain_the_best(cli):
+    # --initial-state prior: the true initial state is drawn from the filter's prior
+    # (ebar_0 = 0), so P(0) = Pi(0) and the Kalman-Bucy gain minimises tr(M P) at every
+    # time among all gains: it must beat C* and kappa C* (kappa = 0.3, 3, 10) at every save
+    # (strictly after t = 0, where all equal tr(M Sigma_0)), and its expected error is the
+    # filter's own, sqrt tr(M Pi) (rtol 1e-10: one solve gives both, P and Pi are
+    # propagated by the same equations in exact arithmetic).
+    def run(*gain):
+        done = cli("simulate", *HONEST, *gain)
+        assert done.returncode == 0, done.stderr
+        return json.loads(done.stdout)
+
+    kalman = run("--gain", "kalman")
+    assert kalman["config"]["initial_state"] == "prior"
+    expected = np.asarray(kalman["expected_error_l2"])
+    np.testing.assert_allclose(expected, kalman["filter_error_l2"], rtol=1e-10, atol=0)
+    others = [run("--gain", "adjoint")] + [
+        run("--gain", "scaled", "--gain-scale", kappa) for kappa in ("0.3", "3", "10")
+    ]
+    for other in others:
+        assert "filter_error_l2" not in other  # C* and kappa C* have no covariance of their own
+        worse = np.asarray(other["expected_error_l2"])
+        np.testing.assert_allclose(worse[0], expected[0], rtol=1e-12)
+        assert np.all(expected[1:] < worse[1:]), (other["config"]["gain_scale"], worse - expected)
+    # The sample run starts from a draw of the prior (not the paper's initial error): its
+    # initial error norm differs from the paper initial state's, and the seed fixes it.
+    paper = run("--gain", "kalman", "--initial-state", "paper")
+    assert kalman["error_l2"][0] != pytest.approx(paper["error_l2"][0], rel=1e-3)
+    assert run("--gain", "kalman", "--seed", "1")["error_l2"][0] != kalman["error_l2"][0]
+    # With --expected, sensor_positions are the path the expected error used
+    assert np.shape(kalman["sensor_positions"]) == np.shape(kalman["sample_sensor_positions"])
+
+
+def test_the_honest_prior_needs_a_filter_with_a_prior(cli):
+    done = cli("simulate", "--initial-state", "prior", *SHORT)
+    assert done.returncode == 2
+    assert "--initial-state prior is invalid with --outputs distributed" in done.stderr
+    done = cli("simulate", "--initial-state", "prior", *SHORT, *FILTER)
+    assert done.returncode == 2 and "--prior-variance > 0" in done.stderr
