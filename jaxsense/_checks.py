@@ -10,6 +10,22 @@ import jax
 import numpy as np
 
 
+def require_float64(what: str) -> None:
+    """Refuse to build `what` unless JAX computes in float64.
+
+    The estimation errors fall to 1e-4 of their initial value and the solvers' tolerances
+    reach 1e-10: in float32 the solves fail deep inside JAX or return silently inaccurate
+    numbers. The library never changes JAX's configuration itself; the user's entry point
+    does, before any array is created.
+    """
+    if not jax.config.read("jax_enable_x64"):
+        raise RuntimeError(
+            f"{what} needs float64, and JAX is in float32: call "
+            'jax.config.update("jax_enable_x64", True) right after importing jax, before '
+            "any array is created (the command line, the notebooks and the tests do)"
+        )
+
+
 def is_concrete(*values) -> bool:
     """True when none of `values` is a tracer."""
     return not any(isinstance(v, jax.core.Tracer) for v in values)

@@ -20,7 +20,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from . import _integrators as integrators
-from ._checks import check_memory, check_scalar, float_leaf, is_concrete
+from ._checks import check_memory, check_scalar, float_leaf, is_concrete, require_float64
 from ._defaults import LIBRARY
 from ._defaults import SOLVERS as _SOLVER_NAMES
 from ._fem import Mesh
@@ -112,6 +112,7 @@ class Sensors(eqx.Module):
     noise_shape: AbstractShape = QuarticNoiseProfile()
 
     def __init__(self, positions, shape=None, noise_shape=None, *, half_width=None, active=None):
+        require_float64("Sensors")
         if half_width is not None and (shape is not None or noise_shape is not None):
             raise ValueError("half_width is given twice: pass it or the shapes, not both")
         if half_width is not None:
@@ -341,6 +342,18 @@ class Scenario(eqx.Module):
     noise: Noise | None = None
 
     def __check_init__(self):
+        require_float64("Scenario")
+        for name, kind, example in (
+            ("sensors", Sensors, "Sensors([0.5])"),
+            ("process", Process, "Process()"),
+            ("mesh", Mesh, "Mesh(80)"),
+            ("solver", SolverSettings, "SolverSettings()"),
+        ):
+            value = getattr(self, name)
+            if not isinstance(value, kind):
+                raise ValueError(
+                    f"{name}={value!r} is invalid: need a {kind.__name__} (e.g. {example})"
+                )
         if not isinstance(self.policy, AbstractGuidance):
             raise ValueError(f"policy={self.policy!r} is invalid: need an AbstractGuidance")
         if not isinstance(self.t_final, int | float | np.floating | np.integer) or not (

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
-from .._checks import check_memory, check_scalar, float_leaf
+from .._checks import check_memory, check_scalar, float_leaf, require_float64
 from .._integrators import DiagonalExponentialRK, DiagonalLinearTerm
 from ._filtering import PlaneFilter, block_outputs, modal_advection
 from ._grid import ConstantWind, Grid, Kronecker, Swirl, to_modal, to_nodal, wind_speed_bound
@@ -135,6 +135,7 @@ class PlaneScenario(eqx.Module):
         filter: PlaneFilter | None = None,
         noise: PlaneNoise | None = None,
     ):
+        require_float64("PlaneScenario")
         self.grid = Grid(64, 64) if grid is None else grid
         self.process = PlaneProcess() if process is None else process
         self.shape = RadialSmoothedBox() if shape is None else shape
