@@ -32,6 +32,7 @@ from jaxtyping import Array, ArrayLike, Float, Int
 
 from .._checks import check_memory, check_scalar, float_leaf, require_float64
 from .._integrators import DiagonalExponentialRK, DiagonalLinearTerm
+from ..results import Result, result_code
 from ._filtering import PlaneFilter, block_outputs, modal_advection
 from ._grid import ConstantWind, Grid, Kronecker, Swirl, to_modal, to_nodal, wind_speed_bound
 from ._guidance import AbstractPlanePolicy, FixedVehicles, LargestError
@@ -494,7 +495,7 @@ def _simulate(scenario: PlaneScenario, save_fields: bool, key=None) -> PlaneTraj
     )
     ys = solution.ys[0] if kalman else solution.ys
     finite = jnp.all(jnp.isfinite(ys["norm"]))
-    result = jnp.where(finite, solution.result._value, -1)
+    result = jnp.where(finite, result_code(solution.result), int(Result.NONFINITE_STATE))
     return PlaneTrajectory(
         times=times,
         error_norms=ys["norm"],
