@@ -10,6 +10,8 @@ Argument errors exit with status 2 and one line on stderr; solver failures with 
 from __future__ import annotations
 
 import argparse
+import difflib
+import re
 import sys
 from pathlib import Path
 
@@ -30,11 +32,80 @@ from .plane import _cli as plane_cli
 DEFAULTS = o.DEFAULTS  # kept: `jaxsense.cli.DEFAULTS` was the StudyConfig() of the options
 
 
+# A token that starts with "-" and that float() reads (an exponent, inf or nan allowed), or
+# a list of them joined by commas (a plane point such as -0.1,0.5): a value, never an option.
+# argparse's own pattern knows only plain decimals, so `--process-noise -1e-3` was refused as
+# "expected one argument" instead of reaching the option's range check. No option of ours is
+# spelled like a number, so nothing else changes.
+_NUMBER = r"(?:(?:\d[\d_]*(?:\.[\d_]*)?|\.\d[\d_]*)(?:e[+-]?\d+)?|inf(?:inity)?|nan)"
+NEGATIVE_NUMBER = re.compile(rf"^-{_NUMBER}(?:,[+-]?{_NUMBER})*$", re.IGNORECASE)
+
+
 class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line, without the usage block."""
+    """An ArgumentParser whose errors are one line, without the usage block, that takes
+    no abbreviations and suggests the closest option or choice for a mistyped one."""
+
+    def __init__(self, *args, **kwargs):
+        # With `--out` and `--outputs` defined, argparse read `--output x` as `--outputs x`:
+        # an option is spelled in full or refused.
+        kwargs.setdefault("allow_abbrev", False)
+        self.options: dict[str, argparse.Action] = {}  # option string -> its action
+        self.commands: argparse.Action | None = None  # the subcommands, if any
+        super().__init__(*args, **kwargs)
+        # The only hook argparse has for "this token is a number" (see NEGATIVE_NUMBER);
+        # tests/test_cli.py fails if an argparse stops reading it.
+        self._negative_number_matcher = NEGATIVE_NUMBER
+
+    def add_argument(self, *args, **kwargs):
+        action = super().add_argument(*args, **kwargs)
+        self.options.update(dict.fromkeys(action.option_strings, action))
+        return action
+
+    def add_subparsers(self, **kwargs):
+        self.commands = super().add_subparsers(**kwargs)
+        return self.commands
+
+    def _check_value(self, action, value):
+        # argparse's check of `choices`, with the closest valid choices added to its message.
+        try:
+            super()._check_value(action, value)
+        except argparse.ArgumentError as err:
+            close = difflib.get_close_matches(str(value), [str(c) for c in action.choices])
+            if not close:
+                raise
+            raise argparse.ArgumentError(action, f"{err.message}{_did_you_mean(close)}") from None
+
+    def parse_args(self, args=None, namespace=None):
+        # argparse's parse_args, with a suggestion after each unrecognised option: the
+        # subcommand that read the options is the one whose spellings are the candidates.
+        namespace, extras = self.parse_known_args(args, namespace)
+        if extras:
+            parser = self
+            while parser.commands is not None:
+                chosen = getattr(namespace, parser.commands.dest, None)
+                if chosen not in parser.commands.choices:
+                    break
+                parser = parser.commands.choices[chosen]
+            self.error(f"unrecognized arguments: {' '.join(map(parser._suggest, extras))}")
+        return namespace
+
+    def _suggest(self, token: str) -> str:
+        """`token`, followed by the closest option spellings if it is an unknown option."""
+        if not token.startswith("-") or NEGATIVE_NUMBER.match(token):
+            return token
+        # Compared without the dashes, which every spelling shares and which would make
+        # `--polcy` as close to `--rtol` as to `--policy`.
+        names = {option.lstrip("-"): option for option in self.options}
+        typed = token.split("=", 1)[0].lstrip("-")
+        close = difflib.get_close_matches(typed, list(names))
+        return token + _did_you_mean([names[name] for name in close])
 
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _did_you_mean(close: list[str]) -> str:
+    return f" (did you mean {' or '.join(close)}?)" if close else ""
 
 
 class _Defaults(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):

@@ -146,6 +146,25 @@ CASES = [
     (["compare", "--gain", "scaled", "--out", "/proc/cmpk"], "--out"),
     # no subcommand
     ([], "command"),
+    # negative numbers reach the option's own check (an exponent is a number too)
+    (["simulate", "--process-noise", "-1e-3"], "--process-noise: '-1e-3' is negative"),
+    (["simulate", "--t-final", "-2"], "--t-final: '-2' is not a finite number > 0"),
+    (["simulate", "--advection", "-inf"], "--advection: '-inf' is not a finite number"),
+    (["sweep", "--gammas", "1", "-1e-2"], "--gammas: '-1e-2' is negative"),
+    (["plane", "simulate", "--radius", "-1e-1"], "--radius: '-1e-1' is not a finite"),
+    # no abbreviations; the closest spellings suggested
+    (["plane", "animate", "--output", "x.gif"], "unrecognized arguments: --output (did you"),
+    (["simulate", "--sens", "0.5"], "unrecognized arguments: --sens (did you mean --sensors"),
+    (["simulate", "--polcy", "case2"], "arguments: --polcy (did you mean --policy?) case2"),
+    (["simulate", "--outptu=x.json"], "--outptu=x.json (did you mean --output or --outputs?)"),
+    (["montecarlo", "--chunk", "3"], "--chunk (did you mean --chunk-size?)"),
+    (["plane", "simulate", "--wnd", "0", "0"], "--wnd (did you mean --wind?)"),
+    (["simulate", "--policy", "case3"], "invalid choice: 'case3'"),
+    (["simulate", "--policy", "case3"], "(did you mean case2 or case1?)"),
+    (["simulate", "--solver", "tsit"], "(did you mean tsit5?)"),
+    (["plane", "compare", "--observers", "kalmn"], "(did you mean kalman?)"),
+    (["simulat"], "invalid choice: 'simulat'"),
+    (["simulat"], "(did you mean simulate?)"),
 ]
 
 

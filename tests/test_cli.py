@@ -255,3 +255,66 @@ def test_filter_options_are_checked(capsys):
     assert "--gain-scale 2.0 is invalid: it needs --gain scaled" in capsys.readouterr().err
     assert main(["simulate", "--expected", "--policy", "case2", *SHORT]) == 2
     assert "depends on the measured error" in capsys.readouterr().err
+
+
+def _parsers(parser):
+    """`parser` and every parser below it (the subcommands, the plane group's too)."""
+    yield parser
+    if parser.commands is not None:
+        for sub in parser.commands.choices.values():
+            yield from _parsers(sub)
+
+
+def test_no_parser_expands_abbreviations(capsys):
+    # Parsed only (an abbreviation that slipped through would start a run from main()); the
+    # refusals through main() are in test_bad_input.py.
+    from jaxsense.cli import build_parser
+
+    parser = build_parser()
+    parsers = list(_parsers(parser))
+    assert len(parsers) >= 1 + 6 + 4  # the top level, its commands, the plane group's
+    assert all(p.allow_abbrev is False for p in parsers), [p.prog for p in parsers]
+    # `--output` is a prefix of animate's `--outputs`: it was silently read as that.
+    for args, refused in [
+        (["plane", "animate", "--output", "x.gif"], "--output"),
+        (["simulate", "--sens", "0.5"], "--sens"),
+        (["montecarlo", "--chunk", "3"], "--chunk"),
+    ]:
+        with pytest.raises(SystemExit) as exit_:
+            parser.parse_args(args)
+        err = capsys.readouterr().err
+        assert exit_.value.code == 2
+        assert f"unrecognized arguments: {refused} " in err, err
+        assert "invalid choice" not in err
+
+
+@pytest.mark.parametrize(
+    ("args", "dest", "value"),
+    [
+        (["simulate", "--advection", "-0.15"], "advection", -0.15),
+        (["simulate", "--advection", "-1.5e-1"], "advection", -0.15),
+        (["simulate", "--advection", "-1E-1", "--force"], "advection", -0.1),
+        (["montecarlo", "--sensors", "-1e-3", "0.5", "--force"], "sensors", [-1e-3, 0.5]),
+        (["plane", "simulate", "--wind", "-0.1", "0.05"], "wind", [-0.1, 0.05]),
+        (["plane", "simulate", "--wind", "-1e-1", "-5e-2", "--force"], "wind", [-0.1, -0.05]),
+        (["plane", "simulate", "--swirl", "-5e-2"], "swirl", -0.05),
+        (["plane", "simulate", "--positions", "-0.1,0.5", "0.4,-2e-1"], "positions",
+         [(-0.1, 0.5), (0.4, -0.2)]),
+    ],
+)  # fmt: skip
+def test_negative_numbers_are_values(args, dest, value):
+    # argparse's own pattern for a negative number has no exponent: `-1e-1` was taken for an
+    # option and the option before it refused with "expected one argument".
+    from jaxsense.cli import build_parser
+
+    parsed = build_parser().parse_args(args)
+    assert getattr(parsed, dest) == value  # float() of each spelling is the same double
+    assert parsed.force == ("--force" in args)  # an option after the value still is one
+
+
+def test_nothing_is_suggested_for_what_is_like_no_option(capsys):
+    from jaxsense.cli import build_parser
+
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["simulate", "--zzzzzz", "-5"])
+    assert capsys.readouterr().err.endswith("unrecognized arguments: --zzzzzz -5\n")
