@@ -84,16 +84,22 @@ def save_animation(path: Path, animation, fps: int) -> None:
 
 
 def check_writable_directory(name: str, directory: Path) -> None:
-    """Raise `ValueError` unless `directory` is, or can be created as, a writable directory.
+    """Raise `ValueError` unless `directory` is a writable directory, or can be created as
+    one in a directory that exists.
 
-    Checked before computing, so that a run is never done only to fail at the write.
+    Checked before computing, so that a run is never done only to fail at the write. Only
+    the last part of the path is created: a missing parent is far more often a mistyped
+    path than a wish for a new tree, so it is refused rather than built.
     """
     directory = Path(directory)
     if directory.exists() and not directory.is_dir():
         raise ValueError(f"{name}={directory} is invalid: it exists and is not a directory")
-    existing = directory
-    while not existing.exists():
-        existing = existing.parent
+    existing = directory if directory.exists() else directory.parent
+    if not existing.exists():
+        raise ValueError(
+            f"{name}={directory} is invalid: its parent {existing} does not exist (only "
+            f"{directory.name} itself would be created; create {existing} first)"
+        )
     if not existing.is_dir():
         raise ValueError(f"{name}={directory} is invalid: {existing} is not a directory")
     if not os.access(existing, os.W_OK | os.X_OK):
@@ -107,6 +113,15 @@ def check_writable_directory(name: str, directory: Path) -> None:
         raise ValueError(
             f"{name}={directory} is invalid: cannot create files in {existing} ({err.strerror})"
         ) from None
+
+
+def check_writable_file(name: str, path: Path) -> None:
+    """Raise `ValueError` unless the file `path` can be written: its directory must exist
+    (a file option creates no directory) and be writable. Checked before computing."""
+    path = Path(path)
+    if not path.parent.exists():
+        raise ValueError(f"{name}={path} is invalid: its directory {path.parent} does not exist")
+    check_writable_directory(name, path.parent)
 
 
 # Finished parts of a long run, kept in its output directory until the run completes; the

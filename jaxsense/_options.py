@@ -103,7 +103,7 @@ def noise(*, noisy_by_default: bool) -> list[Option]:
 
 
 def out(default: str, created: bool = True) -> Option:
-    help = "output directory" + (" (created if missing)" if created else "")
+    help = "output directory" + (" (created if missing, not its parent)" if created else "")
     return Option("--out", {"type": Path, "default": Path(default), "help": help})
 
 

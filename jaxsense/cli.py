@@ -265,17 +265,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _output(args) -> Output | None:
-    """Before any compute: the output directory must be writable (or creatable), and none
-    of the command's files in it may be overwritten without `--force`."""
-    from ._io import check_writable_directory
+    """Before any compute: the output directory must be writable (or creatable in one that
+    exists), and none of the command's files in it may be overwritten without `--force`."""
+    from ._io import check_writable_directory, check_writable_file
 
     if args.command in ("simulate", "plane simulate"):
         if args.output is None:
             return None
-        directory, option = args.output.parent, "--output"
+        check_writable_file("--output", args.output)
+        directory = args.output.parent
     else:
-        directory, option = args.out, "--out"
-    check_writable_directory(option, directory)
+        directory = args.out
+        check_writable_directory("--out", directory)
     existing = [str(directory / n) for n in COMMANDS[args.command].files(args)]
     existing = [path for path in existing if Path(path).exists()]
     if existing and not args.force:

@@ -58,6 +58,23 @@ CASES = [
     # outputs that cannot be written, refused before computing
     (["simulate", "--output", "/proc/x.json"], "--output"),
     (["simulate", "--output", "/dev/null/x.json"], "--output"),
+    # an output's parent must exist: a mistyped path is refused, not created (relative
+    # paths are inside the test's empty working directory)
+    (
+        ["simulate", "--output", "missing/x.json"],
+        "--output=missing/x.json is invalid: its directory missing does not exist",
+    ),
+    (["simulate", "--output", "/nonexistent/dir/x.json"], "its directory /nonexistent/dir"),
+    (
+        ["montecarlo", "--out", "missing/mc"],
+        "--out=missing/mc is invalid: its parent missing does not exist",
+    ),
+    (
+        ["montecarlo", "--out", "/nonexistent/dir/x"],
+        "--out=/nonexistent/dir/x is invalid: its parent /nonexistent/dir does not exist",
+    ),
+    (["plane", "simulate", "--output", "missing/p.json"], "--output=missing/p.json"),
+    (["plane", "animate", "--out", "missing/p"], "--out=missing/p is invalid: its parent"),
     # montecarlo
     (["montecarlo", "--runs", "1"], "--runs"),
     (["montecarlo", "--chunk-size", "0"], "--chunk-size"),

@@ -82,6 +82,18 @@ def test_simulate_output_file_and_refusal(tmp_path, capsys):
     assert json.loads(target.read_text())["config"]["policy"] == "case2"
 
 
+def test_an_output_directory_is_created_only_inside_one_that_exists(tmp_path):
+    # Checked (and nothing made) before compute; the writes create the directory itself.
+    from jaxsense.cli import _output, build_parser
+
+    args = build_parser().parse_args(["montecarlo", "--out", str(tmp_path / "new")])
+    assert _output(args).directory == tmp_path / "new"
+    args = build_parser().parse_args(["montecarlo", "--out", str(tmp_path / "new" / "deeper")])
+    with pytest.raises(ValueError, match=r"--out=.*deeper is invalid: its parent .*new does"):
+        _output(args)
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_help_lists_every_option_with_default():
     result = run_cli("simulate", "--help")
     assert result.returncode == 0

@@ -68,8 +68,17 @@ def test_unwritable_outputs_are_refused_before_any_compute(tmp_path):
         _io.check_writable_directory("--out", afile)
     with pytest.raises(ValueError, match=r"is not a directory"):
         _io.check_writable_directory("--out", afile / "below")
-    _io.check_writable_directory("--out", tmp_path / "new" / "deeper")  # creatable: fine
+    _io.check_writable_directory("--out", tmp_path / "new")  # creatable: fine
     assert not (tmp_path / "new").exists()  # and nothing was created by the check
+    # Only the last part is created: a missing parent is refused, and named.
+    with pytest.raises(ValueError, match=r"--out=.*deeper is invalid: its parent .*new does not"):
+        _io.check_writable_directory("--out", tmp_path / "new" / "deeper")
+    _io.check_writable_file("--output", tmp_path / "run.json")
+    with pytest.raises(ValueError, match=r"--output=.*run.json is invalid: its directory .*new "):
+        _io.check_writable_file("--output", tmp_path / "new" / "run.json")
+    with pytest.raises(ValueError, match=r"--output=.*afile is invalid: it exists and is not a"):
+        _io.check_writable_file("--output", afile / "run.json")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
 
 
 def test_results_get_the_permissions_of_any_new_file(tmp_path):

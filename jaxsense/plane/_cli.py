@@ -153,7 +153,7 @@ SUBCOMMANDS = {
         + NOISE_HELP,
         [*MODEL, *ENSEMBLE,
          Option("--out", {"type": Path, "default": Path("plane_montecarlo"),
-                          "help": "output directory (created if missing)"}),
+                          "help": "output directory (created if missing, not its parent)"}),
          FORCE],
     ),
     "compare": (
@@ -171,7 +171,7 @@ SUBCOMMANDS = {
                                 "with C* (adjoint) or the Kalman gain (--outputs and --gain "
                                 "are ignored)"}),
          Option("--out", {"type": Path, "default": Path("plane_compare"),
-                          "help": "output directory (created if missing)"}),
+                          "help": "output directory (created if missing, not its parent)"}),
          FORCE],
     ),
     "animate": (
@@ -181,7 +181,7 @@ SUBCOMMANDS = {
         "times), plane_error.png (||e(t)||) and plane_run.json.",
         [*MODEL,
          Option("--out", {"type": Path, "default": Path("plane"),
-                          "help": "output directory (created if missing)"}),
+                          "help": "output directory (created if missing, not its parent)"}),
          Option("--fps", {"type": int_at_least(1), "default": 10, "help": "frames per second"}),
          flag("--mp4", "also write plane_animation.mp4 (needs ffmpeg)"),
          FORCE],
