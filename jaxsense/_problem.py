@@ -29,7 +29,8 @@ from ._guidance import (
     AbstractSwitchedGuidance,
     FixedGuidance,
 )
-from ._sensors import AbstractShape, QuarticNoiseProfile, SmoothedBox, admissible_bounds
+from ._rules import check_sensor_centres
+from ._sensors import AbstractShape, QuarticNoiseProfile, SmoothedBox
 from .results import result_code  # noqa: F401  (re-exported: its old home)
 
 _SOLVER_CLASSES = {
@@ -353,26 +354,8 @@ class Scenario(eqx.Module):
             )
         length = self.mesh.length
         hw = _concrete(self.sensors.shape.half_width)
-        if hw is not None and not float(hw) < length / 2:
-            raise ValueError(
-                f"half_width={float(hw)} is invalid: need 0 < half_width < l/2 = {length / 2} "
-                "so that a sensor's support fits in the domain"
-            )
-        p = _concrete(self.sensors.positions)
-        if p is not None and hw is not None:
-            lo, hi = (float(b) for b in admissible_bounds(length, hw))
-            bad = p[(p < lo - 1e-12) | (p > hi + 1e-12)]
-            if bad.size:
-                where = (
-                    "outside [0, l]"
-                    if np.any((bad < 0) | (bad > length))
-                    else ("too close to the boundary")
-                )
-                raise ValueError(
-                    f"positions={p.tolist()} is invalid: {bad.tolist()} {where}; every centre "
-                    f"must lie in [half_width, l - half_width] = [{lo:g}, {hi:g}] so that its "
-                    "support stays inside the domain"
-                )
+        if hw is not None:  # the rule the CLI also applies before importing JAX
+            check_sensor_centres(_concrete(self.sensors.positions), hw, length)
 
         if self.noise is not None:
             if not isinstance(self.noise, Noise):

@@ -27,6 +27,7 @@ from ._commands import (  # noqa: F401  (the file lists are part of the CLI's in
 )
 from ._io import PARTS, Output
 from ._options import FILTER_PRIOR_VARIANCE, MONTECARLO_POLICIES, SWEEP_POLICIES  # noqa: F401
+from ._rules import check_sensor_centres
 from .plane import _cli as plane_cli
 
 DEFAULTS = o.DEFAULTS  # kept: `jaxsense.cli.DEFAULTS` was the StudyConfig() of the options
@@ -286,21 +287,29 @@ def _output(args) -> Output | None:
     return Output(directory, resumable=args.command not in ("simulate", "plane simulate"))
 
 
+def _check_values(args) -> None:
+    """The rules on the arguments' values that need no JAX (the library applies the same
+    functions when it builds the problem), so that their refusals answer at once."""
+    if getattr(args, "sensors", None) is not None:
+        check_sensor_centres(args.sensors, args.half_width, o.DEFAULTS.length)
+
+
 def main(argv: list[str] | None = None) -> int:
-    # The arguments are parsed before JAX is imported: --help and argument errors answer
-    # at once.
+    # The arguments are parsed, and what can be checked without JAX is checked, before JAX
+    # is imported (seconds): --help and those errors answer at once.
     args = build_parser().parse_args(argv)
     if args.command == "plane":
         args.command = f"plane {args.plane_command}"
-    import jax
-    import matplotlib
-
-    # Float64 before any array exists: the estimation errors reach 1e-4 of their initial
-    # value and the gradient checks need double precision.
-    jax.config.update("jax_enable_x64", True)
-    matplotlib.use("Agg")
     try:
+        _check_values(args)
         out = _output(args)
+        import jax
+        import matplotlib
+
+        # Float64 before any array exists: the estimation errors reach 1e-4 of their
+        # initial value and the gradient checks need double precision.
+        jax.config.update("jax_enable_x64", True)
+        matplotlib.use("Agg")
         message = COMMANDS[args.command].run(args, out)
         if out is not None:
             out.finish()  # the run is complete: its finished parts are no longer needed

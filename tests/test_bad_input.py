@@ -28,6 +28,9 @@ CASES = [
     (["simulate", "--sensors", "0.05"], "positions"),
     (["simulate", "--sensors", "1.5"], "outside"),
     (["simulate", "--sensors"], "--sensors"),
+    (["simulate", "--sensors", "2"], "positions=[2.0] is invalid: [2.0] outside [0, l]"),
+    (["montecarlo", "--sensors", "0.5", "0.95"], "[0.95] too close to the boundary"),
+    (["montecarlo", "--half-width", "0.3", "--sensors", "0.2"], "= [0.3, 0.7]"),
     (["simulate", "--half-width", "0.6"], "half_width"),
     (["simulate", "--half-width", "-0.1"], "--half-width"),
     (["simulate", "--diffusion", "0"], "--diffusion"),
@@ -234,6 +237,43 @@ def test_a_refusal_from_a_fresh_process_has_no_traceback(tmp_path):
     assert result.returncode == 2
     assert result.stderr.count("\n") == 1 and "rtol=1e-20 is invalid" in result.stderr
     assert "Traceback" not in result.stderr and result.stdout == ""
+
+
+@pytest.mark.parametrize(
+    ("args", "positions", "half_width"),
+    [
+        (["simulate", "--sensors", "2"], [2.0], 0.1),
+        (["simulate", "--sensors", "0.5", "0.05"], [0.5, 0.05], 0.1),
+        (["montecarlo", "--half-width", "0.2", "--sensors", "0.85"], [0.85], 0.2),
+        (["montecarlo", "--half-width", "0.6"], [0.5], 0.6),
+    ],
+)
+def test_the_cli_refuses_sensors_in_the_library_s_words(args, positions, half_width, cli):
+    # The command line checks the centres before it imports JAX; its line is the one the
+    # library's Scenario gives for the same problem.
+    from jaxsense.paper import StudyConfig, make_scenario
+
+    with pytest.raises(ValueError) as library:
+        make_scenario(positions, "fixed", StudyConfig(half_width=half_width))
+    result = cli(*args)
+    assert result.returncode == 2
+    assert result.stderr == f"jaxsense {args[0]}: error: {library.value}\n"
+
+
+def test_a_sensor_refusal_comes_before_jax_is_imported(tmp_path):
+    # A fresh interpreter (this one has JAX already): the refusal leaves JAX unimported.
+    code = (
+        "import sys\n"
+        "from jaxsense.cli import main\n"
+        "assert main(['simulate', '--sensors', '0.5', '2']) == 2\n"
+        "print(sorted(m for m in ('jax', 'equinox', 'diffrax') if m in sys.modules))\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path
+    )
+    assert result.returncode == 0, result.stderr
+    assert result.stdout == "[]\n"
+    assert "positions=[0.5, 2.0] is invalid: [2.0] outside [0, l]" in result.stderr
 
 
 def test_a_large_sweep_is_not_refused_for_its_member_count():
