@@ -10,6 +10,8 @@ Argument errors exit with status 2 and one line on stderr; solver failures with 
 from __future__ import annotations
 
 import argparse
+import difflib
+import re
 import sys
 from pathlib import Path
 
@@ -25,16 +27,86 @@ from ._commands import (  # noqa: F401  (the file lists are part of the CLI's in
 )
 from ._io import PARTS, Output
 from ._options import FILTER_PRIOR_VARIANCE, MONTECARLO_POLICIES, SWEEP_POLICIES  # noqa: F401
+from ._rules import check_sensor_centres
 from .plane import _cli as plane_cli
 
 DEFAULTS = o.DEFAULTS  # kept: `jaxsense.cli.DEFAULTS` was the StudyConfig() of the options
 
 
+# A token that starts with "-" and that float() reads (an exponent, inf or nan allowed), or
+# a list of them joined by commas (a plane point such as -0.1,0.5): a value, never an option.
+# argparse's own pattern knows only plain decimals, so `--process-noise -1e-3` was refused as
+# "expected one argument" instead of reaching the option's range check. No option of ours is
+# spelled like a number, so nothing else changes.
+_NUMBER = r"(?:(?:\d[\d_]*(?:\.[\d_]*)?|\.\d[\d_]*)(?:e[+-]?\d+)?|inf(?:inity)?|nan)"
+NEGATIVE_NUMBER = re.compile(rf"^-{_NUMBER}(?:,[+-]?{_NUMBER})*$", re.IGNORECASE)
+
+
 class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line, without the usage block."""
+    """An ArgumentParser whose errors are one line, without the usage block, that takes
+    no abbreviations and suggests the closest option or choice for a mistyped one."""
+
+    def __init__(self, *args, **kwargs):
+        # With `--out` and `--outputs` defined, argparse read `--output x` as `--outputs x`:
+        # an option is spelled in full or refused.
+        kwargs.setdefault("allow_abbrev", False)
+        self.options: dict[str, argparse.Action] = {}  # option string -> its action
+        self.commands: argparse.Action | None = None  # the subcommands, if any
+        super().__init__(*args, **kwargs)
+        # The only hook argparse has for "this token is a number" (see NEGATIVE_NUMBER);
+        # tests/test_cli.py fails if an argparse stops reading it.
+        self._negative_number_matcher = NEGATIVE_NUMBER
+
+    def add_argument(self, *args, **kwargs):
+        action = super().add_argument(*args, **kwargs)
+        self.options.update(dict.fromkeys(action.option_strings, action))
+        return action
+
+    def add_subparsers(self, **kwargs):
+        self.commands = super().add_subparsers(**kwargs)
+        return self.commands
+
+    def _check_value(self, action, value):
+        # argparse's check of `choices`, with the closest valid choices added to its message.
+        try:
+            super()._check_value(action, value)
+        except argparse.ArgumentError as err:
+            close = difflib.get_close_matches(str(value), [str(c) for c in action.choices])
+            if not close:
+                raise
+            raise argparse.ArgumentError(action, f"{err.message}{_did_you_mean(close)}") from None
+
+    def parse_args(self, args=None, namespace=None):
+        # argparse's parse_args, with a suggestion after each unrecognised option: the
+        # subcommand that read the options is the one whose spellings are the candidates.
+        namespace, extras = self.parse_known_args(args, namespace)
+        if extras:
+            parser = self
+            while parser.commands is not None:
+                chosen = getattr(namespace, parser.commands.dest, None)
+                if chosen not in parser.commands.choices:
+                    break
+                parser = parser.commands.choices[chosen]
+            self.error(f"unrecognized arguments: {' '.join(map(parser._suggest, extras))}")
+        return namespace
+
+    def _suggest(self, token: str) -> str:
+        """`token`, followed by the closest option spellings if it is an unknown option."""
+        if not token.startswith("-") or NEGATIVE_NUMBER.match(token):
+            return token
+        # Compared without the dashes, which every spelling shares and which would make
+        # `--polcy` as close to `--rtol` as to `--policy`.
+        names = {option.lstrip("-"): option for option in self.options}
+        typed = token.split("=", 1)[0].lstrip("-")
+        close = difflib.get_close_matches(typed, list(names))
+        return token + _did_you_mean([names[name] for name in close])
 
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _did_you_mean(close: list[str]) -> str:
+    return f" (did you mean {' or '.join(close)}?)" if close else ""
 
 
 class _Defaults(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
@@ -194,17 +266,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _output(args) -> Output | None:
-    """Before any compute: the output directory must be writable (or creatable), and none
-    of the command's files in it may be overwritten without `--force`."""
-    from ._io import check_writable_directory
+    """Before any compute: the output directory must be writable (or creatable in one that
+    exists), and none of the command's files in it may be overwritten without `--force`."""
+    from ._io import check_writable_directory, check_writable_file
 
     if args.command in ("simulate", "plane simulate"):
         if args.output is None:
             return None
-        directory, option = args.output.parent, "--output"
+        check_writable_file("--output", args.output)
+        directory = args.output.parent
     else:
-        directory, option = args.out, "--out"
-    check_writable_directory(option, directory)
+        directory = args.out
+        check_writable_directory("--out", directory)
     existing = [str(directory / n) for n in COMMANDS[args.command].files(args)]
     existing = [path for path in existing if Path(path).exists()]
     if existing and not args.force:
@@ -214,21 +287,29 @@ def _output(args) -> Output | None:
     return Output(directory, resumable=args.command not in ("simulate", "plane simulate"))
 
 
+def _check_values(args) -> None:
+    """The rules on the arguments' values that need no JAX (the library applies the same
+    functions when it builds the problem), so that their refusals answer at once."""
+    if getattr(args, "sensors", None) is not None:
+        check_sensor_centres(args.sensors, args.half_width, o.DEFAULTS.length)
+
+
 def main(argv: list[str] | None = None) -> int:
-    # The arguments are parsed before JAX is imported: --help and argument errors answer
-    # at once.
+    # The arguments are parsed, and what can be checked without JAX is checked, before JAX
+    # is imported (seconds): --help and those errors answer at once.
     args = build_parser().parse_args(argv)
     if args.command == "plane":
         args.command = f"plane {args.plane_command}"
-    import jax
-    import matplotlib
-
-    # Float64 before any array exists: the estimation errors reach 1e-4 of their initial
-    # value and the gradient checks need double precision.
-    jax.config.update("jax_enable_x64", True)
-    matplotlib.use("Agg")
     try:
+        _check_values(args)
         out = _output(args)
+        import jax
+        import matplotlib
+
+        # Float64 before any array exists: the estimation errors reach 1e-4 of their
+        # initial value and the gradient checks need double precision.
+        jax.config.update("jax_enable_x64", True)
+        matplotlib.use("Agg")
         message = COMMANDS[args.command].run(args, out)
         if out is not None:
             out.finish()  # the run is complete: its finished parts are no longer needed

@@ -83,6 +83,18 @@ def test_simulate_output_file_and_refusal(tmp_path, capsys):
     assert json.loads(target.read_text())["config"]["policy"] == "case2"
 
 
+def test_an_output_directory_is_created_only_inside_one_that_exists(tmp_path):
+    # Checked (and nothing made) before compute; the writes create the directory itself.
+    from jaxsense.cli import _output, build_parser
+
+    args = build_parser().parse_args(["montecarlo", "--out", str(tmp_path / "new")])
+    assert _output(args).directory == tmp_path / "new"
+    args = build_parser().parse_args(["montecarlo", "--out", str(tmp_path / "new" / "deeper")])
+    with pytest.raises(ValueError, match=r"--out=.*deeper is invalid: its parent .*new does"):
+        _output(args)
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_help_lists_every_option_with_default():
     result = run_cli("simulate", "--help")
     assert result.returncode == 0
@@ -169,8 +181,10 @@ def test_presets_resolve_the_numerical_choices():
     assert study_config(parser.parse_args(["simulate"])).solver == LIBRARY["solver"] == "etdrk4"
     assert study_config(parser.parse_args(["simulate"])).sensor_rule == LIBRARY["sensor_rule"]
     paper = study_config(parser.parse_args(["simulate", "--preset", "paper"]))
-    assert (paper.solver, paper.sensor_rule) == ("tsit5", "gauss") == tuple(
-        PRESETS["paper"][k] for k in ("solver", "sensor_rule")
+    assert (
+        (paper.solver, paper.sensor_rule)
+        == ("tsit5", "gauss")
+        == tuple(PRESETS["paper"][k] for k in ("solver", "sensor_rule"))
     )
     assert paper == StudyConfig(process_noise=0.0, measurement_noise=0.0)
     # an option given wins over the preset's value
@@ -351,3 +365,66 @@ def test_the_honest_prior_needs_a_filter_with_a_prior(cli):
     assert "--initial-state prior is invalid with --outputs distributed" in done.stderr
     done = cli("simulate", "--initial-state", "prior", *SHORT, *FILTER)
     assert done.returncode == 2 and "--prior-variance > 0" in done.stderr
+
+
+def _parsers(parser):
+    """`parser` and every parser below it (the subcommands, the plane group's too)."""
+    yield parser
+    if parser.commands is not None:
+        for sub in parser.commands.choices.values():
+            yield from _parsers(sub)
+
+
+def test_no_parser_expands_abbreviations(capsys):
+    # Parsed only (an abbreviation that slipped through would start a run from main()); the
+    # refusals through main() are in test_bad_input.py.
+    from jaxsense.cli import build_parser
+
+    parser = build_parser()
+    parsers = list(_parsers(parser))
+    assert len(parsers) >= 1 + 6 + 4  # the top level, its commands, the plane group's
+    assert all(p.allow_abbrev is False for p in parsers), [p.prog for p in parsers]
+    # `--output` is a prefix of animate's `--outputs`: it was silently read as that.
+    for args, refused in [
+        (["plane", "animate", "--output", "x.gif"], "--output"),
+        (["simulate", "--sens", "0.5"], "--sens"),
+        (["montecarlo", "--chunk", "3"], "--chunk"),
+    ]:
+        with pytest.raises(SystemExit) as exit_:
+            parser.parse_args(args)
+        err = capsys.readouterr().err
+        assert exit_.value.code == 2
+        assert f"unrecognized arguments: {refused} " in err, err
+        assert "invalid choice" not in err
+
+
+@pytest.mark.parametrize(
+    ("args", "dest", "value"),
+    [
+        (["simulate", "--advection", "-0.15"], "advection", -0.15),
+        (["simulate", "--advection", "-1.5e-1"], "advection", -0.15),
+        (["simulate", "--advection", "-1E-1", "--force"], "advection", -0.1),
+        (["montecarlo", "--sensors", "-1e-3", "0.5", "--force"], "sensors", [-1e-3, 0.5]),
+        (["plane", "simulate", "--wind", "-0.1", "0.05"], "wind", [-0.1, 0.05]),
+        (["plane", "simulate", "--wind", "-1e-1", "-5e-2", "--force"], "wind", [-0.1, -0.05]),
+        (["plane", "simulate", "--swirl", "-5e-2"], "swirl", -0.05),
+        (["plane", "simulate", "--positions", "-0.1,0.5", "0.4,-2e-1"], "positions",
+         [(-0.1, 0.5), (0.4, -0.2)]),
+    ],
+)  # fmt: skip
+def test_negative_numbers_are_values(args, dest, value):
+    # argparse's own pattern for a negative number has no exponent: `-1e-1` was taken for an
+    # option and the option before it refused with "expected one argument".
+    from jaxsense.cli import build_parser
+
+    parsed = build_parser().parse_args(args)
+    assert getattr(parsed, dest) == value  # float() of each spelling is the same double
+    assert parsed.force == ("--force" in args)  # an option after the value still is one
+
+
+def test_nothing_is_suggested_for_what_is_like_no_option(capsys):
+    from jaxsense.cli import build_parser
+
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["simulate", "--zzzzzz", "-5"])
+    assert capsys.readouterr().err.endswith("unrecognized arguments: --zzzzzz -5\n")
