@@ -55,7 +55,9 @@ CASES = [
     (["simulate", *NOISY, "--noise-step", "0.003"], "time_step"),
     (["simulate", *NOISY, "--policy", "case1", "--sample-window", "1"], "sample_window"),
     # sizes that would exhaust memory, refused with the estimate
-    (["simulate", "--elements", "100000000"], "GiB"),
+    (["simulate", "--elements", "100000000", "--solver", "tsit5"], "GiB"),
+    # the default (exponential) solver refuses such a mesh first, by its own limit
+    (["simulate", "--elements", "100000000"], "solver='etdrk4' is invalid with n_elements="),
     (["simulate", "--saves", "1000000000"], "GiB"),
     (["simulate", "--policy", "case1", "--switch-period", "1e-9"], "GiB"),
     # outputs that cannot be written, refused before computing
@@ -132,7 +134,7 @@ CASES = [
         "measurement_intensity",
     ),  # fmt: skip
     (
-        ["sweep", "--outputs", "averaged", "--policy", "fixed", "--elements", "5000"],
+        "sweep --outputs averaged --policy fixed --elements 5000 --solver tsit5".split(),
         "elements=5000 is invalid for a filter",
     ),
     # reproduce
