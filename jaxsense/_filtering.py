@@ -59,9 +59,9 @@ from ._guidance import (
 from ._integrators import DiagonalExponentialRK, DiagonalLinearTerm, phi_scalars
 from ._observer import Observer
 from ._problem import FIXED_STEP_LIMIT, Scenario, SolverSettings
-from ._receding import _model, plan_with
+from ._receding import _model, plan_with, planned_scenario
 from ._sensors import AbstractShape, _active, on_support, shapes_at_quadrature
-from ._simulate import _planned, grid_steps
+from ._simulate import grid_steps
 from .results import Result, result_code
 
 GAINS = ("adjoint", "scaled", "kalman")
@@ -297,7 +297,7 @@ def _planned_for(scenario: Scenario, gain: Gain, prior) -> Scenario:
     if isinstance(scenario.policy, RecedingHorizonGuidance):
         path = _plan_filter(scenario, gain, prior)  # validated by the caller's _check
         return eqx.tree_at(lambda s: s.policy, scenario, path)
-    return _planned(scenario)
+    return planned_scenario(scenario)
 
 
 def _steps(scenario: Scenario) -> int:

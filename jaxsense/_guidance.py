@@ -22,6 +22,7 @@ from __future__ import annotations
 import abc
 import functools
 import math
+import warnings
 from collections.abc import Callable
 from typing import ClassVar
 
@@ -93,7 +94,11 @@ class AbstractSwitchedGuidance(AbstractGuidance):
 
 class AbstractPlannedGuidance(AbstractGuidance):
     """A law planned before the solve: `planned(scenario)` is the continuous law (an
-    open-loop path) that the sensors then follow."""
+    open-loop path) that the sensors then follow.
+
+    The solves call it through `_receding.planned_scenario`, which plans the receding
+    horizon itself (with `jaxsense.plan`): a law defined here must not import a planner.
+    """
 
     @abc.abstractmethod
     def planned(self, scenario) -> AbstractContinuousGuidance:
@@ -400,8 +405,20 @@ class RecedingHorizonGuidance(AbstractPlannedGuidance):
         return self.update_period * np.arange(self.updates(t_final) + 1)
 
     def planned(self, scenario) -> OpenLoopGuidance:
-        """The open-loop path of the whole closed loop (`jaxsense.plan`)."""
-        from ._receding import plan  # the design layer (optax), imported when planning
+        """Deprecated: `jaxsense.plan(scenario)` returns the same path.
+
+        Kept so that users' calls keep working; the library never calls it (the solves plan
+        through `_receding.planned_scenario`). A policy must not import its planner, which
+        sits above the covariance that reads the policies: this method's import is the one
+        upward edge `tests/test_architecture.py` allows, and it goes when the method does.
+        """
+        warnings.warn(
+            "RecedingHorizonGuidance.planned(scenario) is deprecated: use "
+            "jaxsense.plan(scenario), which returns the same OpenLoopGuidance",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        from ._receding import plan
 
         return plan(scenario)
 

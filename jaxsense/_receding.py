@@ -6,6 +6,11 @@ the knot velocities of the horizon, then advances `(P, s)` along the first stret
 plan. Everything is one `lax.scan`, so it runs under `jit` and `vmap`. `plan_with` is
 that loop for any predicted information state: `jaxsense.plan_filter` plans with it on the
 covariance of an averaged-output filter (the Kalman filter's Riccati equation included).
+
+`planned_scenario` is where the solves turn any planned law into the continuous law they
+integrate. The policy objects themselves never call the planner: it sits above the
+covariance, which reads the policies, so a policy that imported it would close an import
+cycle (`tests/test_architecture.py` keeps the graph acyclic).
 """
 
 from __future__ import annotations
@@ -17,7 +22,12 @@ import optax
 from jaxtyping import Array, Float
 
 from ._covariance import ModalBasis, initial_second_moment, predict, second_moment_view
-from ._guidance import FixedGuidance, OpenLoopGuidance, RecedingHorizonGuidance
+from ._guidance import (
+    AbstractPlannedGuidance,
+    FixedGuidance,
+    OpenLoopGuidance,
+    RecedingHorizonGuidance,
+)
 from ._observer import Observer
 from ._problem import Scenario
 
@@ -70,6 +80,23 @@ def _lower_plan(scenario: Scenario, initial_covariance=None):
 
 
 plan.lower = _lower_plan
+
+
+def planned_scenario(scenario: Scenario) -> Scenario:
+    """`scenario` with a planned law replaced by the continuous law it amounts to.
+
+    The receding horizon (it depends on the covariance only) is planned by `plan`; any other
+    `AbstractPlannedGuidance` by its own `planned(scenario)`. Other laws are returned as they
+    are. `simulate`, `expected_error` and the filters call this before they integrate.
+    """
+    policy = scenario.policy
+    if isinstance(policy, RecedingHorizonGuidance):
+        law = plan(scenario)
+    elif isinstance(policy, AbstractPlannedGuidance):
+        law = policy.planned(scenario)
+    else:
+        return scenario
+    return eqx.tree_at(lambda s: s.policy, scenario, law)
 
 
 def _model(scenario: Scenario) -> Scenario:

@@ -33,6 +33,7 @@ from ._guidance import (
 )
 from ._observer import Observer, error_norm
 from ._problem import Scenario, SolverSettings
+from ._receding import planned_scenario
 from ._shark import UnrolledShARK
 from .results import Result, result_code
 
@@ -293,14 +294,6 @@ def _whole_periods(policy: AbstractSwitchedGuidance, t_final: float) -> bool:
     return whole or period >= t_final
 
 
-def _planned(scenario: Scenario) -> Scenario:
-    # A planned law (receding horizon: it depends on the covariance only) is planned
-    # first and then followed like any continuous law.
-    if isinstance(scenario.policy, AbstractPlannedGuidance):
-        return eqx.tree_at(lambda s: s.policy, scenario, scenario.policy.planned(scenario))
-    return scenario
-
-
 def _true_states(observer: Observer, state0, num_saves: int, t_final: float):
     """The noise-free true state at the save times: `X_j = exp(j dt F0) X_0`, exact.
 
@@ -324,7 +317,7 @@ def _true_states(observer: Observer, state0, num_saves: int, t_final: float):
 
 
 def _integrate(scenario, key, brownian, throw, intervals, steps=0) -> Trajectory:
-    scenario = _planned(scenario)
+    scenario = planned_scenario(scenario)
     observer = Observer(scenario)
     mesh = scenario.mesh
     ts = scenario.save_times()
@@ -494,7 +487,7 @@ def expected_error(
 def _expected(scenario, initial_covariance, throw, steps: int = 0) -> ExpectedError:
     # `steps` is read outside any trace, where the knots of a planned path are concrete.
     steps = steps if steps else grid_steps(scenario)
-    scenario = _planned(scenario)
+    scenario = planned_scenario(scenario)
     observer = Observer(scenario)
     ts = scenario.save_times()
     p0 = initial_second_moment(scenario, initial_covariance)
