@@ -4,7 +4,10 @@ import os
 
 import pytest
 
-from jaxsense import _xla_flags
+from jaxsense import _xla_flags, configure_xla
+
+# jaxsense's own XLA flag, as the command line sets it (`import jaxsense` sets nothing).
+configure_xla()
 
 # The tests are compile-bound: hundreds of small programs, each run a few times, where
 # LLVM's optimisation passes cost more time than they save (measured on two slow tests:
@@ -20,7 +23,7 @@ from jaxsense import _xla_flags
 # slower per step (the paper's simulate 13 % in an earlier A/B), which costs the tests
 # nothing and is why the CLI and benchmarks keep the default. Like jaxsense's own flag it
 # is only added on the jaxlib version it was measured on (an unknown flag aborts XLA).
-# (`import jaxsense` does not start JAX's backend, so these flags still apply.)
+# (Nothing above starts JAX's backend, so these flags still apply.)
 _FLAGS = ["--xla_backend_optimization_level=0"]
 if _xla_flags._jaxlib_minor() == _xla_flags._MEASURED_ON:
     _FLAGS.append("--xla_cpu_use_fusion_emitters=false")

@@ -27,6 +27,11 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+from jaxsense import configure_xla  # noqa: E402
+
+# Before JAX starts its backend, which reads XLA_FLAGS once: the flag the results assume.
+configure_xla()
+
 import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402

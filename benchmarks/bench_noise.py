@@ -13,8 +13,10 @@ Compares, for the paper's two-sensor Case 2 scenario on [0, 10] with the fixed s
   `simulate` uses: the same tableau, its stages written out), same terms, same path.
 
 - `xla_flag`: the batch of 64 and the single run again, each in a fresh process with and
-  without the XLA flag that `import jaxsense` sets (`jaxsense/_xla_flags.py`:
-  `JAXSENSE_XLA_FLAGS=0` turns it off), alternating, 3 processes each.
+  without the XLA flag that `jaxsense.configure_xla()` sets (`jaxsense/_xla_flags.py`),
+  alternating, 3 processes each. Each child's environment is built explicitly: this
+  process has the flag in its `os.environ` (it calls `configure_xla` below), and a child
+  that inherited it would run with the flag whatever it was asked for.
 
 Run: `python benchmarks/bench_noise.py` (writes benchmarks/results/noise.json).
 """
@@ -32,6 +34,11 @@ from pathlib import Path
 import jax
 
 jax.config.update("jax_enable_x64", True)
+
+from jaxsense import _xla_flags, configure_xla  # noqa: E402
+
+# Before JAX starts its backend, which reads XLA_FLAGS once: the flag the results assume.
+configure_xla()
 
 import diffrax  # noqa: E402
 import equinox as eqx  # noqa: E402
@@ -71,17 +78,37 @@ def flag_run() -> dict:
     }
 
 
+def flag_environments() -> dict[str, dict[str, str]]:
+    """The environments of the "with" and "without" children, built from this process's
+    environment with `XLA_FLAGS` rebuilt: the same other flags, then jaxsense's flag or
+    not (and `JAXSENSE_XLA_FLAGS=0`, so that the child's own `configure_xla` adds none)."""
+    base = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXSENSE_XLA_FLAGS")}
+    # The user's other flags stay; any choice of the YNN option goes (the A/B sets it).
+    others = [f for f in os.environ.get("XLA_FLAGS", "").split() if _xla_flags._NAME not in f]
+    return {
+        "with_flag": base | {"XLA_FLAGS": " ".join([*others, _xla_flags.FLAG])},
+        "without_flag": base | {"XLA_FLAGS": " ".join(others), "JAXSENSE_XLA_FLAGS": "0"},
+    }
+
+
 def flag_ablation(processes: int = 3) -> dict:
     """`flag_run` in fresh processes, with and without jaxsense's XLA flag, alternating."""
+    if _xla_flags._jaxlib_minor() != _xla_flags._MEASURED_ON:
+        # The flag is only known to exist there: elsewhere it could abort XLA.
+        return {"skipped": f"jaxlib {_xla_flags._jaxlib_minor()}, flag measured on 0.10"}
     runs = {"with_flag": [], "without_flag": []}
+    environments = flag_environments()
     for _ in range(processes):
-        for name, value in (("with_flag", "1"), ("without_flag", "0")):
-            env = {**os.environ, "JAXSENSE_XLA_FLAGS": value}
+        for name, env in environments.items():
             out = subprocess.run(
                 [sys.executable, __file__, "--flag-run"],
                 env=env, check=True, capture_output=True, text=True,
             ).stdout  # fmt: skip
-            runs[name].append(json.loads(out.strip().splitlines()[-1]))
+            run = json.loads(out.strip().splitlines()[-1])
+            # What the child ran with, as it saw it: the A/B must differ in the flag.
+            if (_xla_flags.FLAG in run["xla_flags"].split()) != (name == "with_flag"):
+                raise RuntimeError(f"{name} child ran with XLA_FLAGS={run['xla_flags']!r}")
+            runs[name].append(run)
     medians = {
         name: {
             key: float(np.median([r[key] for r in rs]))

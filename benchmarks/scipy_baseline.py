@@ -53,6 +53,11 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
+from jaxsense import configure_xla  # noqa: E402
+
+# Before JAX starts its backend, which reads XLA_FLAGS once: the flag the results assume.
+configure_xla()
+
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 import scipy.integrate  # noqa: E402

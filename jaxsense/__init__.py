@@ -7,7 +7,8 @@ figures, the paper's study, batches, ensembles, designs, the fair comparison, re
 and shared statistics; the modules whose names start with `_` are implementation.
 
 The names are loaded on first use (PEP 562), so that `import jaxsense` and the command
-line's `--help` do not import JAX.
+line's `--help` do not import JAX. Importing changes no setting: `configure_xla()` applies
+the one XLA flag jaxsense recommends (call it before JAX starts its backend).
 """
 
 import importlib as _importlib
@@ -16,12 +17,7 @@ import importlib.util as _util
 import sys as _sys
 import types as _types
 
-from . import _xla_flags
-
 __version__ = "0.1.0"
-
-# Before JAX starts its backend: see _xla_flags (one CPU flag; JAXSENSE_XLA_FLAGS=0 opts out).
-_xla_flags.apply()
 
 # Where each public name lives.
 _HOMES = {
@@ -116,6 +112,8 @@ _HOMES = {
         "run_ensemble",
     ),
     "results": ("Result",),
+    # JAX-free: `jaxsense.configure_xla()` runs before JAX starts its backend.
+    "_xla_flags": ("configure_xla",),
 }
 _EXPORTS = {name: module for module, names in _HOMES.items() for name in names}
 

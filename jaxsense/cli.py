@@ -220,6 +220,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "plane":
         args.command = f"plane {args.plane_command}"
+    from ._xla_flags import configure_xla
+
+    configure_xla()  # before JAX starts its backend, which reads XLA_FLAGS once
     import jax
     import matplotlib
 
