@@ -30,6 +30,7 @@ from ._guidance import (
 )
 from ._observer import Observer
 from ._problem import Scenario
+from ._program import Program
 
 
 def plan(
@@ -79,7 +80,7 @@ def _lower_plan(scenario: Scenario, initial_covariance=None):
     return _plan_jit.lower(second_moment_view(scenario), initial_covariance)
 
 
-plan.lower = _lower_plan
+plan = Program(plan, lower=_lower_plan)
 
 
 def planned_scenario(scenario: Scenario) -> Scenario:

@@ -33,6 +33,7 @@ from ._guidance import (
 )
 from ._observer import Observer, error_norm
 from ._problem import Scenario, SolverSettings
+from ._program import Program
 from ._receding import planned_scenario
 from ._shark import UnrolledShARK
 from .results import Result, result_code
@@ -198,20 +199,14 @@ def _simulate_eager(scenario, key=None, *, brownian=None, throw=True) -> Traject
     )
 
 
-simulate.__wrapped__ = _simulate_eager
-
-
 def _lower_simulate(scenario, key=None, *, brownian=None, throw=True):
-    """`simulate`'s program for these arguments, lowered, not run (like `jax.jit`'s
-    `.lower`): its `.compile()` fills the cache that a later `simulate` of a scenario of
-    the same structure and shapes reads, so that call runs without compiling (e.g.
-    compiled on another thread meanwhile: `_ahead.CompileAhead`)."""
+    """`simulate.lower`: its program for these arguments (`_program.Program.lower`)."""
     return _integrate_jit.lower(
         scenario, key, brownian, throw, _interval_count(scenario), fixed_steps(scenario)
     )
 
 
-simulate.lower = _lower_simulate
+simulate = Program(simulate, lower=_lower_simulate, unjitted=_simulate_eager)
 
 
 def _interval_count(scenario: Scenario) -> int:
@@ -539,4 +534,4 @@ def _lower_expected_error(scenario, *, initial_covariance=None, throw=True):
     return _expected_jit.lower(view, initial_covariance, throw, grid_steps(view))
 
 
-expected_error.lower = _lower_expected_error
+expected_error = Program(expected_error, lower=_lower_expected_error)

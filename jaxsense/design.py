@@ -37,6 +37,7 @@ from ._fem import Mesh
 from ._filtering import KALMAN, Gain, _check, _filter_error, _steps
 from ._guidance import FixedGuidance, OpenLoopGuidance, _check_speed
 from ._problem import Scenario
+from ._program import Program
 from ._sensors import admissible_bounds
 from ._simulate import expected_error, simulate
 
@@ -218,7 +219,7 @@ def _lower_placement(
     return _lower_descent(cost, jnp.atleast_2d(jnp.asarray(starts, float))[0])
 
 
-optimal_placement.lower = _lower_placement
+optimal_placement = Program(optimal_placement, lower=_lower_placement)
 
 
 class _LoweredPrograms(NamedTuple):
@@ -368,4 +369,4 @@ def _lower_path(
     return _lower_descent(cost, jnp.zeros((scenario.sensors.count, knots)))
 
 
-optimal_path.lower = _lower_path
+optimal_path = Program(optimal_path, lower=_lower_path)

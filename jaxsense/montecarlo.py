@@ -35,6 +35,7 @@ from ._covariance import initial_error
 from ._filtering import Gain, _check, _planned_for, _prior_factor, _simulate_filter
 from ._io import save_npz
 from ._problem import Scenario
+from ._program import Program
 from ._simulate import simulate
 
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
@@ -227,7 +228,7 @@ def _lower_ensemble(scenario: Scenario, *, runs: int, seed: int = 0, chunk_size:
     return _batch.lower(scenario, run_keys(seed, runs)[: min(chunk_size, runs)], None, None, None)
 
 
-run_ensemble.lower = _lower_ensemble
+run_ensemble = Program(run_ensemble, lower=_lower_ensemble)
 
 
 def default_workers() -> int:
