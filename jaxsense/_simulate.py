@@ -33,6 +33,8 @@ from ._guidance import (
 )
 from ._observer import Observer, error_norm
 from ._problem import Scenario, SolverSettings
+from ._program import Program
+from ._receding import planned_scenario
 from ._shark import UnrolledShARK
 from .results import Result, result_code
 
@@ -197,20 +199,14 @@ def _simulate_eager(scenario, key=None, *, brownian=None, throw=True) -> Traject
     )
 
 
-simulate.__wrapped__ = _simulate_eager
-
-
 def _lower_simulate(scenario, key=None, *, brownian=None, throw=True):
-    """`simulate`'s program for these arguments, lowered, not run (like `jax.jit`'s
-    `.lower`): its `.compile()` fills the cache that a later `simulate` of a scenario of
-    the same structure and shapes reads, so that call runs without compiling (e.g.
-    compiled on another thread meanwhile: `_ahead.CompileAhead`)."""
+    """`simulate.lower`: its program for these arguments (`_program.Program.lower`)."""
     return _integrate_jit.lower(
         scenario, key, brownian, throw, _interval_count(scenario), fixed_steps(scenario)
     )
 
 
-simulate.lower = _lower_simulate
+simulate = Program(simulate, lower=_lower_simulate, unjitted=_simulate_eager)
 
 
 def _interval_count(scenario: Scenario) -> int:
@@ -293,14 +289,6 @@ def _whole_periods(policy: AbstractSwitchedGuidance, t_final: float) -> bool:
     return whole or period >= t_final
 
 
-def _planned(scenario: Scenario) -> Scenario:
-    # A planned law (receding horizon: it depends on the covariance only) is planned
-    # first and then followed like any continuous law.
-    if isinstance(scenario.policy, AbstractPlannedGuidance):
-        return eqx.tree_at(lambda s: s.policy, scenario, scenario.policy.planned(scenario))
-    return scenario
-
-
 def _true_states(observer: Observer, state0, num_saves: int, t_final: float):
     """The noise-free true state at the save times: `X_j = exp(j dt F0) X_0`, exact.
 
@@ -324,7 +312,7 @@ def _true_states(observer: Observer, state0, num_saves: int, t_final: float):
 
 
 def _integrate(scenario, key, brownian, throw, intervals, steps=0) -> Trajectory:
-    scenario = _planned(scenario)
+    scenario = planned_scenario(scenario)
     observer = Observer(scenario)
     mesh = scenario.mesh
     ts = scenario.save_times()
@@ -494,7 +482,7 @@ def expected_error(
 def _expected(scenario, initial_covariance, throw, steps: int = 0) -> ExpectedError:
     # `steps` is read outside any trace, where the knots of a planned path are concrete.
     steps = steps if steps else grid_steps(scenario)
-    scenario = _planned(scenario)
+    scenario = planned_scenario(scenario)
     observer = Observer(scenario)
     ts = scenario.save_times()
     p0 = initial_second_moment(scenario, initial_covariance)
@@ -546,4 +534,4 @@ def _lower_expected_error(scenario, *, initial_covariance=None, throw=True):
     return _expected_jit.lower(view, initial_covariance, throw, grid_steps(view))
 
 
-expected_error.lower = _lower_expected_error
+expected_error = Program(expected_error, lower=_lower_expected_error)

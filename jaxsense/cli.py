@@ -303,6 +303,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         _check_values(args)
         out = _output(args)
+        from ._xla_flags import configure_xla
+
+        configure_xla()  # before JAX starts its backend, which reads XLA_FLAGS once
         import jax
         import matplotlib
 
