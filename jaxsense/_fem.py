@@ -6,7 +6,7 @@ composite Gauss-Legendre rule with `quadrature_order` points per element (exact 
 them). The sensor-dependent integrals follow `sensor_rule`: `"exact"` (the default)
 integrates them piece by piece between the mesh nodes and the breakpoints of the shaping
 functions, exactly and smoothly in the sensor positions; `"gauss"` is the paper's
-composite rule, whose result is only piecewise smooth in the positions (NOTES item 5).
+composite rule, whose result is only piecewise smooth in the positions (docs/reproduction.md §5).
 """
 
 from __future__ import annotations
@@ -167,7 +167,7 @@ def assemble_stiffness(mesh: Mesh) -> Tridiagonal:
 def assemble_advection(mesh: Mesh) -> Tridiagonal:
     """Advection matrix `G_ij = ∫ phi_j' phi_i`, the weak form of `x_xi` tested with `phi_i`.
 
-    This is the transpose of the paper's printed `L^n_ij = ∫ phi_i' phi_j` (NOTES item 1):
+    This is the transpose of the paper's printed `L^n_ij = ∫ phi_i' phi_j` (docs/reproduction.md §1):
     with `G`, `-a2 G` transports the field towards `xi = l` when `a2 > 0`.
     It equals `1/2 tridiag(-1, 0, 1)` and is skew-symmetric.
     """
@@ -182,7 +182,7 @@ def interpolate(mesh: Mesh, function) -> Float[Array, " n_unknowns"]:
     """Nodal interpolant: coefficients `X_i = f(xi_i)` at the interior nodes.
 
     In 1D the `H_0^1`-orthogonal projection `P_n` onto the P1 space (the paper's choice)
-    coincides with the nodal interpolant for any `f` in `H_0^1` (NOTES item 4).
+    coincides with the nodal interpolant for any `f` in `H_0^1` (docs/reproduction.md §4).
     """
     return jnp.asarray(function(mesh.nodes()))
 

@@ -186,7 +186,7 @@ class Observer(eqx.Module):
     ) -> Float[Array, " m"]:
         """The policy velocity, zero for inactive slots and projected onto `[dxi, l - dxi]`.
 
-        A sensor on a bound may only move inwards (NOTES item 8). The integrated
+        A sensor on a bound may only move inwards (docs/reproduction.md §8). The integrated
         coordinate can pass the bound within the one step that straddles it (at most
         `|v| dt`, measured `|v| dt / 6` for ETDRK4); the sensors sense, and `Trajectory`
         reports, the position clipped onto the bound, so a sensor leaving the bound

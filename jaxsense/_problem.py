@@ -232,7 +232,7 @@ def _is_multiple(value: float, step: float) -> bool:
 
 
 class SolverSettings(eqx.Module):
-    """Time integration of the noise-free system (NOTES item 6).
+    """Time integration of the noise-free system (docs/reproduction.md §6).
 
     `"etdrk4"` (the default) is Krogstad's exponential Runge-Kutta method
     (`jaxsense.ExponentialRK`): the stiff linear part enters through the

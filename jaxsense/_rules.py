@@ -16,7 +16,7 @@ _BOUND_SLACK = 1e-12
 def check_sensor_centres(positions, half_width: float, length: float) -> None:
     """Raise `ValueError` unless the supports `[s - half_width, s + half_width]` fit in
     `[0, l]`: `0 < half_width < l/2` and every centre `s` in `[half_width, l - half_width]`
-    (NOTES item 8).
+    (docs/reproduction.md §8).
 
     Arguments:
         positions: sensor centres, any shape (a batch too), or `None` to check only

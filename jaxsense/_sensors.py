@@ -93,7 +93,7 @@ class SmoothedBox(AbstractShape):
 
 
 class QuarticNoiseProfile(AbstractShape):
-    """The measurement-noise shaping `d(xi; s)`, read continuously (NOTES item 2).
+    """The measurement-noise shaping `d(xi; s)`, read continuously (docs/reproduction.md §2).
 
     `d = sigma_min + (sigma_max - sigma_min)(2 Xi^2 - Xi^4)` for `|Xi| <= 1`,
     `Xi = (xi - s) / dxi`, and `d = sigma_max` outside the support. This is the paper's
@@ -598,6 +598,6 @@ def output_error(
 
 
 def admissible_bounds(length: float, half_width) -> tuple[Array, Array]:
-    """Centres whose support stays inside `[0, l]`: `[dxi, l - dxi]` (NOTES item 8)."""
+    """Centres whose support stays inside `[0, l]`: `[dxi, l - dxi]` (docs/reproduction.md §8)."""
     half_width = jnp.asarray(half_width)
     return half_width, length - half_width

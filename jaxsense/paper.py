@@ -178,7 +178,7 @@ def case2_velocity_map(
     orders: Iterable[int] = (2, 16),
     centres: np.ndarray | None = None,
 ) -> dict:
-    """Case 2 velocity (3.16) at t = 0 of one sensor placed anywhere (NOTES items 5, 7).
+    """Case 2 velocity (3.16) at t = 0 of one sensor placed anywhere (docs/reproduction.md §5, §7).
 
     One curve per Gauss rule: with few points the velocity is only piecewise smooth in
     the sensor position, since the sensor's breakpoints cross the quadrature points.
@@ -247,7 +247,7 @@ def quadrature_study(
     policy: str = "case2",
     progress: Callable[[Iterable], Iterable] = lambda it: it,
 ) -> dict:
-    """Sensitivity of one run to the Gauss rule (NOTES item 5), single sensor at 0.5."""
+    """Sensitivity of one run to the Gauss rule (docs/reproduction.md §5), single sensor at 0.5."""
     out = {}
     for order in progress(list(orders)):
         cfg = dataclasses.replace(config, quadrature=order)

@@ -70,7 +70,7 @@ class RadialSmoothedBox(eqx.Module):
 
 
 class RadialNoiseProfile(eqx.Module):
-    """`d = σ_min + (σ_max - σ_min)(2ρ² - ρ⁴)`, `ρ = min(|ξ - s| / r, 1)` (1D: NOTES item 2)."""
+    """`d = σ_min + (σ_max - σ_min)(2ρ² - ρ⁴)`, `ρ = min(|ξ - s| / r, 1)` (1D: docs/reproduction.md §2)."""
 
     radius: Float[ArrayLike, ""]
     sigma_min: Float[ArrayLike, ""]
