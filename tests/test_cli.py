@@ -241,15 +241,19 @@ OPTION_CASES = [
     ("fixed", ["--advection", "0.3"]),
     ("fixed", ["--decay", "0.1"]),
     ("fixed", ["--elements", "40"]),
-    ("case2", ["--quadrature", "3"]),
     ("case2", ["--solver", "dopri5"]),
-    ("case2", ["--rtol", "1e-7"]),
-    ("case2", ["--atol", "1e-7"]),
+    ("case2", ["--dt", "0.05"]),
+    ("case2", ["--sensor-rule", "gauss"]),
+    # options that act only under the paper preset's Tsit5 and Gauss rule (the library's
+    # ETDRK4 has no tolerances; its exact sensor rule no quadrature order)
+    ("case2", ["--preset", "paper", "--quadrature", "3"]),
+    ("case2", ["--preset", "paper", "--rtol", "1e-7"]),
+    ("case2", ["--preset", "paper", "--atol", "1e-7"]),
 ]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("policy", "option"), OPTION_CASES, ids=[o[0] for _, o in OPTION_CASES])
+@pytest.mark.parametrize(("policy", "option"), OPTION_CASES, ids=[o[-2] for _, o in OPTION_CASES])
 def test_each_option_takes_effect_as_the_library_predicts(policy, option, capsys):
     # The CLI's output with the option equals the library's run of the scenario with that
     # parameter, and differs from the run without it (in the error norms, or for the
@@ -259,22 +263,23 @@ def test_each_option_takes_effect_as_the_library_predicts(policy, option, capsys
     import jaxsense as js
     from jaxsense import paper
 
-    base = ["simulate", "--policy", policy, *SHORT]
+    preset, option = (option[:2], option[2:]) if option[0] == "--preset" else ([], option)
+    base = ["simulate", "--policy", policy, *SHORT, *preset]
     assert main(base) == 0
     default = json.loads(capsys.readouterr().out)
     assert main([*base, *option]) == 0
     changed = json.loads(capsys.readouterr().out)
 
     name = option[0][2:].replace("-", "_")
-    library = paper.StudyConfig.preset("library")  # simulate's preset
-    value = type(getattr(library, name))(option[1])
-    study = dataclasses.replace(library, t_final=1.0, saves=11, **{name: value})
+    start = paper.StudyConfig.preset(preset[1] if preset else "library")  # simulate's
+    value = type(getattr(start, name))(option[1])
+    study = dataclasses.replace(start, t_final=1.0, saves=11, **{name: value})
     predicted = js.simulate(paper.make_scenario([0.5], policy, study))
     np.testing.assert_allclose(changed["error_l2"], predicted.error_norms, rtol=1e-12, atol=0)
     assert changed["config"][name] == value
     moved = np.max(np.abs(np.subtract(changed["error_l2"], default["error_l2"])))
     steps = changed["solver"]["num_steps"] != default["solver"]["num_steps"]
-    assert moved > 1e-9 or (name in ("solver", "rtol", "atol") and steps), (moved, steps)
+    assert moved > 1e-9 or (name in ("solver", "rtol", "atol", "dt") and steps), (moved, steps)
 
 
 FILTER = ["--outputs", "averaged", "--process-noise", "1e-3", "--measurement-noise", "1e-3"]
