@@ -167,9 +167,9 @@ def assemble_stiffness(mesh: Mesh) -> Tridiagonal:
 def assemble_advection(mesh: Mesh) -> Tridiagonal:
     """Advection matrix `G_ij = ∫ phi_j' phi_i`, the weak form of `x_xi` tested with `phi_i`.
 
-    This is the transpose of the paper's printed `L^n_ij = ∫ phi_i' phi_j` (docs/reproduction.md §1):
-    with `G`, `-a2 G` transports the field towards `xi = l` when `a2 > 0`.
-    It equals `1/2 tridiag(-1, 0, 1)` and is skew-symmetric.
+    This is the transpose of the paper's printed `L^n_ij = ∫ phi_i' phi_j`
+    (docs/reproduction.md §1): with `G`, `-a2 G` transports the field towards `xi = l`
+    when `a2 > 0`. It equals `1/2 tridiag(-1, 0, 1)` and is skew-symmetric.
     """
     _, weights = mesh.quadrature()
     values, slopes = mesh.local_basis()

@@ -85,8 +85,8 @@ class ErrorGradient(AbstractPlanePolicy):
     support's edge): the command is then as smooth in `s` as `c²` is (C¹), so gradients of
     whole runs through it are accurate. `"direct"` differentiates the shape, `∫ ∇_s(c²) ē²`,
     by autodiff: the paper's reading, but `∇_s c²` is only C⁰ in `s`, and its kinks crossing
-    the Gauss points make run gradients ~1e-3 accurate (as in 1D with the Gauss rule, docs/reproduction.md §5). Both agree
-    as the mesh is refined.
+    the Gauss points make run gradients ~1e-3 accurate (as in 1D with the Gauss rule,
+    docs/reproduction.md §5). Both agree as the mesh is refined.
     """
 
     gain: Float[ArrayLike, ""]

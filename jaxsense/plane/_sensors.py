@@ -70,7 +70,8 @@ class RadialSmoothedBox(eqx.Module):
 
 
 class RadialNoiseProfile(eqx.Module):
-    """`d = σ_min + (σ_max - σ_min)(2ρ² - ρ⁴)`, `ρ = min(|ξ - s| / r, 1)` (1D: docs/reproduction.md §2)."""
+    """`d = σ_min + (σ_max - σ_min)(2ρ² - ρ⁴)`, `ρ = min(|ξ - s| / r, 1)` (1D: §2 of
+    docs/reproduction.md)."""
 
     radius: Float[ArrayLike, ""]
     sigma_min: Float[ArrayLike, ""]
