@@ -65,6 +65,11 @@ _HOMES = {
         "phi_functions",
         "phi_scalars",
     ),
+    "_observers": (
+        "AbstractObserver",
+        "AveragedOutputs",
+        "DistributedOutputs",
+    ),
     "_observer": (
         "Observer",
         "assemble_system",
@@ -91,10 +96,10 @@ _HOMES = {
         "noise_input_vectors",
         "output_error",
     ),
+    "_steps": ("fixed_steps",),
     "_simulate": (
         "Trajectory",
         "expected_error",
-        "fixed_steps",
         "simulate",
         "simulate_static",
     ),

@@ -29,6 +29,7 @@ from ._fem import interpolate
 from ._guidance import AbstractSwitchedGuidance
 from ._integrators import DiagonalExponentialRK, DiagonalLinearTerm, doublings
 from ._observer import Observer
+from ._observers import AveragedOutputs
 from ._problem import Noise, Scenario, SolverSettings
 from ._sensors import noise_input_vectors, project_observer_gain
 from .results import result_code
@@ -55,11 +56,17 @@ class ExpectedError(eqx.Module):
 
 
 def initial_error(scenario: Scenario) -> Float[Array, " n"]:
-    """`ebar_0 = x(0) - xhat(0)`, the known initial error, in the Galerkin basis."""
+    """`ebar_0 = x(0) - xhat(0)`, the known initial error, in the Galerkin basis: zero for
+    an honest prior (`AveragedOutputs(initial_state="prior")`), whose truth is drawn around
+    the estimate's start."""
     mesh = scenario.mesh
-    return interpolate(mesh, scenario.process.initial_condition) - interpolate(
+    error = interpolate(mesh, scenario.process.initial_condition) - interpolate(
         mesh, scenario.process.initial_estimate
     )
+    observer = scenario.observer
+    if isinstance(observer, AveragedOutputs) and observer.honest:
+        return jnp.zeros_like(error)
+    return error
 
 
 def initial_second_moment(

@@ -40,7 +40,6 @@ import lineax as lx
 import numpy as np
 from jaxtyping import Array, Float, Int, PRNGKeyArray
 
-from ._checks import float_leaf, is_concrete
 from ._covariance import (
     ModalBasis,
     check_predictable,
@@ -58,49 +57,14 @@ from ._guidance import (
 )
 from ._integrators import DiagonalExponentialRK, DiagonalLinearTerm, phi_scalars
 from ._observer import Observer
+from ._observers import GAINS, KALMAN, AveragedOutputs, Gain  # noqa: F401
 from ._problem import FIXED_STEP_LIMIT, Scenario, SolverSettings
 from ._receding import _model, plan_with, planned_scenario
 from ._sensors import AbstractShape, _active, on_support, shapes_at_quadrature
-from ._simulate import grid_steps
+from ._steps import grid_steps
 from .results import Result, result_code
 
-GAINS = ("adjoint", "scaled", "kalman")
-
-
-def _as_scale(value):
-    try:
-        return float_leaf(value)  # NumPy, not JAX: building KALMAN at import starts no backend
-    except (TypeError, ValueError):
-        raise ValueError(f"gain_scale={value!r} is invalid: need a finite value > 0") from None
-
-
-class Gain(eqx.Module):
-    """Which observer gain: `"adjoint"` (`C*`, the default), `"scaled"` (`scale * C*`) or
-    `"kalman"` (the Kalman–Bucy gain `Pi C* R^-1`). See the module docstring.
-
-    `scale` is an array leaf, so one compiled filter serves every `kappa` and
-    `jax.grad` reaches it (e.g. to tune `kappa`); it is validated when concrete.
-    """
-
-    kind: str = eqx.field(static=True, default="adjoint")
-    scale: Float[Array, ""] = eqx.field(default=1.0, converter=lambda x: _as_scale(x))
-
-    def __check_init__(self):
-        if self.kind not in GAINS:
-            raise ValueError(f"gain={self.kind!r} is invalid: choose one of {GAINS}")
-        if not is_concrete(self.scale):
-            return  # built inside a transformation: the caller validated the value
-        scale = np.asarray(self.scale)
-        if scale.shape != () or not (np.isfinite(scale) and scale > 0):
-            raise ValueError(f"gain_scale={scale.tolist()!r} is invalid: need a finite value > 0")
-        if self.kind != "scaled" and scale != 1.0:
-            raise ValueError(
-                f"gain_scale={scale.tolist()!r} is invalid for gain={self.kind!r}: only the "
-                "'scaled' gain takes a scale"
-            )
-
-
-KALMAN = Gain("kalman")
+# (the gain is part of the observer model, `_observers`; kept importable from here)
 
 
 def output_matrix(
@@ -580,6 +544,72 @@ def _simulate_filter(scenario, gain, key, prior, error0, steps) -> FilterRun:
 
 
 _simulate_filter_jit = eqx.filter_jit(_simulate_filter)
+
+
+def prior_draw(scenario: Scenario, prior: Array, key: PRNGKeyArray) -> Float[Array, " n"]:
+    """An initial error drawn from the prior: `ebar_0 + Sigma_0^(1/2) z`, `z` standard normal
+    from `key` (folded, so that the noise of the run drawn from the same key is independent);
+    the draw of run `i` of `run_ensemble` is the one of its key."""
+    error0 = initial_error(scenario)
+    draw = jax.random.normal(jax.random.fold_in(key, 1), error0.shape, error0.dtype)
+    return error0 + prior_factor(jnp.asarray(prior, error0.dtype)) @ draw
+
+
+def _observed_arguments(scenario: Scenario, key, brownian):
+    # The filter's arguments from `scenario.observer` (AveragedOutputs), for `simulate`.
+    observer = scenario.observer
+    if brownian is not None:
+        raise ValueError(
+            "brownian is invalid with averaged outputs: the filter's noise is drawn from key"
+        )
+    error0 = None
+    if observer.honest:
+        if key is None:
+            raise ValueError(
+                "key=None is invalid with initial_state='prior': the true initial state is "
+                "drawn from the prior, give a PRNG key (jax.random.key(seed))"
+            )
+        error0 = prior_draw(scenario, observer.prior, key)
+    return observer.gain, key, observer.prior, error0
+
+
+def simulate_observed(scenario: Scenario, key=None, brownian=None) -> FilterRun:
+    """`simulate` of a scenario whose observer is `AveragedOutputs`: `simulate_filter` with
+    its gain and prior (an honest prior draws the initial error from `key`)."""
+    gain, key, prior, error0 = _observed_arguments(scenario, key, brownian)
+    return simulate_filter(scenario, gain, key, prior=prior, initial_error=error0)
+
+
+def lower_simulate_observed(scenario: Scenario, key=None, brownian=None):
+    """`simulate.lower` for averaged outputs (see `simulate_observed`)."""
+    gain, key, prior, error0 = _observed_arguments(scenario, key, brownian)
+    _check(scenario, gain, prior)
+    steps = _steps(scenario) if key is None else round(scenario.t_final / scenario.noise.time_step)
+    return _simulate_filter_jit.lower(scenario, gain, key, prior, error0, steps)
+
+
+def _observed_error_arguments(scenario: Scenario, initial_covariance):
+    if initial_covariance is not None:
+        raise ValueError(
+            "initial_covariance is invalid with averaged outputs: their prior is "
+            "scenario.observer.prior"
+        )
+    return scenario.observer.gain, scenario.observer.prior
+
+
+def expected_error_observed(scenario: Scenario, initial_covariance=None, throw=True):
+    """`expected_error` of a scenario whose observer is `AveragedOutputs`: `filter_error`
+    with its gain and prior."""
+    gain, prior = _observed_error_arguments(scenario, initial_covariance)
+    return filter_error(scenario, gain, prior=prior, throw=throw)
+
+
+def lower_expected_error_observed(scenario: Scenario, initial_covariance=None, throw=True):
+    """`expected_error.lower` for averaged outputs."""
+    gain, prior = _observed_error_arguments(scenario, initial_covariance)
+    _check(scenario, gain, prior)
+    check_predictable(scenario)
+    return _filter_error_jit.lower(scenario, gain, prior, throw, _steps(scenario))
 
 
 def squared_exponential_prior(

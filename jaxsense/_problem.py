@@ -30,6 +30,7 @@ from ._guidance import (
     AbstractSwitchedGuidance,
     FixedGuidance,
 )
+from ._observers import AbstractObserver, AveragedOutputs, DistributedOutputs
 from ._rules import check_sensor_centres
 from ._sensors import AbstractShape, QuarticNoiseProfile, SmoothedBox
 from .results import result_code  # noqa: F401  (re-exported: its old home)
@@ -341,6 +342,7 @@ class Scenario(eqx.Module):
     num_saves: int = eqx.field(static=True, default=LIBRARY["saves"])
     solver: SolverSettings = SolverSettings()
     noise: Noise | None = None
+    observer: AbstractObserver = DistributedOutputs()
 
     def __check_init__(self):
         require_float64("Scenario")
@@ -357,6 +359,13 @@ class Scenario(eqx.Module):
                 )
         if not isinstance(self.policy, AbstractGuidance):
             raise ValueError(f"policy={self.policy!r} is invalid: need an AbstractGuidance")
+        if not isinstance(self.observer, AbstractObserver):
+            raise ValueError(
+                f"observer={self.observer!r} is invalid: need DistributedOutputs() or "
+                "AveragedOutputs(gain, prior, initial_state)"
+            )
+        if isinstance(self.observer, AveragedOutputs):
+            self._check_averaged(self.observer)
         if not isinstance(self.t_final, int | float | np.floating | np.integer) or not (
             np.isfinite(self.t_final) and self.t_final > 0
         ):
@@ -404,6 +413,21 @@ class Scenario(eqx.Module):
             self.memory_estimate(),
             "reduce n_elements, num_saves or the number of switching intervals",
         )
+
+    def _check_averaged(self, observer: AveragedOutputs) -> None:
+        n = self.mesh.n_unknowns
+        prior = observer.prior
+        if prior is not None and is_concrete(prior) and np.shape(prior) != (n, n):
+            raise ValueError(
+                f"observer.prior has shape {np.shape(prior)}: need ({n}, {n}), one row and "
+                "column per Galerkin unknown of the scenario's mesh"
+            )
+        if isinstance(self.policy, AbstractSwitchedGuidance):
+            raise ValueError(
+                f"policy={type(self.policy).__name__} (Case 1) is invalid with averaged "
+                "outputs: its jumps go to the largest distributed output error over the "
+                "support, which the averaged outputs y_k = ∫ c_k x + v_k do not measure"
+            )
 
     def memory_estimate(self) -> int:
         """Bytes held by the largest arrays of one run (a lower bound of its peak).

@@ -6,8 +6,6 @@ the Lyapunov equation of the error's second moment (`_covariance.py`).
 
 from __future__ import annotations
 
-import math
-
 import diffrax
 import equinox as eqx
 import jax
@@ -25,17 +23,23 @@ from ._covariance import (
     second_moment_view,
 )
 from ._fem import interpolate
+from ._filtering import (
+    expected_error_observed,
+    lower_expected_error_observed,
+    lower_simulate_observed,
+    simulate_observed,
+)
 from ._guidance import (
-    AbstractContinuousGuidance,
-    AbstractPlannedGuidance,
     AbstractSwitchedGuidance,
     FixedGuidance,
 )
 from ._observer import Observer, error_norm
+from ._observers import AveragedOutputs
 from ._problem import Scenario, SolverSettings
 from ._program import Program
 from ._receding import planned_scenario
 from ._shark import UnrolledShARK
+from ._steps import concrete_float, fixed_steps, grid_steps
 from .results import Result, result_code
 
 
@@ -177,7 +181,13 @@ def simulate(
 
     With `throw=True` a solver failure (e.g. `max_steps` reached) raises; with
     `throw=False` it is reported in `Trajectory.result` (useful inside `vmap`).
+
+    With `scenario.observer` an `AveragedOutputs`, the run is that filter's
+    (`simulate_filter` with its gain and prior; an honest prior draws the true initial
+    error from `key`), and the result a `FilterRun`.
     """
+    if isinstance(scenario.observer, AveragedOutputs):
+        return simulate_observed(scenario, key, brownian)
     return _integrate_jit(
         scenario, key, brownian, throw, _interval_count(scenario), fixed_steps(scenario)
     )
@@ -201,6 +211,8 @@ def _simulate_eager(scenario, key=None, *, brownian=None, throw=True) -> Traject
 
 def _lower_simulate(scenario, key=None, *, brownian=None, throw=True):
     """`simulate.lower`: its program for these arguments (`_program.Program.lower`)."""
+    if isinstance(scenario.observer, AveragedOutputs):
+        return lower_simulate_observed(scenario, key, brownian)
     return _integrate_jit.lower(
         scenario, key, brownian, throw, _interval_count(scenario), fixed_steps(scenario)
     )
@@ -216,72 +228,9 @@ def _interval_count(scenario: Scenario) -> int:
     return 0
 
 
-def _concrete_float(value) -> float | None:
-    try:
-        return float(value)
-    except (TypeError, jax.errors.ConcretizationTypeError):
-        return None
-
-
-def _knot_multiple(policy, t_final: float) -> int:
-    # Steps per [0, t_final] must be a multiple of this for the knots of a planned path
-    # to fall on steps (1 when they cannot be read, e.g. traced under an outer jit).
-    if isinstance(policy, AbstractPlannedGuidance):
-        knots = policy.knot_grid(t_final)
-    elif isinstance(policy, AbstractContinuousGuidance):
-        knots = policy.knot_times()
-    else:
-        knots = None
-    if knots is None:
-        return 1
-    try:
-        knots = np.asarray(knots, dtype=float)
-    except (TypeError, jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
-        return 1
-    for parts in range(1, 4097):
-        ratio = knots / (t_final / parts)
-        if np.all(np.abs(ratio - np.round(ratio)) < 1e-7):
-            return parts
-    return 1
-
-
-def fixed_steps(scenario: Scenario) -> int:
-    """The number of equal steps of a fixed-step solve (static; 0 for adaptive solvers).
-
-    Over `[0, t_final]`: the fewest steps of at most `solver.dt` on which every save time
-    and every knot of a planned path falls. For Case 1 it is the number of steps of each
-    switching interval: at most `dt` each, and with the save times on steps whenever the
-    period is a multiple of the save spacing (a traced period: over the longest interval
-    it could have, `t_final`).
-    """
-    if scenario.noise is not None:
-        return 0
-    return grid_steps(scenario)
-
-
-def grid_steps(scenario: Scenario) -> int:
-    """`fixed_steps` whatever the noise: the steps of the covariance's fixed-step solve."""
-    settings = scenario.solver
-    if not settings.fixed_step:
-        return 0
-    t_final = scenario.t_final
-    save_parts = scenario.num_saves - 1
-    policy = scenario.policy
-    if isinstance(policy, AbstractSwitchedGuidance):
-        period = _concrete_float(policy.switch_period)
-        period = t_final if period is None else period
-        spacing = t_final / save_parts
-        ratio = period / spacing
-        if abs(ratio - round(ratio)) < 1e-7 and round(ratio) >= 1:
-            return settings.steps(period, round(ratio))
-        return settings.steps(period)
-    multiple = math.lcm(save_parts, _knot_multiple(policy, t_final))
-    return settings.steps(t_final, multiple)
-
-
 def _whole_periods(policy: AbstractSwitchedGuidance, t_final: float) -> bool:
     """Whether `t_final` is a whole number of (concrete) switching periods."""
-    period = _concrete_float(policy.switch_period)
+    period = concrete_float(policy.switch_period)
     if period is None:
         return False
     ratio = t_final / period
@@ -471,7 +420,12 @@ def expected_error(
     the measurements: fixed, open loop or receding horizon. Fixed sensors are solved
     exactly from save to save with any `SolverSettings` (`num_steps` is then the number of
     save intervals); moving ones with the scenario's solver. Differentiable like `simulate`.
+
+    With `scenario.observer` an `AveragedOutputs`, it is that filter's expected error
+    (`filter_error` with its gain and prior, a `FilterError`).
     """
+    if isinstance(scenario.observer, AveragedOutputs):
+        return expected_error_observed(scenario, initial_covariance, throw)
     check_predictable(scenario)
     if initial_covariance is not None:
         initial_second_moment(scenario, initial_covariance)  # validates the shape eagerly
@@ -529,6 +483,8 @@ _expected_jit = eqx.filter_jit(_expected)
 
 def _lower_expected_error(scenario, *, initial_covariance=None, throw=True):
     """`expected_error`'s program, lowered, not run (see `simulate.lower`)."""
+    if isinstance(scenario.observer, AveragedOutputs):
+        return lower_expected_error_observed(scenario, initial_covariance, throw)
     check_predictable(scenario)
     view = second_moment_view(scenario)
     return _expected_jit.lower(view, initial_covariance, throw, grid_steps(view))

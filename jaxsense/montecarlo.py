@@ -34,6 +34,7 @@ from ._checks import check_memory
 from ._covariance import initial_error
 from ._filtering import Gain, _check, _planned_for, _simulate_filter, prior_factor
 from ._io import save_npz
+from ._observers import AveragedOutputs
 from ._problem import Scenario
 from ._program import Program
 from ._simulate import simulate
@@ -142,6 +143,8 @@ def check_ensemble(
     """Raise `ValueError` when an ensemble would not fit in this machine's memory: each of
     the `workers` chunks in flight holds `chunk_size` runs, and the result keeps every
     run's error norms and paths."""
+    if gain is None and isinstance(scenario.observer, AveragedOutputs):
+        gain = scenario.observer.gain
     size = min(chunk_size, runs)
     in_flight = min(workers, -(-runs // size))
     n = scenario.mesh.n_unknowns
@@ -173,10 +176,12 @@ def run_ensemble(
     """`runs` noisy simulations of `scenario`, vmapped in chunks of `chunk_size`, `workers`
     chunks at a time (`None`: `default_workers()`, one per CPU core on the CPU).
 
-    `gain=None` runs the paper's observer (`simulate`); a `Gain` runs that filter
-    (`simulate_filter`, see the module docstring), with `prior` the covariance `Sigma_0`
-    of the initial error about `ebar_0` (`None`: the initial error is known). A
-    receding-horizon policy is planned once, for that filter, and every run follows it.
+    The runs are of `scenario.observer`: the paper's (`simulate`), or with
+    `AveragedOutputs(gain, prior, initial_state)` that filter (`simulate_filter`, see the
+    module docstring), every run from its own draw of the initial error from the prior
+    `Sigma_0` (about `ebar_0`, zero for an honest prior). `gain` and `prior` say the same for
+    a scenario of the paper's observer (the older spelling; not both). A receding-horizon
+    policy is planned once, for that filter, and every run follows it.
 
     Every chunk has the same size (the last is padded and trimmed), so the batch is
     compiled once. A run whose solver fails is kept with its `result` code.
@@ -193,6 +198,13 @@ def run_ensemble(
         raise ValueError("scenario.noise is None: a Monte Carlo ensemble needs noise")
     check_counts(runs, chunk_size)
     workers = check_workers(workers)
+    if isinstance(scenario.observer, AveragedOutputs):
+        if gain is not None or prior is not None:
+            raise ValueError(
+                "gain and prior are given twice: scenario.observer is "
+                f"{type(scenario.observer).__name__}(...), which holds them; pass neither"
+            )
+        gain, prior = scenario.observer.gain, scenario.observer.prior
     if prior is not None and gain is None:
         raise ValueError("prior is invalid without a gain: give gain=jaxsense.Gain(...)")
     factor = None

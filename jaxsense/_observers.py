@@ -1,0 +1,119 @@
+"""What the sensors measure and how the estimate uses it: the observer of a `Scenario`.
+
+- `DistributedOutputs()` (the default): the paper's model, each sensor's output the field
+  over its support, `y_k(xi) = c(xi; s_k) x + d(xi; s_k) v_k`, and the observer gain
+  `L = C*` of (3.1). Its output noise has a rank-one covariance, so no Kalman gain exists.
+- `AveragedOutputs(gain, prior, initial_state)`: one averaged scalar output per sensor,
+  `y_k = ∫ c(xi; s_k) x dxi + v_k` (the model of most of the mobile-sensor literature), with
+  a selectable `Gain` (`C*`, `kappa C*` or the Kalman–Bucy gain) and a Gaussian prior
+  `Sigma_0` on the initial error (see `jaxsense._filtering` and docs/optimal_filtering.md).
+
+Model objects only: nothing here solves; `simulate`, `expected_error` and the tools read the
+scenario's observer and dispatch on it.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import equinox as eqx
+import numpy as np
+from jaxtyping import Array, Float
+
+from ._checks import float_leaf, is_concrete
+
+GAINS = ("adjoint", "scaled", "kalman")
+INITIAL_STATES = ("paper", "prior")
+
+
+def _as_scale(value):
+    try:
+        return float_leaf(value)  # NumPy, not JAX: building KALMAN at import starts no backend
+    except (TypeError, ValueError):
+        raise ValueError(f"gain_scale={value!r} is invalid: need a finite value > 0") from None
+
+
+class Gain(eqx.Module):
+    """Which observer gain: `"adjoint"` (`C*`, the default), `"scaled"` (`scale * C*`) or
+    `"kalman"` (the Kalman–Bucy gain `Pi C* R^-1`). See `jaxsense._filtering`.
+
+    `scale` is an array leaf, so one compiled filter serves every `kappa` and
+    `jax.grad` reaches it (e.g. to tune `kappa`); it is validated when concrete.
+    """
+
+    kind: str = eqx.field(static=True, default="adjoint")
+    scale: Float[Array, ""] = eqx.field(default=1.0, converter=lambda x: _as_scale(x))
+
+    def __check_init__(self):
+        if self.kind not in GAINS:
+            raise ValueError(f"gain={self.kind!r} is invalid: choose one of {GAINS}")
+        if not is_concrete(self.scale):
+            return  # built inside a transformation: the caller validated the value
+        scale = np.asarray(self.scale)
+        if scale.shape != () or not (np.isfinite(scale) and scale > 0):
+            raise ValueError(f"gain_scale={scale.tolist()!r} is invalid: need a finite value > 0")
+        if self.kind != "scaled" and scale != 1.0:
+            raise ValueError(
+                f"gain_scale={scale.tolist()!r} is invalid for gain={self.kind!r}: only the "
+                "'scaled' gain takes a scale"
+            )
+
+
+KALMAN = Gain("kalman")
+
+
+class AbstractObserver(eqx.Module):
+    """The measurement model and observer gain of a scenario."""
+
+    @abc.abstractmethod
+    def describe(self) -> str:
+        """One line for messages and reports."""
+
+
+class DistributedOutputs(AbstractObserver):
+    """The paper's distributed outputs `y_k(xi) = c_k x + d_k v_k` and the gain `L = C*` (3.1)."""
+
+    def describe(self) -> str:
+        return "distributed outputs, L = C* (the paper's observer)"
+
+
+class AveragedOutputs(AbstractObserver):
+    """One averaged output per sensor, `y_k = ∫ c_k x + v_k`, with the observer `gain`.
+
+    `prior` is `Sigma_0`, the covariance of the initial error (`n x n` on the scenario's
+    mesh, `None`: zero); the Kalman gain starts its Riccati equation at `Pi(0) = Sigma_0`.
+    `initial_state` says what the prior means:
+
+    - `"paper"`: the true initial state is the paper's, known to the filter as its prior's
+      mean: `P(0) = ebar_0 ebar_0^T + Sigma_0`. The Kalman gain is then not optimal (its
+      Riccati equation assumes `P(0) = Sigma_0`), and a scaled `C*` can beat it.
+    - `"prior"`: the honest prior. The true initial state is drawn from the filter's prior
+      around the estimate's start (`ebar_0 = 0`): `P(0) = Pi(0) = Sigma_0`, and the Kalman
+      gain has the lowest expected error of all gains. `simulate` draws the initial error
+      from `key` (a key is needed), `run_ensemble` one per run; needs a `prior`.
+    """
+
+    gain: Gain = KALMAN
+    prior: Float[Array, "n n"] | None = None
+    initial_state: str = eqx.field(static=True, default="paper")
+
+    def __check_init__(self):
+        if not isinstance(self.gain, Gain):
+            raise ValueError(f"gain={self.gain!r} is invalid: need a jaxsense.Gain")
+        if self.initial_state not in INITIAL_STATES:
+            raise ValueError(
+                f"initial_state={self.initial_state!r} is invalid: choose one of {INITIAL_STATES}"
+            )
+        if self.initial_state == "prior" and self.prior is None:
+            raise ValueError(
+                "initial_state='prior' is invalid with prior=None: the true initial state is "
+                "drawn from the prior, give Sigma_0 (e.g. jaxsense.squared_exponential_prior)"
+            )
+
+    @property
+    def honest(self) -> bool:
+        """True when the true initial state is drawn from the prior (`ebar_0 = 0`)."""
+        return self.initial_state == "prior"
+
+    def describe(self) -> str:
+        return f"averaged outputs, {self.gain.kind} gain, initial state {self.initial_state}"
