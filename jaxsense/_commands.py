@@ -118,38 +118,29 @@ def filter_fields(args: Namespace) -> dict:
     return fields
 
 
-def with_initial_state(args: Namespace, scenario):
-    """`scenario` with `--initial-state`: unchanged for "paper"; for "prior" the true
-    initial state has the filter's prior mean, zero (as the estimate), so that the initial
-    error is a draw from the prior alone (`ebar_0 = 0`, `P(0) = Sigma_0`)."""
-    if args.initial_state == "paper":
-        return scenario
-    if args.outputs != "averaged" or args.prior_variance == 0:
+def observed(args: Namespace, scenario):
+    """`scenario` with the observer of `--outputs`, `--gain`, the prior and
+    `--initial-state`: unchanged for the paper's distributed outputs, else
+    `AveragedOutputs(gain, Sigma_0, initial_state)` (the filter checks included)."""
+    gain_ = filter_gain(args)
+    initial_state = getattr(args, "initial_state", "paper")
+    if initial_state == "prior" and (args.outputs != "averaged" or args.prior_variance == 0):
         raise ValueError(
             f"--initial-state prior is invalid with --outputs {args.outputs} and "
             f"--prior-variance {args.prior_variance}: the true initial state is drawn from "
             "the filter's prior, which needs --outputs averaged and --prior-variance > 0"
         )
+    if gain_ is None:
+        return scenario
     import equinox as eqx
 
-    from ._problem import zero_field
+    from ._filtering import check_observed
+    from ._observers import AveragedOutputs
 
-    process = dataclasses.replace(scenario.process, initial_condition=zero_field)
-    return eqx.tree_at(lambda s: s.process, scenario, process)
-
-
-def prior_draw(args: Namespace, prior_):
-    """The initial error of a single run with `--initial-state prior`: a draw from
-    `Sigma_0` with `--seed` (as `run_ensemble` draws each run's); None otherwise."""
-    if args.initial_state == "paper":
-        return None
-    import jax
-
-    from ._filtering import prior_factor
-
-    factor = prior_factor(prior_)
-    key = jax.random.fold_in(jax.random.key(args.seed), 1)
-    return factor @ jax.random.normal(key, (factor.shape[0],), factor.dtype)
+    observer = AveragedOutputs(gain_, prior(args, scenario.mesh), initial_state)
+    scenario = eqx.tree_at(lambda s: s.observer, scenario, observer)
+    check_observed(scenario)
+    return scenario
 
 
 def prior(args: Namespace, mesh):
@@ -188,27 +179,19 @@ def simulate(args: Namespace, out: Output | None) -> str:
     from .paper import check_success, make_scenario
 
     config_ = config(args)
-    gain_ = filter_gain(args)
     noisy = config_.process_noise > 0 or config_.measurement_noise > 0
     # The filters need the intensities even for a noise-free run (they set the gains).
-    scenario = make_scenario(args.sensors, args.policy, config_, noisy=noisy or gain_ is not None)
-    scenario = with_initial_state(args, scenario)
-    key = jax.random.key(config_.seed) if noisy else None
-    prior_ = prior(args, scenario.mesh)
+    filtered = args.outputs == "averaged"
+    scenario = make_scenario(args.sensors, args.policy, config_, noisy=noisy or filtered)
+    scenario = observed(args, scenario)
+    # An honest prior draws the true initial state from --seed, noise or not.
+    key = jax.random.key(config_.seed) if noisy or args.initial_state == "prior" else None
     if args.expected:
         from ._covariance import check_predictable
 
         check_predictable(scenario)  # before the run: refuse early
     start = time.perf_counter()
-    if gain_ is None:
-        trajectory = simulate(scenario, key, throw=False)
-        solver_name = "general_shark (fixed step)" if noisy else config_.solver
-    else:
-        from ._filtering import simulate_filter
-
-        draw = prior_draw(args, prior_)
-        trajectory = simulate_filter(scenario, gain_, key, prior=prior_, initial_error=draw)
-        solver_name = "exponential_euler_maruyama (fixed step)" if noisy else "diagonal_etdrk4"
+    trajectory = simulate(scenario, key, throw=False)
     trajectory.error_norms.block_until_ready()
     wall = time.perf_counter() - start
     check_success(trajectory, f"policy {args.policy}")
@@ -226,7 +209,7 @@ def simulate(args: Namespace, out: Output | None) -> str:
         "sensor_positions": trajectory.sensor_positions.tolist(),
         "integrated_squared_error": float(trajectory.integrated_squared_error),
         "solver": {
-            "name": solver_name,
+            "name": _solver_name(config_, filtered, key is not None),
             "rtol": config_.rtol,
             "atol": config_.atol,
             "num_steps": int(trajectory.num_steps),
@@ -237,7 +220,7 @@ def simulate(args: Namespace, out: Output | None) -> str:
         },
     }
     if args.expected:
-        payload |= _expected_fields(scenario, gain_, prior_)
+        payload |= _expected_fields(scenario)
         # The path the expected error used is the run's (planned from the model); a filter's
         # sample path is stepped with the noise and may differ slightly: kept beside it.
         payload["sample_sensor_positions"] = payload["sensor_positions"]
@@ -248,18 +231,20 @@ def simulate(args: Namespace, out: Output | None) -> str:
     return ""
 
 
-def _expected_fields(scenario, gain_, prior_) -> dict:
-    """`expected_error_l2` (sqrt tr(M P) at the saves) and its time integral."""
+def _solver_name(config_, filtered: bool, noisy: bool) -> str:
+    if filtered:
+        return "exponential_euler_maruyama (fixed step)" if noisy else "diagonal_etdrk4"
+    return "general_shark (fixed step)" if noisy else config_.solver
+
+
+def _expected_fields(scenario) -> dict:
+    """`expected_error_l2` (sqrt tr(M P) at the saves) and its time integral, and for the
+    Kalman filter its own bound `filter_error_l2` (sqrt tr(M Pi))."""
     import numpy as np
 
-    if gain_ is None:
-        from ._simulate import expected_error
+    from ._simulate import expected_error
 
-        result = expected_error(scenario, throw=False)
-    else:
-        from ._filtering import filter_error
-
-        result = filter_error(scenario, gain_, prior=prior_, throw=False)
+    result = expected_error(scenario, throw=False)
     if int(result.result) != 0:
         raise RuntimeError(f"the expected-error solve failed (result {int(result.result)})")
     fields = {
@@ -267,6 +252,7 @@ def _expected_fields(scenario, gain_, prior_) -> dict:
         "integrated_expected_squared_error": float(result.integrated_expected_error),
         "expected_sensor_positions": result.sensor_positions.tolist(),
     }
+    gain_ = getattr(scenario.observer, "gain", None)
     if gain_ is not None and gain_.kind == "kalman":  # its own error bound, sqrt tr(M Pi)
         variances = np.maximum(result.filter_variances, 0.0)
         fields["filter_error_l2"] = np.sqrt(variances).tolist()
@@ -278,25 +264,18 @@ def montecarlo(args: Namespace, out: Output) -> str:
     from tqdm import tqdm
 
     from . import montecarlo, paper, plot
-    from ._filtering import _check as filter_check
 
     args.policy = chosen_policies(args, MONTECARLO_POLICIES)
     config_ = config(args)
     if config_.process_noise == 0 and config_.measurement_noise == 0:
         raise ValueError("--process-noise and --measurement-noise are both 0: nothing is random")
-    gain_ = filter_gain(args)
-    scenarios = {
-        policy: with_initial_state(
-            args, paper.make_scenario(args.sensors, policy, config_, noisy=True)
-        )
+    scenarios = {  # every check before the first run (the filter's in `observed`)
+        policy: observed(args, paper.make_scenario(args.sensors, policy, config_, noisy=True))
         for policy in args.policy
     }
-    prior_ = prior(args, next(iter(scenarios.values())).mesh)
     workers = montecarlo.check_workers(args.workers)
-    for scenario in scenarios.values():  # every check before the first run
-        if gain_ is not None:
-            filter_check(scenario, gain_, prior_)
-        montecarlo.check_ensemble(scenario, args.runs, args.chunk_size, gain_, workers)
+    for scenario in scenarios.values():
+        montecarlo.check_ensemble(scenario, args.runs, args.chunk_size, workers=workers)
     start = time.perf_counter()
     stats = {}
     for policy, scenario in scenarios.items():
@@ -317,8 +296,6 @@ def montecarlo(args: Namespace, out: Output) -> str:
             chunk_size=args.chunk_size,
             progress=progress,
             parts=out.parts / policy,
-            gain=gain_,
-            prior=prior_,
             workers=workers,
         )
         chunks.close()
@@ -347,7 +324,8 @@ def montecarlo(args: Namespace, out: Output) -> str:
             arrays[f"{policy}/{name}"] = np.asarray(getattr(st, name))
     out.npz("montecarlo.npz", arrays)
     # (the paper observer's ensemble keeps the title of the noisy Figure 4.2)
-    titled = {} if gain_ is None else {"title": f"State error norms, {args.gain} gain, under noise"}
+    filtered = args.outputs == "averaged"
+    titled = {"title": f"State error norms, {args.gain} gain, under noise"} if filtered else {}
     out.figures(
         {
             "montecarlo_error.png": plot.figure_noisy_error_norms({layout: stats}, **titled),

@@ -546,6 +546,12 @@ def _simulate_filter(scenario, gain, key, prior, error0, steps) -> FilterRun:
 _simulate_filter_jit = eqx.filter_jit(_simulate_filter)
 
 
+def check_observed(scenario: Scenario) -> None:
+    """Every check of a filter run of `scenario` (whose observer is `AveragedOutputs`)
+    before any compute: sizes, noise, gain, prior and policy."""
+    _check(scenario, scenario.observer.gain, scenario.observer.prior)
+
+
 def prior_draw(scenario: Scenario, prior: Array, key: PRNGKeyArray) -> Float[Array, " n"]:
     """An initial error drawn from the prior: `ebar_0 + Sigma_0^(1/2) z`, `z` standard normal
     from `key` (folded, so that the noise of the run drawn from the same key is independent);
