@@ -346,14 +346,13 @@ def sweep(args: Namespace, out: Output) -> str:
     import jax
 
     from . import paper, plot, sweep
-    from ._filtering import _check as filter_check
 
     args.policy = chosen_policies(args, SWEEP_POLICIES)
     config_ = config(args)
     if config_.length - 2 * config_.half_width <= 0:
         raise ValueError(f"--half-width={config_.half_width} leaves no admissible position")
-    observer_gain = filter_gain(args)
-    if observer_gain is None:
+    filtered = args.outputs == "averaged"
+    if not filtered:
         for name in ("process_noise", "measurement_noise"):
             if getattr(config_, name) != getattr(DEFAULTS, name):
                 option = "--" + name.replace("_", "-")
@@ -369,11 +368,9 @@ def sweep(args: Namespace, out: Output) -> str:
             axes["gamma"] = args.gammas
         if policy.startswith("case1") and args.switch_periods:
             axes["switch_period"] = args.switch_periods
-        base = paper.make_scenario(
-            [0.5 * config_.length], policy, config_, noisy=observer_gain is not None
-        )
-        if observer_gain is not None:  # every policy checked before any run
-            filter_check(base, observer_gain, prior(args, base.mesh))
+        # every policy checked before any run (the filter's in `observed`)
+        base = paper.make_scenario([0.5 * config_.length], policy, config_, noisy=filtered)
+        base = observed(args, base)
         batches[policy], coords[policy] = sweep.grid(base, axes, max_sensors=args.max_sensors)
         gains[policy] = next(iter(axes), None)
     sizes = {policy: sweep.batch_size(b) for policy, b in batches.items()}
@@ -383,19 +380,15 @@ def sweep(args: Namespace, out: Output) -> str:
             p: sweep.shard(sweep.pad(b, mesh.devices.size)[0], mesh) for p, b in batches.items()
         }
     start = time.perf_counter()
-    if observer_gain is None:
-        trajectories = sweep.run_many(batches)
-    else:
-        prior_ = prior(args, next(iter(batches.values())).mesh)
-        trajectories = sweep.run_many(batches, gain=observer_gain, prior=prior_)
+    trajectories = sweep.run_many(batches)
     jax.block_until_ready(trajectories)
     wall = time.perf_counter() - start
 
     arrays, members, count_table, gain_table = {}, {}, {}, {}
     for policy, tr in trajectories.items():
-        gain_ = gains[policy]
-        default = None if gain_ is None else getattr(config_, gain_)
-        tables = sweep.tabulate(policy, tr, coords[policy], sizes[policy], gain_, default)
+        axis = gains[policy]  # the swept gain (gamma or switch_period), if any
+        default = None if axis is None else getattr(config_, axis)
+        tables = sweep.tabulate(policy, tr, coords[policy], sizes[policy], axis, default)
         arrays.update(tables.arrays)
         members[policy] = tables.members
         count_table[policy] = tables.sensor_count

@@ -465,5 +465,11 @@ class Scenario(eqx.Module):
         model for design or onboard prediction."""
         if n_elements is None or n_elements == self.mesh.n_elements:
             return self
+        if isinstance(self.observer, AveragedOutputs) and self.observer.prior is not None:
+            raise ValueError(
+                f"n_elements={n_elements} is invalid for a scenario whose observer has a "
+                f"prior: Sigma_0 is given on its mesh of {self.mesh.n_elements} elements; "
+                "build the observer's prior on the new mesh and set it with eqx.tree_at"
+            )
         mesh = Mesh(n_elements, self.mesh.length, self.mesh.quadrature_order, self.mesh.sensor_rule)
         return eqx.tree_at(lambda s: s.mesh, self, mesh)

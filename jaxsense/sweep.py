@@ -26,6 +26,7 @@ from ._filtering import FilterRun, Gain, _simulate_filter
 from ._filtering import _check as _check_filter
 from ._filtering import _steps as filter_steps
 from ._guidance import SwitchingGuidance
+from ._observers import AveragedOutputs
 from ._problem import Scenario
 from ._simulate import Trajectory, fixed_steps, simulate_static
 
@@ -275,10 +276,13 @@ def run(
     they are optional). Failed members carry their code in `Trajectory.result`; the others
     are unaffected.
 
-    With a `gain`, every member is a run of that filter instead (`simulate_filter`: the
+    With the batch's observer `AveragedOutputs(gain, prior, initial_state)` (the same for
+    every member), every member is a run of that filter instead (`simulate_filter`: the
     averaged outputs, `prior` the covariance `Sigma_0` of the initial error), returned as
-    one batched `FilterRun`. The batch must carry the noise intensities (they set the
-    gains); without `keys` the runs are noise-free, on the fixed grid of `solver.dt`. Every
+    one batched `FilterRun`; `gain` and `prior` say the same for a batch of the paper's
+    observer (the older spelling; not both). The batch must carry the noise intensities
+    (they set the gains); without `keys` the runs are noise-free, on the fixed grid of
+    `solver.dt`. Every
     member starts from the known error `ebar_0` (the prior sets the Kalman filter's
     `Pi(0)`); runs from draws of the prior are `montecarlo.run_ensemble`'s.
     """
@@ -286,6 +290,13 @@ def run(
         raise ValueError(f"mode={mode!r} is invalid: choose one of {MODES}")
     if batch_size is not None and (not isinstance(batch_size, int) or batch_size < 1):
         raise ValueError(f"batch_size={batch_size!r} is invalid: need an integer >= 1 or None")
+    if isinstance(batch.observer, AveragedOutputs):
+        if gain is not None or prior is not None:
+            raise ValueError(
+                "gain and prior are given twice: the batch's observer is AveragedOutputs(...), "
+                "which holds them; pass neither"
+            )
+        gain, prior = _shared_observer(batch)
     if gain is not None:
         return _run_filters(batch, keys, mode, batch_size, gain, prior)
     if prior is not None:
@@ -316,6 +327,19 @@ def _run(varying, shared, keys, mode, chunk, steps) -> Trajectory:
     if mode == "vmap":
         return jax.vmap(one)(args)
     return jax.lax.map(one, args, batch_size=chunk)
+
+
+def _shared_observer(batch: Scenario) -> tuple[Gain, Array | None]:
+    # One filter serves the batch: its gain and prior must not vary between members.
+    first = member(batch, 0).observer
+    for name, value in (("gain.scale", first.gain.scale), ("prior", first.prior)):
+        batched = batch.observer.gain.scale if name == "gain.scale" else batch.observer.prior
+        if value is not None and not np.all(np.asarray(batched) == np.asarray(value)):
+            raise ValueError(
+                f"observer.{name} varies between the batch's members: one filter runs a "
+                "batch, give every member the same observer"
+            )
+    return first.gain, first.prior
 
 
 def _run_filters(batch, keys, mode, chunk, gain, prior) -> FilterRun:

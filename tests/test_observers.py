@@ -112,3 +112,14 @@ def test_an_ensemble_reads_the_observer():
 def test_bad_observers_are_named(build, message):
     with pytest.raises(ValueError, match=message):
         build()
+
+
+def test_a_sweep_reads_the_batch_observer():
+    from jaxsense import sweep
+
+    batch, _ = sweep.grid(observed(), max_sensors=2)
+    runs = sweep.run(batch)
+    older = sweep.run(sweep.grid(BASE, max_sensors=2)[0], gain=js.KALMAN, prior=PRIOR)
+    np.testing.assert_array_equal(runs.error_norms, older.error_norms)
+    with pytest.raises(ValueError, match="gain and prior are given twice"):
+        sweep.run(batch, gain=js.KALMAN)
