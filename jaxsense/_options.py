@@ -30,11 +30,13 @@ DEFAULTS = StudyConfig()
 class Option(NamedTuple):
     flag: str
     kwargs: dict
+    # Other spellings of the same option (a renamed option keeps its old one: a contract).
+    aliases: tuple[str, ...] = ()
 
 
 def add_options(parser: argparse.ArgumentParser, options) -> None:
     for option in options:
-        parser.add_argument(option.flag, **option.kwargs)
+        parser.add_argument(option.flag, *option.aliases, **option.kwargs)
 
 
 def positive_float(text: str) -> float:

@@ -1,6 +1,8 @@
 """The plane: Q1 assembly against scikit-fem, the modal basis, convergence orders, the
 separable case against the 1D engine, sensors, vehicle limits, gradients, vmap."""
 
+import logging
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -9,18 +11,21 @@ import pytest
 import skfem
 from skfem.helpers import dot, grad
 
-from jaxsense import FixedGuidance, Mesh, Process, Scenario, Sensors, simulate
+import jaxsense
+from jaxsense import Mesh, Process, Scenario, Sensors, simulate
 from jaxsense._fem import assemble_mass, assemble_stiffness
 from jaxsense.plane import (
     ConstantWind,
-    ErrorGradient,
-    FixedVehicles,
+    FixedGuidance,
     Grid,
-    LargestError,
+    LyapunovGuidance,
+    OpenLoopGuidance,
     PlaneProcess,
     PlaneScenario,
+    RadialNoiseProfile,
     RadialSmoothedBox,
     Swirl,
+    SwitchingGuidance,
     Vehicles,
 )
 from jaxsense.plane import simulate as simulate_plane
@@ -151,7 +156,7 @@ def test_separable_field_reproduces_the_1d_engine():
             process=Process(diffusion=a1, advection=a2, decay=a3 + extra),
             mesh=Mesh(n),
             sensors=Sensors(positions=[0.5]),
-            policy=FixedGuidance(),
+            policy=jaxsense.FixedGuidance(),  # the line's law of the same name
             t_final=10.0,
             num_saves=11,
         )
@@ -227,9 +232,9 @@ START = ((0.35, 0.4), (0.5, 0.55), (0.62, 0.4))
 @pytest.mark.parametrize(
     "policy",
     [
-        pytest.param(LargestError(), marks=pytest.mark.slow),
-        pytest.param(ErrorGradient(30.0), marks=pytest.mark.slow),
-        ErrorGradient(30.0, reverse=True),
+        pytest.param(SwitchingGuidance(), marks=pytest.mark.slow),
+        pytest.param(LyapunovGuidance(30.0), marks=pytest.mark.slow),
+        LyapunovGuidance(30.0, reverse=True),
     ],
     ids=["case1", "case2", "case2-reversed"],
 )
@@ -266,12 +271,12 @@ def test_fixed_vehicles_stay_and_sensors_reduce_the_error():
         t_final=3.0,
         num_saves=4,
         shape=RadialSmoothedBox(1e-9 + 0.1),
-        policy=FixedVehicles(),
+        policy=FixedGuidance(),
     )
     run = simulate_plane(no_sensor)
     assert np.all(np.asarray(run.sensor_positions) == 0.5)
     # Without sensors the error is the field itself; the sensor can only help (C*C >= 0).
-    free = simulate_plane(eqx.tree_at(lambda s: s.shape.radius, no_sensor, jnp.asarray(1e-3)))
+    free = simulate_plane(eqx.tree_at(lambda s: s.shape.half_width, no_sensor, jnp.asarray(1e-3)))
     assert np.all(np.asarray(run.error_norms[1:]) < np.asarray(free.error_norms[1:]))
 
 
@@ -286,7 +291,7 @@ def _final_cost(positions, policy):
 def test_gradient_against_central_differences():
     """Every entry, Case 2 (its path runs through the sensors, the command, the autopilot
     and the vehicles; fixed vehicles use a subset of it)."""
-    policy = ErrorGradient(30.0)
+    policy = LyapunovGuidance(30.0)
     start = jnp.array([[0.4, 0.45], [0.6, 0.55]])
     automatic = jax.grad(_final_cost)(start, policy)
     h = 1e-5
@@ -305,7 +310,7 @@ def test_vmap_and_batched_gradients_match_member_by_member():
     starts = jnp.array(
         [[[0.4, 0.45], [0.6, 0.55]], [[0.3, 0.3], [0.7, 0.7]], [[0.5, 0.35], [0.5, 0.65]]]
     )
-    policy = ErrorGradient(30.0)
+    policy = LyapunovGuidance(30.0)
     batched = jax.vmap(lambda p: _final_cost(p, policy))(starts)
     grads = jax.vmap(jax.grad(lambda p: _final_cost(p, policy)))(starts)
     for k in range(3):
@@ -326,8 +331,8 @@ def test_vmap_and_batched_gradients_match_member_by_member():
         (lambda: Vehicles(max_acceleration=0.0), r"max_acceleration=.* is invalid"),
         (lambda: PlaneScenario(t_final=-1.0), r"t_final=-1.0 is invalid"),
         (lambda: PlaneScenario(dt=0.0), r"dt=0.0 is invalid"),
-        (lambda: RadialSmoothedBox(-0.1), r"radius=.* is invalid"),
-        (lambda: LargestError(period=0.0), r"period=.* is invalid"),
+        (lambda: RadialSmoothedBox(-0.1), r"half_width=.* is invalid"),
+        (lambda: SwitchingGuidance(switch_period=0.0), r"switch_period=.* is invalid"),
         (lambda: PlaneScenario(Grid(4096, 4096), num_saves=5000), r"GiB"),
     ],
 )
@@ -347,8 +352,8 @@ def test_case2_by_parts_agrees_with_the_direct_gradient_as_the_mesh_is_refined()
         grid = Grid(n, n)
         model = SimpleNamespace(grid=grid, shape=RadialSmoothedBox(0.12))
         field = grid.interpolate(lambda x, y: jnp.sin(3 * x + 1) * jnp.cos(2 * y) * x * (1 - x) * y)
-        by_parts = ErrorGradient(form="by_parts").integrand_gradient(model, field, positions)
-        direct = ErrorGradient(form="direct").integrand_gradient(model, field, positions)
+        by_parts = LyapunovGuidance(form="by_parts").integrand_gradient(model, field, positions)
+        direct = LyapunovGuidance(form="direct").integrand_gradient(model, field, positions)
         gaps.append(float(jnp.max(jnp.abs(by_parts - direct)) / jnp.max(jnp.abs(direct))))
     assert gaps[-1] < 1e-2 and gaps[2] < gaps[1] < gaps[0], gaps
 
@@ -358,3 +363,145 @@ def test_swirl_turns_counter_clockwise_for_positive_strength():
     vx_top, _ = swirl(0.5, 0.8)
     _, vy_right = swirl(0.8, 0.5)
     assert vx_top < 0 and vy_right > 0
+
+
+# One vocabulary (issue 28): the plane's laws and its support carry the line's names; the
+# old plane spellings keep working, warn naming the new one, and build the same pytree.
+OLD_NAMES = [
+    ("FixedVehicles", "FixedGuidance"),
+    ("LargestError", "SwitchingGuidance"),
+    ("ErrorGradient", "LyapunovGuidance"),
+    ("PlannedVelocities", "OpenLoopGuidance"),
+]
+
+
+@pytest.mark.parametrize("old, new", OLD_NAMES)
+def test_the_old_name_of_a_law_warns_and_is_the_new_class(old, new):
+    import jaxsense.plane as plane
+
+    message = rf"jaxsense\.plane\.{old} is deprecated: use jaxsense\.plane\.{new}$"
+    with pytest.warns(DeprecationWarning, match=message):
+        law = getattr(plane, old)
+    assert law is getattr(plane, new)
+    with pytest.warns(DeprecationWarning, match=message):  # every read warns, not the first
+        exec(f"from jaxsense.plane import {old}", {})
+    assert old not in plane.__all__ and new in plane.__all__
+
+
+def _renamed(build_old, build_new, attribute, old_attribute, owner):
+    """The old keyword warns and builds the new pytree; the old attribute warns and reads
+    the new field."""
+    keyword = rf"{owner}\({old_attribute}=\.\.\.\) is deprecated: use {owner}\({attribute}="
+    with pytest.warns(DeprecationWarning, match=keyword):
+        old = build_old()
+    new = build_new()
+    assert bool(eqx.tree_equal(old, new))
+    with pytest.warns(DeprecationWarning, match=rf"{owner}\.{old_attribute} is deprecated"):
+        value = getattr(new, old_attribute)
+    np.testing.assert_array_equal(value, getattr(new, attribute))
+
+
+def test_old_keywords_and_attributes_warn_and_mean_the_new_fields():
+    knots = jnp.array([[[0.0, 0.1]], [[0.2, -0.1]]])
+    cases = [
+        (
+            lambda: SwitchingGuidance(period=0.3, settle_time=0.7),
+            lambda: SwitchingGuidance(switch_period=0.3, settle_time=0.7),
+            "switch_period",
+            "period",
+            "SwitchingGuidance",
+        ),
+        (
+            lambda: LyapunovGuidance(gain=30.0, reverse=True),
+            lambda: LyapunovGuidance(gamma=30.0, reverse=True),
+            "gamma",
+            "gain",
+            "LyapunovGuidance",
+        ),
+        (
+            lambda: OpenLoopGuidance(velocities=knots, t_final=2.0),
+            lambda: OpenLoopGuidance(knot_velocities=knots, t_final=2.0),
+            "knot_velocities",
+            "velocities",
+            "OpenLoopGuidance",
+        ),
+        (
+            lambda: RadialSmoothedBox(radius=0.15),
+            lambda: RadialSmoothedBox(half_width=0.15),
+            "half_width",
+            "radius",
+            "RadialSmoothedBox",
+        ),
+        (
+            lambda: RadialNoiseProfile(radius=0.15, sigma_max=2.0),
+            lambda: RadialNoiseProfile(half_width=0.15, sigma_max=2.0),
+            "half_width",
+            "radius",
+            "RadialNoiseProfile",
+        ),
+    ]
+    for case in cases:
+        _renamed(*case)
+    # The positional order is the old one: the renamed fields kept their places.
+    assert bool(eqx.tree_equal(LyapunovGuidance(30.0, True), LyapunovGuidance(30.0, reverse=True)))
+    with pytest.raises(TypeError, match=r"got half_width= and its deprecated spelling radius="):
+        RadialSmoothedBox(0.12, radius=0.15)
+    with pytest.raises(TypeError, match=r"got gamma= and its deprecated spelling gain="):
+        LyapunovGuidance(10.0, gain=10.0)  # equal to the default, but given
+
+
+def test_reverse_is_true_or_false():
+    with pytest.raises(ValueError, match=r"reverse='yes' is invalid: need True or False"):
+        LyapunovGuidance(reverse="yes")
+    with pytest.raises(ValueError, match=r"gamma=.* is invalid.*chosen with reverse=True"):
+        LyapunovGuidance(-1.0)
+
+
+def _tiny(policy):
+    # A grid and save count no other test of this module uses: its first run compiles.
+    return PlaneScenario(
+        Grid(8, 8), positions=((0.4, 0.45), (0.6, 0.55)), policy=policy, t_final=0.5, num_saves=3
+    )
+
+
+COMPILED = "Finished XLA compilation of"
+
+
+def _compiles(caplog, call):
+    """`call()`'s result and the names of the `_simulate` programs XLA compiled meanwhile
+    (from JAX's compile log, as tests/test_ahead.py reads it)."""
+    caplog.clear()
+    jax.config.update("jax_log_compiles", True)  # globally: the context manager is per thread
+    try:
+        with caplog.at_level(logging.WARNING):
+            result = jax.block_until_ready(call())
+    finally:
+        jax.config.update("jax_log_compiles", False)
+    messages = [record.getMessage() for record in caplog.records]
+    return result, [
+        m for m in messages if m.startswith("Finished XLA compilation of jit(_simulate)")
+    ]
+
+
+def test_case2_and_its_reverse_share_one_compiled_program_and_the_old_name_gives_its_numbers(
+    caplog,
+):
+    forward, first = _compiles(caplog, lambda: simulate_plane(_tiny(LyapunovGuidance(30.0))))
+    backward, second = _compiles(
+        caplog, lambda: simulate_plane(_tiny(LyapunovGuidance(30.0, reverse=True)))
+    )
+    assert len(first) == 1 and second == [], (first, second)  # `reverse` is a leaf
+    # The sign does act: the two laws move the vehicles apart.
+    assert not np.array_equal(forward.sensor_positions, backward.sensor_positions)
+    import jaxsense.plane as plane
+
+    with pytest.warns(DeprecationWarning) as warned:  # the old name with its old keyword
+        old_law = plane.ErrorGradient(gain=30.0, reverse=True)
+    assert [str(w.message).split(" is deprecated")[0] for w in warned] == [
+        "jaxsense.plane.ErrorGradient",
+        "LyapunovGuidance(gain=...)",
+    ]
+    old, third = _compiles(caplog, lambda: simulate_plane(_tiny(old_law)))
+    assert third == []
+    for name in ("error_norms", "sensor_positions", "velocities", "control_effort"):
+        np.testing.assert_array_equal(getattr(old, name), getattr(backward, name), err_msg=name)

@@ -7,8 +7,8 @@ import pytest
 from PIL import Image
 
 from jaxsense.cli import build_parser
-from jaxsense.plane import ErrorGradient, LargestError, PlaneNoise, PlaneScenario
-from jaxsense.plane._cli import scenario
+from jaxsense.plane import LyapunovGuidance, PlaneNoise, PlaneScenario, SwitchingGuidance
+from jaxsense.plane._cli import _config, scenario
 
 SMALL = ["--grid", "16", "--t-final", "1", "--saves", "5"]
 
@@ -23,6 +23,8 @@ def test_simulate_writes_the_documented_json(cli, tmp_path):
     assert np.shape(payload["sensor_positions"]) == (5, 2, 2)  # [K][m][2]
     assert len(payload["t"]) == len(payload["error_l2"]) == 5
     assert payload["config"]["policy"] == "case2-reversed"
+    # `--radius` became `--half-width`: the config keeps its old key beside the new one.
+    assert payload["config"]["half_width"] == payload["config"]["radius"] == 0.1
     assert payload["solver"]["succeeded"] and payload["solver"]["num_steps"] > 0
 
     target = tmp_path / "run.json"
@@ -52,12 +54,23 @@ def test_animate_writes_a_gif_and_figures(cli, tmp_path):
         (["--positions", "0.5"], "not a point"),
         (["--grid", "1"], "below the minimum"),
         (["--radius", "-1"], "not a finite number > 0"),
+        (["--half-width", "-1"], "--half-width/--radius: '-1' is not a finite number > 0"),
     ],
 )
 def test_bad_input_exits_2_with_one_line(cli, arguments, message):
     result = cli("plane", "simulate", *SMALL, *arguments)
     assert result.returncode == 2
     assert message in result.stderr and result.stderr.count("\n") == 1
+
+
+@pytest.mark.parametrize("spelling", ["--half-width", "--radius"])
+def test_half_width_and_its_old_spelling_radius_are_one_option(cli, spelling):
+    args = build_parser().parse_args(["plane", "simulate", spelling, "0.15"])
+    assert args.half_width == 0.15
+    assert float(scenario(args).shape.half_width) == 0.15
+    config = _config(args)
+    assert config["half_width"] == config["radius"] == 0.15
+    assert spelling in cli("plane", "simulate", "--help").stdout
 
 
 def test_option_defaults_are_the_api_defaults():
@@ -71,7 +84,7 @@ def test_option_defaults_are_the_api_defaults():
         "process.wind.vy",
         "process.initial.width",
         "process.initial.center",
-        "shape.radius",
+        "shape.half_width",
         "vehicles.max_speed",
         "vehicles.max_acceleration",
         "vehicles.response_time",
@@ -81,8 +94,8 @@ def test_option_defaults_are_the_api_defaults():
         np.testing.assert_array_equal(get(ours), get(api), err_msg=leaf)
     case2 = scenario(build_parser().parse_args(["plane", "simulate", "--policy", "case2"]))
     case1 = scenario(build_parser().parse_args(["plane", "simulate", "--policy", "case1"]))
-    assert float(case2.policy.gain) == float(ErrorGradient().gain)
-    assert float(case1.policy.period) == float(LargestError().period)
+    assert float(case2.policy.gamma) == float(LyapunovGuidance().gamma)
+    assert float(case1.policy.switch_period) == float(SwitchingGuidance().switch_period)
     noisy = scenario(args, noise=True).noise
     for name in ("process_intensity", "measurement_intensity", "length_scale"):
         assert float(getattr(noisy, name)) == float(getattr(PlaneNoise(), name)), name

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from jaxsense.plane import (
-    FixedVehicles,
+    FixedGuidance,
     Grid,
+    OpenLoopGuidance,
     PlaneScenario,
-    PlannedVelocities,
     optimal_path,
     optimal_placement,
     simulate,
@@ -22,12 +22,12 @@ BASE = PlaneScenario(
     positions=((0.45, 0.45), (0.45, 0.6)),
     t_final=3.0,
     num_saves=7,
-    policy=FixedVehicles(),
+    policy=FixedGuidance(),
 )
 
 
 def test_planned_velocities_interpolate_between_knots():
-    plan = PlannedVelocities(jnp.array([[[0.0, 0.1]], [[0.2, -0.1]]]), t_final=2.0)
+    plan = OpenLoopGuidance(jnp.array([[[0.0, 0.1]], [[0.2, -0.1]]]), t_final=2.0)
     model = SimpleNamespace(control_period=jnp.asarray(0.5))
     y = {"target": jnp.zeros((1, 2))}
     v, _ = plan.command(model, jnp.asarray(2), None, y)  # t = 1: half way
@@ -56,7 +56,7 @@ def test_optimal_path_improves_on_rest():
     design = optimal_path(BASE, knots=4, iterations=6)
     history = np.asarray(design.history)
     assert design.objective < history[0]  # history[0]: at rest, the fixed vehicles
-    speeds = np.linalg.norm(np.asarray(design.policy.velocities), axis=-1)
+    speeds = np.linalg.norm(np.asarray(design.policy.knot_velocities), axis=-1)
     assert speeds.max() < 0.2
 
 
@@ -69,7 +69,7 @@ def test_bad_design_settings_are_refused():
 
 @pytest.mark.slow
 def test_control_effort_is_the_exact_integral_of_the_held_accelerations():
-    plan = PlannedVelocities(jnp.array([[[0.2, 0.0]], [[-0.1, 0.15]]]), t_final=1.0)
+    plan = OpenLoopGuidance(jnp.array([[[0.2, 0.0]], [[-0.1, 0.15]]]), t_final=1.0)
     scenario = PlaneScenario(
         Grid(8, 8), positions=((0.5, 0.5),), policy=plan, t_final=1.0, dt=0.05, num_saves=21
     )

@@ -10,14 +10,14 @@ import skfem
 from test_plane import _skfem
 
 from jaxsense.plane import (
-    ErrorGradient,
-    FixedVehicles,
+    FixedGuidance,
     Grid,
-    LargestError,
+    LyapunovGuidance,
     PlaneFilter,
     PlaneProcess,
     PlaneScenario,
     RadialSmoothedBox,
+    SwitchingGuidance,
 )
 from jaxsense.plane import simulate as simulate_plane
 from jaxsense.plane._filtering import sine_columns
@@ -74,7 +74,7 @@ def test_full_rank_riccati_reaches_the_algebraic_solution():
         process,
         POSITIONS,
         shape,
-        policy=FixedVehicles(),
+        policy=FixedGuidance(),
         t_final=20.0,
         num_saves=3,
         filter=filter_,
@@ -98,7 +98,7 @@ def test_truncation_error_falls_as_modes_are_added():
         scenario = PlaneScenario(
             grid,
             positions=POSITIONS,
-            policy=FixedVehicles(),
+            policy=FixedGuidance(),
             t_final=10.0,
             num_saves=11,
             filter=filter_,
@@ -126,7 +126,7 @@ def test_kalman_and_adjoint_gains_run_and_the_kalman_covariance_shrinks():
             PlaneScenario(
                 grid,
                 positions=POSITIONS,
-                policy=ErrorGradient(reverse=True),
+                policy=LyapunovGuidance(reverse=True),
                 t_final=3.0,
                 num_saves=4,
                 filter=PlaneFilter(gain, modes=(6, 6)),
@@ -142,8 +142,8 @@ def test_kalman_and_adjoint_gains_run_and_the_kalman_covariance_shrinks():
 
 
 def test_case1_is_refused_with_a_filter():
-    with pytest.raises(ValueError, match="LargestError.*averaged outputs"):
-        PlaneScenario(Grid(8, 8), policy=LargestError(), filter=PlaneFilter())
+    with pytest.raises(ValueError, match="SwitchingGuidance.*averaged outputs"):
+        PlaneScenario(Grid(8, 8), policy=SwitchingGuidance(), filter=PlaneFilter())
     with pytest.raises(ValueError, match="gain='optimal' is invalid"):
         PlaneFilter("optimal")
     with pytest.raises(ValueError, match="measurement_noise=.* is invalid"):
@@ -158,7 +158,7 @@ def test_kalman_run_gradient_against_central_differences():
         scenario = PlaneScenario(
             grid,
             positions=p,
-            policy=ErrorGradient(30.0, reverse=True),
+            policy=LyapunovGuidance(30.0, reverse=True),
             t_final=1.0,
             num_saves=3,
             filter=filter_,

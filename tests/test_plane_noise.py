@@ -9,15 +9,15 @@ import pytest
 from jaxsense.montecarlo import statistics
 from jaxsense.plane import (
     ConstantWind,
-    ErrorGradient,
     Grid,
-    LargestError,
+    LyapunovGuidance,
     PlaneFilter,
     PlaneNoise,
     PlaneProcess,
     PlaneScenario,
     RadialNoiseProfile,
     RadialSmoothedBox,
+    SwitchingGuidance,
     receding_horizon,
     run_ensemble,
 )
@@ -55,10 +55,10 @@ def _assert_silent_noise_changes_nothing(policy, filter_):
 @pytest.mark.parametrize(
     "policy, gain",
     [
-        (ErrorGradient(), None),
-        (LargestError(), None),
-        (ErrorGradient(reverse=True), "adjoint"),
-        (ErrorGradient(reverse=True), "kalman"),
+        (LyapunovGuidance(), None),
+        (SwitchingGuidance(), None),
+        (LyapunovGuidance(reverse=True), "adjoint"),
+        (LyapunovGuidance(reverse=True), "kalman"),
     ],
 )
 def test_zero_intensities_give_the_noise_free_run(policy, gain):
@@ -70,7 +70,7 @@ def test_zero_intensities_give_the_noise_free_run(policy, gain):
 
 @pytest.mark.slow
 def test_the_same_key_gives_the_same_run_and_vmap_matches_single_runs():
-    scenario = _scenario(policy=ErrorGradient(), noise=PlaneNoise())
+    scenario = _scenario(policy=LyapunovGuidance(), noise=PlaneNoise())
     keys = _keys(2)
     batch = _batch(scenario, keys)
     for i in range(2):
@@ -104,7 +104,7 @@ def test_bad_input_is_refused_with_a_clear_message(build, match):
 
 @pytest.mark.slow
 def test_ensembles_do_not_depend_on_the_chunk_size_and_resume(tmp_path):
-    scenario = _scenario(policy=ErrorGradient(), noise=PlaneNoise())
+    scenario = _scenario(policy=LyapunovGuidance(), noise=PlaneNoise())
     whole = run_ensemble(scenario, runs=3, chunk_size=3)
     parts = run_ensemble(scenario, runs=3, chunk_size=2, parts=tmp_path)
     np.testing.assert_allclose(parts.error_norms, whole.error_norms, rtol=1e-12)
@@ -174,9 +174,9 @@ def test_receding_horizon_improves_on_rest_within_the_limits():
     fixed = objective(scenario)  # the noise is ignored: the model's objective
     assert design.history[0] == pytest.approx(float(fixed), rel=1e-12)
     assert float(design.objective) < float(fixed)
-    speeds = np.linalg.norm(np.asarray(design.policy.velocities), axis=-1)
+    speeds = np.linalg.norm(np.asarray(design.policy.knot_velocities), axis=-1)
     assert np.all(speeds <= scenario.vehicles.max_speed)
-    assert design.policy.velocities.shape == (5, 2, 2)  # one knot per update, and the end
+    assert design.policy.knot_velocities.shape == (5, 2, 2)  # one knot per update, and the end
     run = simulate_plane(scenario.__class__(
         scenario.grid, positions=POSITIONS, shape=scenario.shape, policy=design.policy,
         t_final=2.0, num_saves=9))  # fmt: skip

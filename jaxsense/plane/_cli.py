@@ -72,7 +72,10 @@ MODEL = [
     Option("--blob", {"type": point, "default": (0.3, 0.4), "metavar": "X,Y",
                       "help": "centre of the initial blob"}),
     Option("--blob-width", {"type": positive, "default": 0.1, "help": "width of the blob"}),
-    Option("--radius", {"type": positive, "default": 0.1, "help": "sensor support radius r"}),
+    Option("--half-width", {"type": positive, "default": 0.1,
+                            "help": "sensor support half-width r (the disc's radius; "
+                            "--radius is the same option)"},
+           aliases=("--radius",)),
     Option("--max-speed", {"type": nonnegative_float, "default": 0.2, "help": "vehicle |v| limit"}),
     Option("--max-acceleration", {"type": positive, "default": 1.0,
                                   "help": "vehicle |a| limit"}),
@@ -206,16 +209,16 @@ def scenario(args: Namespace, noise: bool = False):
     from . import (
         Blob,
         ConstantWind,
-        ErrorGradient,
-        FixedVehicles,
+        FixedGuidance,
         Grid,
-        LargestError,
+        LyapunovGuidance,
         PlaneFilter,
         PlaneNoise,
         PlaneProcess,
         PlaneScenario,
         RadialSmoothedBox,
         Swirl,
+        SwitchingGuidance,
         Vehicles,
     )  # fmt: skip
 
@@ -225,12 +228,12 @@ def scenario(args: Namespace, noise: bool = False):
     lx, ly = args.length
     wind = ConstantWind(*args.wind) if args.swirl is None else Swirl(args.swirl)
     policy = {
-        "fixed": FixedVehicles(),
-        "designed": FixedVehicles(),
-        "rhc": FixedVehicles(),
-        "case1": LargestError(period=args.switch_period),
-        "case2": ErrorGradient(args.gamma),
-        "case2-reversed": ErrorGradient(args.gamma, reverse=True),
+        "fixed": FixedGuidance(),
+        "designed": FixedGuidance(),
+        "rhc": FixedGuidance(),
+        "case1": SwitchingGuidance(switch_period=args.switch_period),
+        "case2": LyapunovGuidance(args.gamma),
+        "case2-reversed": LyapunovGuidance(args.gamma, reverse=True),
     }[args.policy]
     if args.outputs == "distributed" and args.gain != "adjoint":
         raise ValueError(
@@ -251,7 +254,7 @@ def scenario(args: Namespace, noise: bool = False):
         grid=Grid(nx, ny, lx, ly),
         process=PlaneProcess(args.diffusion, args.decay, wind, Blob(args.blob, args.blob_width)),
         positions=tuple(args.positions),
-        shape=RadialSmoothedBox(args.radius),
+        shape=RadialSmoothedBox(args.half_width),
         vehicles=Vehicles(
             args.max_speed, args.max_acceleration, args.response_time, args.min_separation
         ),
@@ -297,7 +300,7 @@ def _design_fields(design) -> dict:
         "design": {
             "objective": float(design.objective),
             "history": [float(v) for v in design.history],
-            "knot_velocities": design.policy.velocities.tolist(),
+            "knot_velocities": design.policy.knot_velocities.tolist(),
         }
     }
 
@@ -307,6 +310,9 @@ def _config(args: Namespace) -> dict:
     config = {k: v for k, v in vars(args).items() if k not in skip}
     config["positions"] = [list(p) for p in args.positions]
     config["blob"] = list(args.blob)
+    # `--radius` became `--half-width` (one vocabulary with the line): the JSON keeps the
+    # key it always had, beside the new one (JSON fields are a contract).
+    config["radius"] = args.half_width
     return config
 
 
@@ -373,7 +379,7 @@ def animate(args: Namespace, out) -> str:
     scenario_, run, payload = _run(args, save_fields=True)
     times, tracks = np.asarray(run.times), np.asarray(run.sensor_positions)
     extent = (scenario_.grid.lx, scenario_.grid.ly)
-    radius = float(scenario_.shape.radius)
+    radius = float(scenario_.shape.half_width)  # the disc's radius, as the plots draw it
     states, errors = np.asarray(run.states), np.asarray(run.errors)
     indices = np.linspace(0, len(times) - 1, 5).round().astype(int).tolist()
     snapshots = plot.figure_plane_snapshots(times, states, errors, tracks, extent, radius, indices)

@@ -11,7 +11,7 @@ design are out of sample. Gradients run through the whole solve, the vehicles in
   the projection onto the admissible set (box and separation, `_vehicles.project`).
 - `optimal_path`: Adam on unconstrained knots `u`; the commanded velocity at a knot is
   `v_max u / sqrt(1 + |u|²)` (inside the speed limit, smooth), interpolated linearly in
-  time (`PlannedVelocities`); the autopilot enforces the limits and the separation.
+  time (`OpenLoopGuidance`); the autopilot enforces the limits and the separation.
 - `receding_horizon`: the same knots, one per update period, chosen online: at every
   update `t_k` a few Adam steps on the horizon's `∫_{t_k}^{t_k+H}` move the knots of
   `(t_k, t_k + H]`, and the first of them is then executed (frozen). Each evaluation
@@ -32,7 +32,7 @@ from jaxtyping import Array, Float
 
 from .._checks import check_scalar
 from ..design import _check_iterations, _descend  # the 1D designs' projected Adam
-from ._guidance import FixedVehicles, PlannedVelocities
+from ._guidance import FixedGuidance, OpenLoopGuidance
 from ._simulate import PlaneScenario, simulate
 from ._vehicles import project
 
@@ -65,7 +65,7 @@ class PlaneDesign(eqx.Module):
     """A design's result: the placement or path, its objective and the history (0: start)."""
 
     positions: Float[Array, "m 2"]
-    policy: FixedVehicles | PlannedVelocities
+    policy: FixedGuidance | OpenLoopGuidance
     objective: Float[Array, ""]
     history: Float[Array, " iterations+1"]
 
@@ -76,7 +76,7 @@ def optimal_placement(
     """The best placement of fixed vehicles from `scenario.positions` (projected Adam;
     `learning_rate` in units of length, cosine-decayed)."""
     _check_iterations(iterations, learning_rate)
-    fixed = eqx.tree_at(lambda s: s.policy, scenario, FixedVehicles())
+    fixed = eqx.tree_at(lambda s: s.policy, scenario, FixedGuidance())
     r = scenario.shape.support_bound
     low = jnp.array([r, r])
     high = jnp.array([scenario.grid.lx - r, scenario.grid.ly - r])
@@ -89,13 +89,13 @@ def optimal_placement(
 
     start = jnp.asarray(scenario.positions, float)
     history, best = _descend(cost, start, iterations, learning_rate, constrain, lambda it: it)
-    return PlaneDesign(best, FixedVehicles(), jnp.min(history), history)
+    return PlaneDesign(best, FixedGuidance(), jnp.min(history), history)
 
 
-def planned_velocities(controls, scenario: PlaneScenario) -> PlannedVelocities:
+def planned_velocities(controls, scenario: PlaneScenario) -> OpenLoopGuidance:
     """Knot velocities `v_max u / sqrt(1 + |u|²)` of unconstrained controls `u`."""
     scale = jnp.sqrt(1.0 + jnp.sum(controls**2, axis=-1, keepdims=True))
-    return PlannedVelocities(scenario.vehicles.max_speed * controls / scale, scenario.t_final)
+    return OpenLoopGuidance(scenario.vehicles.max_speed * controls / scale, scenario.t_final)
 
 
 def optimal_path(

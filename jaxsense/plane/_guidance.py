@@ -5,20 +5,32 @@ vehicle (and, for Case 1, a held target point); `_vehicles` turns commands into 
 accelerations. `error_nodal` is the error field the estimator can compute: `e` without
 noise, the nominal error `ē = x̄ - x̂` with it (1D: (3.9)); Case 1 reads the measured output
 error `c_k e + d_k ν_k` (`PlaneModel.output_error`).
+
+The laws carry the line's names and field names (`FixedGuidance`, `SwitchingGuidance`,
+`LyapunovGuidance`, `OpenLoopGuidance`: docs/architecture.md, "One vocabulary"); they are
+classes of their own because the plane's numerics differ (vehicles with an autopilot, a
+disc support). The old plane spellings (`period=`, `gain=`, `velocities=` and the
+attributes of those names) still work and warn.
 """
 
 from __future__ import annotations
 
 import abc
+import functools
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, ArrayLike, Bool, Float
 
-from .._checks import check_scalar, float_leaf
+from .._checks import bool_leaf, check_scalar, float_leaf
+from ._deprecation import renamed_keyword, warn_renamed
 from ._grid import to_nodal
 from ._sensors import sensor_terms
+
+# The defaults of the renamed keywords, by identity (`renamed_keyword`).
+_SWITCH_PERIOD = 0.5
+_GAMMA = 10.0
 
 
 class AbstractPlanePolicy(eqx.Module):
@@ -30,29 +42,40 @@ class AbstractPlanePolicy(eqx.Module):
         period number `tick`."""
 
 
-class FixedVehicles(AbstractPlanePolicy):
+class FixedGuidance(AbstractPlanePolicy):
     """Vehicles hold their initial positions (the baseline)."""
 
     def command(self, model, tick, error_nodal, y):
         return jnp.zeros_like(y["pos"]), y["target"]
 
 
-class LargestError(AbstractPlanePolicy):
-    """Case 1 (3.5) for vehicles: every `period`, each vehicle's target becomes the point of
-    its support where the output error `|c e|` (with noise: as measured) is largest; in
-    between it steers there at `(target - p) / settle_time` (within the vehicle limits).
-    The period is rounded to a whole number of control periods (`PlaneScenario.control_period`)."""
+class SwitchingGuidance(AbstractPlanePolicy):
+    """Case 1 (3.5) for vehicles: every `switch_period`, each vehicle's target becomes the
+    point of its support where the output error `|c e|` (with noise: as measured) is
+    largest; in between it steers there at `(target - p) / settle_time` (within the vehicle
+    limits). The period is rounded to a whole number of control periods
+    (`PlaneScenario.control_period`). `period=` is the deprecated spelling of
+    `switch_period=`."""
 
-    period: Float[ArrayLike, ""]
+    switch_period: Float[ArrayLike, ""]
     settle_time: Float[ArrayLike, ""]
 
-    def __init__(self, period=0.5, settle_time=1.0):
-        self.period = float_leaf(period)
+    def __init__(self, switch_period=_SWITCH_PERIOD, settle_time=1.0, *, period=None):
+        switch_period = renamed_keyword(
+            "SwitchingGuidance", "period", "switch_period", period, switch_period, _SWITCH_PERIOD
+        )
+        self.switch_period = float_leaf(switch_period)
         self.settle_time = float_leaf(settle_time)
 
     def __check_init__(self):
-        check_scalar("period", self.period, positive=True)
+        check_scalar("switch_period", self.switch_period, positive=True)
         check_scalar("settle_time", self.settle_time, positive=True)
+
+    @property
+    def period(self):
+        """Deprecated: `switch_period`."""
+        warn_renamed("SwitchingGuidance.period", "SwitchingGuidance.switch_period")
+        return self.switch_period
 
     def command(self, model, tick, error_nodal, y):
         p = y["pos"]
@@ -67,41 +90,58 @@ class LargestError(AbstractPlanePolicy):
         rows = jnp.arange(m)
         candidate = jnp.stack([px[rows, best // n_q], py[rows, best % n_q]], axis=1)
         candidate = jnp.clip(candidate, model.low, model.high)
-        every = jnp.maximum(jnp.round(self.period / model.control_period), 1).astype(tick.dtype)
+        every = jnp.maximum(jnp.round(self.switch_period / model.control_period), 1).astype(
+            tick.dtype
+        )
         switch = tick % every == 0
         target = jnp.where(switch, candidate, y["target"])
         return (target - p) / self.settle_time, target
 
 
-class ErrorGradient(AbstractPlanePolicy):
+class LyapunovGuidance(AbstractPlanePolicy):
     """Case 2 (3.13), (3.16) in the plane: `v_cmd,k = -γ ∇_{s_k} F_k`,
     `F_k(s) = ∫ c(ξ - s)² ē² g` (g = 1), the 2D form of `-2γ <∂C_k/∂s ē, C_k ē>_g`.
-    `reverse=True` flips the sign (the 1D study's "reversed" law). The default `gain=10`
+    `reverse=True` flips the sign (the 1D study's "reversed" law). The default `gamma=10`
     is a scale, not a tuned value: on the default blob it asks for about twice `v_max`
-    at the start, so that the command saturates where the error is large.
+    at the start, so that the command saturates where the error is large. `gain=` is the
+    deprecated spelling of `gamma=`.
 
     `form` says how `∇_s F` is evaluated. `"by_parts"` (the default) moves the derivative
     onto the field, `∇_s F = ∫ c² ∇_ξ(ē²)` (exact in the continuum: `c²` vanishes on the
     support's edge): the command is then as smooth in `s` as `c²` is (C¹), so gradients of
     whole runs through it are accurate. `"direct"` differentiates the shape, `∫ ∇_s(c²) ē²`,
     by autodiff: the paper's reading, but `∇_s c²` is only C⁰ in `s`, and its kinks crossing
-    the Gauss points make run gradients ~1e-3 accurate (as in 1D with the Gauss rule, docs/reproduction.md §5). Both agree
-    as the mesh is refined.
+    the Gauss points make run gradients ~1e-3 accurate (as in 1D with the Gauss rule,
+    docs/reproduction.md §5). Both agree as the mesh is refined.
     """
 
-    gain: Float[ArrayLike, ""]
-    reverse: bool = eqx.field(static=True, default=False)
+    gamma: Float[ArrayLike, ""]
+    # A leaf, not static (as on the line): the law and its reverse run through one
+    # compiled program.
+    reverse: Bool[ArrayLike, ""]
     form: str = eqx.field(static=True, default="by_parts")
 
-    def __init__(self, gain=10.0, reverse: bool = False, form: str = "by_parts"):
-        self.gain = float_leaf(gain)
-        self.reverse = reverse
+    def __init__(self, gamma=_GAMMA, reverse=False, form: str = "by_parts", *, gain=None):
+        gamma = renamed_keyword("LyapunovGuidance", "gain", "gamma", gain, gamma, _GAMMA)
+        self.gamma = float_leaf(gamma)
+        self.reverse = functools.partial(bool_leaf, name="reverse")(reverse)
         self.form = form
 
     def __check_init__(self):
-        check_scalar("gain", self.gain, nonnegative=True)
+        try:
+            check_scalar("gamma", self.gamma, nonnegative=True)
+        except ValueError as err:
+            raise ValueError(
+                f"{err} (the sign of the law is chosen with reverse=True, not by gamma)"
+            ) from None
         if self.form not in ("by_parts", "direct"):
             raise ValueError(f"form={self.form!r} is invalid: choose 'by_parts' or 'direct'")
+
+    @property
+    def gain(self):
+        """Deprecated: `gamma`."""
+        warn_renamed("LyapunovGuidance.gain", "LyapunovGuidance.gamma")
+        return self.gamma
 
     def integrand_gradient(self, model, error_nodal, positions):
         """`∇_{s_k} F_k` for every sensor, `(m, 2)`."""
@@ -125,22 +165,39 @@ class ErrorGradient(AbstractPlanePolicy):
 
     def command(self, model, tick, error_nodal, y):
         gradient = self.integrand_gradient(model, error_nodal, y["pos"])
-        sign = 1.0 if self.reverse else -1.0
-        return sign * self.gain * gradient, y["target"]
+        command = -self.gamma * gradient  # negation is exact: both signs, bit for bit
+        return jnp.where(self.reverse, -command, command), y["target"]
 
 
-class PlannedVelocities(AbstractPlanePolicy):
+class OpenLoopGuidance(AbstractPlanePolicy):
     """An open-loop plan: each vehicle asks for the velocity interpolated linearly between
-    knots spread uniformly over `[0, t_final]` (`velocities[j, k]` is vehicle `k`'s at
-    knot `j`). The autopilot still applies the limits. `optimal_path` designs them."""
+    knots spread uniformly over `[0, t_final]` (`knot_velocities[j, k]` is vehicle `k`'s at
+    knot `j`: knots first, unlike the line's `[m, k]`). The autopilot still applies the
+    limits. `optimal_path` designs them. `velocities=` is the deprecated spelling of
+    `knot_velocities=`."""
 
-    velocities: Float[Array, "knots m 2"]
+    knot_velocities: Float[Array, "knots m 2"]
     t_final: float = eqx.field(static=True)
 
+    def __init__(self, knot_velocities=None, t_final=None, *, velocities=None):
+        knot_velocities = renamed_keyword(
+            "OpenLoopGuidance", "velocities", "knot_velocities", velocities, knot_velocities, None
+        )
+        if knot_velocities is None or t_final is None:
+            raise TypeError("OpenLoopGuidance() needs knot_velocities and t_final")
+        self.knot_velocities = knot_velocities
+        self.t_final = t_final
+
+    @property
+    def velocities(self):
+        """Deprecated: `knot_velocities`."""
+        warn_renamed("OpenLoopGuidance.velocities", "OpenLoopGuidance.knot_velocities")
+        return self.knot_velocities
+
     def command(self, model, tick, error_nodal, y):
-        knots = self.velocities.shape[0]
+        knots = self.knot_velocities.shape[0]
         where = tick * model.control_period / self.t_final * (knots - 1)
         left = jnp.clip(jnp.floor(where), 0, knots - 2).astype(jnp.int32)
         fraction = jnp.clip(where - left, 0.0, 1.0)
-        v = (1 - fraction) * self.velocities[left] + fraction * self.velocities[left + 1]
+        v = (1 - fraction) * self.knot_velocities[left] + fraction * self.knot_velocities[left + 1]
         return v, y["target"]

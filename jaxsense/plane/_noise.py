@@ -34,7 +34,8 @@ class PlaneNoise(eqx.Module):
     """Process noise `q` (length scale `ℓ`) and output noise `r`, white in time.
 
     `noise_shape` is the distributed outputs' `d(ξ; s)` (default: `RadialNoiseProfile` on
-    the sensors' radius, the 1D quartic profile made radial); averaged outputs ignore it.
+    the sensors' support half-width, the 1D quartic profile made radial); averaged outputs
+    ignore it.
     """
 
     process_intensity: Float[ArrayLike, ""] = eqx.field(default=1e-3, converter=float_leaf)

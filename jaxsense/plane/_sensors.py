@@ -2,7 +2,9 @@
 
 Sensor `k` at `s_k ∈ R²` sees the disc `|ξ - s_k| <= r` through the radial version of the
 paper's smoothed box, `c(ξ; s) = c₁(|ξ - s| / r)` (flat to `0.6 r`, the C¹ cubic ramp to
-zero at `r`), and its noise enters through the radial quartic `d`. The integrals
+zero at `r`), and its noise enters through the radial quartic `d`. The disc's radius `r` is
+the line's support half-width, and carries its name: `half_width` (`radius=` and `.radius`
+are its deprecated spellings). The integrals
 `∫ c² u φ_i`, `∫ c u` and the Case 2 integrand are evaluated by a composite Gauss rule on
 a fixed-size window of `W x W` elements that covers the support: O(m W²) work per
 evaluation instead of O(n m). Since `c²` is C¹ in `ξ - s` and vanishes with its slope at
@@ -23,7 +25,11 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
 from .._checks import check_noise_range, check_scalar, float_leaf, is_concrete
+from ._deprecation import renamed_keyword, warn_renamed
 from ._grid import Grid
+
+# The default support half-width (the disc's radius), by identity (`renamed_keyword`).
+_HALF_WIDTH = 0.1
 
 
 def _ramp(z):
@@ -33,60 +39,88 @@ def _ramp(z):
 
 
 class RadialSmoothedBox(eqx.Module):
-    """`c(ξ; s) = 1` for `|ξ - s| <= f r`, the cubic ramp to 0 at `|ξ - s| = r`."""
+    """`c(ξ; s) = 1` for `|ξ - s| <= f r`, the cubic ramp to 0 at `|ξ - s| = r`, with
+    `r = half_width`."""
 
-    radius: Float[ArrayLike, ""]
+    half_width: Float[ArrayLike, ""]
     flat_fraction: float = eqx.field(static=True, default=0.6)
-    # A static upper bound of `radius`: it sizes the windows (a traced radius, e.g. under
-    # vmap or grad, then still has a fixed window). Default: the radius at construction.
+    # A static upper bound of `half_width`: it sizes the windows (a traced half-width, e.g.
+    # under vmap or grad, then still has a fixed window). Default: the value at construction.
     support_bound: float = eqx.field(static=True, default=0.1)
 
-    def __init__(self, radius=0.1, flat_fraction: float = 0.6, support_bound=None):
-        self.radius = float_leaf(radius)
+    def __init__(
+        self,
+        half_width=_HALF_WIDTH,
+        flat_fraction: float = 0.6,
+        support_bound=None,
+        *,
+        radius=None,
+    ):
+        half_width = renamed_keyword(
+            "RadialSmoothedBox", "radius", "half_width", radius, half_width, _HALF_WIDTH
+        )
+        self.half_width = float_leaf(half_width)
         self.flat_fraction = flat_fraction
         if support_bound is None:
-            if not is_concrete(radius):
-                raise ValueError("support_bound is required when radius is traced")
-            support_bound = float(np.max(np.asarray(radius)))
+            if not is_concrete(half_width):
+                raise ValueError("support_bound is required when half_width is traced")
+            support_bound = float(np.max(np.asarray(half_width)))
         self.support_bound = float(support_bound)
 
     def __check_init__(self):
-        check_scalar("radius", self.radius, positive=True)
-        if is_concrete(self.radius) and float(np.max(self.radius)) > self.support_bound:
+        check_scalar("half_width", self.half_width, positive=True)
+        if is_concrete(self.half_width) and float(np.max(self.half_width)) > self.support_bound:
             raise ValueError(
-                f"radius={self.radius!r} is invalid: above support_bound={self.support_bound!r}"
+                f"half_width={self.half_width!r} is invalid: above "
+                f"support_bound={self.support_bound!r}"
             )
         if not 0.0 <= self.flat_fraction < 1.0:
             raise ValueError(
                 f"flat_fraction={self.flat_fraction!r} is invalid: need 0 <= value < 1"
             )
 
+    @property
+    def radius(self):
+        """Deprecated: `half_width`."""
+        warn_renamed("RadialSmoothedBox.radius", "RadialSmoothedBox.half_width")
+        return self.half_width
+
     def __call__(self, dx, dy):
         """Value at the offset `(dx, dy) = ξ - s` (broadcasting)."""
         # sqrt of a sum of squares has an infinite derivative at 0: the shape is flat there,
-        # so a safe radius (never 0) changes nothing but keeps gradients finite.
-        rho = jnp.sqrt(jnp.maximum(dx**2 + dy**2, 1e-300)) / self.radius
+        # so a safe distance (never 0) changes nothing but keeps gradients finite.
+        rho = jnp.sqrt(jnp.maximum(dx**2 + dy**2, 1e-300)) / self.half_width
         return _ramp((rho - self.flat_fraction) / (1.0 - self.flat_fraction))
 
 
 class RadialNoiseProfile(eqx.Module):
-    """`d = σ_min + (σ_max - σ_min)(2ρ² - ρ⁴)`, `ρ = min(|ξ - s| / r, 1)` (1D: docs/reproduction.md §2)."""
+    """`d = σ_min + (σ_max - σ_min)(2ρ² - ρ⁴)`, `ρ = min(|ξ - s| / r, 1)`, `r = half_width`
+    (1D: docs/reproduction.md §2)."""
 
-    radius: Float[ArrayLike, ""]
+    half_width: Float[ArrayLike, ""]
     sigma_min: Float[ArrayLike, ""]
     sigma_max: Float[ArrayLike, ""]
 
-    def __init__(self, radius=0.1, sigma_min=0.1, sigma_max=1.0):
-        self.radius = float_leaf(radius)
+    def __init__(self, half_width=_HALF_WIDTH, sigma_min=0.1, sigma_max=1.0, *, radius=None):
+        half_width = renamed_keyword(
+            "RadialNoiseProfile", "radius", "half_width", radius, half_width, _HALF_WIDTH
+        )
+        self.half_width = float_leaf(half_width)
         self.sigma_min = float_leaf(sigma_min)
         self.sigma_max = float_leaf(sigma_max)
 
     def __check_init__(self):
-        check_scalar("radius", self.radius, positive=True)
+        check_scalar("half_width", self.half_width, positive=True)
         check_noise_range(self.sigma_min, self.sigma_max)
 
+    @property
+    def radius(self):
+        """Deprecated: `half_width`."""
+        warn_renamed("RadialNoiseProfile.radius", "RadialNoiseProfile.half_width")
+        return self.half_width
+
     def __call__(self, dx, dy):
-        rho2 = jnp.minimum((dx**2 + dy**2) / self.radius**2, 1.0)
+        rho2 = jnp.minimum((dx**2 + dy**2) / self.half_width**2, 1.0)
         return self.sigma_min + (self.sigma_max - self.sigma_min) * (2.0 * rho2 - rho2**2)
 
 
@@ -210,9 +244,10 @@ class Windows(eqx.Module):
         return padded[1:-1, 1:-1]
 
 
-def windows(grid: Grid, radius: float, positions: Float[Array, "m 2"]) -> Windows:
-    """The blocks covering each support of radius at most `radius` (a static float)."""
-    r = float(radius)
+def windows(grid: Grid, half_width: float, positions: Float[Array, "m 2"]) -> Windows:
+    """The blocks covering each support of half-width (radius) at most `half_width` (a
+    static float)."""
+    r = float(half_width)
     size = tuple(
         min(math.ceil(2.0 * r / h - 1e-9) + 1, n)
         for h, n in zip(grid.spacing, (grid.nx, grid.ny), strict=True)
@@ -248,19 +283,20 @@ def sensor_terms(grid: Grid, shape: RadialSmoothedBox, positions) -> SensorTerms
     return SensorTerms(win, shape(dx, dy), wx[None, :, None] * wy[None, None, :], (px, py))
 
 
-def check_positions(grid: Grid, radius, positions, name: str = "positions") -> np.ndarray:
-    """Concrete `(m, 2)` positions whose supports lie inside the rectangle."""
+def check_positions(grid: Grid, half_width, positions, name: str = "positions") -> np.ndarray:
+    """Concrete `(m, 2)` positions whose supports (discs of radius `half_width`) lie inside
+    the rectangle."""
     p = np.asarray(positions, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 1:
         raise ValueError(f"{name} has shape {p.shape}: need (m, 2) with m >= 1 sensors")
-    r = float(np.max(np.asarray(radius)))
+    r = float(np.max(np.asarray(half_width)))
     lo, hi = np.array([r, r]), np.array([grid.lx - r, grid.ly - r])
     if not np.all(np.isfinite(p)) or np.any(p < lo - 1e-12) or np.any(p > hi + 1e-12):
         raise ValueError(
-            f"{name}={p.tolist()!r} is invalid: every support (radius {r:g}) must lie inside "
+            f"{name}={p.tolist()!r} is invalid: every support (half-width {r:g}) must lie inside "
             f"the rectangle, i.e. each position in [{r:g}, {grid.lx - r:g}] x "
             f"[{r:g}, {grid.ly - r:g}]"
         )
     if hi[0] < lo[0] or hi[1] < lo[1]:
-        raise ValueError(f"radius={r!r} is invalid: a support does not fit in the rectangle")
+        raise ValueError(f"half_width={r!r} is invalid: a support does not fit in the rectangle")
     return p

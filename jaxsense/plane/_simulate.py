@@ -35,7 +35,7 @@ from .._integrators import DiagonalExponentialRK, DiagonalLinearTerm
 from ..results import Result, result_code
 from ._filtering import PlaneFilter, block_outputs, modal_advection
 from ._grid import ConstantWind, Grid, Kronecker, Swirl, to_modal, to_nodal, wind_speed_bound
-from ._guidance import AbstractPlanePolicy, FixedVehicles, LargestError
+from ._guidance import AbstractPlanePolicy, FixedGuidance, SwitchingGuidance
 from ._noise import PlaneNoise, process_increment, report_noise
 from ._sensors import RadialNoiseProfile, RadialSmoothedBox, check_positions, sensor_terms
 from ._vehicles import Vehicles, acceleration, braking_cap, check_separation, project
@@ -141,12 +141,12 @@ class PlaneScenario(eqx.Module):
         self.process = PlaneProcess() if process is None else process
         self.shape = RadialSmoothedBox() if shape is None else shape
         self.vehicles = Vehicles() if vehicles is None else vehicles
-        self.policy = FixedVehicles() if policy is None else policy
+        self.policy = FixedGuidance() if policy is None else policy
         if filter is not None and not isinstance(filter, PlaneFilter):
             raise TypeError(f"filter={filter!r} is invalid: need None or a PlaneFilter")
-        if filter is not None and isinstance(self.policy, LargestError):
+        if filter is not None and isinstance(self.policy, SwitchingGuidance):
             raise ValueError(
-                "policy=LargestError (Case 1) is invalid with a filter: it steers to the "
+                "policy=SwitchingGuidance (Case 1) is invalid with a filter: it steers to the "
                 "largest distributed output error, which averaged outputs do not measure"
             )
         self.filter = filter
@@ -156,7 +156,7 @@ class PlaneScenario(eqx.Module):
         if isinstance(positions, jax.core.Tracer):  # validated where it was concrete
             self.positions = positions
         else:
-            p = check_positions(self.grid, self.shape.radius, positions)
+            p = check_positions(self.grid, self.shape.half_width, positions)
             check_separation(p, self.vehicles)
             self.positions = np.asarray(p)
         if not (isinstance(t_final, int | float) and math.isfinite(t_final) and t_final > 0):
@@ -397,7 +397,7 @@ def initial_state(scenario: PlaneScenario, with_field: bool = True) -> dict:
 
 def model(scenario: PlaneScenario, key=None) -> PlaneModel:
     grid = scenario.grid
-    r = scenario.shape.radius
+    r = scenario.shape.half_width
     _, dt = scenario.steps()
     noise = scenario.noise
     noise_parts = {}
@@ -408,7 +408,7 @@ def model(scenario: PlaneScenario, key=None) -> PlaneModel:
             key=key,
             process_scale=noise.step_scale(grid, rates, dt),
             report_scale=jnp.sqrt(noise.measurement_intensity / scenario.control_period),
-            noise_shape=RadialNoiseProfile(scenario.shape.radius) if shape is None else shape,
+            noise_shape=RadialNoiseProfile(scenario.shape.half_width) if shape is None else shape,
         )
     return PlaneModel(
         grid=grid,
