@@ -50,9 +50,9 @@ from jaxsense.plane._grid import wind_speed_bound  # noqa: E402
 RESULTS = Path(__file__).parent / "results"
 START = ((0.35, 0.35), (0.35, 0.65), (0.65, 0.35), (0.65, 0.65))
 POLICIES = {
-    "fixed": plane.FixedVehicles(),
-    "case1": plane.LargestError(),
-    "case2-reversed": plane.ErrorGradient(reverse=True),
+    "fixed": plane.FixedGuidance(),
+    "case1": plane.SwitchingGuidance(),
+    "case2-reversed": plane.LyapunovGuidance(reverse=True),
 }
 REPEATS = 5
 
