@@ -116,7 +116,7 @@ _HOMES = {
         "EnsembleStatistics",
         "run_ensemble",
     ),
-    "results": ("Result",),
+    "results": ("AbstractRun", "Result"),
     # JAX-free: `jaxsense.configure_xla()` runs before JAX starts its backend.
     "_xla_flags": ("configure_xla",),
 }

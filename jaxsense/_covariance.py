@@ -32,10 +32,10 @@ from ._observer import Observer
 from ._observers import AveragedOutputs
 from ._problem import Noise, Scenario, SolverSettings
 from ._sensors import noise_input_vectors, project_observer_gain
-from .results import result_code
+from .results import AbstractRun, result_code
 
 
-class ExpectedError(eqx.Module):
+class ExpectedError(AbstractRun):
     """The expected error of one scenario at `num_saves` uniform times from 0 to `t_final`.
 
     `expected_squared_errors[j] = tr(M P(t_j)) = E||e(t_j)||^2`;
@@ -51,8 +51,9 @@ class ExpectedError(eqx.Module):
     result: Int[Array, ""]
 
     @property
-    def succeeded(self) -> Array:
-        return self.result == 0
+    def error_norms(self) -> Float[Array, " k"]:
+        """The root-mean-square error norms `sqrt(E||e(t_j)||^2)` at the saves."""
+        return jnp.sqrt(jnp.maximum(self.expected_squared_errors, 0.0))
 
 
 def initial_error(scenario: Scenario) -> Float[Array, " n"]:

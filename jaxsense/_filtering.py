@@ -62,7 +62,7 @@ from ._problem import FIXED_STEP_LIMIT, Scenario, SolverSettings
 from ._receding import _model, plan_with, planned_scenario
 from ._sensors import AbstractShape, _active, on_support, shapes_at_quadrature
 from ._steps import grid_steps
-from .results import Result, result_code
+from .results import AbstractRun, Result, result_code
 
 # (the gain is part of the observer model, `_observers`; kept importable from here)
 
@@ -87,7 +87,7 @@ def output_matrix(
     return on_support(integrand, mesh, (shape,), positions, weight)
 
 
-class FilterError(eqx.Module):
+class FilterError(AbstractRun):
     """The expected error of one filter at `num_saves` uniform times from 0 to `t_final`.
 
     `expected_squared_errors[j] = tr(M P(t_j)) = E||e(t_j)||^2` for the chosen gain;
@@ -105,8 +105,9 @@ class FilterError(eqx.Module):
     result: Int[Array, ""]
 
     @property
-    def succeeded(self) -> Array:
-        return self.result == 0
+    def error_norms(self) -> Float[Array, " k"]:
+        """The root-mean-square error norms `sqrt(E||e(t_j)||^2)` at the saves."""
+        return jnp.sqrt(jnp.maximum(self.expected_squared_errors, 0.0))
 
 
 class _FilterModel(eqx.Module):
@@ -359,7 +360,7 @@ def _fixed_filter_error(model: _FilterModel, scenario: Scenario, second, ts) -> 
 _filter_error_jit = eqx.filter_jit(_filter_error)
 
 
-class FilterRun(eqx.Module):
+class FilterRun(AbstractRun):
     """One sample path of a filter's error (`errors`: Galerkin coefficients of `x - xhat`)."""
 
     times: Float[Array, " k"]
@@ -369,10 +370,6 @@ class FilterRun(eqx.Module):
     integrated_squared_error: Float[Array, ""]
     num_steps: Int[Array, ""]
     result: Int[Array, ""]
-
-    @property
-    def succeeded(self) -> Array:
-        return self.result == 0
 
 
 class _PathRest(eqx.Module):

@@ -40,10 +40,10 @@ from ._program import Program
 from ._receding import planned_scenario
 from ._shark import UnrolledShARK
 from ._steps import concrete_float, fixed_steps, grid_steps
-from .results import Result, result_code
+from .results import AbstractRun, Result, result_code
 
 
-class Trajectory(eqx.Module):
+class Trajectory(AbstractRun):
     """A finished simulation, sampled at `num_saves` uniform times from 0 to `t_final`.
 
     `sensor_positions[j]` is right-continuous at Case 1 switching instants (the position
@@ -69,10 +69,6 @@ class Trajectory(eqx.Module):
     def errors(self) -> Float[Array, "k n"]:
         """Galerkin coefficients of `e = x - xhat` at the save times."""
         return self.states - self.estimates
-
-    @property
-    def succeeded(self) -> Array:
-        return self.result == 0
 
 
 NONFINITE = int(Result.NONFINITE_STATE)  # Trajectory.result when the state became non-finite

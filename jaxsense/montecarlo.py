@@ -38,6 +38,7 @@ from ._observers import AveragedOutputs
 from ._problem import Scenario
 from ._program import Program
 from ._simulate import simulate
+from .results import AbstractRun
 
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 # The statistics of EnsembleStatistics over time, and its scalar ones.
@@ -52,7 +53,7 @@ PROFILE_FIELDS = (
 SCALAR_FIELDS = ("integrated_squared_error_mean", "integrated_squared_error_std")
 
 
-class Ensemble(eqx.Module):
+class Ensemble(AbstractRun):
     """Per-run outputs of an ensemble (only what the statistics need)."""
 
     times: Float[Array, " k"]

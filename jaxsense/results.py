@@ -1,4 +1,5 @@
-"""`Result`: the outcome code of a solve, as reported in `Trajectory.result` and in JSON.
+"""`Result`: the outcome code of a solve, as reported in `Trajectory.result` and in JSON;
+`AbstractRun`: what every result of a run, an ensemble or a covariance solve has.
 
 The integers are a contract with users' scripts and saved results; they equal diffrax
 0.7's codes for the outcomes diffrax reports, plus `NONFINITE_STATE` (-1), set by
@@ -7,13 +8,16 @@ from diffrax's public comparisons (`result == diffrax.RESULTS.<name>`), never fr
 private representation.
 """
 
-from __future__ import annotations
 
+# (No `from __future__ import annotations`: equinox reads AbstractVar annotations as
+# objects, not strings.)
 import enum
 
 import diffrax
+import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Int
+from equinox import AbstractVar
+from jaxtyping import Array, Float, Int
 
 
 class Result(enum.IntEnum):
@@ -70,3 +74,25 @@ def result_code(result: diffrax.RESULTS) -> Int[Array, ""]:
         if item is not None:
             code = jnp.where(result == item, int(value), code)
     return code
+
+
+class AbstractRun(eqx.Module):
+    """The common face of every result, on the line and in the plane: a run
+    (`Trajectory`, `FilterRun`, `plane.PlaneTrajectory`), an ensemble (`Ensemble`, with a
+    leading axis of runs) and a second-moment solve (`ExpectedError`, `FilterError`, whose
+    `error_norms` are the root-mean-square errors `sqrt(E||e||^2)`).
+
+    `times` are the save times, `error_norms` `||e(t)||_L2` at them, `sensor_positions` the
+    sensors' centres there, `result` the `Result` code (per run for an ensemble), and
+    `succeeded` says whether the solve(s) succeeded.
+    """
+
+    times: AbstractVar[Float[Array, " k"]]
+    error_norms: AbstractVar[Float[Array, "... k"]]
+    sensor_positions: AbstractVar[Float[Array, "... k m"]]
+    result: AbstractVar[Int[Array, "..."]]
+
+    @property
+    def succeeded(self) -> Array:
+        """`result == SUCCESSFUL` (elementwise for an ensemble)."""
+        return self.result == int(Result.SUCCESSFUL)

@@ -123,3 +123,29 @@ def test_a_sweep_reads_the_batch_observer():
     np.testing.assert_array_equal(runs.error_norms, older.error_norms)
     with pytest.raises(ValueError, match="gain and prior are given twice"):
         sweep.run(batch, gain=js.KALMAN)
+
+
+def test_every_result_is_an_abstract_run():
+    # One face for every result: times, error norms, sensor positions, result, succeeded.
+    import jaxsense.plane as plane
+
+    quiet = eqx.tree_at(lambda s: s.noise, BASE, None)
+    results = [
+        js.simulate(quiet),
+        js.expected_error(quiet),
+        js.simulate(observed(), jax.random.key(0)),
+        js.expected_error(observed()),
+        montecarlo.run_ensemble(BASE, runs=2, chunk_size=2, workers=1),
+        plane.simulate(plane.PlaneScenario(plane.Grid(8, 8), t_final=0.5, num_saves=3)),
+    ]
+    for run in results:
+        assert isinstance(run, js.AbstractRun), type(run).__name__
+        assert run.error_norms.shape[-1] == run.times.shape[0]
+        assert run.times.shape[0] in run.sensor_positions.shape
+        assert np.all(run.succeeded)
+    expected = results[1]
+    np.testing.assert_array_equal(
+        expected.error_norms, np.sqrt(np.maximum(expected.expected_squared_errors, 0))
+    )
+    # noise-free, with no initial covariance the expected error is the realised one
+    np.testing.assert_allclose(expected.error_norms, results[0].error_norms, rtol=1e-6)

@@ -32,7 +32,7 @@ from jaxtyping import Array, ArrayLike, Float, Int
 
 from .._checks import check_memory, check_scalar, float_leaf, require_float64
 from .._integrators import DiagonalExponentialRK, DiagonalLinearTerm
-from ..results import Result, result_code
+from ..results import AbstractRun, Result, result_code
 from ._filtering import PlaneFilter, block_outputs, modal_advection
 from ._grid import ConstantWind, Grid, Kronecker, Swirl, to_modal, to_nodal, wind_speed_bound
 from ._guidance import AbstractPlanePolicy, FixedGuidance, SwitchingGuidance
@@ -346,7 +346,7 @@ class PlaneStepper(diffrax.AbstractSolver):
         return self.inner.func(terms, t0, y0, args)
 
 
-class PlaneTrajectory(eqx.Module):
+class PlaneTrajectory(AbstractRun):
     """A finished planar run, sampled at `num_saves` uniform times.
 
     `error_norms[j] = ‖e(t_j)‖_L2`; `states` and `errors` are nodal fields at the interior
