@@ -174,6 +174,7 @@ class _MomentRest(eqx.Module):
 
 
 def _check(scenario: Scenario, gain: Gain, prior) -> None:
+    scenario.check_memory()
     if not isinstance(gain, Gain):
         raise ValueError(f"gain={gain!r} is invalid: need a jaxsense.Gain")
     n = scenario.mesh.n_unknowns

@@ -407,6 +407,13 @@ class Scenario(eqx.Module):
                     f"noise.sample_window={self.noise.sample_window!r} is invalid: it may not "
                     f"exceed switch_period={period!r}"
                 )
+
+    def check_memory(self) -> None:
+        """Raise `ValueError` (naming the sizes and the estimate) when one run would not fit
+        in this machine's memory. Called by the entry points that run the scenario
+        (`simulate`, `expected_error`, the filters, the planners, the designs, the studies'
+        checks) before any compute; building a scenario allocates nothing, so a constructor
+        need not refuse it."""
         check_memory(
             f"this scenario (n_elements={self.mesh.n_elements}, num_saves={self.num_saves}"
             f"{_intervals_text(self)})",

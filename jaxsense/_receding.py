@@ -43,6 +43,7 @@ def plan(
     prediction model's mesh) is added to the known initial error's `ebar_0 ebar_0^T`
     (see `covariance.initial_second_moment`).
     """
+    scenario.check_memory()
     return _plan_jit(second_moment_view(scenario), initial_covariance)
 
 

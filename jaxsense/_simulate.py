@@ -182,6 +182,7 @@ def simulate(
     (`simulate_filter` with its gain and prior; an honest prior draws the true initial
     error from `key`), and the result a `FilterRun`.
     """
+    scenario.check_memory()
     if isinstance(scenario.observer, AveragedOutputs):
         return simulate_observed(scenario, key, brownian)
     return _integrate_jit(
@@ -200,6 +201,7 @@ def simulate_static(
 
 def _simulate_eager(scenario, key=None, *, brownian=None, throw=True) -> Trajectory:
     """`simulate` without `jit` (debugging, and the jit-equivalence test)."""
+    scenario.check_memory()
     return _integrate(
         scenario, key, brownian, throw, _interval_count(scenario), fixed_steps(scenario)
     )
@@ -207,6 +209,7 @@ def _simulate_eager(scenario, key=None, *, brownian=None, throw=True) -> Traject
 
 def _lower_simulate(scenario, key=None, *, brownian=None, throw=True):
     """`simulate.lower`: its program for these arguments (`_program.Program.lower`)."""
+    scenario.check_memory()
     if isinstance(scenario.observer, AveragedOutputs):
         return lower_simulate_observed(scenario, key, brownian)
     return _integrate_jit.lower(
@@ -420,6 +423,7 @@ def expected_error(
     With `scenario.observer` an `AveragedOutputs`, it is that filter's expected error
     (`filter_error` with its gain and prior, a `FilterError`).
     """
+    scenario.check_memory()
     if isinstance(scenario.observer, AveragedOutputs):
         return expected_error_observed(scenario, initial_covariance, throw)
     check_predictable(scenario)

@@ -160,7 +160,7 @@ def design_model(scenario: Scenario) -> Scenario:
 
 def _with_policy(scenario: Scenario, policy: AbstractGuidance) -> Scenario:
     # Built again, not `eqx.tree_at`: the scenario's own checks (a noisy Case 1's sample
-    # window within its period, the memory of its intervals) see the new policy.
+    # window within its period) see the new policy.
     values = {name: getattr(scenario, name) for name in scenario.__dataclass_fields__}
     return Scenario(**{**values, "policy": policy})
 
@@ -182,7 +182,7 @@ def check_laws(
         for limited, with_noise in limits:
             base = make_scenario(list(positions), "fixed", limited, noisy=with_noise)
             for law in paper_laws(limited, TUNED_GAINS[0]).values():
-                _with_policy(base, law)
+                _with_policy(base, law).check_memory()
 
 
 def paper_scenarios(

@@ -168,6 +168,7 @@ def optimal_placement(
     projection onto `[dxi, l - dxi]`. The best iterate of each start is kept. `gain` and
     `prior` go with `objective="filter"` (see `objective_function`).
     """
+    scenario.check_memory()
     cost = _placement_cost(scenario, objective, model_elements, gain, prior)
     _check_iterations(iterations, learning_rate)
     starts = jnp.atleast_2d(jnp.asarray(starts, float))
@@ -322,6 +323,7 @@ def optimal_path(
     positions. The gradient runs through the whole diffrax solve. The best iterate wins.
     `gain` and `prior` go with `objective="filter"` (see `objective_function`).
     """
+    scenario.check_memory()
     cost = _path_cost(scenario, max_speed, knots, objective, model_elements, gain, prior)
     _check_iterations(iterations, learning_rate)
     t_final = scenario.t_final

@@ -117,9 +117,10 @@ def check_config(
     compute. With `runs`, the Monte Carlo ensembles of the noisy scenarios are checked too."""
     for positions in layouts:
         for policy in policies:
-            make_scenario(positions, policy, config)
+            make_scenario(positions, policy, config).check_memory()
             if noisy:
                 scenario = make_scenario(positions, policy, config, noisy=True)
+                scenario.check_memory()
                 if runs is not None:
                     check_ensemble(scenario, runs)
 

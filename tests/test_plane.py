@@ -333,7 +333,8 @@ def test_vmap_and_batched_gradients_match_member_by_member():
         (lambda: PlaneScenario(dt=0.0), r"dt=0.0 is invalid"),
         (lambda: RadialSmoothedBox(-0.1), r"half_width=.* is invalid"),
         (lambda: SwitchingGuidance(switch_period=0.0), r"switch_period=.* is invalid"),
-        (lambda: PlaneScenario(Grid(4096, 4096), num_saves=5000), r"GiB"),
+        # building allocates nothing; running it is refused before any compute
+        (lambda: simulate_plane(PlaneScenario(Grid(4096, 4096), num_saves=5000)), r"GiB"),
     ],
 )
 def test_bad_input_is_refused_with_a_clear_message(build, match):

@@ -75,6 +75,7 @@ def optimal_placement(
 ) -> PlaneDesign:
     """The best placement of fixed vehicles from `scenario.positions` (projected Adam;
     `learning_rate` in units of length, cosine-decayed)."""
+    scenario.check_memory()
     _check_iterations(iterations, learning_rate)
     fixed = eqx.tree_at(lambda s: s.policy, scenario, FixedGuidance())
     r = scenario.shape.support_bound
@@ -108,6 +109,7 @@ def optimal_path(
 ) -> PlaneDesign:
     """The best open-loop velocity plan from the scenario's positions (Adam on `u`,
     starting at rest: the fixed vehicles' objective is the history's first entry)."""
+    scenario.check_memory()
     _check_iterations(iterations, learning_rate)
     check_scalar("mobility_cost", mobility_cost, nonnegative=True)
     if not isinstance(knots, int) or knots < 2:
@@ -154,6 +156,7 @@ def receding_horizon(
     `horizon` a whole number of update periods. `history[k]` is the whole run's objective
     after update `k` (`0`: at rest); `objective` is the final plan's.
     """
+    scenario.check_memory()
     _check_iterations(iterations, learning_rate)
     check_scalar("mobility_cost", mobility_cost, nonnegative=True)
     t_final = scenario.t_final

@@ -53,6 +53,7 @@ def run_ensemble(
     if scenario.noise is None:
         raise ValueError("scenario.noise is None: a Monte Carlo ensemble needs a PlaneNoise")
     check_counts(runs, chunk_size)
+    scenario.check_memory()
     size = min(chunk_size, runs)
     grid = scenario.grid
     # A run's stages hold a few dozen fields; the result keeps every run's norms and paths.

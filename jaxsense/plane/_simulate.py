@@ -178,14 +178,18 @@ class PlaneScenario(eqx.Module):
         per_period = max(1, math.ceil(control / dt - 1e-9))
         self.t_final, self.num_saves = float(t_final), num_saves
         self.control_period, self.dt = control, control / per_period
+
+    def check_memory(self) -> None:
+        """Raise `ValueError` when one run would not fit in this machine's memory (called by
+        `simulate`, the ensembles and the designs before any compute)."""
         # Fields of the grid's size per stage, the saved fields and, for the Kalman gain,
         # a few covariances of the kept modes dominate memory.
         kept = 0
-        if filter is not None and filter.gain == "kalman":
-            kept = math.prod(filter.block(self.grid))
+        if self.filter is not None and self.filter.gain == "kalman":
+            kept = math.prod(self.filter.block(self.grid))
         check_memory(
             f"a {self.grid.nx} x {self.grid.ny} planar run",
-            8 * (self.grid.n_unknowns * (2 * num_saves + 40) + 12 * kept**2),
+            8 * (self.grid.n_unknowns * (2 * self.num_saves + 40) + 12 * kept**2),
             "use a coarser grid, fewer saves or fewer Kalman modes",
         )
 
@@ -531,4 +535,5 @@ def simulate(scenario: PlaneScenario, *, save_fields: bool = False, key=None) ->
             )
         if not jax.dtypes.issubdtype(getattr(key, "dtype", None), jax.dtypes.prng_key):
             raise TypeError(f"key={key!r} is invalid: need a typed key, jax.random.key(seed)")
+    scenario.check_memory()
     return _simulate(scenario, save_fields, key)
