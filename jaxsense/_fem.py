@@ -127,7 +127,7 @@ class Tridiagonal(eqx.Module):
         return Tridiagonal(scale * self.lower, scale * self.diagonal, scale * self.upper)
 
 
-def _assemble(local: Float[Array, "n_elements 2 2"]) -> Tridiagonal:
+def assemble_tridiagonal(local: Float[Array, "n_elements 2 2"]) -> Tridiagonal:
     """Sum element matrices into the interior-node bands (boundary rows dropped)."""
     diagonal = local[:-1, 1, 1] + local[1:, 0, 0]
     upper = jnp.concatenate([local[1:-1, 0, 1], jnp.zeros(1, local.dtype)])
@@ -147,7 +147,7 @@ def assemble_weighted_mass(
     values, _ = mesh.local_basis()
     kw = weights * jnp.asarray(coefficient, dtype=weights.dtype)
     local = jnp.einsum("eq,qa,qb->eab", kw, values, values)
-    return _assemble(local)
+    return assemble_tridiagonal(local)
 
 
 def assemble_mass(mesh: Mesh) -> Tridiagonal:
@@ -161,7 +161,7 @@ def assemble_stiffness(mesh: Mesh) -> Tridiagonal:
     _, slopes = mesh.local_basis()
     length = jnp.sum(weights, axis=1)
     local = length[:, None, None] * slopes[None, :, None] * slopes[None, None, :]
-    return _assemble(local)
+    return assemble_tridiagonal(local)
 
 
 def assemble_advection(mesh: Mesh) -> Tridiagonal:
@@ -175,7 +175,7 @@ def assemble_advection(mesh: Mesh) -> Tridiagonal:
     values, slopes = mesh.local_basis()
     # local[e, a, b] = ∫_e phi_b' phi_a
     local = jnp.einsum("eq,qa,b->eab", weights, values, slopes)
-    return _assemble(local)
+    return assemble_tridiagonal(local)
 
 
 def interpolate(mesh: Mesh, function) -> Float[Array, " n_unknowns"]:

@@ -59,8 +59,8 @@ from ._integrators import DiagonalExponentialRK, DiagonalLinearTerm, phi_scalars
 from ._observer import Observer
 from ._observers import GAINS, KALMAN, AveragedOutputs, Gain  # noqa: F401
 from ._problem import FIXED_STEP_LIMIT, Scenario, SolverSettings
-from ._receding import _model, plan_with, planned_scenario
-from ._sensors import AbstractShape, _active, on_support, shapes_at_quadrature
+from ._receding import plan_with, planned_scenario, prediction_model
+from ._sensors import AbstractShape, active_weights, on_support, shapes_at_quadrature
 from ._steps import grid_steps
 from .results import AbstractRun, Result, result_code
 
@@ -75,7 +75,7 @@ def output_matrix(
 ) -> Float[Array, "m n_unknowns"]:
     """`C(s)_ki = ∫ c(xi; s_k) phi_i dxi`: sensor `k`'s averaged output of the Galerkin field
     (zero rows for inactive slots). Exact and smooth in `s` with `sensor_rule="exact"`."""
-    weight = _active(positions, active)
+    weight = active_weights(positions, active)
     if mesh.sensor_rule == "gauss":
         c = shapes_at_quadrature(mesh, shape, positions)
         return weight[:, None] * jax.vmap(lambda f: load_vector(mesh, f))(c)
@@ -173,7 +173,7 @@ class _MomentRest(eqx.Module):
         }
 
 
-def _check(scenario: Scenario, gain: Gain, prior) -> None:
+def check_filter(scenario: Scenario, gain: Gain, prior) -> None:
     scenario.check_memory()
     if not isinstance(gain, Gain):
         raise ValueError(f"gain={gain!r} is invalid: need a jaxsense.Gain")
@@ -225,14 +225,14 @@ def plan_filter(scenario: Scenario, gain: Gain = KALMAN, prior=None) -> OpenLoop
     `P = Pi`). Like `jaxsense.plan` for `C*`, the plan reads only the information state,
     which no measurement changes. `prior` is `Sigma_0` on the prediction model's mesh
     (`policy.model_elements`), or a function of that mesh."""
-    model = _model(scenario)
+    model = prediction_model(scenario)
     prior = prior(model.mesh) if callable(prior) else prior
-    _check(model, gain, prior)
+    check_filter(model, gain, prior)
     return _plan_filter_jit(scenario, gain, prior)
 
 
 def _plan_filter(scenario, gain, prior) -> OpenLoopGuidance:
-    model = _model(scenario)
+    model = prediction_model(scenario)
     fixed = _FilterModel(eqx.tree_at(lambda s: s.policy, model, FixedGuidance()), gain)
     mass = fixed.observer.mass
     n = model.mesh.n_unknowns
@@ -258,15 +258,20 @@ def _plan_filter(scenario, gain, prior) -> OpenLoopGuidance:
 _plan_filter_jit = eqx.filter_jit(_plan_filter)
 
 
-def _planned_for(scenario: Scenario, gain: Gain, prior) -> Scenario:
+def planned_for_filter(scenario: Scenario, gain: Gain, prior) -> Scenario:
     # The receding horizon plans for this filter, not for the paper's observer.
     if isinstance(scenario.policy, RecedingHorizonGuidance):
-        path = _plan_filter(scenario, gain, prior)  # validated by the caller's _check
+        path = _plan_filter(scenario, gain, prior)  # validated by the caller's check_filter
         return eqx.tree_at(lambda s: s.policy, scenario, path)
     return planned_scenario(scenario)
 
 
-def _steps(scenario: Scenario) -> int:
+def _run_steps(scenario: Scenario, key) -> int:
+    # A noise-free run steps on the covariance's grid; a noisy one at the noise's step.
+    return filter_steps(scenario) if key is None else scenario.steps
+
+
+def filter_steps(scenario: Scenario) -> int:
     # The grid of the default fixed-step solve, with the scenario's step `dt`.
     settings = SolverSettings("etdrk4", dt=scenario.solver.dt)
     return grid_steps(eqx.tree_at(lambda s: s.solver, scenario, settings))
@@ -287,13 +292,13 @@ def filter_error(
     receding horizon), else `P` would not be exact. Differentiable (`jax.grad` through the
     fixed-step solve) and `vmap`-able like `expected_error`.
     """
-    _check(scenario, gain, prior)
+    check_filter(scenario, gain, prior)
     check_predictable(scenario)
-    return _filter_error_jit(scenario, gain, prior, throw, _steps(scenario))
+    return _filter_error_jit(scenario, gain, prior, throw, filter_steps(scenario))
 
 
-def _filter_error(scenario, gain, prior, throw, steps) -> FilterError:
-    scenario = _planned_for(scenario, gain, prior)
+def integrate_filter_error(scenario, gain, prior, throw, steps) -> FilterError:
+    scenario = planned_for_filter(scenario, gain, prior)
     model = _FilterModel(scenario, gain)
     n = scenario.mesh.n_unknowns
     dtype = scenario.sensors.positions.dtype
@@ -334,7 +339,7 @@ def _filter_error(scenario, gain, prior, throw, steps) -> FilterError:
 
 
 def _fixed_filter_error(model: _FilterModel, scenario: Scenario, second, ts) -> FilterError:
-    """`_filter_error` for a gain that is not the Kalman gain and sensors that do not move:
+    """`integrate_filter_error` for a gain that is not the Kalman gain and sensors that do not move:
     `P~' = F P~ + P~ F^T + S~` with `F = Lambda + B - K~ C~`, `S~ = q G~ G~^T + r K~ K~^T`
     constant, solved exactly (`time_invariant_saves`)."""
     positions = model.observer.admissible(scenario.sensors.positions)
@@ -358,7 +363,7 @@ def _fixed_filter_error(model: _FilterModel, scenario: Scenario, second, ts) -> 
     )
 
 
-_filter_error_jit = eqx.filter_jit(_filter_error)
+_filter_error_jit = eqx.filter_jit(integrate_filter_error)
 
 
 class FilterRun(AbstractRun):
@@ -471,18 +476,18 @@ def simulate_filter(
     `initial_error` replaces the known initial error `ebar_0` (e.g. a draw from the prior,
     for Monte Carlo checks of `filter_error`). Policies may read the error (Case 2).
     """
-    _check(scenario, gain, prior)
+    check_filter(scenario, gain, prior)
     if initial_error is not None and jnp.shape(initial_error) != (scenario.mesh.n_unknowns,):
         raise ValueError(
             f"initial_error has shape {jnp.shape(initial_error)}: need "
             f"({scenario.mesh.n_unknowns},), one entry per Galerkin unknown"
         )
-    steps = _steps(scenario) if key is None else round(scenario.t_final / scenario.noise.time_step)
+    steps = _run_steps(scenario, key)
     return _simulate_filter_jit(scenario, gain, key, prior, initial_error, steps)
 
 
-def _simulate_filter(scenario, gain, key, prior, error0, steps) -> FilterRun:
-    scenario = _planned_for(scenario, gain, prior)
+def integrate_filter(scenario, gain, key, prior, error0, steps) -> FilterRun:
+    scenario = planned_for_filter(scenario, gain, prior)
     model = _FilterModel(scenario, gain)
     basis, mass = model.basis, model.observer.mass
     n = scenario.mesh.n_unknowns
@@ -541,13 +546,13 @@ def _simulate_filter(scenario, gain, key, prior, error0, steps) -> FilterRun:
     )
 
 
-_simulate_filter_jit = eqx.filter_jit(_simulate_filter)
+_simulate_filter_jit = eqx.filter_jit(integrate_filter)
 
 
 def check_observed(scenario: Scenario) -> None:
     """Every check of a filter run of `scenario` (whose observer is `AveragedOutputs`)
     before any compute: sizes, noise, gain, prior and policy."""
-    _check(scenario, scenario.observer.gain, scenario.observer.prior)
+    check_filter(scenario, scenario.observer.gain, scenario.observer.prior)
 
 
 def prior_draw(scenario: Scenario, prior: Array, key: PRNGKeyArray) -> Float[Array, " n"]:
@@ -587,8 +592,8 @@ def simulate_observed(scenario: Scenario, key=None, brownian=None) -> FilterRun:
 def lower_simulate_observed(scenario: Scenario, key=None, brownian=None):
     """`simulate.lower` for averaged outputs (see `simulate_observed`)."""
     gain, key, prior, error0 = _observed_arguments(scenario, key, brownian)
-    _check(scenario, gain, prior)
-    steps = _steps(scenario) if key is None else round(scenario.t_final / scenario.noise.time_step)
+    check_filter(scenario, gain, prior)
+    steps = _run_steps(scenario, key)
     return _simulate_filter_jit.lower(scenario, gain, key, prior, error0, steps)
 
 
@@ -611,9 +616,9 @@ def expected_error_observed(scenario: Scenario, initial_covariance=None, throw=T
 def lower_expected_error_observed(scenario: Scenario, initial_covariance=None, throw=True):
     """`expected_error.lower` for averaged outputs."""
     gain, prior = _observed_error_arguments(scenario, initial_covariance)
-    _check(scenario, gain, prior)
+    check_filter(scenario, gain, prior)
     check_predictable(scenario)
-    return _filter_error_jit.lower(scenario, gain, prior, throw, _steps(scenario))
+    return _filter_error_jit.lower(scenario, gain, prior, throw, filter_steps(scenario))
 
 
 def squared_exponential_prior(

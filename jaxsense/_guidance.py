@@ -263,7 +263,7 @@ class LyapunovGuidance(AbstractContinuousGuidance):
             ) from None
         if self.weight is not None and not callable(self.weight):
             raise ValueError(f"weight={self.weight!r} is invalid: need a function g(xi) > 0")
-        _check_speed(self.max_speed, allow_none=True)
+        check_speed(self.max_speed, allow_none=True)
 
     def weight_at(self, points: Array) -> Array:
         """`g` at the given points."""
@@ -281,7 +281,7 @@ class LyapunovGuidance(AbstractContinuousGuidance):
         return jnp.clip(rate, -self.max_speed, self.max_speed)
 
 
-def _check_speed(value, *, allow_none: bool = False, name: str = "max_speed") -> None:
+def check_speed(value, *, allow_none: bool = False, name: str = "max_speed") -> None:
     if value is None and allow_none:
         return
     if not isinstance(value, int | float | np.floating | np.integer) or not (
@@ -311,7 +311,7 @@ class OpenLoopGuidance(AbstractContinuousGuidance):
 
     def __check_init__(self):
         check_scalar("knot_spacing", self.knot_spacing, positive=True)
-        _check_speed(self.max_speed, allow_none=True)
+        check_speed(self.max_speed, allow_none=True)
         if jnp.ndim(self.knot_velocities) != 2 or jnp.shape(self.knot_velocities)[1] < 1:
             raise ValueError(
                 f"knot_velocities has shape {jnp.shape(self.knot_velocities)}: need "
@@ -382,9 +382,9 @@ class RecedingHorizonGuidance(AbstractPlannedGuidance):
     reads_measurements: ClassVar[bool] = False
 
     def __check_init__(self):
-        _check_speed(self.max_speed)
-        _check_speed(self.update_period, name="update_period")
-        _check_speed(self.learning_rate, name="learning_rate")
+        check_speed(self.max_speed)
+        check_speed(self.update_period, name="update_period")
+        check_speed(self.learning_rate, name="learning_rate")
         for name in ("horizon_updates", "iterations"):
             v = getattr(self, name)
             if not isinstance(v, int | np.integer) or v < 1:

@@ -48,7 +48,7 @@ def plan(
 
 
 def _plan(scenario: Scenario, initial_covariance) -> OpenLoopGuidance:
-    model = _model(scenario)
+    model = prediction_model(scenario)
     observer = Observer(eqx.tree_at(lambda s: s.policy, model, FixedGuidance()))
     settings = scenario.solver
     # Fixed-step settings: one eigenbasis for every prediction, each stretch on its knots.
@@ -101,7 +101,7 @@ def planned_scenario(scenario: Scenario) -> Scenario:
     return eqx.tree_at(lambda s: s.policy, scenario, law)
 
 
-def _model(scenario: Scenario) -> Scenario:
+def prediction_model(scenario: Scenario) -> Scenario:
     policy = scenario.policy
     if not isinstance(policy, RecedingHorizonGuidance):
         raise ValueError(
@@ -116,7 +116,7 @@ def plan_with(scenario: Scenario, prediction, start, settings) -> OpenLoopGuidan
     advances `state` (from `start`, e.g. the error covariance of a filter) and the sensors
     along `path` (an `OpenLoopGuidance`) over `[t0, t1]` in `steps` fixed steps."""
     policy = scenario.policy
-    _model(scenario)
+    prediction_model(scenario)
     t_final = scenario.t_final
     dt = policy.update_period
     speed = policy.max_speed

@@ -424,10 +424,10 @@ def _per_sensor(values: Float[Array, " m"]) -> Float[Array, "m 1 1"]:
 def _coverage_on(rule: SupportRule, shape, positions, active) -> Float[Array, "m s q"]:
     # c_k^2 at the rule's points, zero for inactive slots.
     c = shape(rule.points, _per_sensor(positions))
-    return c**2 * _per_sensor(_active(positions, active))
+    return c**2 * _per_sensor(active_weights(positions, active))
 
 
-def _active(positions, active):
+def active_weights(positions, active):
     return jnp.ones_like(positions) if active is None else active.astype(positions.dtype)
 
 

@@ -34,8 +34,8 @@ from jaxtyping import Array, Float
 
 from ._checks import float_leaf
 from ._fem import Mesh
-from ._filtering import KALMAN, Gain, _check, _filter_error, _steps
-from ._guidance import FixedGuidance, OpenLoopGuidance, _check_speed
+from ._filtering import KALMAN, Gain, check_filter, filter_steps, integrate_filter_error
+from ._guidance import FixedGuidance, OpenLoopGuidance, check_speed
 from ._problem import Scenario
 from ._program import Program
 from ._sensors import admissible_bounds
@@ -60,7 +60,9 @@ class Objective(eqx.Module):
 
     def __call__(self, scenario: Scenario) -> Float[Array, ""]:
         if self.name == "filter":  # validated by objective_function, outside any trace
-            error = _filter_error(scenario, self.gain, self.prior, True, _steps(scenario))
+            error = integrate_filter_error(
+                scenario, self.gain, self.prior, True, filter_steps(scenario)
+            )
             return error.integrated_expected_error
         if self.name == "expected":
             return expected_error(scenario).integrated_expected_error
@@ -96,7 +98,7 @@ def objective_function(
             "(or give a function of the mesh, which follows model_elements)"
         )
     prior = None if prior is None else jnp.asarray(prior, float)
-    _check(scenario, gain, prior)
+    check_filter(scenario, gain, prior)
     return Objective(objective, gain, prior)
 
 
@@ -128,10 +130,10 @@ def _value_and_grad(cost, params):
     return jax.value_and_grad(cost)(params)
 
 
-def _check_iterations(iterations, learning_rate) -> None:
+def check_iterations(iterations, learning_rate) -> None:
     if not isinstance(iterations, int | np.integer) or iterations < 1:
         raise ValueError(f"iterations={iterations!r} is invalid: need an integer >= 1")
-    _check_speed(learning_rate, name="learning_rate")
+    check_speed(learning_rate, name="learning_rate")
 
 
 class PlacementResult(eqx.Module):
@@ -170,7 +172,7 @@ def optimal_placement(
     """
     scenario.check_memory()
     cost = _placement_cost(scenario, objective, model_elements, gain, prior)
-    _check_iterations(iterations, learning_rate)
+    check_iterations(iterations, learning_rate)
     starts = jnp.atleast_2d(jnp.asarray(starts, float))
     m = scenario.sensors.count
     if starts.ndim != 2 or starts.shape[1] != m:
@@ -185,7 +187,7 @@ def optimal_placement(
         )
 
     project = _Box(lower, upper)
-    runs = [_descend(cost, start, iterations, learning_rate, project, progress) for start in starts]
+    runs = [descend(cost, start, iterations, learning_rate, project, progress) for start in starts]
     histories = jnp.stack([h for h, _ in runs])
     final_positions = jnp.stack([best for _, best in runs])
     final_objectives = jnp.min(histories, axis=1)
@@ -231,11 +233,11 @@ class _LoweredPrograms(NamedTuple):
 
 
 def _lower_descent(cost, params) -> _LoweredPrograms:
-    """`_descend`'s program (the objective with its gradient), lowered."""
+    """`descend`'s program (the objective with its gradient), lowered."""
     return _LoweredPrograms((_value_and_grad.lower(cost, params),))
 
 
-def _descend(cost, start, iterations, learning_rate, project, progress):
+def descend(cost, start, iterations, learning_rate, project, progress):
     """Adam (cosine-decayed step) from `start`; the objective history and best iterate.
 
     Starts run one after another rather than under `vmap`: a vmapped adaptive solve
@@ -325,7 +327,7 @@ def optimal_path(
     """
     scenario.check_memory()
     cost = _path_cost(scenario, max_speed, knots, objective, model_elements, gain, prior)
-    _check_iterations(iterations, learning_rate)
+    check_iterations(iterations, learning_rate)
     t_final = scenario.t_final
     shape = (scenario.sensors.count, knots)
     if initial_velocities is None:
@@ -338,7 +340,7 @@ def optimal_path(
             )
         ratio = jnp.clip(jnp.asarray(initial_velocities, float) / max_speed, -1 + 1e-6, 1 - 1e-6)
         controls = jnp.arctanh(ratio)
-    history, best = _descend(cost, controls, iterations, learning_rate, _unconstrained, progress)
+    history, best = descend(cost, controls, iterations, learning_rate, _unconstrained, progress)
     return PathResult(
         policy=open_loop_path(best, t_final, max_speed),
         objective=jnp.min(history),
@@ -349,7 +351,7 @@ def optimal_path(
 def _path_cost(scenario, max_speed, knots, objective, model_elements, gain, prior) -> _PathCost:
     model = scenario.with_elements(model_elements)
     objective = objective_function(model, objective, gain=gain, prior=prior)
-    _check_speed(max_speed)
+    check_speed(max_speed)
     if not isinstance(knots, int | np.integer) or knots < 2:
         raise ValueError(f"knots={knots!r} is invalid: need an integer >= 2")
     return _PathCost(model, objective, max_speed)

@@ -43,9 +43,9 @@ from ._checks import check_memory, check_speeds
 from ._defaults import DesignSettings, StudyConfig
 from ._filtering import (
     Gain,
-    _check,
-    _simulate_filter,
+    check_filter,
     filter_error,
+    integrate_filter,
     plan_filter,
     prior_factor,
     squared_exponential_prior,
@@ -121,7 +121,7 @@ def check(base: Scenario, gain: Gain, settings: FilterComparisonSettings, config
     for n in sorted({config.model_elements, config.elements, *settings.check_elements}):
         model = base.with_elements(n)
         for g in (ADJOINT, gain):
-            _check(model, g, None)
+            check_filter(model, g, None)
     n, saves = base.mesh.n_unknowns, base.num_saves
     batch = settings.chunk_size * saves * (n + base.sensors.count) * 8
     riccati = settings.chunk_size * n * n * 8 * 6  # the batched Riccati and its stages
@@ -287,7 +287,7 @@ def _draws(scenario: Scenario, prior, runs: int, seed: int):
 def _batch(scenario, gain, prior, keys, errors, steps: int):
     # Module level: one compilation per policy kind, whatever its parameters (kappa,
     # gamma, the path's velocities are leaves).
-    runs = jax.vmap(lambda key, error: _simulate_filter(scenario, gain, key, prior, error, steps))(
+    runs = jax.vmap(lambda key, error: integrate_filter(scenario, gain, key, prior, error, steps))(
         keys, errors
     )
     return jnp.where(runs.result == 0, runs.integrated_squared_error, jnp.nan)
@@ -295,7 +295,7 @@ def _batch(scenario, gain, prior, keys, errors, steps: int):
 
 def _monte_carlo(scenario, gain, prior, draws, chunk_size) -> np.ndarray:
     """`∫ ||e||^2 dt` of each draw (NaN where the solver failed)."""
-    _check(scenario, gain, prior)
+    check_filter(scenario, gain, prior)
     errors, keys = draws
     steps = round(scenario.t_final / scenario.noise.time_step)
     chunks = [slice(i, i + chunk_size) for i in range(0, len(keys), chunk_size)]

@@ -32,7 +32,7 @@ from jaxtyping import Array, Float, Int
 
 from ._checks import check_memory
 from ._covariance import initial_error
-from ._filtering import Gain, _check, _planned_for, _simulate_filter, prior_factor
+from ._filtering import Gain, check_filter, integrate_filter, planned_for_filter, prior_factor
 from ._io import save_npz
 from ._observers import AveragedOutputs
 from ._problem import Scenario
@@ -128,7 +128,7 @@ def _batch(
                 draw = jax.random.normal(jax.random.fold_in(key, 1), error0.shape, error0.dtype)
                 error0 = error0 + factor @ draw
             steps = round(scenario.t_final / scenario.noise.time_step)
-            tr = _simulate_filter(scenario, gain, key, prior, error0, steps)
+            tr = integrate_filter(scenario, gain, key, prior, error0, steps)
         return tuple(getattr(tr, name) for name in _FIELDS)
 
     return jax.vmap(one)(keys)
@@ -210,11 +210,11 @@ def run_ensemble(
         raise ValueError("prior is invalid without a gain: give gain=jaxsense.Gain(...)")
     factor = None
     if gain is not None:
-        _check(scenario, gain, prior)
+        check_filter(scenario, gain, prior)
         if prior is not None:
             prior = jnp.asarray(prior, scenario.sensors.positions.dtype)
             factor = prior_factor(prior)
-        scenario = _planned_for(scenario, gain, prior)
+        scenario = planned_for_filter(scenario, gain, prior)
     check_ensemble(scenario, runs, chunk_size, gain, workers)
     fingerprint = scenario if gain is None else (scenario, gain, prior)
     columns = run_chunks(

@@ -8,7 +8,6 @@ from diffrax's public comparisons (`result == diffrax.RESULTS.<name>`), never fr
 private representation.
 """
 
-
 # (No `from __future__ import annotations`: equinox reads AbstractVar annotations as
 # objects, not strings.)
 import enum

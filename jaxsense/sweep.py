@@ -22,9 +22,7 @@ from jax.sharding import AxisType, NamedSharding, PartitionSpec
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._checks import check_memory
-from ._filtering import FilterRun, Gain, _simulate_filter
-from ._filtering import _check as _check_filter
-from ._filtering import _steps as filter_steps
+from ._filtering import FilterRun, Gain, check_filter, filter_steps, integrate_filter
 from ._guidance import SwitchingGuidance
 from ._observers import AveragedOutputs
 from ._problem import Scenario
@@ -343,7 +341,7 @@ def _shared_observer(batch: Scenario) -> tuple[Gain, Array | None]:
 
 
 def _run_filters(batch, keys, mode, chunk, gain, prior) -> FilterRun:
-    _check_filter(member(batch, 0), gain, prior)  # the kind and sizes every member shares
+    check_filter(member(batch, 0), gain, prior)  # the kind and sizes every member shares
     members = batch_size_of(batch)
     at_once = members if mode in ("auto", "vmap") else min(members, chunk or 1)
     n = batch.mesh.n_unknowns
@@ -369,7 +367,7 @@ def _run_filter_batch(varying, shared, keys, mode, chunk, steps, gain, prior) ->
     def one(args):
         part, key = args
         scenario = eqx.combine(part, shared)
-        return _simulate_filter(scenario, gain, key, prior, None, steps)
+        return integrate_filter(scenario, gain, key, prior, None, steps)
 
     args = (varying, keys)
     if mode == "map":

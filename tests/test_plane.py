@@ -469,7 +469,7 @@ COMPILED = "Finished XLA compilation of"
 
 
 def _compiles(caplog, call):
-    """`call()`'s result and the names of the `_simulate` programs XLA compiled meanwhile
+    """`call()`'s result and the names of the `simulate_traced` programs XLA compiled meanwhile
     (from JAX's compile log, as tests/test_ahead.py reads it)."""
     caplog.clear()
     jax.config.update("jax_log_compiles", True)  # globally: the context manager is per thread
@@ -480,7 +480,7 @@ def _compiles(caplog, call):
         jax.config.update("jax_log_compiles", False)
     messages = [record.getMessage() for record in caplog.records]
     return result, [
-        m for m in messages if m.startswith("Finished XLA compilation of jit(_simulate)")
+        m for m in messages if m.startswith("Finished XLA compilation of jit(simulate_traced)")
     ]
 
 

@@ -31,7 +31,7 @@ import optax
 from jaxtyping import Array, Float
 
 from .._checks import check_scalar
-from ..design import _check_iterations, _descend  # the 1D designs' projected Adam
+from ..design import check_iterations, descend  # the 1D designs' projected Adam
 from ._guidance import FixedGuidance, OpenLoopGuidance
 from ._simulate import PlaneScenario, simulate
 from ._vehicles import project
@@ -76,7 +76,7 @@ def optimal_placement(
     """The best placement of fixed vehicles from `scenario.positions` (projected Adam;
     `learning_rate` in units of length, cosine-decayed)."""
     scenario.check_memory()
-    _check_iterations(iterations, learning_rate)
+    check_iterations(iterations, learning_rate)
     fixed = eqx.tree_at(lambda s: s.policy, scenario, FixedGuidance())
     r = scenario.shape.support_bound
     low = jnp.array([r, r])
@@ -89,7 +89,7 @@ def optimal_placement(
         return project(p, jnp.zeros_like(p), low, high, scenario.vehicles)[0]
 
     start = jnp.asarray(scenario.positions, float)
-    history, best = _descend(cost, start, iterations, learning_rate, constrain, lambda it: it)
+    history, best = descend(cost, start, iterations, learning_rate, constrain, lambda it: it)
     return PlaneDesign(best, FixedGuidance(), jnp.min(history), history)
 
 
@@ -110,7 +110,7 @@ def optimal_path(
     """The best open-loop velocity plan from the scenario's positions (Adam on `u`,
     starting at rest: the fixed vehicles' objective is the history's first entry)."""
     scenario.check_memory()
-    _check_iterations(iterations, learning_rate)
+    check_iterations(iterations, learning_rate)
     check_scalar("mobility_cost", mobility_cost, nonnegative=True)
     if not isinstance(knots, int) or knots < 2:
         raise ValueError(f"knots={knots!r} is invalid: need an integer >= 2")
@@ -119,7 +119,7 @@ def optimal_path(
         return objective(_planned(scenario, u), mobility_cost)
 
     start = jnp.zeros((knots, len(scenario.positions), 2))
-    history, best = _descend(cost, start, iterations, learning_rate, lambda u: u, lambda it: it)
+    history, best = descend(cost, start, iterations, learning_rate, lambda u: u, lambda it: it)
     return PlaneDesign(
         jnp.asarray(scenario.positions),
         planned_velocities(best, scenario),
@@ -157,7 +157,7 @@ def receding_horizon(
     after update `k` (`0`: at rest); `objective` is the final plan's.
     """
     scenario.check_memory()
-    _check_iterations(iterations, learning_rate)
+    check_iterations(iterations, learning_rate)
     check_scalar("mobility_cost", mobility_cost, nonnegative=True)
     t_final = scenario.t_final
     save_interval = t_final / (scenario.num_saves - 1)

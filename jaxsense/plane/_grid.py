@@ -25,7 +25,13 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from .._checks import check_scalar, float_leaf, is_concrete
-from .._fem import Mesh, Tridiagonal, _assemble, assemble_advection, assemble_weighted_mass
+from .._fem import (
+    Mesh,
+    Tridiagonal,
+    assemble_advection,
+    assemble_tridiagonal,
+    assemble_weighted_mass,
+)
 
 # Elements per side: at least 2 (one interior node); at most what a sane memory holds
 # (4096^2 unknowns is 134 MB per field in float64).
@@ -202,7 +208,7 @@ def weighted_advection(mesh: Mesh, coefficient) -> Tridiagonal:
     _, weights = mesh.quadrature()
     values, slopes = mesh.local_basis()
     kw = weights * jnp.asarray(coefficient, dtype=weights.dtype)
-    return _assemble(jnp.einsum("eq,qa,b->eab", kw, values, slopes))
+    return assemble_tridiagonal(jnp.einsum("eq,qa,b->eab", kw, values, slopes))
 
 
 class ConstantWind(eqx.Module):

@@ -19,13 +19,13 @@ import jax.numpy as jnp
 
 from .._checks import check_memory
 from ..montecarlo import Ensemble, check_counts, run_chunks
-from ._simulate import PlaneScenario, _simulate
+from ._simulate import PlaneScenario, simulate_traced
 
 
 @eqx.filter_jit
 def _batch(scenario: PlaneScenario, keys):
     def one(key):
-        run = _simulate(scenario, False, key)
+        run = simulate_traced(scenario, False, key)
         integrated = jnp.trapezoid(run.error_norms**2, run.times)
         return run.error_norms, run.sensor_positions, integrated, run.result
 

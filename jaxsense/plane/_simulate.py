@@ -445,7 +445,7 @@ def _filter_parts(scenario: PlaneScenario) -> dict:
 
 
 @eqx.filter_jit
-def _simulate(scenario: PlaneScenario, save_fields: bool, key=None) -> PlaneTrajectory:
+def simulate_traced(scenario: PlaneScenario, save_fields: bool, key=None) -> PlaneTrajectory:
     n_steps, dt = scenario.steps()
     args = model(scenario, key)
     rates = scenario.grid.diffusion_rates(scenario.process.diffusion, scenario.process.decay)
@@ -536,4 +536,4 @@ def simulate(scenario: PlaneScenario, *, save_fields: bool = False, key=None) ->
         if not jax.dtypes.issubdtype(getattr(key, "dtype", None), jax.dtypes.prng_key):
             raise TypeError(f"key={key!r} is invalid: need a typed key, jax.random.key(seed)")
     scenario.check_memory()
-    return _simulate(scenario, save_fields, key)
+    return simulate_traced(scenario, save_fields, key)
