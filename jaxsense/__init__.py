@@ -12,10 +12,9 @@ the one XLA flag jaxsense recommends (call it before JAX starts its backend).
 """
 
 import importlib as _importlib
-import importlib.abc as _abc
-import importlib.util as _util
 import sys as _sys
 import types as _types
+import warnings as _warnings
 
 __version__ = "0.1.0"
 
@@ -117,21 +116,10 @@ _HOMES = {
 }
 _EXPORTS = {name: module for module, names in _HOMES.items() for name in names}
 
-# The implementation modules are private (`jaxsense._fem`, ...). Their old public names
-# stay importable as aliases, so that users' `from jaxsense.problem import Noise` keeps
-# working. `jaxsense.simulate` was also the name of the function: the alias makes
-# `from jaxsense.simulate import ...` work while the attribute stays the function.
-_ALIASES = (
-    "brownian", "covariance", "fem", "guidance", "integrators", "observer", "problem",
-    "receding", "sensors", "simulate",
-)  # fmt: skip
-
 
 def __getattr__(name: str):
     if name in _EXPORTS:
         value = getattr(_importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
-    elif name in _ALIASES:  # `jaxsense.problem`, ...: the private module
-        value = _importlib.import_module(f".{name}", __name__)
     else:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
     globals()[name] = value
@@ -142,39 +130,33 @@ def __dir__():
     return sorted(set(globals()) | set(__all__))
 
 
-class _AliasFinder(_abc.MetaPathFinder, _abc.Loader):
-    """Imports `jaxsense.<old name>` as the module `jaxsense._<old name>`."""
-
-    _specs: dict = {}
-
-    def find_spec(self, fullname, path=None, target=None):
-        package, _, name = fullname.rpartition(".")
-        if package == __name__ and name in _ALIASES:
-            return _util.spec_from_loader(fullname, self)
-        return None
-
-    def create_module(self, spec):
-        module = _importlib.import_module(f"{__name__}._{spec.name.rpartition('.')[2]}")
-        self._specs[module.__name__] = module.__spec__
-        return module
-
-    def exec_module(self, module):
-        # Already executed as the private module; the import system gave it the alias's
-        # spec, which it must not keep.
-        module.__spec__ = self._specs.pop(module.__name__, module.__spec__)
-
-
-class _Package(_types.ModuleType):
-    # The import system binds a submodule to its parent's attribute; `jaxsense.simulate`
-    # must stay the function when the alias module `jaxsense.simulate` is imported.
-    def __setattr__(self, name, value):
-        if name == "simulate" and isinstance(value, _types.ModuleType):
-            return
-        super().__setattr__(name, value)
+# `jaxsense.simulate` is the function, and it was also the module path of
+# `from jaxsense.simulate import expected_error` (the module is `jaxsense._simulate` now).
+# A file `jaxsense/simulate.py` cannot serve that path: the import system binds a submodule
+# onto its package's attribute, which would replace the function. Instead this stand-in is
+# put in `sys.modules` when `jaxsense` is imported. An import of `jaxsense.simulate` imports
+# `jaxsense` first, then finds the stand-in in `sys.modules`, so it loads and binds nothing
+# and the attribute stays the function. Every name taken from the stand-in comes from
+# `jaxsense._simulate`, with a `DeprecationWarning` naming the new import. The warning comes
+# at each name taken (`from jaxsense.simulate import a, b` takes two), not at `import
+# jaxsense.simulate` alone: that gives the package, whose `simulate` is the function.
+def _from_old_simulate_module(name: str):
+    if name.startswith("__"):  # `__path__`, `__file__`: asked by the import system, tools
+        raise AttributeError(f"module {__name__ + '.simulate'!r} has no attribute {name!r}")
+    home = "jaxsense" if name in _HOMES["_simulate"] else "jaxsense._simulate (private)"
+    _warnings.warn(
+        f"jaxsense.simulate (the module path) is deprecated: import {name} from {home}",
+        DeprecationWarning,
+        stacklevel=2,  # the line that takes the name
+    )
+    return getattr(_importlib.import_module("._simulate", __name__), name)
 
 
-_sys.meta_path.insert(0, _AliasFinder())
-_sys.modules[__name__].__class__ = _Package
+_old_simulate_module = _types.ModuleType(
+    f"{__name__}.simulate", "Deprecated module path of `jaxsense._simulate` (see above)."
+)
+_old_simulate_module.__getattr__ = _from_old_simulate_module
+_sys.modules[_old_simulate_module.__name__] = _old_simulate_module
 
 # Every public name, from the table above (one list, so the two cannot drift).
 __all__ = sorted(_EXPORTS)

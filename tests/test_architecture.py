@@ -11,7 +11,8 @@ lazily from a `_HOMES` table (home module -> names). `from jaxsense import simul
 to the home that the table names, and the façade gets no edges from its table (it imports
 nothing until a name is asked for; otherwise every module that reads `__version__` would
 seem to import the whole package). A façade's own import statements are edges as usual.
-The old module paths of `_ALIASES` (`jaxsense.problem`) resolve to the private module.
+The deprecated old module paths (`jaxsense/problem.py`) are modules like any other: each
+imports its private module (`jaxsense._problem`), and nothing in the package imports them.
 """
 
 import ast
@@ -66,15 +67,15 @@ def _literal(tree: ast.Module, name: str):
     return None
 
 
-def _facades(found: dict[str, Path]) -> dict[str, tuple[dict, tuple]]:
-    """For each package: {public name: home module} and its old-name aliases."""
+def _facades(found: dict[str, Path]) -> dict[str, dict[str, str]]:
+    """For each package: {public name: home module}."""
     tables = {}
     for name, path in found.items():
         if path.name == "__init__.py":
             tree = ast.parse(path.read_text())
             homes = _literal(tree, "_HOMES") or {}
             where = {n: f"{name}.{home.lstrip('.')}" for home, ns in homes.items() for n in ns}
-            tables[name] = (where, tuple(_literal(tree, "_ALIASES") or ()))
+            tables[name] = where
     return tables
 
 
@@ -107,11 +108,7 @@ def import_edges(root: Path, package: str) -> set[tuple[str, str, str]]:
     facades = _facades(found)
 
     def resolve(target: str) -> str | None:
-        # `jaxsense.problem` (an alias) -> `jaxsense._problem`; a name of no module -> None.
-        head, _, last = target.rpartition(".")
-        if head in facades and last in facades[head][1]:
-            target = f"{head}._{last}"
-        return target if target in found else None
+        return target if target in found else None  # a name of no module -> None
 
     edges = set()
     for importer, path in found.items():
@@ -129,8 +126,8 @@ def import_edges(root: Path, package: str) -> set[tuple[str, str, str]]:
                 sub = resolve(f"{module}.{name}")
                 if sub is not None:  # a submodule
                     targets = [sub]
-                elif module in facades and name in facades[module][0]:
-                    targets = [facades[module][0][name]]  # a lazy name: its home
+                elif module in facades and name in facades[module]:
+                    targets = [facades[module][name]]  # a lazy name: its home
             for target in targets:
                 target = resolve(target)
                 if target is not None and target != importer:
@@ -205,6 +202,20 @@ def test_the_numerics_never_import_the_studies_plots_or_command_line():
     assert {"jaxsense._simulate", "jaxsense.montecarlo"} <= reachable(out, "jaxsense.paper")
 
 
+# The deprecated old module paths, each a file that re-exports its private module.
+OLD_PATHS = ("brownian", "covariance", "fem", "guidance", "integrators", "observer", "problem",
+             "receding", "sensors")  # fmt: skip
+
+
+def test_nothing_in_the_package_imports_a_deprecated_module_path():
+    # Importing one warns; the library must not warn on its users' behalf.
+    old = {f"{PACKAGE}.{name}" for name in OLD_PATHS}
+    assert old <= set(modules(ROOT, PACKAGE))  # the rule names real modules
+    assert not {(importer, target) for importer, _, target in EDGES if target in old}
+    # Not vacuous: the scan sees each alias's import of its private module.
+    assert {(f"{PACKAGE}.{n}", "", f"{PACKAGE}._{n}") for n in OLD_PATHS} <= EDGES
+
+
 def test_receding_horizon_planned_still_plans_and_says_it_is_deprecated(monkeypatch):
     # The allowed edge's method: it must keep working for users, and warn.
     import jaxsense
@@ -268,11 +279,10 @@ def test_the_checker_reads_a_facades_lazy_names_as_edges_to_their_homes(tmp_path
         {
             "__init__.py": """
                 _HOMES = {"_core": ("solve",)}
-                _ALIASES = ("core",)
                 __version__ = "1"
             """,
             "_core.py": "from . import __version__\n",
-            "study.py": "from pkg import solve\nimport pkg.core\n",
+            "study.py": "from pkg import solve\n",
         },
     )
     edges = import_edges(root, "pkg")

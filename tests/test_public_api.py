@@ -1,6 +1,6 @@
 """The public API: every name the docs and notebooks use comes from `jaxsense`, the old
-module path of `simulate` still imports, result codes are a public enum, and every
-package the library imports is declared in pyproject.toml."""
+module paths still import (with a DeprecationWarning naming the new import), result codes
+are a public enum, and every package the library imports is declared in pyproject.toml."""
 
 import ast
 import json
@@ -19,7 +19,13 @@ from jaxsense.results import result_code
 
 ROOT = Path(__file__).resolve().parents[1]
 PUBLIC_MODULES = {
-    "plot", "paper", "sweep", "montecarlo", "design", "comparison", "filter_comparison",
+    "plot",
+    "paper",
+    "sweep",
+    "montecarlo",
+    "design",
+    "comparison",
+    "filter_comparison",
 }
 
 
@@ -29,22 +35,101 @@ def test_every_name_in_all_is_importable_and_simulate_is_the_function():
     assert callable(jaxsense.simulate) and jaxsense.simulate.__name__ == "simulate"
 
 
-def test_the_old_module_paths_still_import():
-    # Users' scripts wrote `from jaxsense.simulate import expected_error` and
-    # `from jaxsense.problem import Noise` before the modules became private (README).
+# Each deprecated module path, a name users imported from it, and the new import that its
+# warning must name.
+OLD_PATHS = {
+    "brownian": ("GridBrownianPath", r"import GridBrownianPath from jaxsense\._brownian"),
+    "covariance": ("ExpectedError", r"import ExpectedError, ModalBasis from jaxsense"),
+    "fem": ("Mesh", r"import Mesh, Tridiagonal, .* from jaxsense"),
+    "guidance": ("LyapunovGuidance", r"import .*LyapunovGuidance, .* from jaxsense"),
+    "integrators": ("ExponentialRK", r"import .*ExponentialRK, .* from jaxsense"),
+    "observer": ("Observer", r"import Observer, .* from jaxsense"),
+    "problem": ("Noise", r"import Noise, Process, Scenario, .* from jaxsense"),
+    "receding": ("plan", r"import plan from jaxsense"),
+    "sensors": ("SmoothedBox", r"import .*SmoothedBox, .* from jaxsense"),
+}
+
+
+def test_the_old_module_paths_warn_at_the_importers_line_on_first_import(tmp_path):
+    # Users' scripts wrote `from jaxsense.problem import Noise`, `import jaxsense.observer`
+    # and `from jaxsense.simulate import expected_error` before the modules became private.
+    # Python caches a module, so only a fresh interpreter sees each alias's first import.
+    import subprocess
+
+    lines = [f"from jaxsense.{old} import {name}" for old, (name, _) in OLD_PATHS.items()]
+    lines += [
+        "from jaxsense.simulate import expected_error",
+        "import jaxsense.simulate",
+        "import jaxsense.problem",  # cached: no second warning
+    ]
+    script = tmp_path / "user_script.py"
+    script.write_text(
+        "import json, warnings\n"
+        "with warnings.catch_warnings(record=True) as caught:\n"
+        "    warnings.simplefilter('always')\n"
+        + "".join(f"    {line}\n" for line in lines)
+        + "import jaxsense\n"
+        "print(json.dumps({\n"
+        "    'warnings': [(w.category.__name__, str(w.message), w.filename, w.lineno)\n"
+        "                 for w in caught],\n"
+        "    'simulate': type(jaxsense.simulate).__name__,\n"
+        "}))\n"
+    )
+    done = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=120, cwd=ROOT
+    )
+    assert done.returncode == 0, done.stderr
+    seen = json.loads(done.stdout)
+    assert seen["simulate"] == "Program"  # `import jaxsense.simulate` left the function
+    expected = [rf"jaxsense\.{old} is deprecated: .*{new}" for old, (_, new) in OLD_PATHS.items()]
+    expected.append(r"jaxsense\.simulate \(the module path\) is deprecated: import "
+                    r"expected_error from jaxsense$")  # fmt: skip
+    assert len(seen["warnings"]) == len(expected), seen["warnings"]
+    for (category, message, filename, lineno), pattern, line_number in zip(
+        seen["warnings"], expected, range(4, 4 + len(expected)), strict=True
+    ):
+        assert category == "DeprecationWarning" and re.match(pattern, message), message
+        assert (filename, lineno) == (str(script), line_number), message  # the user's line
+
+
+@pytest.mark.parametrize("old", sorted(OLD_PATHS))
+def test_an_old_module_path_gives_the_same_objects_with_a_warning(old, monkeypatch):
     import importlib
 
-    from jaxsense.problem import Noise
-    from jaxsense.simulate import Trajectory, expected_error
+    name, new = OLD_PATHS[old]
+    private = importlib.import_module(f"jaxsense._{old}")
+    # A fresh import of the alias (the module cache would hide the warning); monkeypatch
+    # puts the cache and the package attribute back afterwards.
+    monkeypatch.delitem(sys.modules, f"jaxsense.{old}", raising=False)
+    monkeypatch.delattr(jaxsense, old, raising=False)
+    with pytest.warns(DeprecationWarning, match=rf"^jaxsense\.{old} is deprecated: .*{new}"):
+        alias = importlib.import_module(f"jaxsense.{old}")
+    assert getattr(alias, name) is getattr(private, name)
+    if old != "brownian":  # its names are private
+        assert getattr(alias, name) is getattr(jaxsense, name)  # jaxsense.problem.Noise
+    assert getattr(jaxsense, old) is alias  # `import jaxsense.<old>; jaxsense.<old>.X`
+    public = {key for key in vars(private) if not key.startswith("_")}
+    assert name in public and all(getattr(alias, key) is getattr(private, key) for key in public)
+    if old == "observer":  # constants read through the alias (benchmarks did)
+        assert alias.DENSE_LIMIT == private.DENSE_LIMIT
 
+
+def test_the_old_simulate_path_warns_and_jaxsense_simulate_stays_the_function():
+    import jaxsense.simulate  # as users' scripts did: it must not rebind the function
+    from jaxsense import _simulate
+
+    assert jaxsense.simulate is _simulate.simulate  # the function, not a module
+
+    with pytest.warns(DeprecationWarning, match=r"import expected_error from jaxsense$"):
+        from jaxsense.simulate import expected_error
+    with pytest.warns(DeprecationWarning, match=r"import Trajectory from jaxsense$"):
+        from jaxsense.simulate import Trajectory
+    with pytest.warns(DeprecationWarning, match=r"import grid_steps from jaxsense\._simulate"):
+        from jaxsense.simulate import grid_steps  # private: the warning says where it is
     assert expected_error is jaxsense.expected_error and Trajectory is jaxsense.Trajectory
-    assert Noise is jaxsense.Noise
-    for name in ("brownian", "covariance", "fem", "guidance", "integrators", "observer",
-                 "problem", "receding", "sensors", "simulate"):  # fmt: skip
-        old = importlib.import_module(f"jaxsense.{name}")
-        assert old is importlib.import_module(f"jaxsense._{name}"), name
-    assert jaxsense.problem is importlib.import_module("jaxsense._problem")
-    assert callable(jaxsense.simulate)  # still the function, not the module
+    assert grid_steps is _simulate.grid_steps
+    assert jaxsense.simulate is _simulate.simulate  # still, after the names were taken
+    assert callable(jaxsense.simulate) and callable(jaxsense.simulate.lower)
 
 
 def _notebook_code():
