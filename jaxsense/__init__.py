@@ -116,10 +116,28 @@ _HOMES = {
 }
 _EXPORTS = {name: module for module, names in _HOMES.items() for name in names}
 
+# The deprecated old module paths (`jaxsense/problem.py`, ...: each a file that warns and
+# re-exports `jaxsense._problem`, ...). While `import jaxsense` imported every module,
+# `jaxsense.fem.Mesh` worked without `import jaxsense.fem`. That attribute still works, with
+# the warning at the caller's line, and gives the private module itself (importing the
+# alias file from here would put the warning at this file's line instead).
+_OLD_MODULE_PATHS = (
+    "brownian", "covariance", "fem", "guidance", "integrators", "observer", "problem",
+    "receding", "sensors",
+)  # fmt: skip
+
 
 def __getattr__(name: str):
     if name in _EXPORTS:
         value = getattr(_importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+    elif name in _OLD_MODULE_PATHS:
+        _warnings.warn(
+            f"jaxsense.{name} is deprecated: import its public names from jaxsense "
+            f"(the module is private now: jaxsense._{name})",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        value = _importlib.import_module(f"._{name}", __name__)
     else:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
     globals()[name] = value

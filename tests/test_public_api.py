@@ -101,7 +101,7 @@ def test_an_old_module_path_gives_the_same_objects_with_a_warning(old, monkeypat
     # A fresh import of the alias (the module cache would hide the warning); monkeypatch
     # puts the cache and the package attribute back afterwards.
     monkeypatch.delitem(sys.modules, f"jaxsense.{old}", raising=False)
-    monkeypatch.delattr(jaxsense, old, raising=False)
+    monkeypatch.delitem(vars(jaxsense), old, raising=False)  # (hasattr would warn)
     with pytest.warns(DeprecationWarning, match=rf"^jaxsense\.{old} is deprecated: .*{new}"):
         alias = importlib.import_module(f"jaxsense.{old}")
     assert getattr(alias, name) is getattr(private, name)
@@ -112,6 +112,21 @@ def test_an_old_module_path_gives_the_same_objects_with_a_warning(old, monkeypat
     assert name in public and all(getattr(alias, key) is getattr(private, key) for key in public)
     if old == "observer":  # constants read through the alias (benchmarks did)
         assert alias.DENSE_LIMIT == private.DENSE_LIMIT
+
+
+@pytest.mark.parametrize("old", ["fem", "observer"])
+def test_an_old_module_path_as_an_attribute_warns_at_the_callers_line(old, monkeypatch):
+    # `import jaxsense; jaxsense.fem.Mesh` worked while `import jaxsense` imported every
+    # module: without the alias imported, the attribute is the private module.
+    import importlib
+
+    monkeypatch.delitem(vars(jaxsense), old, raising=False)  # (hasattr would warn)
+    with pytest.warns(DeprecationWarning, match=rf"^jaxsense\.{old} is deprecated") as caught:
+        module = getattr(jaxsense, old)
+    assert module is importlib.import_module(f"jaxsense._{old}")
+    assert caught[0].filename == __file__  # this line, not jaxsense's
+    with pytest.raises(AttributeError, match="no attribute 'simulator'"):
+        jaxsense.simulator  # noqa: B018  (a name of no old path is still refused)
 
 
 def test_the_old_simulate_path_warns_and_jaxsense_simulate_stays_the_function():
