@@ -61,7 +61,7 @@ import numpy as np  # noqa: E402
 
 import jaxsense as js  # noqa: E402
 from jaxsense import paper, sweep  # noqa: E402
-from jaxsense.observer import DENSE_LIMIT  # noqa: E402
+from jaxsense._observer import DENSE_LIMIT  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 import scipy_baseline  # noqa: E402

@@ -47,8 +47,8 @@ import numpy as np  # noqa: E402
 
 import jaxsense as js  # noqa: E402
 from jaxsense import paper  # noqa: E402
+from jaxsense._brownian import GridBrownianPath  # noqa: E402
 from jaxsense._shark import UnrolledShARK  # noqa: E402
-from jaxsense.brownian import GridBrownianPath  # noqa: E402
 
 REPEATS = 5
 

@@ -599,8 +599,7 @@ def cost_ratios() -> dict:
     exactly, save to save) and for a moving open-loop path (time-stepped). Medians of 15 interleaved
     rounds (this shared 2-core VM drifts by ±30 %).
     """
-    from jaxsense import expected_error
-    from jaxsense.problem import Noise
+    from jaxsense import Noise, expected_error
 
     base = make_scenario()
 

@@ -18,9 +18,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import jaxsense.observer
-from jaxsense import Mesh, Observer, Sensors, SolverSettings, Tridiagonal, paper, simulate
-from jaxsense.problem import Noise
+import jaxsense._observer
+from jaxsense import Mesh, Noise, Observer, Sensors, SolverSettings, Tridiagonal, paper, simulate
 
 SOLVE = 1e-12  # float64 solve of a system with cond_inf <= 41 and n <= 30: ~1e-13 worst case
 EXACT = 1e-14  # sums of three products: a few ulps
@@ -196,7 +195,7 @@ def test_noisy_observer_banded_equals_dense(seed):
 
 
 def test_dense_limit_chooses_the_path():
-    limit = jaxsense.observer.DENSE_LIMIT
+    limit = jaxsense._observer.DENSE_LIMIT
     sensors = Sensors([0.5])
 
     def observer(elements):
@@ -227,7 +226,7 @@ def test_large_run_banded_equals_dense(monkeypatch):
     scenario = paper.make_scenario([0.4, 0.6], "case2", LARGE)
     assert Observer(scenario).banded  # automatically, above DENSE_LIMIT unknowns
     banded = simulate(scenario)
-    monkeypatch.setattr(jaxsense.observer, "DENSE_LIMIT", 10**6)
+    monkeypatch.setattr(jaxsense._observer, "DENSE_LIMIT", 10**6)
     dense_scenario = recompiled(scenario)
     assert not Observer(dense_scenario).banded
     dense = simulate(dense_scenario)
@@ -262,7 +261,7 @@ def test_gradient_through_banded_path(monkeypatch):
 
     positions = scenario.sensors.positions
     dense = jax.grad(loss)(positions, scenario)
-    monkeypatch.setattr(jaxsense.observer, "DENSE_LIMIT", 0)
+    monkeypatch.setattr(jaxsense._observer, "DENSE_LIMIT", 0)
     banded_scenario = recompiled(scenario)  # traced afresh, now on the banded path
     assert Observer(banded_scenario).banded
     banded = jax.grad(loss)(positions, banded_scenario)

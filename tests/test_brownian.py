@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from jaxsense.brownian import GridBrownianPath
+from jaxsense._brownian import GridBrownianPath
 
 P_TWO_SIDED = 1e-6  # probability that a correct sampler falls outside one bound
 Z = scipy.stats.norm.isf(P_TWO_SIDED / 2)  # ~ 4.9 standard deviations

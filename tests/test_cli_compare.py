@@ -141,9 +141,9 @@ def test_simulate_with_the_receding_horizon_policy(tmp_path, cli):
 
 
 def test_designs_solve_their_model_with_the_fixed_step_engine():
+    from jaxsense import SolverSettings
     from jaxsense.comparison import design_model
     from jaxsense.paper import StudyConfig, make_scenario
-    from jaxsense.problem import SolverSettings
 
     base = make_scenario((0.5,), "fixed", StudyConfig())
     assert base.solver.solver == "tsit5"  # what the policies are evaluated with

@@ -14,18 +14,18 @@ from jaxsense import (
     FixedGuidance,
     LyapunovGuidance,
     Mesh,
+    Noise,
+    Observer,
+    OpenLoopGuidance,
     Scenario,
     Sensors,
     SolverSettings,
+    SwitchingGuidance,
     expected_error,
     simulate,
 )
-from jaxsense._covariance import predict, time_invariant_interval
-from jaxsense.covariance import initial_second_moment
-from jaxsense.guidance import OpenLoopGuidance, SwitchingGuidance
+from jaxsense._covariance import initial_second_moment, predict, time_invariant_interval
 from jaxsense.montecarlo import run_ensemble
-from jaxsense.observer import Observer
-from jaxsense.problem import Noise
 
 # Gauss points exact for the quartic Q(s) entries on the flat part; 16 elements keep the
 # n x n equation cheap while leaving the sensor support a few elements wide.

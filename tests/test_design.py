@@ -14,9 +14,13 @@ from jaxsense import (
     Gain,
     LyapunovGuidance,
     Mesh,
+    Noise,
+    OpenLoopGuidance,
+    RecedingHorizonGuidance,
     Scenario,
     Sensors,
     expected_error,
+    plan,
     simulate,
     squared_exponential_prior,
 )
@@ -26,9 +30,6 @@ from jaxsense.design import (
     optimal_path,
     optimal_placement,
 )
-from jaxsense.guidance import OpenLoopGuidance, RecedingHorizonGuidance
-from jaxsense.problem import Noise
-from jaxsense.receding import plan
 
 MESH = Mesh(16, quadrature_order=4)
 NOISE = Noise(0.05, 0.05, time_step=0.005)

@@ -12,19 +12,19 @@ import scipy.linalg
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from jaxsense import Mesh, Process, Tridiagonal, assemble_system
-from jaxsense.fem import (
+from jaxsense import (
+    Mesh,
+    Process,
+    Tridiagonal,
     assemble_advection,
     assemble_mass,
     assemble_stiffness,
+    assemble_system,
     assemble_weighted_mass,
-    at_quadrature,
     evaluate,
-    integrate,
     interpolate,
-    load_vector,
-    slope_per_element,
 )
+from jaxsense._fem import at_quadrature, integrate, load_vector, slope_per_element
 
 EXACT = 1e-13  # float64: the entries are sums of a few O(1) products, exact identities
 LENGTH = 2.5  # not 1, so that a missing factor of h or l cannot hide

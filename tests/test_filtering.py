@@ -7,7 +7,17 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from jaxsense import FixedGuidance, Mesh, Scenario, Sensors, SolverSettings
+from jaxsense import (
+    FixedGuidance,
+    LyapunovGuidance,
+    Mesh,
+    Noise,
+    Observer,
+    OpenLoopGuidance,
+    Scenario,
+    Sensors,
+    SolverSettings,
+)
 from jaxsense._filtering import (
     Gain,
     filter_error,
@@ -15,10 +25,7 @@ from jaxsense._filtering import (
     simulate_filter,
     squared_exponential_prior,
 )
-from jaxsense.guidance import LyapunovGuidance, OpenLoopGuidance
 from jaxsense.montecarlo import run_ensemble
-from jaxsense.observer import Observer
-from jaxsense.problem import Noise
 
 MESH = Mesh(16)
 NOISE = Noise(0.05, 0.05, time_step=0.002)

@@ -9,9 +9,17 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from jaxsense import LyapunovGuidance, Scenario, Sensors, SolverSettings, fixed_steps, simulate
-from jaxsense.integrators import LawsonRK, phi_functions
-from jaxsense.observer import Observer
+from jaxsense import (
+    LawsonRK,
+    LyapunovGuidance,
+    Observer,
+    Scenario,
+    Sensors,
+    SolverSettings,
+    fixed_steps,
+    phi_functions,
+    simulate,
+)
 
 T = 2.0  # short horizon: 80 steps of the default 0.025, saves every 0.05
 SAVES = 41
@@ -153,7 +161,7 @@ def test_jit_equals_eager():
 
 
 def test_steps_land_on_saves_and_knots():
-    from jaxsense.guidance import OpenLoopGuidance, SwitchingGuidance
+    from jaxsense import OpenLoopGuidance, SwitchingGuidance
 
     base = paper_run(SolverSettings())
     assert fixed_steps(base) == 80

@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from jaxsense import FixedGuidance, LyapunovGuidance, Mesh, Scenario, Sensors, simulate
+from jaxsense import FixedGuidance, LyapunovGuidance, Mesh, Noise, Scenario, Sensors, simulate
 from jaxsense.montecarlo import QUANTILES, Ensemble, run_ensemble, run_keys, statistics
-from jaxsense.problem import Noise
 
 P_TWO_SIDED = 1e-6  # probability that a correct ensemble falls outside one bound
 

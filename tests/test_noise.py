@@ -32,6 +32,7 @@ from jaxsense import (
     FixedGuidance,
     LyapunovGuidance,
     Mesh,
+    Noise,
     Observer,
     Process,
     Result,
@@ -41,8 +42,7 @@ from jaxsense import (
     SwitchingGuidance,
     simulate,
 )
-from jaxsense.brownian import GridBrownianPath
-from jaxsense.problem import Noise
+from jaxsense._brownian import GridBrownianPath
 
 Z = scipy.stats.norm.isf(0.5e-6)  # ~ 4.9: two-sided probability 1e-6 per bound
 

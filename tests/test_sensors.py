@@ -391,7 +391,7 @@ def test_exact_rule_is_smooth_in_the_position_and_the_gauss_rule_is_not():
 
 
 def test_exact_rule_visits_only_the_support_window():
-    from jaxsense.sensors import support_window
+    from jaxsense._sensors import support_window
 
     assert support_window(Mesh(80), SmoothedBox(0.1)) == 17  # ceil(0.2 / 0.0125) + 1
     assert support_window(Mesh(8000), SmoothedBox(0.1)) == 1601
@@ -407,7 +407,7 @@ def test_large_windows_gather_and_scatter_exactly_as_the_small_ones_multiply(mon
     # scatter-add (O(W)) instead of one-hot products (O(W^2)): the same sums, checked
     # against the independent exact integration and against the one-hot path, values and
     # derivatives in the positions.
-    from jaxsense.sensors import support_window
+    from jaxsense._sensors import support_window
 
     n, positions = 400, jnp.asarray([0.3312, 0.6])
     mesh, shape, noise = Mesh(n), SmoothedBox(0.1), QuarticNoiseProfile(0.1, 0.2, 1.5)

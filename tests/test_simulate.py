@@ -21,13 +21,14 @@ from jaxsense import (
     Sensors,
     SolverSettings,
     SwitchingGuidance,
+    assemble_mass,
     assemble_observer_gain,
+    assemble_stiffness,
     assemble_system,
     lyapunov_functional,
     paper_initial_condition,
     simulate,
 )
-from jaxsense.fem import assemble_mass, assemble_stiffness
 
 N = 80
 DXI = 0.1
