@@ -9,6 +9,11 @@ and shared statistics; the modules whose names start with `_` are implementation
 The names are loaded on first use (PEP 562), so that `import jaxsense` and the command
 line's `--help` do not import JAX. Importing changes no setting: `configure_xla()` applies
 the one XLA flag jaxsense recommends (call it before JAX starts its backend).
+
+The old paths of the implementation modules (`jaxsense.problem`, `jaxsense.fem`, ...,
+`jaxsense.simulate` as a module) still import, with a `DeprecationWarning` that names the
+import from `jaxsense`: nine small alias files (`jaxsense/problem.py`, ...) and, for
+`jaxsense.simulate`, whose name is the function, a stand-in module at the end of this file.
 """
 
 import importlib as _importlib
