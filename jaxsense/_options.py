@@ -1,5 +1,8 @@
 """The command line's options, as data: each is an `Option` (its flag and argparse's keyword
-arguments), and `add_options` puts a list of them on a parser.
+arguments), and `add_options` puts a list of them on a parser. A subcommand is data too: a
+`CommandSpec` (its path, help, options, the function that runs it and what it writes), and
+a `CommandGroup` names a level between (`plane`); `cli.build_parser` builds the parser
+from the records and `cli.main` runs the record that the parsed arguments name.
 
 The model and noise options are generated from `StudyConfig`'s field metadata (name,
 type, default, allowed range, help), so the CLI and the Python API cannot drift; the
@@ -11,8 +14,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+from argparse import Namespace
+from collections.abc import Callable
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, Literal, NamedTuple
 
 from ._defaults import (
     COMMAND_PRESETS,
@@ -37,6 +42,43 @@ class Option(NamedTuple):
 def add_options(parser: argparse.ArgumentParser, options) -> None:
     for option in options:
         parser.add_argument(option.flag, *option.aliases, **option.kwargs)
+
+
+OUTPUT_KINDS = ("directory", "file")
+
+
+@dataclasses.dataclass(frozen=True)
+class CommandSpec:
+    """One subcommand: the parser is built from it and `main` runs it, so that a command is
+    declared once, with its options, for the line and the plane alike."""
+
+    path: tuple[str, ...]  # ("simulate",) or ("plane", "simulate"): the words that name it
+    help: str  # one line, in the list of its group's commands
+    description: str
+    options: list[Option]
+    run: Callable[[Namespace, Any], str]  # run(args, out: _io.Output | None) -> line to print
+    # The names it writes in its output directory (refused before any compute if they
+    # exist, without --force); a "file" command writes --output alone and needs none.
+    files: Callable[[Namespace], list[str]] | None = None
+    # "directory": `--out DIR`, its finished parts kept there until the run completes;
+    # "file": `--output FILE`, one JSON file, written to stdout without --output.
+    output: Literal["directory", "file"] = "directory"
+
+    def __post_init__(self):
+        if not self.path or not all(isinstance(word, str) and word for word in self.path):
+            raise ValueError(f"path={self.path!r} is invalid: give one or more words")
+        if self.output not in OUTPUT_KINDS:
+            raise ValueError(f"output={self.output!r} is invalid: choose one of {OUTPUT_KINDS}")
+        if self.output == "directory" and self.files is None:
+            raise ValueError(f"{' '.join(self.path)}: a directory command needs its files")
+
+
+class CommandGroup(NamedTuple):
+    """A level of the command tree that only holds commands (`jaxsense plane ...`)."""
+
+    path: tuple[str, ...]
+    help: str
+    description: str
 
 
 def positive_float(text: str) -> float:
