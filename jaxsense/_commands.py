@@ -1,10 +1,12 @@
-"""What each `jaxsense` subcommand computes and writes, given its parsed options.
+"""What each of the line's `jaxsense` subcommands computes and writes, given its parsed
+options.
 
-`COMMANDS` maps a subcommand to a `Command`: the files it writes (refused before any
-compute if they exist, without `--force`) and the function that runs it into an
-`_io.Output` and returns the line to print. The parser and the skeleton around these
-(output checks, errors, Ctrl-C, clean-up) are `cli.py`'s. JAX and the library are
-imported inside the functions, so that `jaxsense --help` does not import them.
+Each command is a function that runs into an `_io.Output` and returns the line to print,
+and the files it writes (refused before any compute if they exist, without `--force`) are
+named here; `cli.py` records them, with their options, in the one registry of commands,
+and owns the parser and the skeleton around them (output checks, errors, Ctrl-C,
+clean-up). JAX and the library are imported inside the functions, so that
+`jaxsense --help` does not import them.
 """
 
 from __future__ import annotations
@@ -14,8 +16,6 @@ import json
 import sys
 import time
 from argparse import Namespace
-from collections.abc import Callable
-from typing import NamedTuple
 
 from . import __version__
 from ._defaults import GUIDANCE_POLICIES, POLICIES, SENSOR_LAYOUTS, DesignSettings, StudyConfig
@@ -27,7 +27,6 @@ from ._options import (
     OPTION_META,
     SWEEP_POLICIES,
 )
-from .plane import _cli as plane_cli
 
 REPRODUCTION_FILES = (
     "fig2_1.png",
@@ -621,28 +620,12 @@ def compare_filters(args: Namespace, out: Output) -> str:
 # --- what each writes ---------------------------------------------------------------------
 
 
-class Command(NamedTuple):
-    run: Callable[[Namespace, Output | None], str]
-    files: Callable[[Namespace], list[str]]  # refused before any compute without --force
+def reproduction_files(args: Namespace) -> list[str]:
+    return list(REPRODUCTION_FILES + (NOISY_FILES if args.noise else ()))
 
 
-def _comparison_files(args: Namespace) -> list[str]:
+def comparison_files(args: Namespace) -> list[str]:
     if args.gain != "adjoint":
         return list(FILTER_COMPARISON_FILES)
     names = [n for n in COMPARISON_FILES if not (args.no_noise and n == "comparison_noisy.png")]
     return names + (["comparison_speeds.png"] if args.max_speeds else [])
-
-
-COMMANDS = {
-    "reproduce": Command(
-        reproduce, lambda args: list(REPRODUCTION_FILES + (NOISY_FILES if args.noise else ()))
-    ),
-    "compare": Command(compare, _comparison_files),
-    "simulate": Command(simulate, lambda args: [] if args.output is None else [args.output.name]),
-    "montecarlo": Command(montecarlo, lambda args: list(MONTECARLO_FILES)),
-    "sweep": Command(sweep, lambda args: list(SWEEP_FILES)),
-    "plane simulate": Command(plane_cli.simulate, plane_cli.files),
-    "plane montecarlo": Command(plane_cli.montecarlo, plane_cli.files),
-    "plane compare": Command(plane_cli.compare, plane_cli.files),
-    "plane animate": Command(plane_cli.animate, plane_cli.files),
-}

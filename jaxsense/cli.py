@@ -1,9 +1,13 @@
 """Command line: `jaxsense reproduce | compare | simulate | montecarlo | sweep | plane`
 (`plane simulate | montecarlo | compare | animate`).
 
-A thin layer: the options are data (`_options`), what each subcommand computes and writes
-is `_commands`; here are the parser and the skeleton every subcommand shares (outputs
-checked before any compute, errors as one line, Ctrl-C, finished parts cleaned up).
+A thin layer over one registry of commands, line and plane (`REGISTRY`: a
+`_options.CommandSpec` each, with its path, options, the function that runs it and what it
+writes): the parser is built from it, and the parsed arguments carry the record that
+`main` runs. The options are data (`_options`); what the line's commands compute is
+`_commands`, the plane's `plane/_cli.py`, beside their records. Here are the parser and the
+skeleton every command shares (outputs checked before any compute, errors as one line,
+Ctrl-C, finished parts cleaned up).
 Argument errors exit with status 2 and one line on stderr; solver failures with status 1.
 """
 
@@ -15,9 +19,9 @@ import re
 import sys
 from pathlib import Path
 
+from . import _commands as c
 from . import _options as o
 from ._commands import (  # noqa: F401  (the file lists are part of the CLI's interface)
-    COMMANDS,
     COMPARISON_FILES,
     FILTER_COMPARISON_FILES,
     MONTECARLO_FILES,
@@ -26,7 +30,13 @@ from ._commands import (  # noqa: F401  (the file lists are part of the CLI's in
     SWEEP_FILES,
 )
 from ._io import PARTS, Output
-from ._options import FILTER_PRIOR_VARIANCE, MONTECARLO_POLICIES, SWEEP_POLICIES  # noqa: F401
+from ._options import (  # noqa: F401
+    FILTER_PRIOR_VARIANCE,
+    MONTECARLO_POLICIES,
+    SWEEP_POLICIES,
+    CommandGroup,
+    CommandSpec,
+)
 from ._rules import check_sensor_centres
 from .plane import _cli as plane_cli
 
@@ -122,9 +132,10 @@ _SWEEP_INTENSITIES = [
     for name in ("process_noise", "measurement_noise")
 ]
 
-# Per subcommand: (one-line help, description, options).
-SUBCOMMANDS = {
-    "reproduce": (
+# The line's commands; the plane's are beside their options in plane/_cli.py.
+LINE_COMMANDS = [
+    CommandSpec(
+        ("reproduce",),
         "run the paper's section-4 study and write Figures 4.1-4.5 and summary.json",
         "Run the section-4 study (one sensor at 0.5; two at 0.475 and 0.525; fixed, Case 1, "
         "Case 2 and the reversed-sign Case 2) with the paper's values and documented "
@@ -138,8 +149,10 @@ SUBCOMMANDS = {
             o.config_option("runs", help="Monte Carlo runs per policy and layout for --noise"),
             o.preset("reproduce"), *o.MODEL, *o.noise(noisy_by_default=True),
         ],
+        run=c.reproduce, files=c.reproduction_files,
     ),
-    "compare": (
+    CommandSpec(
+        ("compare",),
         "fair comparison of the paper's laws with optimised and receding-horizon guidance",
         "For one sensor at 0.5 and two at 0.475/0.525, with every moving policy limited to "
         "--max-speed: fixed sensors (initial and optimal placement), Case 1 (period "
@@ -173,8 +186,10 @@ SUBCOMMANDS = {
                 "chosen"}),
             o.preset("compare"), *o.MODEL, *o.noise(noisy_by_default=True),
         ],
+        run=c.compare, files=c.comparison_files,
     ),
-    "simulate": (
+    CommandSpec(
+        ("simulate",),
         "run one simulation and write JSON",
         "Run one simulation and write JSON with config, t, error_l2, sensor_positions and "
         "solver statistics (to stdout without --output).",
@@ -196,8 +211,10 @@ SUBCOMMANDS = {
                   "the measurements)"),
             o.preset("simulate"), *o.MODEL, *o.noise(noisy_by_default=False),
         ],
+        run=c.simulate, output="file",
     ),
-    "montecarlo": (
+    CommandSpec(
+        ("montecarlo",),
         "Monte Carlo ensemble of noisy runs: statistics and plots",
         "Run R noisy simulations per policy (vmapped over seeds, in chunks) and write "
         "montecarlo.json and montecarlo.npz (mean, standard deviation and quantiles of "
@@ -215,8 +232,10 @@ SUBCOMMANDS = {
             o.out("montecarlo"), o.FORCE, o.NO_PROGRESS, *o.FILTER, o.INITIAL_STATE,
             o.preset("montecarlo"), *o.MODEL, *o.noise(noisy_by_default=True),
         ],
+        run=c.montecarlo, files=lambda args: list(MONTECARLO_FILES),
     ),
-    "sweep": (
+    CommandSpec(
+        ("sweep",),
         "sensor-count and gain sweeps in one compiled, vmapped call",
         "For each policy, simulate m = 1 ... --max-sensors evenly spaced sensors (padded "
         "slots with an active mask), crossed with --gammas (Case 2) and --switch-periods "
@@ -235,34 +254,53 @@ SUBCOMMANDS = {
             o.flag("--shard", "split each batch over all JAX devices (jax.sharding)"),
             o.out("sweep"), o.FORCE, *o.FILTER, *_SWEEP_INTENSITIES, o.preset("sweep"), *o.MODEL,
         ],
+        run=c.sweep, files=lambda args: list(SWEEP_FILES),
     ),
-}  # fmt: skip
+]  # fmt: skip
+
+# THE registry: the parser is built from it and `main` runs the record the arguments name.
+REGISTRY: tuple[CommandSpec, ...] = (*LINE_COMMANDS, *plane_cli.COMMANDS)
+GROUPS: dict[tuple[str, ...], CommandGroup] = {plane_cli.GROUP.path: plane_cli.GROUP}
+# Kept: the commands by their words ("simulate", "plane simulate"), read from the registry.
+COMMANDS = {" ".join(spec.path): spec for spec in REGISTRY}
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The parser of every command of `REGISTRY`, nested as its path says; the namespace
+    it returns holds the record of the command given, as `spec`."""
     parser = _Parser(
         prog="jaxsense",
         description="Estimation of PDE-governed fields with mobile sensors "
         "(Demetriou & Hussein 2009), in JAX.",
     )
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for name, (help, description, options) in SUBCOMMANDS.items():
-        p = sub.add_parser(name, formatter_class=_Defaults, help=help, description=description)
-        o.add_options(p, options)
-    plane = sub.add_parser(
-        "plane",
-        help="the plane: a 2D field watched by sensor vehicles (simulate, montecarlo, "
-        "compare, animate)",
-        description="Diffusion-advection on a rectangle, sensor vehicles with speed and "
-        "acceleration limits, the paper's laws as their commands (jaxsense.plane).",
-    )  # fmt: skip
-    plane_sub = plane.add_subparsers(dest="plane_command", required=True, parser_class=_Parser)
-    for name, (help, description, options) in plane_cli.SUBCOMMANDS.items():
-        p = plane_sub.add_parser(
-            name, formatter_class=_Defaults, help=help, description=description
+    parsers = {(): parser}  # path -> the parser of that group (the top level: ())
+
+    def group(path: tuple[str, ...]) -> _Parser:
+        if path not in parsers:
+            above = group(path[:-1])
+            parsers[path] = _commands_of(above, path[:-1]).add_parser(
+                path[-1], help=GROUPS[path].help, description=GROUPS[path].description
+            )
+        return parsers[path]
+
+    for spec in REGISTRY:
+        above = group(spec.path[:-1])
+        p = _commands_of(above, spec.path[:-1]).add_parser(
+            spec.path[-1], formatter_class=_Defaults, help=spec.help, description=spec.description
         )
-        o.add_options(p, options)
+        o.add_options(p, spec.options)
+        p.set_defaults(spec=spec)
     return parser
+
+
+def _commands_of(parser: _Parser, path: tuple[str, ...]) -> argparse.Action:
+    """The subcommands of the group at `path`, added on first use. Their `dest` is
+    `command` at the top and `<group>_command` below (`plane_command`): the names the
+    namespace always had."""
+    if parser.commands is None:
+        dest = "_".join((*path, "command"))
+        parser.add_subparsers(dest=dest, required=True, parser_class=_Parser)
+    return parser.commands
 
 
 def _output(args) -> Output | None:
@@ -270,21 +308,23 @@ def _output(args) -> Output | None:
     exists), and none of the command's files in it may be overwritten without `--force`."""
     from ._io import check_writable_directory, check_writable_file
 
-    if args.command in ("simulate", "plane simulate"):
+    spec = args.spec
+    if spec.output == "file":
         if args.output is None:
             return None
         check_writable_file("--output", args.output)
-        directory = args.output.parent
+        directory, names = args.output.parent, [args.output.name]
     else:
-        directory = args.out
+        directory, names = args.out, spec.files(args)
         check_writable_directory("--out", directory)
-    existing = [str(directory / n) for n in COMMANDS[args.command].files(args)]
+    existing = [str(directory / n) for n in names]
     existing = [path for path in existing if Path(path).exists()]
     if existing and not args.force:
         raise FileExistsError(
             f"refusing to overwrite {', '.join(existing)}; pass --force to replace"
         )
-    return Output(directory, resumable=args.command not in ("simulate", "plane simulate"))
+    # One JSON file is written whole; a directory command keeps its finished parts.
+    return Output(directory, resumable=spec.output == "directory")
 
 
 def _check_values(args) -> None:
@@ -298,8 +338,7 @@ def main(argv: list[str] | None = None) -> int:
     # The arguments are parsed, and what can be checked without JAX is checked, before JAX
     # is imported (seconds): --help and those errors answer at once.
     args = build_parser().parse_args(argv)
-    if args.command == "plane":
-        args.command = f"plane {args.plane_command}"
+    command = " ".join(args.spec.path)  # the words that name it, as its parser's prog has
     try:
         _check_values(args)
         out = _output(args)
@@ -313,17 +352,17 @@ def main(argv: list[str] | None = None) -> int:
         # initial value and the gradient checks need double precision.
         jax.config.update("jax_enable_x64", True)
         matplotlib.use("Agg")
-        message = COMMANDS[args.command].run(args, out)
+        message = args.spec.run(args, out)
         if out is not None:
             out.finish()  # the run is complete: its finished parts are no longer needed
         if message:
             print(message)
         return 0
     except (ValueError, FileExistsError) as err:
-        print(f"jaxsense {args.command}: error: {err}", file=sys.stderr)
+        print(f"jaxsense {command}: error: {err}", file=sys.stderr)
         return 2
     except RuntimeError as err:
-        print(f"jaxsense {args.command}: error: {err}", file=sys.stderr)
+        print(f"jaxsense {command}: error: {err}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         out = getattr(args, "out", None)
@@ -333,7 +372,7 @@ def main(argv: list[str] | None = None) -> int:
             if kept
             else "no partial results were kept"
         )
-        print(f"jaxsense {args.command}: interrupted: {where}", file=sys.stderr)
+        print(f"jaxsense {command}: interrupted: {where}", file=sys.stderr)
         return 130
 
 

@@ -1,5 +1,6 @@
 """`jaxsense plane simulate | montecarlo | compare | animate`: the options (as data, no
-JAX) and what each writes.
+JAX), what each computes and writes, and the commands' records (`GROUP`, `COMMANDS`: one
+`CommandSpec` each, in the one registry `cli.py` builds its parser from).
 
 The model options default to the Python API's defaults (`PlaneScenario()` and its parts),
 stated once here for the parser; `tests/test_plane_cli.py` checks that they agree.
@@ -16,6 +17,8 @@ from pathlib import Path
 from .._options import (
     FORCE,
     NO_PROGRESS,
+    CommandGroup,
+    CommandSpec,
     Option,
     finite_float,
     flag,
@@ -135,71 +138,10 @@ ENSEMBLE = [
     NO_PROGRESS,
 ]  # fmt: skip
 
-SUBCOMMANDS = {
-    "simulate": (
-        "run one planar simulation and write JSON",
-        "Run one simulation in the plane and write JSON with config, t, error_l2, "
-        "sensor_positions ([K][m][2]), velocities, control_effort (∫ Σ|u|² dt so far), "
-        "expected_error_l2 (Kalman gain: "
-        "sqrt(tr(M P)) of its reduced covariance) and solver statistics (to stdout without "
-        "--output).",
-        [*MODEL,
-         Option("--output", {"type": Path, "default": None, "help": "JSON file (default: stdout)"}),
-         flag("--force", "overwrite an existing --output")],
-    ),
-    "montecarlo": (
-        "a Monte Carlo ensemble of noisy planar runs",
-        "Run --runs noisy simulations of one planar scenario and write "
-        "plane_montecarlo.json (mean, standard deviation and quantiles of ||e(t)|| and of "
-        "the tracks; the integrated squared error with its standard error) and "
-        "plane_montecarlo.png. Finished chunks are kept: an interrupted run resumes."
-        + NOISE_HELP,
-        [*MODEL, *ENSEMBLE,
-         Option("--out", {"type": Path, "default": Path("plane_montecarlo"),
-                          "help": "output directory (created if missing, not its parent)"}),
-         FORCE],
-    ),
-    "compare": (
-        "compare guidance laws and observers on the same noise",
-        "Run every --policies x --observers pair on the same --runs noise samples (common "
-        "random numbers) and write plane_compare.json, plane_compare.md (the table: "
-        "integrated squared error and final error with standard errors, and the paired "
-        "difference from the fixed vehicles) and plane_compare.png. Case 1 needs the "
-        "distributed outputs and is skipped with the averaged observers." + NOISE_HELP,
-        [*MODEL, *ENSEMBLE,
-         Option("--policies", {"choices": POLICIES, "nargs": "+", "default": list(POLICIES),
-                               "help": "guidance laws (--policy is ignored)"}),
-         Option("--observers", {"choices": OBSERVERS, "nargs": "+", "default": list(OBSERVERS),
-                                "help": "distributed outputs with C*, or averaged outputs "
-                                "with C* (adjoint) or the Kalman gain (--outputs and --gain "
-                                "are ignored)"}),
-         Option("--out", {"type": Path, "default": Path("plane_compare"),
-                          "help": "output directory (created if missing, not its parent)"}),
-         FORCE],
-    ),
-    "animate": (
-        "animate one planar run: field, estimate, error and vehicle tracks",
-        "Run one simulation in the plane and write plane_animation.gif (and .mp4 with "
-        "--mp4, through ffmpeg), plane_snapshots.png (field, estimate and error at five "
-        "times), plane_error.png (||e(t)||) and plane_run.json.",
-        [*MODEL,
-         Option("--out", {"type": Path, "default": Path("plane"),
-                          "help": "output directory (created if missing, not its parent)"}),
-         Option("--fps", {"type": int_at_least(1), "default": 10, "help": "frames per second"}),
-         flag("--mp4", "also write plane_animation.mp4 (needs ffmpeg)"),
-         FORCE],
-    ),
-}  # fmt: skip
-
 
 def files(args: Namespace) -> list[str]:
-    if args.plane_command == "simulate":
-        return [] if args.output is None else [args.output.name]
-    if args.plane_command == "montecarlo":
-        return ["plane_montecarlo.json", "plane_montecarlo.png"]
-    if args.plane_command == "compare":
-        return ["plane_compare.json", "plane_compare.md", "plane_compare.png"]
-    return list(ANIMATION_FILES) + (["plane_animation.mp4"] if args.mp4 else [])
+    """The names the command that parsed `args` writes in its directory (its record's)."""
+    return args.spec.files(args)
 
 
 def scenario(args: Namespace, noise: bool = False):
@@ -306,7 +248,9 @@ def _design_fields(design) -> dict:
 
 
 def _config(args: Namespace) -> dict:
-    skip = {"command", "plane_command", "output", "out", "force", "fps", "mp4", "no_progress"}
+    # What names the command and where it writes are not the run's configuration.
+    skip = {"command", "plane_command", "spec", "output", "out", "force", "fps", "mp4",
+            "no_progress"}  # fmt: skip
     config = {k: v for k, v in vars(args).items() if k not in skip}
     config["positions"] = [list(p) for p in args.positions]
     config["blob"] = list(args.blob)
@@ -587,3 +531,79 @@ def compare_table(rows: list[dict], runs: int) -> str:
             f"{diff} |"
         )
     return "\n".join(lines) + "\n"
+
+
+# --- the commands (cli.py builds the parser from these and runs the one given) ----------
+
+GROUP = CommandGroup(
+    ("plane",),
+    "the plane: a 2D field watched by sensor vehicles (simulate, montecarlo, compare, animate)",
+    "Diffusion-advection on a rectangle, sensor vehicles with speed and acceleration limits, "
+    "the paper's laws as their commands (jaxsense.plane).",
+)
+COMMANDS = [
+    CommandSpec(
+        ("plane", "simulate"),
+        "run one planar simulation and write JSON",
+        "Run one simulation in the plane and write JSON with config, t, error_l2, "
+        "sensor_positions ([K][m][2]), velocities, control_effort (∫ Σ|u|² dt so far), "
+        "expected_error_l2 (Kalman gain: "
+        "sqrt(tr(M P)) of its reduced covariance) and solver statistics (to stdout without "
+        "--output).",
+        [*MODEL,
+         Option("--output", {"type": Path, "default": None, "help": "JSON file (default: stdout)"}),
+         flag("--force", "overwrite an existing --output")],
+        run=simulate, output="file",
+    ),
+    CommandSpec(
+        ("plane", "montecarlo"),
+        "a Monte Carlo ensemble of noisy planar runs",
+        "Run --runs noisy simulations of one planar scenario and write "
+        "plane_montecarlo.json (mean, standard deviation and quantiles of ||e(t)|| and of "
+        "the tracks; the integrated squared error with its standard error) and "
+        "plane_montecarlo.png. Finished chunks are kept: an interrupted run resumes."
+        + NOISE_HELP,
+        [*MODEL, *ENSEMBLE,
+         Option("--out", {"type": Path, "default": Path("plane_montecarlo"),
+                          "help": "output directory (created if missing, not its parent)"}),
+         FORCE],
+        run=montecarlo,
+        files=lambda args: ["plane_montecarlo.json", "plane_montecarlo.png"],
+    ),
+    CommandSpec(
+        ("plane", "compare"),
+        "compare guidance laws and observers on the same noise",
+        "Run every --policies x --observers pair on the same --runs noise samples (common "
+        "random numbers) and write plane_compare.json, plane_compare.md (the table: "
+        "integrated squared error and final error with standard errors, and the paired "
+        "difference from the fixed vehicles) and plane_compare.png. Case 1 needs the "
+        "distributed outputs and is skipped with the averaged observers." + NOISE_HELP,
+        [*MODEL, *ENSEMBLE,
+         Option("--policies", {"choices": POLICIES, "nargs": "+", "default": list(POLICIES),
+                               "help": "guidance laws (--policy is ignored)"}),
+         Option("--observers", {"choices": OBSERVERS, "nargs": "+", "default": list(OBSERVERS),
+                                "help": "distributed outputs with C*, or averaged outputs "
+                                "with C* (adjoint) or the Kalman gain (--outputs and --gain "
+                                "are ignored)"}),
+         Option("--out", {"type": Path, "default": Path("plane_compare"),
+                          "help": "output directory (created if missing, not its parent)"}),
+         FORCE],
+        run=compare,
+        files=lambda args: ["plane_compare.json", "plane_compare.md", "plane_compare.png"],
+    ),
+    CommandSpec(
+        ("plane", "animate"),
+        "animate one planar run: field, estimate, error and vehicle tracks",
+        "Run one simulation in the plane and write plane_animation.gif (and .mp4 with "
+        "--mp4, through ffmpeg), plane_snapshots.png (field, estimate and error at five "
+        "times), plane_error.png (||e(t)||) and plane_run.json.",
+        [*MODEL,
+         Option("--out", {"type": Path, "default": Path("plane"),
+                          "help": "output directory (created if missing, not its parent)"}),
+         Option("--fps", {"type": int_at_least(1), "default": 10, "help": "frames per second"}),
+         flag("--mp4", "also write plane_animation.mp4 (needs ffmpeg)"),
+         FORCE],
+        run=animate,
+        files=lambda args: [*ANIMATION_FILES, *(["plane_animation.mp4"] if args.mp4 else [])],
+    ),
+]  # fmt: skip
