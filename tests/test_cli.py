@@ -433,3 +433,53 @@ def test_nothing_is_suggested_for_what_is_like_no_option(capsys):
     with pytest.raises(SystemExit):
         build_parser().parse_args(["simulate", "--zzzzzz", "-5"])
     assert capsys.readouterr().err.endswith("unrecognized arguments: --zzzzzz -5\n")
+
+
+# The commands the README and the docs name: the registry must hold exactly these.
+DOCUMENTED_COMMANDS = {
+    ("reproduce",),
+    ("compare",),
+    ("simulate",),
+    ("montecarlo",),
+    ("sweep",),
+    ("plane", "simulate"),
+    ("plane", "montecarlo"),
+    ("plane", "compare"),
+    ("plane", "animate"),
+}
+
+
+def test_the_registry_is_the_one_source_of_the_commands(capsys):
+    # The parser is built from the records and `main` runs the record the arguments name:
+    # a command the parser has without a record, or a record that dispatches elsewhere,
+    # would be a second table again.
+    from jaxsense.cli import COMMANDS, GROUPS, REGISTRY, build_parser
+
+    parser = build_parser()
+    assert [spec.path for spec in REGISTRY] == list(dict.fromkeys(s.path for s in REGISTRY))
+    assert {spec.path for spec in REGISTRY} == DOCUMENTED_COMMANDS
+    leaves = {tuple(p.prog.split()[1:]) for p in _parsers(parser) if p.commands is None}
+    assert leaves == DOCUMENTED_COMMANDS  # every command of the parser is a record's
+    assert set(COMMANDS) == {" ".join(path) for path in DOCUMENTED_COMMANDS}
+    for spec in REGISTRY:
+        args = parser.parse_args(list(spec.path))
+        assert args.spec is spec and COMMANDS[" ".join(spec.path)] is spec
+        flags = {option.flag for option in spec.options}
+        # where it writes is the record's: --output FILE (stdout without) or --out DIR
+        assert {"file": "--output", "directory": "--out"}[spec.output] in flags, spec.path
+        if spec.output == "directory":
+            names = spec.files(args)
+            assert names and all("/" not in name for name in names), (spec.path, names)
+        with pytest.raises(SystemExit) as exit_:
+            main([*spec.path, "--help"])
+        assert exit_.value.code == 0
+        shown = capsys.readouterr().out
+        assert shown.startswith(f"usage: jaxsense {' '.join(spec.path)} "), shown[:80]
+        assert spec.description.split()[0] in shown and all(flag in shown for flag in flags)
+    for path in [(), *GROUPS]:  # the groups list their records' commands
+        with pytest.raises(SystemExit) as exit_:
+            main([*path, "--help"])
+        assert exit_.value.code == 0
+        shown = capsys.readouterr().out
+        below = [s.path[len(path)] for s in REGISTRY if s.path[: len(path)] == path]
+        assert all(word in shown for word in below), (path, below)
