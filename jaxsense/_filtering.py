@@ -555,13 +555,13 @@ def check_observed(scenario: Scenario) -> None:
     check_filter(scenario, scenario.observer.gain, scenario.observer.prior)
 
 
-def prior_draw(scenario: Scenario, prior: Array, key: PRNGKeyArray) -> Float[Array, " n"]:
-    """An initial error drawn from the prior: `ebar_0 + Sigma_0^(1/2) z`, `z` standard normal
-    from `key` (folded, so that the noise of the run drawn from the same key is independent);
-    the draw of run `i` of `run_ensemble` is the one of its key."""
+def prior_draw(scenario: Scenario, factor: Array, key: PRNGKeyArray) -> Float[Array, " n"]:
+    """An initial error drawn from the prior: `ebar_0 + F z`, `F = prior_factor(Sigma_0)`,
+    `z` standard normal from `key` (folded, so that the noise of the run drawn from the same
+    key is independent); the draw of run `i` of `run_ensemble` is the one of its key."""
     error0 = initial_error(scenario)
     draw = jax.random.normal(jax.random.fold_in(key, 1), error0.shape, error0.dtype)
-    return error0 + prior_factor(jnp.asarray(prior, error0.dtype)) @ draw
+    return error0 + factor @ draw
 
 
 def _observed_arguments(scenario: Scenario, key, brownian):
@@ -578,7 +578,8 @@ def _observed_arguments(scenario: Scenario, key, brownian):
                 "key=None is invalid with initial_state='prior': the true initial state is "
                 "drawn from the prior, give a PRNG key (jax.random.key(seed))"
             )
-        error0 = prior_draw(scenario, observer.prior, key)
+        dtype = scenario.sensors.positions.dtype
+        error0 = prior_draw(scenario, prior_factor(jnp.asarray(observer.prior, dtype)), key)
     return observer.gain, key, observer.prior, error0
 
 

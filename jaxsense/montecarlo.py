@@ -32,7 +32,14 @@ from jaxtyping import Array, Float, Int
 
 from ._checks import check_memory
 from ._covariance import initial_error
-from ._filtering import Gain, check_filter, integrate_filter, planned_for_filter, prior_factor
+from ._filtering import (
+    Gain,
+    check_filter,
+    integrate_filter,
+    planned_for_filter,
+    prior_draw,
+    prior_factor,
+)
 from ._io import save_npz
 from ._observers import AveragedOutputs
 from ._problem import Scenario
@@ -123,10 +130,10 @@ def _batch(
         if gain is None:
             tr = simulate(scenario, key, throw=False)
         else:
-            error0 = initial_error(scenario)
-            if factor is not None:
-                draw = jax.random.normal(jax.random.fold_in(key, 1), error0.shape, error0.dtype)
-                error0 = error0 + factor @ draw
+            if factor is None:
+                error0 = initial_error(scenario)
+            else:
+                error0 = prior_draw(scenario, factor, key)
             steps = round(scenario.t_final / scenario.noise.time_step)
             tr = integrate_filter(scenario, gain, key, prior, error0, steps)
         return tuple(getattr(tr, name) for name in _FIELDS)
