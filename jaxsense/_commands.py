@@ -76,8 +76,12 @@ def chosen_policies(args: Namespace, default: list[str]) -> list[str]:
     return list(args.policy)
 
 
-def filter_gain(args: Namespace):
-    """The `Gain` of the options (`None`: the paper's distributed-output observer)."""
+# --- the rules on the options alone (plain Python: `cli.main` runs them before JAX) ---------
+
+
+def check_filter_options(args: Namespace, policies: list[str]) -> None:
+    """`--outputs`, `--gain`, `--gain-scale`, the prior and `--initial-state` together, for
+    the `policies` that will run."""
     if args.outputs == "distributed":
         if args.gain != "adjoint" or args.prior_variance > 0:
             raise ValueError(
@@ -86,23 +90,84 @@ def filter_gain(args: Namespace):
                 "covariance, so R^-1 (and a Kalman or prior-weighted gain) does not exist; "
                 "use --outputs averaged"
             )
-        return None
-    policies = args.policy if isinstance(args.policy, list) else [args.policy]
-    switched = [policy for policy in policies if policy.startswith("case1")]
-    if switched:
-        allowed = [p for p in GUIDANCE_POLICIES if not p.startswith("case1")]
+    else:
+        switched = [policy for policy in policies if policy.startswith("case1")]
+        if switched:
+            allowed = [p for p in GUIDANCE_POLICIES if not p.startswith("case1")]
+            raise ValueError(
+                f"--policy {' '.join(switched)} is invalid with --outputs averaged: Case 1 "
+                "jumps to the largest distributed output error, which averaged outputs do not "
+                f"measure; give --policy from {allowed}"
+            )
+    check_gain_scale(args)
+    initial_state = getattr(args, "initial_state", "paper")
+    if initial_state == "prior" and (args.outputs != "averaged" or args.prior_variance == 0):
         raise ValueError(
-            f"--policy {' '.join(switched)} is invalid with --outputs averaged: Case 1 jumps to "
-            "the largest distributed output error, which averaged outputs do not measure; "
-            f"give --policy from {allowed}"
+            f"--initial-state prior is invalid with --outputs {args.outputs} and "
+            f"--prior-variance {args.prior_variance}: the true initial state is drawn from "
+            "the filter's prior, which needs --outputs averaged and --prior-variance > 0"
         )
-    return gain(args)
+
+
+def check_gain_scale(args: Namespace) -> None:
+    if args.gain != "scaled" and args.gain_scale != 1.0:
+        raise ValueError(f"--gain-scale {args.gain_scale} is invalid: it needs --gain scaled")
+
+
+def check_simulate(args: Namespace) -> None:
+    check_filter_options(args, [args.policy])
+
+
+def check_montecarlo(args: Namespace) -> None:
+    check_filter_options(args, chosen_policies(args, MONTECARLO_POLICIES))
+    if args.process_noise == 0 and args.measurement_noise == 0:
+        raise ValueError("--process-noise and --measurement-noise are both 0: nothing is random")
+
+
+def check_sweep(args: Namespace) -> None:
+    check_filter_options(args, chosen_policies(args, SWEEP_POLICIES))
+    if DEFAULTS.length - 2 * args.half_width <= 0:
+        raise ValueError(f"--half-width={args.half_width} leaves no admissible position")
+    if args.outputs == "distributed":
+        for name in ("process_noise", "measurement_noise"):
+            if getattr(args, name) != getattr(DEFAULTS, name):
+                option = "--" + name.replace("_", "-")
+                raise ValueError(
+                    f"{option} {getattr(args, name)} is invalid with --outputs distributed: "
+                    "the paper's sweep is noise-free (the intensities set the filters' gains, "
+                    "with --outputs averaged)"
+                )
+
+
+def check_compare(args: Namespace) -> None:
+    if args.model_elements > args.elements:
+        raise ValueError(
+            f"--model-elements={args.model_elements} is invalid: the design model may not "
+            f"be finer than the evaluation mesh (--elements={args.elements})"
+        )
+    if args.gain == "adjoint":
+        if args.gain_scale != 1.0 or args.prior_variance != FILTER_PRIOR_VARIANCE:
+            raise ValueError(
+                "--gain-scale and --prior-variance are invalid with --gain adjoint: they "
+                "belong to the filter comparison (--gain scaled or kalman)"
+            )
+        return
+    check_gain_scale(args)
+    if args.no_noise:
+        raise ValueError("--no-noise is invalid with --gain: the filters need noise (q, r > 0)")
+
+
+# --- options -> library objects (these import JAX) ------------------------------------------
+
+
+def filter_gain(args: Namespace):
+    """The `Gain` of the options (`None`: the paper's distributed-output observer); the
+    options were checked by the command's `check`."""
+    return None if args.outputs == "distributed" else gain(args)
 
 
 def gain(args: Namespace):
     """The `Gain` of `--gain` and `--gain-scale` (the scale only with `--gain scaled`)."""
-    if args.gain != "scaled" and args.gain_scale != 1.0:
-        raise ValueError(f"--gain-scale {args.gain_scale} is invalid: it needs --gain scaled")
     from ._filtering import Gain
 
     return Gain(args.gain, args.gain_scale)
@@ -123,12 +188,6 @@ def observed(args: Namespace, scenario):
     `AveragedOutputs(gain, Sigma_0, initial_state)` (the filter checks included)."""
     gain_ = filter_gain(args)
     initial_state = getattr(args, "initial_state", "paper")
-    if initial_state == "prior" and (args.outputs != "averaged" or args.prior_variance == 0):
-        raise ValueError(
-            f"--initial-state prior is invalid with --outputs {args.outputs} and "
-            f"--prior-variance {args.prior_variance}: the true initial state is drawn from "
-            "the filter's prior, which needs --outputs averaged and --prior-variance > 0"
-        )
     if gain_ is None:
         return scenario
     import equinox as eqx
@@ -266,8 +325,6 @@ def montecarlo(args: Namespace, out: Output) -> str:
 
     args.policy = chosen_policies(args, MONTECARLO_POLICIES)
     config_ = config(args)
-    if config_.process_noise == 0 and config_.measurement_noise == 0:
-        raise ValueError("--process-noise and --measurement-noise are both 0: nothing is random")
     scenarios = {  # every check before the first run (the filter's in `observed`)
         policy: observed(args, paper.make_scenario(args.sensors, policy, config_, noisy=True))
         for policy in args.policy
@@ -348,18 +405,7 @@ def sweep(args: Namespace, out: Output) -> str:
 
     args.policy = chosen_policies(args, SWEEP_POLICIES)
     config_ = config(args)
-    if config_.length - 2 * config_.half_width <= 0:
-        raise ValueError(f"--half-width={config_.half_width} leaves no admissible position")
     filtered = args.outputs == "averaged"
-    if not filtered:
-        for name in ("process_noise", "measurement_noise"):
-            if getattr(config_, name) != getattr(DEFAULTS, name):
-                option = "--" + name.replace("_", "-")
-                raise ValueError(
-                    f"{option} {getattr(config_, name)} is invalid with --outputs distributed: "
-                    "the paper's sweep is noise-free (the intensities set the filters' gains, "
-                    "with --outputs averaged)"
-                )
     batches, coords, gains = {}, {}, {}
     for policy in args.policy:
         axes = {}
@@ -509,11 +555,6 @@ def compare(args: Namespace, out: Output) -> str:
 
     from . import comparison, paper, plot
 
-    if args.gain_scale != 1.0 or args.prior_variance != FILTER_PRIOR_VARIANCE:
-        raise ValueError(
-            "--gain-scale and --prior-variance are invalid with --gain adjoint: they belong "
-            "to the filter comparison (--gain scaled or kalman)"
-        )
     config_ = config(args)
     layouts = {name: SENSOR_LAYOUTS[name] for name in args.layout}
     paper.check_config(
@@ -525,11 +566,6 @@ def compare(args: Namespace, out: Output) -> str:
     settings = DesignSettings(
         placement_iterations=args.placement_iterations, path_iterations=args.path_iterations
     )
-    if config_.model_elements > config_.elements:
-        raise ValueError(
-            f"--model-elements={config_.model_elements} is invalid: the design model may not "
-            f"be finer than the evaluation mesh (--elements={config_.elements})"
-        )
 
     progress = bars(args)
     start = time.perf_counter()
@@ -578,8 +614,6 @@ def compare_filters(args: Namespace, out: Output) -> str:
     from . import filter_comparison, paper, plot
 
     gain_ = gain(args)
-    if args.no_noise:
-        raise ValueError("--no-noise is invalid with --gain: the filters need noise (q, r > 0)")
     config_ = config(args)
     layouts = {name: SENSOR_LAYOUTS[name] for name in args.layout}
     paper.check_config(config_, list(layouts.values()), ("fixed", "case2"), noisy=True)

@@ -63,6 +63,9 @@ class CommandSpec:
     # "directory": `--out DIR`, its finished parts kept there until the run completes;
     # "file": `--output FILE`, one JSON file, written to stdout without --output.
     output: Literal["directory", "file"] = "directory"
+    # The rules on its options alone, in plain Python: run right after parsing, before JAX
+    # is imported, so that their refusals answer at once.
+    check: Callable[[Namespace], None] | None = None
 
     def __post_init__(self):
         if not self.path or not all(isinstance(word, str) and word for word in self.path):

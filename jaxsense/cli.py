@@ -186,7 +186,7 @@ LINE_COMMANDS = [
                 "chosen"}),
             o.preset("compare"), *o.MODEL, *o.noise(noisy_by_default=True),
         ],
-        run=c.compare, files=c.comparison_files,
+        run=c.compare, files=c.comparison_files, check=c.check_compare,
     ),
     CommandSpec(
         ("simulate",),
@@ -211,7 +211,7 @@ LINE_COMMANDS = [
                   "the measurements)"),
             o.preset("simulate"), *o.MODEL, *o.noise(noisy_by_default=False),
         ],
-        run=c.simulate, output="file",
+        run=c.simulate, output="file", check=c.check_simulate,
     ),
     CommandSpec(
         ("montecarlo",),
@@ -232,7 +232,7 @@ LINE_COMMANDS = [
             o.out("montecarlo"), o.FORCE, o.NO_PROGRESS, *o.FILTER, o.INITIAL_STATE,
             o.preset("montecarlo"), *o.MODEL, *o.noise(noisy_by_default=True),
         ],
-        run=c.montecarlo, files=lambda args: list(MONTECARLO_FILES),
+        run=c.montecarlo, files=lambda args: list(MONTECARLO_FILES), check=c.check_montecarlo,
     ),
     CommandSpec(
         ("sweep",),
@@ -254,7 +254,7 @@ LINE_COMMANDS = [
             o.flag("--shard", "split each batch over all JAX devices (jax.sharding)"),
             o.out("sweep"), o.FORCE, *o.FILTER, *_SWEEP_INTENSITIES, o.preset("sweep"), *o.MODEL,
         ],
-        run=c.sweep, files=lambda args: list(SWEEP_FILES),
+        run=c.sweep, files=lambda args: list(SWEEP_FILES), check=c.check_sweep,
     ),
 ]  # fmt: skip
 
@@ -332,6 +332,8 @@ def _check_values(args) -> None:
     functions when it builds the problem), so that their refusals answer at once."""
     if getattr(args, "sensors", None) is not None:
         check_sensor_centres(args.sensors, args.half_width, o.DEFAULTS.length)
+    if args.spec.check is not None:
+        args.spec.check(args)
 
 
 def main(argv: list[str] | None = None) -> int:

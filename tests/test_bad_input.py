@@ -159,7 +159,7 @@ CASES = [
     (["compare", "--gain", "kalman", "--gain-scale", "2"], "--gain-scale"),
     (["compare", "--gain", "kalman", "--measurement-noise", "0"], "measurement_intensity"),
     (["compare", "--gain", "kalman", "--elements", "5000"], "elements=5000"),
-    (["compare", "--gain", "kalman", "--model-elements", "100"], "model_elements"),
+    (["compare", "--gain", "kalman", "--model-elements", "100"], "--model-elements=100"),
     (["compare", "--gain", "kalman", "--train-runs", "1"], "--train-runs"),
     (["compare", "--gain", "kalman", "--prior-length-scale", "0"], "--prior-length-scale"),
     (["compare", "--gain", "kalman", "--prior-variance", "0"], "prior_variance=0.0"),
@@ -262,12 +262,28 @@ def test_the_cli_refuses_sensors_in_the_library_s_words(args, positions, half_wi
     assert result.stderr == f"jaxsense {args[0]}: error: {library.value}\n"
 
 
-def test_a_sensor_refusal_comes_before_jax_is_imported(tmp_path):
-    # A fresh interpreter (this one has JAX already): the refusal leaves JAX unimported.
+# Refusals of the options alone: each answers before JAX is imported (the records' checks).
+BEFORE_JAX = [
+    (["simulate", "--sensors", "0.5", "2"], "positions=[0.5, 2.0] is invalid: [2.0] outside"),
+    (["simulate", "--gain", "kalman"], "use --outputs averaged"),
+    (["simulate", "--initial-state", "prior"], "--initial-state prior is invalid"),
+    (["simulate", "--outputs", "averaged", "--gain-scale", "2"], "it needs --gain scaled"),
+    (["montecarlo", "--process-noise", "0", "--measurement-noise", "0"], "nothing is random"),
+    (["montecarlo", "--outputs", "averaged", "--policy", "case1"], "--policy case1 is invalid"),
+    (["sweep", "--process-noise", "0.1"], "the paper's sweep is noise-free"),
+    (["compare", "--model-elements", "100"], "--model-elements=100 is invalid"),
+    (["compare", "--gain", "kalman", "--no-noise"], "--no-noise is invalid with --gain"),
+]
+
+
+def test_option_refusals_come_before_jax_is_imported(tmp_path):
+    # A fresh interpreter (this one has JAX already): every refusal leaves JAX unimported.
     code = (
         "import sys\n"
         "from jaxsense.cli import main\n"
-        "assert main(['simulate', '--sensors', '0.5', '2']) == 2\n"
+        f"for argv in {[argv for argv, _ in BEFORE_JAX]!r}:\n"
+        "    assert main([*argv, '--out' if argv[0] != 'simulate' else '--output', "
+        f"{str(tmp_path / 'x')!r}]) == 2, argv\n"
         "print(sorted(m for m in ('jax', 'equinox', 'diffrax') if m in sys.modules))\n"
     )
     result = subprocess.run(
@@ -275,7 +291,11 @@ def test_a_sensor_refusal_comes_before_jax_is_imported(tmp_path):
     )
     assert result.returncode == 0, result.stderr
     assert result.stdout == "[]\n"
-    assert "positions=[0.5, 2.0] is invalid: [2.0] outside [0, l]" in result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == len(BEFORE_JAX), lines
+    for line, ((command, *_), message) in zip(lines, BEFORE_JAX, strict=True):
+        assert line.startswith(f"jaxsense {command}: error: ") and message in line, line
+    assert not (tmp_path / "x").exists()
 
 
 def test_a_large_sweep_is_not_refused_for_its_member_count():
