@@ -30,6 +30,7 @@ exponential Euler–Maruyama step of `ExponentialEulerMaruyama`.
 
 from __future__ import annotations
 
+import warnings
 from typing import ClassVar
 
 import diffrax
@@ -547,6 +548,28 @@ def integrate_filter(scenario, gain, key, prior, error0, steps) -> FilterRun:
 
 
 _simulate_filter_jit = eqx.filter_jit(integrate_filter)
+
+
+def older_gain_arguments(scenario: Scenario, gain, prior, where: str) -> bool:
+    """Whether the older `gain=`/`prior=` arguments of `where` were given (deprecated: then a
+    `DeprecationWarning` naming the scenario's `observer`); refuses them beside an
+    `AveragedOutputs` observer, and a prior without a gain."""
+    if gain is None and prior is None:
+        return False
+    if isinstance(scenario.observer, AveragedOutputs):
+        raise ValueError(
+            "gain and prior are given twice: the scenario's observer is AveragedOutputs(...), "
+            "which holds them; pass neither"
+        )
+    if gain is None:
+        raise ValueError("prior is invalid without a gain: give gain=jaxsense.Gain(...)")
+    warnings.warn(
+        f"{where}(..., gain=, prior=) is deprecated: give the scenario "
+        "observer=jaxsense.AveragedOutputs(gain, prior)",
+        DeprecationWarning,
+        stacklevel=3,
+    )
+    return True
 
 
 def check_observed(scenario: Scenario) -> None:

@@ -34,8 +34,9 @@ from ._checks import check_memory
 from ._covariance import initial_error
 from ._filtering import (
     Gain,
-    check_filter,
+    check_observed,
     integrate_filter,
+    older_gain_arguments,
     planned_for_filter,
     prior_draw,
     prior_factor,
@@ -123,19 +124,21 @@ _FIELDS = ("error_norms", "sensor_positions", "integrated_squared_error", "resul
 
 
 @eqx.filter_jit
-def _batch(
-    scenario: Scenario, keys: Array, gain=None, prior=None, factor=None
-) -> tuple[Array, ...]:
+def _batch(scenario: Scenario, keys: Array, factor=None) -> tuple[Array, ...]:
+    # `factor`: the prior's Cholesky factor, computed once per ensemble (a filter's only).
+    observer = scenario.observer
+
     def one(key):
-        if gain is None:
-            tr = simulate(scenario, key, throw=False)
-        else:
+        if isinstance(observer, AveragedOutputs):
             if factor is None:
                 error0 = initial_error(scenario)
             else:
                 error0 = prior_draw(scenario, factor, key)
-            steps = round(scenario.t_final / scenario.noise.time_step)
-            tr = integrate_filter(scenario, gain, key, prior, error0, steps)
+            tr = integrate_filter(
+                scenario, observer.gain, key, observer.prior, error0, scenario.steps
+            )
+        else:
+            tr = simulate(scenario, key, throw=False)
         return tuple(getattr(tr, name) for name in _FIELDS)
 
     return jax.vmap(one)(keys)
@@ -152,7 +155,7 @@ def check_ensemble(
     the `workers` chunks in flight holds `chunk_size` runs, and the result keeps every
     run's error norms and paths."""
     if gain is None and isinstance(scenario.observer, AveragedOutputs):
-        gain = scenario.observer.gain
+        gain = scenario.observer.gain  # `gain`: the older spelling
     size = min(chunk_size, runs)
     in_flight = min(workers, -(-runs // size))
     n = scenario.mesh.n_unknowns
@@ -188,8 +191,8 @@ def run_ensemble(
     `AveragedOutputs(gain, prior, initial_state)` that filter (`simulate_filter`, see the
     module docstring), every run from its own draw of the initial error from the prior
     `Sigma_0` (about `ebar_0`, zero for an honest prior). `gain` and `prior` say the same for
-    a scenario of the paper's observer (the older spelling; not both). A receding-horizon
-    policy is planned once, for that filter, and every run follows it.
+    a scenario of the paper's observer (deprecated: give the scenario the observer). A
+    receding-horizon policy is planned once, for that filter, and every run follows it.
 
     Every chunk has the same size (the last is padded and trimmed), so the batch is
     compiled once. A run whose solver fails is kept with its `result` code.
@@ -206,27 +209,21 @@ def run_ensemble(
         raise ValueError("scenario.noise is None: a Monte Carlo ensemble needs noise")
     check_counts(runs, chunk_size)
     workers = check_workers(workers)
-    if isinstance(scenario.observer, AveragedOutputs):
-        if gain is not None or prior is not None:
-            raise ValueError(
-                "gain and prior are given twice: scenario.observer is "
-                f"{type(scenario.observer).__name__}(...), which holds them; pass neither"
-            )
-        gain, prior = scenario.observer.gain, scenario.observer.prior
-    if prior is not None and gain is None:
-        raise ValueError("prior is invalid without a gain: give gain=jaxsense.Gain(...)")
+    if older_gain_arguments(scenario, gain, prior, "run_ensemble"):
+        observer = AveragedOutputs(gain, prior)
+        scenario = eqx.tree_at(lambda s: s.observer, scenario, observer)
     factor = None
-    if gain is not None:
-        check_filter(scenario, gain, prior)
-        if prior is not None:
-            prior = jnp.asarray(prior, scenario.sensors.positions.dtype)
+    observer = scenario.observer
+    if isinstance(observer, AveragedOutputs):
+        check_observed(scenario)
+        if observer.prior is not None:
+            prior = jnp.asarray(observer.prior, scenario.sensors.positions.dtype)
             factor = prior_factor(prior)
-        scenario = planned_for_filter(scenario, gain, prior)
-    check_ensemble(scenario, runs, chunk_size, gain, workers)
-    fingerprint = scenario if gain is None else (scenario, gain, prior)
+        scenario = planned_for_filter(scenario, observer.gain, observer.prior)
+    check_ensemble(scenario, runs, chunk_size, workers=workers)
     columns = run_chunks(
-        lambda keys: _batch(scenario, keys, gain, prior, factor),
-        fingerprint,
+        lambda keys: _batch(scenario, keys, factor),
+        scenario,
         runs=runs,
         seed=seed,
         chunk_size=chunk_size,
@@ -238,14 +235,14 @@ def run_ensemble(
 
 
 def _lower_ensemble(scenario: Scenario, *, runs: int, seed: int = 0, chunk_size: int = 64):
-    """`run_ensemble`'s program (the paper's observer, `gain=None`) for one chunk,
+    """`run_ensemble`'s program (the paper's observer) for one chunk,
     lowered, not run (see `jaxsense.simulate.lower`)."""
     if scenario.noise is None:
         raise ValueError("scenario.noise is None: a Monte Carlo ensemble needs noise")
     check_counts(runs, chunk_size)
-    check_ensemble(scenario, runs, chunk_size, None)
+    check_ensemble(scenario, runs, chunk_size)
     # the arguments as `run_chunks` passes them: another signature is another program
-    return _batch.lower(scenario, run_keys(seed, runs)[: min(chunk_size, runs)], None, None, None)
+    return _batch.lower(scenario, run_keys(seed, runs)[: min(chunk_size, runs)], None)
 
 
 run_ensemble = Program(run_ensemble, lower=_lower_ensemble)

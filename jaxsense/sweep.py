@@ -22,7 +22,14 @@ from jax.sharding import AxisType, NamedSharding, PartitionSpec
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._checks import check_memory
-from ._filtering import FilterRun, Gain, check_filter, filter_steps, integrate_filter
+from ._filtering import (
+    FilterRun,
+    Gain,
+    check_filter,
+    filter_steps,
+    integrate_filter,
+    older_gain_arguments,
+)
 from ._guidance import SwitchingGuidance
 from ._observers import AveragedOutputs
 from ._problem import Scenario
@@ -278,7 +285,7 @@ def run(
     every member), every member is a run of that filter instead (`simulate_filter`: the
     averaged outputs, `prior` the covariance `Sigma_0` of the initial error), returned as
     one batched `FilterRun`; `gain` and `prior` say the same for a batch of the paper's
-    observer (the older spelling; not both). The batch must carry the noise intensities
+    observer (deprecated: give the batch the observer). The batch must carry the noise intensities
     (they set the gains); without `keys` the runs are noise-free, on the fixed grid of
     `solver.dt`. Every
     member starts from the known error `ebar_0` (the prior sets the Kalman filter's
@@ -288,17 +295,11 @@ def run(
         raise ValueError(f"mode={mode!r} is invalid: choose one of {MODES}")
     if batch_size is not None and (not isinstance(batch_size, int) or batch_size < 1):
         raise ValueError(f"batch_size={batch_size!r} is invalid: need an integer >= 1 or None")
-    if isinstance(batch.observer, AveragedOutputs):
-        if gain is not None or prior is not None:
-            raise ValueError(
-                "gain and prior are given twice: the batch's observer is AveragedOutputs(...), "
-                "which holds them; pass neither"
-            )
-        gain, prior = _shared_observer(batch)
+    if not older_gain_arguments(batch, gain, prior, "sweep.run"):
+        if isinstance(batch.observer, AveragedOutputs):
+            gain, prior = _shared_observer(batch)
     if gain is not None:
         return _run_filters(batch, keys, mode, batch_size, gain, prior)
-    if prior is not None:
-        raise ValueError("prior is invalid without a gain: give gain=jaxsense.Gain(...)")
     if mode == "auto":
         adaptive = batch.noise is None and not batch.solver.fixed_step
         mode = "map" if adaptive and not _is_sharded(batch) else "vmap"

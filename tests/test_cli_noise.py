@@ -150,8 +150,10 @@ def test_montecarlo_gain_runs_that_filter_from_prior_draws(tmp_path, capsys):
     # `--outputs averaged --gain kalman --prior-variance v`: the CLI's ensemble is
     # run_ensemble's with that gain and prior (whose statistics are checked against
     # tr(M P) in test_filtering), and every run starts from its own draw of the error.
+    import equinox as eqx
+
     import jaxsense.montecarlo as montecarlo
-    from jaxsense import Gain, paper
+    from jaxsense import AveragedOutputs, Gain, paper
     from jaxsense._commands import config as _config
     from jaxsense._filtering import squared_exponential_prior
     from jaxsense.cli import build_parser
@@ -173,9 +175,8 @@ def test_montecarlo_gain_runs_that_filter_from_prior_draws(tmp_path, capsys):
     study = _config(build_parser().parse_args(args))
     scenario = paper.make_scenario([0.5], "fixed", study, noisy=True)
     prior = squared_exponential_prior(scenario.mesh, 0.01, 0.1)
-    ensemble = montecarlo.run_ensemble(
-        scenario, runs=4, seed=study.seed, chunk_size=2, gain=Gain("kalman"), prior=prior
-    )
+    scenario = eqx.tree_at(lambda s: s.observer, scenario, AveragedOutputs(Gain("kalman"), prior))
+    ensemble = montecarlo.run_ensemble(scenario, runs=4, seed=study.seed, chunk_size=2)
     stats = montecarlo.statistics(ensemble)
     np.testing.assert_array_equal(record["error_mean"], np.asarray(stats.error_mean))
 

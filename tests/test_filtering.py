@@ -8,6 +8,7 @@ import pytest
 import scipy.linalg
 
 from jaxsense import (
+    AveragedOutputs,
     FixedGuidance,
     LyapunovGuidance,
     Mesh,
@@ -178,7 +179,8 @@ def test_monte_carlo_error_matches_the_filter_covariance(gain):
     # The ensemble is montecarlo.run_ensemble's, the public path of `montecarlo --gain`.
     s = scenario(DRIFT)
     prediction = filter_error(s, gain, prior=PRIOR)
-    runs = run_ensemble(s, runs=RUNS, seed=3, chunk_size=1024, gain=gain, prior=PRIOR)
+    observed = eqx.tree_at(lambda x: x.observer, s, AveragedOutputs(gain, PRIOR))
+    runs = run_ensemble(observed, runs=RUNS, seed=3, chunk_size=1024)
     assert int(jnp.sum(runs.result != 0)) == 0
     squared = np.asarray(runs.error_norms) ** 2
     standard_error = squared.std(axis=0, ddof=1) / np.sqrt(RUNS)

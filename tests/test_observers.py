@@ -78,9 +78,10 @@ def test_an_honest_run_draws_its_initial_error_from_the_key():
 def test_an_ensemble_reads_the_observer():
     scenario = observed()
     ensemble = montecarlo.run_ensemble(scenario, runs=4, chunk_size=2, workers=1)
-    older = montecarlo.run_ensemble(
-        BASE, runs=4, chunk_size=2, gain=js.KALMAN, prior=PRIOR, workers=1
-    )
+    with pytest.warns(DeprecationWarning, match=r"run_ensemble\(\.\.\., gain=, prior=\)"):
+        older = montecarlo.run_ensemble(
+            BASE, runs=4, chunk_size=2, gain=js.KALMAN, prior=PRIOR, workers=1
+        )
     np.testing.assert_array_equal(ensemble.error_norms, older.error_norms)
     with pytest.raises(ValueError, match="gain and prior are given twice"):
         montecarlo.run_ensemble(scenario, runs=4, chunk_size=2, gain=js.KALMAN)
@@ -119,7 +120,8 @@ def test_a_sweep_reads_the_batch_observer():
 
     batch, _ = sweep.grid(observed(), max_sensors=2)
     runs = sweep.run(batch)
-    older = sweep.run(sweep.grid(BASE, max_sensors=2)[0], gain=js.KALMAN, prior=PRIOR)
+    with pytest.warns(DeprecationWarning, match=r"sweep.run\(\.\.\., gain=, prior=\) is"):
+        older = sweep.run(sweep.grid(BASE, max_sensors=2)[0], gain=js.KALMAN, prior=PRIOR)
     np.testing.assert_array_equal(runs.error_norms, older.error_norms)
     with pytest.raises(ValueError, match="gain and prior are given twice"):
         sweep.run(batch, gain=js.KALMAN)
