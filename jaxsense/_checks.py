@@ -72,7 +72,8 @@ def check_scalar(name: str, value, *, positive: bool = False, nonnegative: bool 
         ok = bool(v >= 0)
     if not ok:
         allowed = "> 0" if positive else ">= 0" if nonnegative else ""
-        raise ValueError(f"{name}={value!r} is invalid: need a finite scalar {allowed}".rstrip())
+        shown = v.tolist() if v.dtype.kind in "biuf" else value  # -1.0, not array(-1.)
+        raise ValueError(f"{name}={shown!r} is invalid: need a finite scalar {allowed}".rstrip())
 
 
 def check_speeds(name: str, speeds) -> None:

@@ -255,12 +255,7 @@ class LyapunovGuidance(AbstractContinuousGuidance):
     max_speed: float | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
-        try:
-            check_scalar("gamma", self.gamma, nonnegative=True)
-        except ValueError as err:
-            raise ValueError(
-                f"{err} (the sign of the law is chosen with reverse=True, not by gamma)"
-            ) from None
+        check_gamma(self.gamma)
         if self.weight is not None and not callable(self.weight):
             raise ValueError(f"weight={self.weight!r} is invalid: need a function g(xi) > 0")
         check_speed(self.max_speed, allow_none=True)
@@ -279,6 +274,17 @@ class LyapunovGuidance(AbstractContinuousGuidance):
             return rate
         # Saturation keeps the direction of the law and caps its speed (fair comparisons).
         return jnp.clip(rate, -self.max_speed, self.max_speed)
+
+
+def check_gamma(gamma) -> None:
+    """Case 2's gain `gamma >= 0` (on the line and in the plane): the sign of the law is
+    `reverse`'s."""
+    try:
+        check_scalar("gamma", gamma, nonnegative=True)
+    except ValueError as err:
+        raise ValueError(
+            f"{err} (the sign of the law is chosen with reverse=True, not by gamma)"
+        ) from None
 
 
 def check_speed(value, *, allow_none: bool = False, name: str = "max_speed") -> None:

@@ -40,3 +40,11 @@ def test_a_scenario_part_of_the_wrong_type_is_named(field, value, kind):
     parts = {"sensors": js.Sensors([0.5]), field: value}
     with pytest.raises(ValueError, match=f"{field}=.* is invalid: need a {kind} \\(e.g. "):
         js.Scenario(**parts)
+
+
+def test_a_bad_scalar_is_shown_as_a_number():
+    # The leaves are stored as NumPy arrays; the message shows the value the user gave.
+    with pytest.raises(ValueError, match=r"^gamma=-1\.0 is invalid: need a finite scalar >= 0"):
+        js.LyapunovGuidance(-1.0)
+    with pytest.raises(ValueError, match=r"^diffusion \(a1\)=nan is invalid"):
+        js.Process(diffusion=float("nan"))

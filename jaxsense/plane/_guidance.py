@@ -24,6 +24,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from .._checks import bool_leaf, check_scalar, float_leaf
+from .._guidance import check_gamma
 from ._deprecation import renamed_keyword, warn_renamed
 from ._grid import to_nodal
 from ._sensors import sensor_terms
@@ -128,12 +129,7 @@ class LyapunovGuidance(AbstractPlanePolicy):
         self.form = form
 
     def __check_init__(self):
-        try:
-            check_scalar("gamma", self.gamma, nonnegative=True)
-        except ValueError as err:
-            raise ValueError(
-                f"{err} (the sign of the law is chosen with reverse=True, not by gamma)"
-            ) from None
+        check_gamma(self.gamma)
         if self.form not in ("by_parts", "direct"):
             raise ValueError(f"form={self.form!r} is invalid: choose 'by_parts' or 'direct'")
 
