@@ -40,6 +40,8 @@ from ._program import Program
 from ._receding import planned_scenario
 from ._shark import UnrolledShARK
 from ._steps import concrete_float, fixed_steps, grid_steps
+from .plane._simulate import PlaneScenario, lower_plane
+from .plane._simulate import simulate as simulate_plane
 from .results import AbstractRun, Result, result_code
 
 
@@ -181,7 +183,14 @@ def simulate(
     With `scenario.observer` an `AveragedOutputs`, the run is that filter's
     (`simulate_filter` with its gain and prior; an honest prior draws the true initial
     error from `key`), and the result a `FilterRun`.
+
+    A plane scenario (`jaxsense.plane.PlaneScenario`) runs in the plane
+    (`jaxsense.plane.simulate(scenario, key=key)`, a `PlaneTrajectory`): the same call for
+    both spaces. A planar run reports a failure in its `result` whatever `throw` says.
     """
+    if isinstance(scenario, PlaneScenario):
+        _check_plane_options(brownian)
+        return simulate_plane(scenario, key=key)
     scenario.check_memory()
     if isinstance(scenario.observer, AveragedOutputs):
         return simulate_observed(scenario, key, brownian)
@@ -207,8 +216,17 @@ def _simulate_eager(scenario, key=None, *, brownian=None, throw=True) -> Traject
     )
 
 
+def _check_plane_options(brownian) -> None:
+    # A ready Brownian path is the line's; a planar run draws its noise from the key.
+    if brownian is not None:
+        raise ValueError("brownian is invalid for a plane scenario: its noise is drawn from key")
+
+
 def _lower_simulate(scenario, key=None, *, brownian=None, throw=True):
     """`simulate.lower`: its program for these arguments (`_program.Program.lower`)."""
+    if isinstance(scenario, PlaneScenario):
+        _check_plane_options(brownian)
+        return lower_plane(scenario, key)
     scenario.check_memory()
     if isinstance(scenario.observer, AveragedOutputs):
         return lower_simulate_observed(scenario, key, brownian)

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from .._checks import check_memory
-from ..montecarlo import Ensemble, check_counts, run_chunks
+from .._ensemble import Ensemble, check_counts, run_chunks
 from ._simulate import PlaneScenario, simulate_traced
 
 

@@ -537,3 +537,10 @@ def simulate(scenario: PlaneScenario, *, save_fields: bool = False, key=None) ->
             raise TypeError(f"key={key!r} is invalid: need a typed key, jax.random.key(seed)")
     scenario.check_memory()
     return simulate_traced(scenario, save_fields, key)
+
+
+def lower_plane(scenario: PlaneScenario, key=None, *, save_fields: bool = False):
+    """`plane.simulate`'s program for these arguments, lowered, not run (as
+    `jaxsense.simulate.lower`)."""
+    scenario.check_memory()
+    return simulate_traced.lower(scenario, save_fields, key)

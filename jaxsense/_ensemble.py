@@ -1,0 +1,152 @@
+"""The chunked, resumable ensemble runner shared by the line's and the plane's Monte Carlo:
+`runs` keys split from one seed, run in chunks of equal size (one compilation), each chunk
+kept on disk as it completes and reused by a later call of the same ensemble, several chunks
+at a time from threads.
+
+Chunks run `workers` at a time, each from its own thread: XLA's CPU runtime runs one
+batch of small arrays on one core, so on a machine with several cores the chunks of an
+ensemble run side by side, with the same numbers bit for bit
+(benchmarks/results/compare_wall_time.json, "run_ensemble_workers").
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from ._io import save_npz
+from .results import AbstractRun
+
+# What a batch returns for each run, in this order (and what a kept chunk holds).
+FIELDS = ("error_norms", "sensor_positions", "integrated_squared_error", "result")
+
+
+class Ensemble(AbstractRun):
+    """Per-run outputs of an ensemble (only what the statistics need)."""
+
+    times: Float[Array, " k"]
+    error_norms: Float[Array, "runs k"]
+    sensor_positions: Float[Array, "runs k m"]
+    integrated_squared_error: Float[Array, " runs"]
+    result: Int[Array, " runs"]
+
+    @property
+    def runs(self) -> int:
+        return self.error_norms.shape[0]
+
+
+def run_keys(seed: int, runs: int) -> Array:
+    """The PRNG key of every run of an ensemble."""
+    return jax.random.split(jax.random.key(seed), runs)
+
+
+def default_workers() -> int:
+    """How many chunks of an ensemble run at once by default: on the CPU one per core
+    this process may use (a batch runs on one core, see the module docstring); on an
+    accelerator 1 (its executions queue on one device anyway)."""
+    if jax.default_backend() != "cpu":
+        return 1
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def check_workers(workers) -> int:
+    """`workers`, or `default_workers()` for `None`; `ValueError` unless an integer >= 1."""
+    if workers is None:
+        return default_workers()
+    if isinstance(workers, bool) or not isinstance(workers, int | np.integer) or workers < 1:
+        raise ValueError(f"workers={workers!r} is invalid: need an integer >= 1 (or None)")
+    return int(workers)
+
+
+def check_counts(runs, chunk_size) -> None:
+    """Raise `ValueError` unless the run count and chunk size are integers >= 1."""
+    for name, value in (("runs", runs), ("chunk_size", chunk_size)):
+        if not isinstance(value, int | np.integer) or value < 1:
+            raise ValueError(f"{name}={value!r} is invalid: need an integer >= 1")
+
+
+def run_chunks(
+    batch, fingerprint, *, runs, seed, chunk_size, progress, parts, workers: int = 1
+) -> list[Array]:
+    """The columns `FIELDS` of `batch(keys)` over all of an ensemble's keys, in chunks of
+    equal size (the last padded and trimmed: one compilation), each kept under `parts`
+    (when given) as it completes and loaded from there on a later call with the same
+    `fingerprint`, runs, seed and chunk size (see `run_ensemble`). With `workers > 1`,
+    that many chunks run at once, each from its own thread (JAX compiles a program once
+    even when two threads call it first at the same time); `progress` still sees the
+    chunks' starts in order, each once that chunk has finished."""
+    size = min(chunk_size, runs)
+    keys = run_keys(seed, runs)
+    store = None if parts is None else _ChunkStore(Path(parts), fingerprint, runs, seed, size)
+
+    def chunk_at(start: int) -> list[np.ndarray]:
+        kept = None if store is None else store.load(start)
+        if kept is None:
+            chunk = keys[start : start + size]
+            valid = chunk.shape[0]
+            if valid < size:
+                chunk = jnp.concatenate([chunk, keys[: size - valid]])
+            kept = [np.asarray(a[:valid]) for a in batch(chunk)]
+            if store is not None:
+                store.save(start, kept)
+        return kept
+
+    starts = list(range(0, runs, size))
+    workers = min(workers, len(starts))
+    if workers == 1:
+        done = [chunk_at(start) for start in progress(starts)]
+    else:
+        pool = ThreadPoolExecutor(workers, thread_name_prefix="jaxsense-chunk")
+        try:
+            futures = {start: pool.submit(chunk_at, start) for start in starts}
+            done = [futures[start].result() for start in progress(starts)]
+        finally:
+            # On an error (Ctrl-C included) the chunks not yet started are dropped; those
+            # running finish (a compiled call cannot be interrupted) and are kept in `parts`.
+            pool.shutdown(wait=True, cancel_futures=True)
+    return [jnp.asarray(np.concatenate(column)) for column in zip(*done, strict=True)]
+
+
+class _ChunkStore:
+    """Finished chunks of one ensemble in a directory, under a fingerprint of everything
+    that determines them (the leaves and structure of the scenario, its observer included;
+    runs, seed, chunk size)."""
+
+    def __init__(self, directory: Path, scenario, runs: int, seed: int, size: int):
+        digest = hashlib.sha256()
+        leaves, treedef = jax.tree.flatten(scenario)
+        # The structure holds the static fields; functions print with their address.
+        structure = re.sub(r" at 0x[0-9a-f]+", "", str(treedef))
+        digest.update(f"{structure}|{runs}|{seed}|{size}".encode())
+        for leaf in leaves:
+            if eqx.is_array_like(leaf):
+                digest.update(np.asarray(leaf).tobytes())
+            else:  # e.g. an initial condition: by name (a repr would hold its address)
+                name = getattr(leaf, "__qualname__", type(leaf).__qualname__)
+                digest.update(f"{getattr(leaf, '__module__', '')}.{name}".encode())
+        self.directory = directory / digest.hexdigest()[:16]
+
+    def _path(self, start: int) -> Path:
+        return self.directory / f"runs_{start:09d}.npz"
+
+    def load(self, start: int):
+        path = self._path(start)
+        if not path.exists():
+            return None
+        with np.load(path) as stored:
+            return [stored[name] for name in FIELDS]
+
+    def save(self, start: int, arrays) -> None:
+        save_npz(self._path(start), dict(zip(FIELDS, arrays, strict=True)))
