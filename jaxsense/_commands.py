@@ -262,10 +262,7 @@ def simulate(args: Namespace, out: Output | None) -> str:
             **filter_fields(args),
             **config_.as_dict(),
         },
-        "t": trajectory.times.tolist(),
-        "error_l2": trajectory.error_norms.tolist(),
-        "sensor_positions": trajectory.sensor_positions.tolist(),
-        "integrated_squared_error": float(trajectory.integrated_squared_error),
+        **trajectory.to_json(),
         "solver": {
             "name": _solver_name(config_, filtered, key is not None),
             "rtol": config_.rtol,

@@ -378,6 +378,11 @@ class FilterRun(AbstractRun):
     num_steps: Int[Array, ""]
     result: Int[Array, ""]
 
+    def to_json(self) -> dict:
+        return super().to_json() | {
+            "integrated_squared_error": float(self.integrated_squared_error)
+        }
+
 
 class _PathRest(eqx.Module):
     """Drift of `{error~, riccati~ (Kalman), positions, cost}` without the stiff part, and

@@ -72,6 +72,11 @@ class Trajectory(AbstractRun):
         """Galerkin coefficients of `e = x - xhat` at the save times."""
         return self.states - self.estimates
 
+    def to_json(self) -> dict:
+        return super().to_json() | {
+            "integrated_squared_error": float(self.integrated_squared_error)
+        }
+
 
 NONFINITE = int(Result.NONFINITE_STATE)  # Trajectory.result when the state became non-finite
 

@@ -95,3 +95,12 @@ class AbstractRun(eqx.Module):
     def succeeded(self) -> Array:
         """`result == SUCCESSFUL` (elementwise for an ensemble)."""
         return self.result == int(Result.SUCCESSFUL)
+
+    def to_json(self) -> dict:
+        """The run as JSON-ready lists, as the command line writes it: `t`, `error_l2`,
+        `sensor_positions` (and each kind's own fields after them)."""
+        return {
+            "t": self.times.tolist(),
+            "error_l2": self.error_norms.tolist(),
+            "sensor_positions": self.sensor_positions.tolist(),
+        }

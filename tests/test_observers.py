@@ -145,6 +145,9 @@ def test_every_result_is_an_abstract_run():
         assert run.error_norms.shape[-1] == run.times.shape[0]
         assert run.times.shape[0] in run.sensor_positions.shape
         assert np.all(run.succeeded)
+        payload = run.to_json()
+        assert list(payload)[:3] == ["t", "error_l2", "sensor_positions"]
+        np.testing.assert_array_equal(payload["error_l2"], run.error_norms)
     expected = results[1]
     np.testing.assert_array_equal(
         expected.error_norms, np.sqrt(np.maximum(expected.expected_squared_errors, 0))

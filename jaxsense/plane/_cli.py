@@ -276,16 +276,7 @@ def _run(args: Namespace, save_fields: bool):
         )
     payload = {
         "config": _config(args),
-        "t": run.times.tolist(),
-        "error_l2": run.error_norms.tolist(),
-        "sensor_positions": run.sensor_positions.tolist(),
-        "velocities": run.velocities.tolist(),
-        "control_effort": run.control_effort.tolist(),
-        **(
-            {}
-            if run.expected_error_norms is None
-            else {"expected_error_l2": run.expected_error_norms.tolist()}
-        ),
+        **run.to_json(),
         "solver": {
             "name": "plane ETDRK4 (modal diffusion exact, fixed step)",
             "dt": scenario_.dt,

@@ -382,6 +382,17 @@ class PlaneTrajectory(AbstractRun):
     def estimates(self):
         return None if self.states is None else self.states - self.errors
 
+    def to_json(self) -> dict:
+        expected = self.expected_error_norms
+        return (
+            super().to_json()
+            | {
+                "velocities": self.velocities.tolist(),
+                "control_effort": self.control_effort.tolist(),
+            }
+            | ({} if expected is None else {"expected_error_l2": expected.tolist()})
+        )
+
 
 def initial_state(scenario: PlaneScenario, with_field: bool = True) -> dict:
     """The run's state at `t = 0` (modal fields; `nu`, the output noise, with noise)."""
