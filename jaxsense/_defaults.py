@@ -37,6 +37,12 @@ LIBRARY = {
     "measurement_noise": 1e-3,
     "noise_step": 0.005,
     "sample_window": 0.05,
+    # the designs (`design.optimal_placement`, `design.optimal_path`; not in the paper)
+    "placement_iterations": 40,
+    "placement_learning_rate": 0.01,  # in units of length
+    "path_knots": 21,  # one velocity knot every T/20 = 0.5 s
+    "path_iterations": 60,
+    "path_learning_rate": 0.1,  # on u, v = v_max tanh(u)
     "solver": "etdrk4",
     "rtol": 1e-10,
     "atol": 1e-12,
@@ -205,10 +211,12 @@ class StudyConfig:
 
 @dataclasses.dataclass(frozen=True)
 class DesignSettings:
-    """Optimiser settings of the designs (not in the paper)."""
+    """The comparison's optimiser settings (`jaxsense compare`; not in the paper): fewer
+    iterations than the library's designs take by default (`LIBRARY`: 40 placement and 60
+    path steps), which its documented numbers were computed with."""
 
     placement_iterations: int = 25
-    placement_learning_rate: float = 0.01  # in units of length
-    path_knots: int = 21  # one velocity knot every T/20 = 0.5 s
+    placement_learning_rate: float = LIBRARY["placement_learning_rate"]
+    path_knots: int = LIBRARY["path_knots"]
     path_iterations: int = 40
-    path_learning_rate: float = 0.1  # on u, v = v_max tanh(u)
+    path_learning_rate: float = LIBRARY["path_learning_rate"]

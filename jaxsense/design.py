@@ -33,6 +33,7 @@ import optax
 from jaxtyping import Array, Float
 
 from ._checks import float_leaf
+from ._defaults import LIBRARY
 from ._fem import Mesh
 from ._filtering import KALMAN, Gain, check_filter, filter_steps, integrate_filter_error
 from ._guidance import FixedGuidance, OpenLoopGuidance, check_speed
@@ -156,8 +157,8 @@ def optimal_placement(
     starts: Float[Array, "k m"],
     *,
     objective: str = "expected",
-    iterations: int = 40,
-    learning_rate: float = 0.01,
+    iterations: int = LIBRARY["placement_iterations"],
+    learning_rate: float = LIBRARY["placement_learning_rate"],
     model_elements: int | None = None,
     gain: Gain | None = None,
     prior: Prior = None,
@@ -305,10 +306,10 @@ def optimal_path(
     scenario: Scenario,
     *,
     max_speed: float,
-    knots: int = 21,
+    knots: int = LIBRARY["path_knots"],
     objective: str = "expected",
-    iterations: int = 60,
-    learning_rate: float = 0.1,
+    iterations: int = LIBRARY["path_iterations"],
+    learning_rate: float = LIBRARY["path_learning_rate"],
     model_elements: int | None = None,
     initial_velocities: Float[Array, "m knots"] | None = None,
     gain: Gain | None = None,
@@ -361,7 +362,7 @@ def _lower_path(
     scenario: Scenario,
     *,
     max_speed: float,
-    knots: int = 21,
+    knots: int = LIBRARY["path_knots"],
     objective: str = "expected",
     model_elements: int | None = None,
     gain: Gain | None = None,
