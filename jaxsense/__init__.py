@@ -32,6 +32,8 @@ __version__ = "0.1.0"
 # Where each public name lives.
 _HOMES = {
     "_covariance": ("ExpectedError", "ModalBasis"),
+    "_estimate": ("Estimate", "draw_data", "estimate", "log_likelihood"),
+    "data": ("DataError", "SensorData", "read_data", "write_data"),
     "_filtering": (
         "ExponentialEulerMaruyama",
         "FilterError",

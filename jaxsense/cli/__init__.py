@@ -236,6 +236,30 @@ LINE_COMMANDS = [
         run=c.montecarlo, files=lambda args: list(MONTECARLO_FILES), check=c.check_montecarlo,
     ),
     CommandSpec(
+        ("estimate",),
+        "estimate the field from recorded outputs (a data file) and write it",
+        "Run the observer of --gain (the sampled-data filter: the exact discretisation of "
+        "the model between samples, an update at each sample) on the outputs and sensor "
+        "positions recorded in --data (CSV or NPZ, the format of docs/guide/data.md), and "
+        "write estimate.npz (the estimated field at the nodes over time, the innovations, "
+        "the filter's own error bound sqrt tr(M P), the log-likelihood), estimate.json and "
+        "estimate.png (a space-time image). The file is checked before any compute; a bad "
+        "one gets one line naming the row and the problem, and nothing is written.",
+        [
+            o.Option("--data", {"type": Path, "required": True,
+                                "help": "the recorded data (.csv or .npz)"}),
+            o.out("estimate"), o.FORCE, o.NO_PROGRESS,
+            o.Option("--gain", {"choices": o.GAINS, "default": "kalman",
+                                "help": "observer gain: the Kalman filter of the sampled "
+                                "model, C*, or --gain-scale times C*"}),
+            *o.gain("", prior_variance=o.FILTER_PRIOR_VARIANCE)[1:],
+            *(o.config_option(name) for name in (
+                "elements", "diffusion", "advection", "decay", "process_noise",
+                "measurement_noise")),
+        ],
+        run=c.estimate, files=lambda args: list(c.ESTIMATE_FILES), check=c.check_estimate,
+    ),
+    CommandSpec(
         ("sweep",),
         "sensor-count and gain sweeps in one compiled, vmapped call",
         "For each policy, simulate m = 1 ... --max-sensors evenly spaced sensors (padded "

@@ -54,6 +54,7 @@ COMPARISON_FILES = (
     "comparison_noisy.png",
     "comparison_designs.png",
 )
+ESTIMATE_FILES = ("estimate.npz", "estimate.json", "estimate.png")
 FILTER_COMPARISON_FILES = ("comparison.json", "comparison.md", "comparison_filters.png")
 
 
@@ -709,3 +710,83 @@ def comparison_files(args: Namespace) -> list[str]:
         return list(FILTER_COMPARISON_FILES)
     names = [n for n in COMPARISON_FILES if not (args.no_noise and n == "comparison_noisy.png")]
     return names + (["comparison_speeds.png"] if args.max_speeds else [])
+
+
+def check_estimate(args: Namespace) -> None:
+    """Read and check `--data` before JAX is imported (one line naming the row and the
+    problem); the checked data rides on `args` to `estimate`."""
+    from ..data import read_data
+
+    check_gain_scale(args)
+    args.sensor_data = read_data(args.data)
+
+
+def estimate(args: Namespace, out: Output) -> str:
+    """`jaxsense estimate`: the field from `--data` by the observer of `--gain`, written as
+    estimate.npz (field, innovations, bounds), estimate.json (summary) and estimate.png."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from .._estimate import estimate as run_estimate
+    from .._fem import Mesh
+    from .._observers import AveragedOutputs
+    from .._problem import Noise, Process, Scenario, Sensors
+    from .._sensors import SmoothedBox
+    from ..plot import figure_estimate
+
+    data = args.sensor_data
+    mesh = Mesh(args.elements, data.length)
+    shape = SmoothedBox(data.half_width, data.flat_fraction)
+    first = jnp.asarray(data.positions[0], float)
+    scenario = Scenario(
+        Sensors(first, shape),
+        process=Process(args.diffusion, args.advection, args.decay),
+        mesh=mesh,
+        noise=Noise(args.process_noise, args.measurement_noise),
+        observer=AveragedOutputs(gain(args), prior(args, mesh)),
+    )
+    with ticking(args, "estimate"):
+        start = time.perf_counter()
+        run = run_estimate(scenario, data)
+        run.estimates.block_until_ready()
+        wall = time.perf_counter() - start
+    if not bool(run.succeeded):
+        raise RuntimeError("the filter produced a non-finite value (result code "
+                           f"{int(run.result)}); nothing was written")  # fmt: skip
+    nodes = np.asarray(mesh.nodes())
+    points = np.concatenate([[0.0], nodes, [data.length]])
+    estimates = np.asarray(run.estimates)
+    field = np.pad(estimates, ((0, 0), (1, 1)))  # Dirichlet: zero at both ends
+    z = np.asarray(run.standardized_innovations)[data.observed]
+    bounds = np.asarray(run.error_bounds)
+    out.npz("estimate.npz", {
+        "times": np.asarray(run.times), "points": points, "estimate": field,
+        "error_bound": bounds, "innovations": np.asarray(run.innovations),
+        "innovation_variances": np.asarray(run.innovation_variances),
+        "observed": data.observed, "sensor_positions": data.positions,
+        "sensors": np.asarray(data.sensors), "log_likelihood": float(run.log_likelihood),
+    })  # fmt: skip
+    out.json("estimate.json", {
+        "data": str(args.data), "rows": data.num_rows, "sensors": list(data.sensors),
+        "sampling_step": data.step, "t0": float(data.times[0]), "t1": float(data.times[-1]),
+        "config": {
+            "gain": args.gain, "gain_scale": args.gain_scale,
+            "prior_variance": args.prior_variance,
+            "prior_length_scale": args.prior_length_scale, "elements": args.elements,
+            "diffusion": args.diffusion, "advection": args.advection, "decay": args.decay,
+            "process_noise": args.process_noise, "measurement_noise": args.measurement_noise,
+            "half_width": data.half_width, "length": data.length,
+        },
+        "log_likelihood": float(run.log_likelihood),
+        "standardized_innovations": {"mean": float(z.mean()), "variance": float(z.var())},
+        "final_error_bound": float(bounds[-1]), "wall_time_s": wall, "versions": _versions(),
+    })  # fmt: skip
+    label = {"adjoint": "C*", "scaled": f"{args.gain_scale:g} C*", "kalman": "Kalman"}
+    title = f"Estimate from {args.data.name} ({label[args.gain]} gain, sampled-data filter)"
+    out.figures({"estimate.png": figure_estimate(
+        run.times, points, field, bounds, data.positions, title=title)})  # fmt: skip
+    return (
+        f"estimated the field from {data.num_rows} rows of {args.data} ({args.gain} gain): "
+        f"log-likelihood {float(run.log_likelihood):.6g}, final error bound "
+        f"{bounds[-1]:.3g}; wrote {', '.join(str(out.directory / n) for n in ESTIMATE_FILES)}"
+    )

@@ -31,6 +31,7 @@ from ._line import (  # noqa: F401
     figure_case2_direction,
     figure_comparison,
     figure_design_histories,
+    figure_estimate,
     figure_filter_comparison,
     figure_gain_sweep,
     figure_noisy_error_norms,

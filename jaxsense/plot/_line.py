@@ -1456,3 +1456,60 @@ def figure_speed_sweep(sweep: dict, labels: dict[str, str]):
     axes[0, 0].set_ylabel("∫‖e‖²dt")
     _legend_below(fig, axes)
     return fig
+
+
+def figure_estimate(times, points, field, error_bounds, tracks=None, *, title=None):
+    """The field estimated from recorded data (`jaxsense.estimate`): `xhat(xi, t)` as a
+    space–time image (signed, a diverging colour scale symmetric about 0), the sensor
+    tracks drawn over it in black, and beside it the filter's own error bound
+    `sqrt(tr(M P))` over time.
+
+    Arguments:
+        times (ArrayLike): the sample times, shape `(k,)`.
+        points (ArrayLike): the positions `xi` of the field's values, shape `(p,)`.
+        field (ArrayLike): the estimate there, shape `(k, p)`.
+        error_bounds (ArrayLike): `sqrt(tr(M P))` at the times, shape `(k,)`.
+        tracks (ArrayLike | None): the sensors' positions, shape `(k, m)`; `None`: none.
+        title (str | None): the figure's title (default: a plain description).
+
+    Returns:
+        (matplotlib.figure.Figure): the figure (two panels and a colour bar).
+
+    Examples:
+        >>> import matplotlib
+        >>> matplotlib.use("Agg")  # no window: this example draws in memory
+        >>> import matplotlib.pyplot as plt
+        >>> import numpy as np
+        >>> from jaxsense import plot
+        >>> times, points = np.linspace(0.0, 1.0, 5), np.linspace(0.0, 1.0, 9)
+        >>> fig = plot.figure_estimate(times, points, np.outer(1 - times, np.sin(np.pi * points)),
+        ...                            np.linspace(0.1, 0.05, 5), np.full((5, 1), 0.5))
+        >>> len(fig.axes), len(fig.axes[0].lines)  # image, bound, colour bar; one track
+        (3, 1)
+        >>> plt.close(fig)
+    """
+    times, points = np.asarray(times), np.asarray(points)
+    field = np.asarray(field)
+    fig, (ax, right) = plt.subplots(
+        1, 2, figsize=(9.0, 4.2), gridspec_kw={"width_ratios": (2.2, 1.0)}
+    )
+    peak = max(float(np.max(np.abs(field))), 1e-300)
+    image = ax.pcolormesh(
+        points, times, field, cmap="RdBu_r", vmin=-peak, vmax=peak, shading="auto"
+    )
+    if tracks is not None:
+        paths = np.asarray(tracks).reshape(len(times), -1)
+        for k in range(paths.shape[1]):
+            ax.plot(paths[:, k], times, color="k", linewidth=1.2)
+    ax.set_xlabel(r"$\xi$")
+    ax.set_ylabel("t")
+    ax.set_title(r"estimate $\hat x(\xi, t)$, sensor tracks (black)", fontsize="small")
+    fig.colorbar(image, ax=ax, label=r"$\hat x$")
+    right.plot(times, np.asarray(error_bounds), color="C0")
+    right.set_xlabel("t")
+    right.set_ylabel(r"$\sqrt{\mathrm{tr}(M P)}$")
+    right.set_title("the filter's own error bound", fontsize="small")
+    right.set_ylim(bottom=0.0)
+    fig.suptitle(title or f"Estimate from recorded data ({NONDIMENSIONAL})")
+    fig.tight_layout()
+    return fig

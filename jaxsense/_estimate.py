@@ -1,0 +1,489 @@
+"""The field from recorded outputs: the sampled-data filter, its innovations and likelihood.
+
+Recorded outputs are samples `y_k(t_i)` at the uniform times `t_i = t_0 + i D` of a
+`data.SensorData`, while the scenario's observers (3.1) are continuous in time. The filter
+here works on the *sampled model*, the exact discretisation of the Galerkin process between
+samples (docs/guide/data.md):
+
+    X_{i+1} = Phi X_i + w_i,   Phi = exp(D M^-1 A),   w_i ~ N(0, Q),
+    Q = ∫_0^D exp(t M^-1 A) q g g^T exp(t M^-1 A)^T dt   (g = M^-1 B1, `time_invariant_interval`),
+    y_i = C(s(t_i)) X_i + v_i,   v_i ~ N(0, (r / D) I),
+
+where `r / D` is the variance of the continuous output noise of intensity `r` averaged over
+one sampling step (so that as `D -> 0` the sampled model is the continuous one). Between
+samples the estimate follows the model (`Xhat <- Phi Xhat`, `P <- Phi P Phi^T + Q`); at
+each sample it is corrected by the innovation `nu_i = y_i - C_i Xhat`:
+`Xhat <- Xhat + K_i nu_i`, `P <- (I - K_i C_i) P (I - K_i C_i)^T + (r / D) K_i K_i^T`
+(Joseph's form: `P` is the error covariance of any gain). The three gains:
+
+- `Gain("kalman")`: `K_i = P C_i^T S_i^-1`, `S_i = C_i P C_i^T + (r / D) I`: the discrete
+  Kalman filter of the sampled model (the Kalman–Bucy filter's sampled-data form:
+  `K_i -> D Pi C^T / r` as `D -> 0`); `P` is its `Pi`.
+- `Gain("adjoint")`, `Gain("scaled", kappa)`: `K_i = D kappa M^-1 C_i^T`, the continuous
+  observer's innovation term `kappa C* (y - C xhat)` integrated over one step with the
+  output held (zero-order hold). Stable only for `D kappa lambda_max(C M^-1 C^T) < 2`;
+  `estimate` refuses a step that does not guarantee it.
+
+The innovations are Gaussian, `nu_i ~ N(0, S_i)` with `S_i = C_i P C_i^T + (r / D) I`
+under the model whatever the gain, so `sum_i log N(nu_i; 0, S_i)` is the data's
+log-likelihood under the scenario (`log_likelihood`; the Kalman gain's is the exact one of
+the sampled model). Sensors without a sample at `t_i` (`observed` false) have their rows
+of `C_i` set to zero: they neither correct the estimate nor enter the likelihood.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, PRNGKeyArray
+
+from ._covariance import time_invariant_interval
+from ._fem import interpolate
+from ._filtering import output_matrix, prior_factor
+from ._guidance import FixedGuidance, OpenLoopGuidance
+from ._observer import Observer
+from ._observers import AveragedOutputs
+from ._problem import FIXED_STEP_LIMIT, Scenario, Sensors
+from ._sensors import SmoothedBox
+from .data import DataError, SensorData
+from .results import AbstractRun, Result
+
+
+class Estimate(AbstractRun):
+    """The field estimated from recorded outputs (`jaxsense.estimate`), at the sample times.
+
+    Attributes:
+        times: the sample times `t_i`, shape `(k,)`.
+        estimates: the estimate after the update at `t_i`, Galerkin coefficients (the
+            field at the interior nodes), shape `(k, n)`.
+        error_bounds: the filter's own error bound `sqrt(tr(M P_i))` after the update,
+            shape `(k,)` (for the Kalman gain `P = Pi`; for the others the error covariance
+            of that gain under the scenario's model).
+        innovations: `nu_i = y_i - C_i xhat_i^-`, shape `(k, m)` (0 where not observed).
+        innovation_variances: the diagonal of `S_i`, shape `(k, m)`.
+        observed: which sensors had a sample at `t_i`, shape `(k, m)`.
+        sensor_positions: the positions used, shape `(k, m)`.
+        log_likelihood: `sum_i log N(nu_i; 0, S_i)` over the observed outputs.
+        result: the `Result` code (`NONFINITE_STATE` if the filter produced a non-finite
+            value).
+
+    Examples:
+        >>> import jax
+        >>> import jaxsense as js
+        >>> scenario = js.Scenario(js.Sensors([0.5]), mesh=js.Mesh(8), t_final=0.2,
+        ...                        noise=js.Noise(), observer=js.AveragedOutputs())
+        >>> data, _ = js.draw_data(scenario, jax.random.key(0), 0.05)
+        >>> run = js.estimate(scenario, data)
+        >>> run.estimates.shape, run.innovations.shape, bool(run.succeeded)
+        ((5, 7), (5, 1), True)
+    """
+
+    times: Float[Array, " k"]
+    estimates: Float[Array, "k n"]
+    error_bounds: Float[Array, " k"]
+    innovations: Float[Array, "k m"]
+    innovation_variances: Float[Array, "k m"]
+    observed: Bool[Array, "k m"]
+    sensor_positions: Float[Array, "k m"]
+    log_likelihood: Float[Array, ""]
+    result: Array
+
+    @property
+    def error_norms(self) -> Float[Array, " k"]:
+        """The filter's own root-mean-square error bound `sqrt(tr(M P))` at the samples."""
+        return self.error_bounds
+
+    @property
+    def standardized_innovations(self) -> Float[Array, "k m"]:
+        """`nu_i / sqrt(S_i,kk)`: standard normal under the model (0 where not observed)."""
+        return self.innovations / jnp.sqrt(self.innovation_variances)
+
+    def to_json(self) -> dict:
+        return super().to_json() | {"log_likelihood": float(self.log_likelihood)}
+
+
+def _observer_of(scenario: Scenario) -> AveragedOutputs:
+    observer = scenario.observer
+    if not isinstance(observer, AveragedOutputs):
+        raise ValueError(
+            f"observer={type(observer).__name__}() is invalid for recorded data: the data "
+            "format records one averaged output per sensor and sample; give the scenario "
+            "observer=jaxsense.AveragedOutputs(gain, prior)"
+        )
+    return observer
+
+
+def _shape_of(data: SensorData) -> SmoothedBox:
+    return SmoothedBox(data.half_width, data.flat_fraction)
+
+
+def check_estimate(scenario: Scenario, data: SensorData) -> None:
+    """Every check of `estimate(scenario, data)` that needs the scenario, before any
+    compute: the space, the domain, the noise, the prior, the size and the sampling step."""
+    if not isinstance(data, SensorData):
+        raise ValueError(f"data={type(data).__name__} is invalid: need a jaxsense.SensorData")
+    if scenario.dimension != 1 or data.space != "line":
+        raise ValueError(
+            f"space={data.space!r} with a {scenario.dimension}-D scenario is invalid: "
+            "estimates from recorded data are implemented on the line only"
+        )
+    observer = _observer_of(scenario)
+    if not np.isclose(float(scenario.mesh.length), data.length, rtol=1e-12):
+        raise DataError(
+            f"{data.source}: header: length={data.length:g} differs from the scenario's "
+            f"mesh length {float(scenario.mesh.length):g}"
+        )
+    n = scenario.mesh.n_unknowns
+    if n > FIXED_STEP_LIMIT:
+        raise ValueError(
+            f"elements={scenario.mesh.n_elements} is invalid for a filter: its covariance is "
+            f"a dense {n} x {n} matrix, allowed up to {FIXED_STEP_LIMIT} unknowns"
+        )
+    noise = scenario.noise
+    if noise is None or not float(noise.measurement_intensity) > 0:
+        r = None if noise is None else float(noise.measurement_intensity)
+        raise ValueError(
+            f"measurement_intensity={r!r} is invalid for recorded data: the sampled outputs' "
+            "noise variance r / step must be > 0 (give a jaxsense.Noise with r > 0)"
+        )
+    prior = observer.prior
+    if prior is not None and jnp.shape(prior) != (n, n):
+        raise ValueError(f"prior has shape {jnp.shape(prior)}: need ({n}, {n}) on the mesh")
+    gain = observer.gain
+    if gain.kind != "kalman":
+        # |1 - D kappa lambda| < 1 for every eigenvalue lambda of C M^-1 C^T, which lie in
+        # (0, sum_k ||c_k||^2]: guaranteed for D kappa m ∫c^2 < 2.
+        energy = _shape_energy(data)
+        m = len(data.sensors)
+        kappa = float(gain.scale)
+        limit = 2.0 / (kappa * m * energy)
+        if not data.step < limit:
+            raise DataError(
+                f"{data.source}: sampling step {data.step:g} is too long for the "
+                f"{gain.kind} gain (kappa={kappa:g}, {m} sensors): the sampled update "
+                f"xhat += step*kappa*C*(y - C xhat) is stable only for step*kappa*"
+                f"lambda_max(C M^-1 C*) < 2, guaranteed for step < 2/(kappa m ∫c^2) = "
+                f"{limit:g}; sample faster, lower kappa or use the Kalman gain"
+            )
+
+
+def _shape_energy(data: SensorData) -> float:
+    """`∫ c(xi; s)^2 dxi` of the data's smoothed box (the same at every admissible `s`)."""
+    shape = _shape_of(data)
+    centre = data.length / 2
+    xi = np.linspace(centre - data.half_width, centre + data.half_width, 4001)
+    c = np.asarray(shape(jnp.asarray(xi), jnp.asarray(centre)))
+    return float(np.trapezoid(c**2, xi))
+
+
+def _sampled_model(scenario: Scenario, step):
+    """`(observer, Phi, Q)`: the exact one-step map of the Galerkin process and its noise."""
+    observer = Observer(scenario, banded=False)
+    g = observer.process_input  # M^-1 B1 sqrt(q)
+    phi, q, _, _ = time_invariant_interval(observer.generator, jnp.outer(g, g), step)
+    return observer, phi, 0.5 * (q + q.T)
+
+
+def _run_filter(scenario, shape, step, positions, outputs, observed):
+    observer, phi, q = _sampled_model(scenario, step)
+    obs = scenario.observer
+    dtype = positions.dtype
+    n = scenario.mesh.n_unknowns
+    m = positions.shape[1]
+    variance = scenario.noise.measurement_intensity / step
+    mass = observer.mass.to_dense()
+    eye_n, eye_m = jnp.eye(n, dtype=dtype), jnp.eye(m, dtype=dtype)
+    x0 = interpolate(scenario.mesh, scenario.process.initial_estimate).astype(dtype)
+    p0 = jnp.zeros((n, n), dtype) if obs.prior is None else jnp.asarray(obs.prior, dtype)
+
+    def sample(carry, inputs):
+        x, p = carry
+        first, s, y, o = inputs
+        x = jnp.where(first, x, phi @ x)
+        p = jnp.where(first, p, phi @ p @ phi.T + q)
+        weight = o.astype(dtype)
+        c = output_matrix(scenario.mesh, shape, s) * weight[:, None]
+        nu = (y - c @ x) * weight
+        innovation = c @ p @ c.T + variance * eye_m
+        if obs.gain.kind == "kalman":
+            k = jnp.linalg.solve(innovation, c @ p).T
+        else:
+            k = step * obs.gain.scale * observer.mass_inverse @ c.T
+        x = x + k @ nu
+        a = eye_n - k @ c
+        p = a @ p @ a.T + variance * k @ k.T
+        p = 0.5 * (p + p.T)
+        # The likelihood of the observed outputs: the unobserved rows and columns of S are
+        # replaced by those of I (their innovations are 0), which adds nothing.
+        masked = innovation * jnp.outer(weight, weight) + jnp.diag(1.0 - weight)
+        factor = jnp.linalg.cholesky(masked)
+        white = jax.scipy.linalg.solve_triangular(factor, nu, lower=True)
+        log_det = 2.0 * jnp.sum(jnp.log(jnp.diag(factor)))
+        ll = -0.5 * (white @ white + log_det + jnp.sum(weight) * jnp.log(2.0 * jnp.pi))
+        bound = jnp.sqrt(jnp.maximum(jnp.trace(mass @ p), 0.0))
+        return (x, p), (x, nu, jnp.diag(innovation), bound, ll)
+
+    k_samples = positions.shape[0]
+    first = jnp.arange(k_samples) == 0
+    _, (xs, nus, variances, bounds, lls) = jax.lax.scan(
+        sample, (x0, p0), (first, positions, outputs, observed)
+    )
+    finite = jnp.all(jnp.isfinite(xs)) & jnp.all(jnp.isfinite(bounds))
+    return xs, nus, variances, bounds, jnp.sum(lls), finite
+
+
+_run_filter_jit = eqx.filter_jit(_run_filter)
+
+
+def _arrays(scenario: Scenario, data: SensorData):
+    dtype = scenario.sensors.positions.dtype
+    return (
+        jnp.asarray(data.step, dtype),
+        jnp.asarray(data.positions, dtype),
+        jnp.asarray(data.outputs, dtype),
+        jnp.asarray(data.observed),
+    )
+
+
+def estimate(scenario: Scenario, data: SensorData) -> Estimate:
+    """The field estimated from recorded outputs, by the scenario's observer.
+
+    Runs the sampled-data form of `scenario.observer` (an `AveragedOutputs`: its gain, its
+    prior `Sigma_0` and the process's `initial_estimate`) on the outputs and positions of
+    `data` (see the module docstring of `jaxsense._estimate` and docs/guide/data.md): the
+    process between samples is the exact discretisation of the scenario's Galerkin model
+    (`scenario.process`, `scenario.mesh`, the noise intensities `q`, `r` of
+    `scenario.noise`), the output noise of a sample has variance `r / step`. The filter
+    starts at the first sample time. The scenario's own sensors, policy, `t_final` and
+    saves are not used: the data's sensors (shape from its header) and times are.
+    Differentiable in the scenario's leaves (`jax.grad` through the filter).
+
+    Arguments:
+        scenario: a line `Scenario` whose observer is `AveragedOutputs` and whose `noise`
+            has `r > 0`; its mesh length must be the data's `length`.
+        data: the checked `SensorData` (`jaxsense.read_data`, `draw_data`).
+
+    Returns:
+        (Estimate): `times` `(k,)`, `estimates` `(k, n)`, `error_bounds` `(k,)`,
+            `innovations` and `innovation_variances` `(k, m)`, `observed`,
+            `sensor_positions`, `log_likelihood`, `result`.
+
+    Raises:
+        ValueError: if the scenario is not on the line, its observer is not
+            `AveragedOutputs`, `noise` is `None` or `r = 0`, the prior's shape is wrong, or
+            the mesh is too large for a dense covariance.
+        DataError: if the data's length is not the mesh's, or (C* and kappa C*) the
+            sampling step is too long for a stable sampled update.
+
+    Examples:
+        >>> import jax
+        >>> import jaxsense as js
+        >>> scenario = js.Scenario(js.Sensors([0.4]), mesh=js.Mesh(8), t_final=0.2,
+        ...                        noise=js.Noise(),
+        ...                        observer=js.AveragedOutputs(js.Gain("scaled", 2.0)))
+        >>> data, truth = js.draw_data(scenario, jax.random.key(1), 0.05)
+        >>> js.estimate(scenario, data).error_bounds.shape
+        (5,)
+    """
+    check_estimate(scenario, data)
+    xs, nus, variances, bounds, ll, finite = _run_filter_jit(
+        scenario, _shape_of(data), *_arrays(scenario, data)
+    )
+    return Estimate(
+        times=jnp.asarray(data.times),
+        estimates=xs,
+        error_bounds=bounds,
+        innovations=nus,
+        innovation_variances=variances,
+        observed=jnp.asarray(data.observed),
+        sensor_positions=jnp.asarray(data.positions),
+        log_likelihood=ll,
+        result=jnp.where(finite, int(Result.SUCCESSFUL), int(Result.NONFINITE_STATE)),
+    )
+
+
+def log_likelihood(scenario: Scenario, data: SensorData) -> Float[Array, ""]:
+    """`log p(y | scenario)`: the innovations' Gaussian log-likelihood of the recorded
+    outputs under the scenario's sampled model (the prediction error decomposition).
+
+    With the Kalman gain this is the exact log-likelihood of the sampled linear-Gaussian
+    model, `sum_i log N(nu_i; 0, S_i)` (docs/guide/data.md), the objective of learning the
+    process's parameters from data. Differentiable in the scenario's leaves (the process
+    coefficients, the noise intensities, the prior) and `vmap`-able over them.
+
+    Arguments:
+        scenario: as for `estimate`.
+        data: the checked `SensorData`.
+
+    Returns:
+        The log-likelihood, a scalar.
+
+    Raises:
+        ValueError: as `estimate`.
+
+    Examples:
+        >>> import jax
+        >>> import jaxsense as js
+        >>> scenario = js.Scenario(js.Sensors([0.5]), mesh=js.Mesh(8), t_final=0.2,
+        ...                        noise=js.Noise(), observer=js.AveragedOutputs())
+        >>> data, _ = js.draw_data(scenario, jax.random.key(2), 0.05)
+        >>> bool(jax.numpy.isfinite(js.log_likelihood(scenario, data)))
+        True
+    """
+    check_estimate(scenario, data)
+    return _log_likelihood_jit(scenario, _shape_of(data), *_arrays(scenario, data))
+
+
+def _log_likelihood(scenario, shape, step, positions, outputs, observed):
+    return _run_filter(scenario, shape, step, positions, outputs, observed)[4]
+
+
+_log_likelihood_jit = eqx.filter_jit(_log_likelihood)
+
+
+def _sensor_paths(scenario: Scenario, times: Array, substeps: int = 8) -> Array:
+    """The sensors' positions at `times` under a policy that reads no measurement: fixed,
+    or an open-loop path (its velocity integrated by the classical Runge–Kutta method,
+    `substeps` steps per sampling step, projected like the solves' sensors)."""
+    observer = Observer(scenario, banded=False)
+    s0 = observer.admissible(scenario.sensors.positions)
+    if isinstance(scenario.policy, FixedGuidance):
+        return jnp.broadcast_to(s0, (times.shape[0], s0.shape[0]))
+    zero = jnp.zeros(scenario.mesh.n_unknowns, s0.dtype)
+    h = (times[1] - times[0]) / substeps
+
+    def velocity(t, s):
+        return observer.sensor_velocity(t, s, zero)
+
+    def one(s, t):
+        def sub(s, j):
+            tj = t + j * h
+            k1 = velocity(tj, s)
+            k2 = velocity(tj + h / 2, s + h / 2 * k1)
+            k3 = velocity(tj + h / 2, s + h / 2 * k2)
+            k4 = velocity(tj + h, s + h * k3)
+            return s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), None
+
+        end, _ = jax.lax.scan(sub, s, jnp.arange(substeps))
+        return end, observer.admissible(s)
+
+    _, path = jax.lax.scan(one, s0, times)
+    return path
+
+
+def _draw(scenario, shape, step, times, key):
+    observer, phi, q = _sampled_model(scenario, step)
+    obs = scenario.observer
+    dtype = times.dtype
+    n = scenario.mesh.n_unknowns
+    positions = _sensor_paths(scenario, times)
+    m = positions.shape[1]
+    start, noise_key = jax.random.split(key)
+    x0 = interpolate(scenario.mesh, scenario.process.initial_condition).astype(dtype)
+    if obs.honest:
+        x_hat0 = interpolate(scenario.mesh, scenario.process.initial_estimate).astype(dtype)
+        factor = prior_factor(jnp.asarray(obs.prior, dtype))
+        x0 = x_hat0 + factor @ jax.random.normal(start, (n,), dtype)
+    values, vectors = jnp.linalg.eigh(q)
+    root = vectors * jnp.sqrt(jnp.maximum(values, 0.0))  # Q = root root^T (semidefinite)
+    deviation = jnp.sqrt(scenario.noise.measurement_intensity / step)
+
+    def advance(x, inputs):
+        s, k = inputs
+        kw, kv = jax.random.split(k)
+        y = output_matrix(scenario.mesh, shape, s) @ x + deviation * jax.random.normal(
+            kv, (m,), dtype
+        )
+        return phi @ x + root @ jax.random.normal(kw, (n,), dtype), (x, y)
+
+    keys = jax.random.split(noise_key, times.shape[0])
+    _, (states, outputs) = jax.lax.scan(advance, x0, (positions, keys))
+    return states, outputs, positions
+
+
+_draw_jit = eqx.filter_jit(_draw)
+
+
+def draw_data(
+    scenario: Scenario,
+    key: PRNGKeyArray,
+    sample_step: float,
+    *,
+    metadata: dict | None = None,
+) -> tuple[SensorData, Float[Array, "k n"]]:
+    """Synthetic recorded data drawn from the scenario's sampled model, and its truth.
+
+    The true state starts at the process's `initial_condition` (with an honest prior,
+    `initial_state="prior"`, at a draw from `Sigma_0` around the `initial_estimate`) and
+    follows the sampled model of `estimate` exactly: `X_{i+1} = Phi X_i + w_i`,
+    `y_i = C(s_i) X_i + v_i`, `v_i ~ N(0, (r / step) I)`, at `t_i = i step` up to
+    `scenario.t_final`. The sensors follow the scenario's policy, which must not read the
+    measurements (`FixedGuidance` or `OpenLoopGuidance`).
+
+    Arguments:
+        scenario: a line `Scenario` with `AveragedOutputs`, a `SmoothedBox` sensor shape
+            and `noise` (its `q` and `r > 0`).
+        key: a `jax.random.key`.
+        sample_step: the sampling step, `> 0`, at most `t_final`.
+        metadata: extra header keys (e.g. the seed and the true parameters).
+
+    Returns:
+        `(data, truth)`: the `SensorData` (sensors labelled `"0"`, `"1"`, ...) and the true
+            Galerkin coefficients at the sample times, shape `(k, n)`.
+
+    Raises:
+        ValueError: if the policy reads the measurements, the shape is not a
+            `SmoothedBox`, `sample_step` is not in `(0, t_final]`, or as `estimate`.
+
+    Examples:
+        >>> import jax
+        >>> import jaxsense as js
+        >>> scenario = js.Scenario(js.Sensors([0.3, 0.7]), mesh=js.Mesh(8), t_final=0.5,
+        ...                        noise=js.Noise(), observer=js.AveragedOutputs())
+        >>> data, truth = js.draw_data(scenario, jax.random.key(0), 0.1, metadata={"seed": 0})
+        >>> data.outputs.shape, truth.shape, data.metadata
+        ((6, 2), (6, 7), {'seed': 0})
+    """
+    sensors = scenario.sensors
+    if not isinstance(sensors, Sensors) or not isinstance(sensors.shape, SmoothedBox):
+        raise ValueError("scenario.sensors is invalid: draw_data needs line Sensors with a "
+                         "SmoothedBox shape (the data format's shape)")  # fmt: skip
+    if not isinstance(scenario.policy, FixedGuidance | OpenLoopGuidance):
+        raise ValueError(
+            f"policy={type(scenario.policy).__name__} is invalid for draw_data: the sensors "
+            "must not read the measurements (FixedGuidance or OpenLoopGuidance; plan a "
+            "receding horizon first with jaxsense.plan_filter)"
+        )
+    t_final = float(scenario.t_final)
+    if not (isinstance(sample_step, int | float) and 0 < sample_step <= t_final):
+        raise ValueError(f"sample_step={sample_step!r} is invalid: need 0 < step <= {t_final:g}")
+    count = int(np.floor(t_final / sample_step + 1e-9)) + 1
+    times = sample_step * np.arange(count)
+    shape = sensors.shape
+    m = sensors.positions.shape[0]
+    draft = SensorData(
+        times=times, positions=np.zeros((count, m)), outputs=np.zeros((count, m)),
+        observed=np.ones((count, m), bool), sensors=tuple(map(str, range(m))),
+        length=float(scenario.mesh.length), half_width=float(shape.half_width),
+        flat_fraction=shape.flat_fraction, source="draw_data",
+    )  # fmt: skip
+    check_estimate(scenario, draft)
+    dtype = sensors.positions.dtype
+    states, outputs, positions = _draw_jit(
+        scenario, shape, jnp.asarray(sample_step, dtype), jnp.asarray(times, dtype), key
+    )
+    data = SensorData.from_rows(
+        time=np.repeat(times, m),
+        sensor=np.tile(np.arange(m), count).astype(str),
+        position=np.asarray(positions).reshape(-1),
+        output=np.asarray(outputs).reshape(-1),
+        length=draft.length,
+        half_width=draft.half_width,
+        flat_fraction=draft.flat_fraction,
+        sensors=[str(j) for j in range(m)],
+        metadata=metadata,
+        source="draw_data",
+    )
+    return data, states
