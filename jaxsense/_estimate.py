@@ -39,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, PRNGKeyArray
 
+from ._checks import is_concrete
 from ._covariance import time_invariant_interval
 from ._fem import interpolate
 from ._filtering import output_matrix, prior_factor
@@ -47,7 +48,7 @@ from ._observer import Observer
 from ._observers import AveragedOutputs
 from ._problem import FIXED_STEP_LIMIT, Scenario, Sensors
 from ._sensors import SmoothedBox
-from .data import DataError, SensorData
+from .data import DataError, SensorData, check_sampled_gain
 from .results import AbstractRun, Result
 
 
@@ -142,8 +143,10 @@ def check_estimate(scenario: Scenario, data: SensorData) -> None:
             f"a dense {n} x {n} matrix, allowed up to {FIXED_STEP_LIMIT} unknowns"
         )
     noise = scenario.noise
-    if noise is None or not float(noise.measurement_intensity) > 0:
-        r = None if noise is None else float(noise.measurement_intensity)
+    r = None if noise is None else noise.measurement_intensity
+    # (under `jax.grad` or `vmap` of the intensities the caller checked their values)
+    if r is None or (is_concrete(r) and not float(r) > 0):
+        r = None if r is None else float(r)
         raise ValueError(
             f"measurement_intensity={r!r} is invalid for recorded data: the sampled outputs' "
             "noise variance r / step must be > 0 (give a jaxsense.Noise with r > 0)"
@@ -152,30 +155,8 @@ def check_estimate(scenario: Scenario, data: SensorData) -> None:
     if prior is not None and jnp.shape(prior) != (n, n):
         raise ValueError(f"prior has shape {jnp.shape(prior)}: need ({n}, {n}) on the mesh")
     gain = observer.gain
-    if gain.kind != "kalman":
-        # |1 - D kappa lambda| < 1 for every eigenvalue lambda of C M^-1 C^T, which lie in
-        # (0, sum_k ||c_k||^2]: guaranteed for D kappa m ∫c^2 < 2.
-        energy = _shape_energy(data)
-        m = len(data.sensors)
-        kappa = float(gain.scale)
-        limit = 2.0 / (kappa * m * energy)
-        if not data.step < limit:
-            raise DataError(
-                f"{data.source}: sampling step {data.step:g} is too long for the "
-                f"{gain.kind} gain (kappa={kappa:g}, {m} sensors): the sampled update "
-                f"xhat += step*kappa*C*(y - C xhat) is stable only for step*kappa*"
-                f"lambda_max(C M^-1 C*) < 2, guaranteed for step < 2/(kappa m ∫c^2) = "
-                f"{limit:g}; sample faster, lower kappa or use the Kalman gain"
-            )
-
-
-def _shape_energy(data: SensorData) -> float:
-    """`∫ c(xi; s)^2 dxi` of the data's smoothed box (the same at every admissible `s`)."""
-    shape = _shape_of(data)
-    centre = data.length / 2
-    xi = np.linspace(centre - data.half_width, centre + data.half_width, 4001)
-    c = np.asarray(shape(jnp.asarray(xi), jnp.asarray(centre)))
-    return float(np.trapezoid(c**2, xi))
+    if is_concrete(gain.scale):
+        check_sampled_gain(data, gain.kind, float(gain.scale))
 
 
 def _sampled_model(scenario: Scenario, step):

@@ -50,6 +50,34 @@ class DataError(ValueError):
     column) and the problem."""
 
 
+def box_energy(half_width: float, flat_fraction: float) -> float:
+    """`∫ c(xi; s)^2 dxi` of the smoothed box with its support inside the domain: the flat
+    part and the two cubic ramps `1 - 3u^2 + 2u^3`, whose square integrates to `13/35`."""
+    return 2.0 * half_width * (flat_fraction + (1.0 - flat_fraction) * 13.0 / 35.0)
+
+
+def check_sampled_gain(data: SensorData, gain: str, scale: float) -> None:
+    """Refuse a sampling step too long for the sampled update of a fixed gain.
+
+    `C*` and `kappa C*` update `xhat += step kappa M^-1 C^T (y - C xhat)` at each sample,
+    whose error map `I - step kappa M^-1 C^T C` is a contraction when `step kappa
+    lambda_max(C M^-1 C^T) < 2`; the eigenvalues lie in `(0, sum_k ||c_k||^2]`, so
+    `step < 2 / (kappa m ∫c^2)` guarantees it. The Kalman gain is stable at any step.
+    """
+    if gain == "kalman":
+        return
+    m = len(data.sensors)
+    limit = 2.0 / (scale * m * box_energy(data.half_width, data.flat_fraction))
+    if not data.step < limit:
+        raise DataError(
+            f"{data.source}: sampling step {data.step:g} is too long for the {gain} gain "
+            f"(kappa={scale:g}, {m} sensors): the sampled update xhat += step*kappa*C*(y - C "
+            "xhat) is stable only for step*kappa*lambda_max(C M^-1 C*) < 2, guaranteed for "
+            f"step < 2/(kappa m ∫c^2) = {limit:g}; sample faster, lower kappa or use the "
+            "Kalman gain"
+        )
+
+
 def columns_of(space: str) -> tuple[str, ...]:
     """The columns of a data file in `space` (`"line"` or `"plane"`), in order."""
     position = ("position",) if space == "line" else ("position_1", "position_2")
@@ -388,11 +416,12 @@ def _floats(source: str, name: str, values) -> np.ndarray:
             try:
                 numbers[row - 1] = float(value)
             except (TypeError, ValueError):
-                raise DataError(f"{source}: row {row}: {name} {value!r} is not a number") from None
+                text = str(value)
+                raise DataError(f"{source}: row {row}: {name} {text!r} is not a number") from None
     bad = np.flatnonzero(~np.isfinite(numbers))
     if bad.size:
         row = bad[0] + 1
-        raise DataError(f"{source}: row {row}: {name} {numbers[row - 1]!r} is not finite")
+        raise DataError(f"{source}: row {row}: {name} {float(numbers[row - 1])!r} is not finite")
     return numbers
 
 

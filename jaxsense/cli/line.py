@@ -715,10 +715,11 @@ def comparison_files(args: Namespace) -> list[str]:
 def check_estimate(args: Namespace) -> None:
     """Read and check `--data` before JAX is imported (one line naming the row and the
     problem); the checked data rides on `args` to `estimate`."""
-    from ..data import read_data
+    from ..data import check_sampled_gain, read_data
 
     check_gain_scale(args)
     args.sensor_data = read_data(args.data)
+    check_sampled_gain(args.sensor_data, args.gain, args.gain_scale)
 
 
 def estimate(args: Namespace, out: Output) -> str:
