@@ -314,14 +314,8 @@ def log_likelihood(scenario: Scenario, data: SensorData) -> Float[Array, ""]:
         True
     """
     check_estimate(scenario, data)
-    return _log_likelihood_jit(scenario, _shape_of(data), *_arrays(scenario, data))
-
-
-def _log_likelihood(scenario, shape, step, positions, outputs, observed):
-    return _run_filter(scenario, shape, step, positions, outputs, observed)[4]
-
-
-_log_likelihood_jit = eqx.filter_jit(_log_likelihood)
+    # The filter of `estimate`, compiled once for both (the likelihood is one of its sums).
+    return _run_filter_jit(scenario, _shape_of(data), *_arrays(scenario, data))[4]
 
 
 def _sensor_paths(scenario: Scenario, times: Array, substeps: int = 8) -> Array:
