@@ -58,6 +58,7 @@ nav:
       - Sweeps: guide/sweeps.md
       - Designs and receding horizon: guide/designs.md
       - Filters (Kalman–Bucy): guide/filters.md
+      - Your own measurements: guide/data.md
       - The plane: guide/plane.md
       - The command line: guide/cli.md
       - Extending jaxsense: guide/extending.md

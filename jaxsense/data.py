@@ -47,7 +47,18 @@ MOST_EMPTY = 4
 
 class DataError(ValueError):
     """A data file that cannot be used: one line naming the file, the row (or header key or
-    column) and the problem."""
+    column) and the problem. A `ValueError`, so the command line reports it as one line.
+
+    Examples:
+        >>> import jaxsense as js
+        >>> try:
+        ...     js.SensorData.from_rows(time=[0.0, float("nan")], sensor=[0, 0],
+        ...                             position=[0.5, 0.5], output=[0.0, 0.0],
+        ...                             length=1.0, half_width=0.1)
+        ... except js.DataError as err:
+        ...     print(err)
+        rows: row 2: time nan is not finite
+    """
 
 
 def box_energy(half_width: float, flat_fraction: float) -> float:

@@ -442,6 +442,7 @@ DOCUMENTED_COMMANDS = {
     ("reproduce",),
     ("compare",),
     ("simulate",),
+    ("estimate",),
     ("montecarlo",),
     ("sweep",),
     ("plane", "simulate"),

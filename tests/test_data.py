@@ -228,6 +228,24 @@ def test_csv_and_npz_round_trips_keep_every_value_and_the_header(tmp_path):
     js.write_data(copy, data, force=True)
 
 
+def test_a_plane_file_reads_with_two_coordinates_and_estimate_says_it_is_line_only(
+    tmp_path, capsys
+):
+    header = [line.replace("line", "plane") for line in HEADER]
+    rows = ["0.0,a,0.3,0.4,0.1", "0.0,b,0.7,0.6,0.2", "0.1,a,0.31,0.4,0.1", "0.1,b,0.7,0.6,0.2"]
+    path = tmp_path / "plane.csv"
+    path.write_text(csv_text(header, "time,sensor,position_1,position_2,output", rows))
+    data = js.read_data(path)
+    assert data.positions.shape == (2, 2, 2) and data.positions[1, 0].tolist() == [0.31, 0.4]
+    path.write_text(csv_text(header, "time,sensor,position_1,position_2,output",
+                             [*rows[:3], "0.1,b,0.7,0.95,0.2"]))  # fmt: skip
+    with pytest.raises(DataError, match=r"row 4: position_2 0\.95 puts sensor 'b''s support"):
+        js.read_data(path)
+    path.write_text(csv_text(header, "time,sensor,position_1,position_2,output", rows))
+    out = tmp_path / "out"
+    assert_refused(*run_estimate(path, out, capsys), r"implemented on the line only", out)
+
+
 def test_from_rows_checks_like_a_file():
     with pytest.raises(DataError, match=r"rows: row 2: time 0 is before row 1's 0\.1"):
         SensorData.from_rows(time=[0.1, 0.0], sensor=[0, 0], position=[0.5, 0.5],

@@ -117,7 +117,7 @@ def test_the_sampled_filter_converges_to_the_continuous_one_at_first_order(gain)
     assert np.all((0.7 < order) & (order < 1.3)), order
 
 
-def test_the_log_likelihood_gradient_matches_central_differences(drawn):
+def test_the_log_likelihood_gradient_matches_central_differences_also_under_vmap(drawn):
     # d log p / d(a1, a2, r): the learning objective of issue 31 item 3, through the
     # sampled model (scaling-and-doubling exponential) and the filter.
     sc, data, _, _ = drawn
@@ -131,11 +131,15 @@ def test_the_log_likelihood_gradient_matches_central_differences(drawn):
 
     theta = jnp.array([5e-3, 0.15, 1e-3])
     gradient = np.asarray(jax.grad(objective)(theta))
-    for i, h in enumerate((1e-6, 1e-5, 1e-7)):
-        up, down = theta.at[i].add(h), theta.at[i].add(-h)
-        central = (float(objective(up)) - float(objective(down))) / (2 * h)
-        # float64 central differences at these steps: ~1e-6 relative
-        assert gradient[i] == pytest.approx(central, rel=1e-5), i
+    steps = jnp.array([1e-6, 1e-5, 1e-7])
+    shifts = jnp.concatenate([jnp.diag(steps), -jnp.diag(steps)])
+    # The six shifted likelihoods in one vmapped call (the replications of item 3 batch
+    # like this), the same as one by one.
+    values = np.asarray(jax.vmap(objective)(theta + shifts))
+    assert values[0] == pytest.approx(float(objective(theta + shifts[0])), rel=1e-12)
+    central = (values[:3] - values[3:]) / (2 * np.asarray(steps))
+    # float64 central differences at these steps: ~1e-6 relative
+    np.testing.assert_allclose(gradient, central, rtol=1e-5)
 
 
 def test_the_committed_examples_run_through_the_command_line(tmp_path, capsys):

@@ -1,4 +1,4 @@
-"""Command line: `jaxsense reproduce | compare | simulate | montecarlo | sweep | plane`
+"""Command line: `jaxsense reproduce | compare | simulate | estimate | montecarlo | sweep | plane`
 (`plane simulate | montecarlo | compare | animate`).
 
 A thin layer over one registry of commands, line and plane (`REGISTRY`: an
@@ -246,8 +246,8 @@ LINE_COMMANDS = [
         "estimate.png (a space-time image). The file is checked before any compute; a bad "
         "one gets one line naming the row and the problem, and nothing is written.",
         [
-            o.Option("--data", {"type": Path, "required": True,
-                                "help": "the recorded data (.csv or .npz)"}),
+            o.Option("--data", {"type": Path, "default": None,
+                                "help": "the recorded data (.csv or .npz; required)"}),
             o.out("estimate"), o.FORCE, o.NO_PROGRESS,
             o.Option("--gain", {"choices": o.GAINS, "default": "kalman",
                                 "help": "observer gain: the Kalman filter of the sampled "

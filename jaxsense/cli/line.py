@@ -717,8 +717,16 @@ def check_estimate(args: Namespace) -> None:
     problem); the checked data rides on `args` to `estimate`."""
     from ..data import check_sampled_gain, read_data
 
+    if args.data is None:
+        raise ValueError("--data is required: the recorded data, a .csv or .npz file of the "
+                         "format of docs/guide/data.md")  # fmt: skip
     check_gain_scale(args)
     args.sensor_data = read_data(args.data)
+    if args.sensor_data.space != "line":
+        raise ValueError(
+            f"{args.data}: header: space={args.sensor_data.space!r}: the plane's data are read "
+            "and checked, but estimates from recorded data are implemented on the line only"
+        )
     check_sampled_gain(args.sensor_data, args.gain, args.gain_scale)
 
 
