@@ -39,7 +39,7 @@ def scenario(gain=js.KALMAN, t_final=1.0, positions=(0.3, 0.7)) -> js.Scenario:
 
 @pytest.fixture(scope="module")
 def drawn():
-    sc = scenario(t_final=20.0)
+    sc = scenario()  # 21 samples: the shapes of the other tests' filters, compiled once
     data, truth = js.draw_data(sc, jax.random.key(3), 0.05)
     return sc, data, truth, js.estimate(sc, data)
 
@@ -77,16 +77,31 @@ def test_the_kalman_filter_is_filterpys_on_the_same_sampled_model(drawn):
     assert float(run.log_likelihood) == pytest.approx(total, rel=1e-9)
 
 
-def test_the_kalman_innovations_are_white_standard_normal_on_its_own_model(drawn):
-    # 401 samples x 2 sensors drawn from the sampled model: under it nu_i / sqrt(S_i,kk)
-    # is N(0, 1) and white. Bounds of 4 standard errors (false alarm ~1e-4 each).
-    _, data, _, run = drawn
-    z = np.asarray(run.standardized_innovations)
+def test_over_draws_the_bound_is_the_expected_error_and_the_innovations_are_white_normal():
+    # On data drawn from its own model (an honest prior), the Kalman filter's
+    # E||x_i - xhat_i||^2_M = tr(M P_i): the mean over R independent draws at t = 0.5 and
+    # t = 1 within 4 standard errors of that mean (estimated from the draws); and its
+    # standardised innovations nu_i / sqrt(S_i,kk) are N(0, 1) and white: 4 standard errors
+    # on their mean, variance and lag-one correlation (false alarms ~1e-4 each).
+    sc, runs = scenario(), 100
+    mass = np.asarray(js.assemble_mass(MESH).to_dense())
+    squared, z = [], []
+    for r in range(runs):
+        data, truth = js.draw_data(sc, jax.random.key(100 + r), 0.05)
+        run = js.estimate(sc, data)
+        error = np.asarray(truth - run.estimates)[[10, 20]]
+        squared.append(np.einsum("ki,ij,kj->k", error, mass, error))
+        z.append(np.asarray(run.standardized_innovations))
+    squared, z = np.array(squared), np.array(z)  # (R, 2), (R, k, m)
+    bound = np.asarray(run.error_bounds)[[10, 20]] ** 2  # the same for every draw
+    standard_error = squared.std(axis=0, ddof=1) / np.sqrt(runs)
+    assert np.all(np.abs(squared.mean(axis=0) - bound) < 4 * standard_error), (
+        squared.mean(axis=0), bound, standard_error)  # fmt: skip
     count = z.size
     assert abs(z.mean()) < 4 / np.sqrt(count)
     assert abs(z.var() - 1) < 4 * np.sqrt(2 / count)
-    lag = np.mean(z[1:] * z[:-1]) / z.var()
-    assert abs(lag) < 4 / np.sqrt(z.shape[0] * 2)
+    lagged = z[:, 1:] * z[:, :-1]
+    assert abs(lagged.mean()) < 4 / np.sqrt(lagged.size)
 
 
 def fixed_sensors(step, t_final=1.0, positions=(0.3, 0.7)) -> js.SensorData:
