@@ -185,7 +185,7 @@ CASES = [
     (["simulate", "--solver", "tsit"], "(did you mean tsit5?)"),
     (["plane", "compare", "--observers", "kalmn"], "(did you mean kalman?)"),
     (["simulat"], "invalid choice: 'simulat'"),
-    (["simulat"], "(did you mean simulate?)"),
+    (["simulat"], "(did you mean simulate or estimate?)"),  # the closest first
 ]
 
 
