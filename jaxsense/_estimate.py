@@ -261,9 +261,8 @@ def estimate(scenario: Scenario, data: SensorData) -> Estimate:
     Examples:
         >>> import jax
         >>> import jaxsense as js
-        >>> scenario = js.Scenario(js.Sensors([0.4]), mesh=js.Mesh(8), t_final=0.2,
-        ...                        noise=js.Noise(),
-        ...                        observer=js.AveragedOutputs(js.Gain("scaled", 2.0)))
+        >>> scenario = js.Scenario(js.Sensors([0.5]), mesh=js.Mesh(8), t_final=0.2,
+        ...                        noise=js.Noise(), observer=js.AveragedOutputs())
         >>> data, truth = js.draw_data(scenario, jax.random.key(1), 0.05)
         >>> js.estimate(scenario, data).error_bounds.shape
         (5,)
@@ -415,11 +414,11 @@ def draw_data(
     Examples:
         >>> import jax
         >>> import jaxsense as js
-        >>> scenario = js.Scenario(js.Sensors([0.3, 0.7]), mesh=js.Mesh(8), t_final=0.5,
+        >>> scenario = js.Scenario(js.Sensors([0.5]), mesh=js.Mesh(8), t_final=0.2,
         ...                        noise=js.Noise(), observer=js.AveragedOutputs())
-        >>> data, truth = js.draw_data(scenario, jax.random.key(0), 0.1, metadata={"seed": 0})
+        >>> data, truth = js.draw_data(scenario, jax.random.key(0), 0.05, metadata={"seed": 0})
         >>> data.outputs.shape, truth.shape, data.metadata
-        ((6, 2), (6, 7), {'seed': 0})
+        ((5, 1), (5, 7), {'seed': 0})
     """
     sensors = scenario.sensors
     if not isinstance(sensors, Sensors) or not isinstance(sensors.shape, SmoothedBox):

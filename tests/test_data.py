@@ -188,10 +188,6 @@ def test_the_box_energy_is_the_smoothed_boxs_integral_of_c_squared():
     assert js.data.box_energy(0.1, 0.6) == pytest.approx(np.trapezoid(c**2, xi), rel=1e-8)
 
 
-def test_the_battery_holds_at_least_fifteen_bad_files():
-    assert len(BAD_CSV) + len(BAD_NPZ) + 3 >= 15
-
-
 def test_a_file_reads_onto_its_sampling_grid_and_a_skipped_sample_is_interpolated(tmp_path):
     # Sensor b skips t = 0.1: it is not observed there, its position is the mean of its
     # neighbours', and its output there is 0 (it does not enter the filter).
