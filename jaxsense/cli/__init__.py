@@ -246,7 +246,7 @@ LINE_COMMANDS = [
         "estimate.png (a space-time image). The file is checked before any compute; a bad "
         "one gets one line naming the row and the problem, and nothing is written.",
         [
-            o.Option("--data", {"type": Path, "default": None,
+            o.Option("--data", {"type": Path, "default": None, "metavar": "FILE",
                                 "help": "the recorded data (.csv or .npz; required)"}),
             o.out("estimate"), o.FORCE, o.NO_PROGRESS,
             o.Option("--gain", {"choices": o.GAINS, "default": "kalman",
@@ -254,8 +254,9 @@ LINE_COMMANDS = [
                                 "model, C*, or --gain-scale times C*"}),
             *o.gain("", prior_variance=o.FILTER_PRIOR_VARIANCE)[1:],
             *(o.config_option(name) for name in (
-                "elements", "diffusion", "advection", "decay", "process_noise",
-                "measurement_noise")),
+                "elements", "diffusion", "advection", "decay", "process_noise")),
+            o.config_option("measurement_noise", help=o.OPTION_META["measurement_noise"]["help"]
+                            + "; a sample's noise variance is r / (sampling step)"),
         ],
         run=c.estimate, files=lambda args: list(c.ESTIMATE_FILES), check=c.check_estimate,
     ),
