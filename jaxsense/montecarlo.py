@@ -4,7 +4,9 @@ Run `i` of an ensemble with seed `S` uses `jax.random.split(jax.random.key(S), R
 every run is reproducible on its own and an ensemble does not depend on the chunk size.
 
 Chunks run `workers` at a time, each from its own thread (`jaxsense._ensemble`, the runner
-the plane's ensembles share), with the same numbers bit for bit whatever `workers`.
+the plane's ensembles share), over every device (`devices`; chunk `j` on device
+`j mod D`, every process's under `jax.distributed`), with the same numbers bit for bit
+whatever `workers`, the device count or the process count.
 
 With a `Gain` the runs are of that filter (`simulate_filter`, averaged outputs) instead of
 the paper's observer; with a prior `Sigma_0` as well, run `i` starts from the error
@@ -15,7 +17,7 @@ noise still from `key_i`), so the ensemble samples what `filter_error` predicts.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 
 import equinox as eqx
 import jax
@@ -29,6 +31,7 @@ from ._ensemble import (  # noqa: F401  (Ensemble and the runner's checks: publi
     FIELDS,
     Ensemble,
     check_counts,
+    check_devices,
     check_workers,
     default_workers,
     run_chunks,
@@ -203,9 +206,11 @@ def run_ensemble(
     gain: Gain | None = None,
     prior: Float[Array, "n n"] | None = None,
     workers: int | None = None,
+    devices: int | Sequence[jax.Device] | None = None,
 ) -> Ensemble:
     """`runs` noisy simulations of `scenario`, vmapped in chunks of `chunk_size`, `workers`
-    chunks at a time (`None`: `default_workers()`, one per CPU core on the CPU).
+    chunks at a time (`None`: `default_workers()`, one per CPU core on the CPU), over
+    `devices` (`None`: every device, `jax.devices()`).
 
     The runs are of `scenario.observer`: the paper's (`simulate`), or with
     `AveragedOutputs(gain, prior, initial_state)` that filter (`simulate_filter`, see the
@@ -223,7 +228,11 @@ def run_ensemble(
     identical bit for bit to an uninterrupted one (the same keys through the same
     compiled batch). Chunks of a different ensemble are never reused. The result does
     not depend on `workers` either (each chunk is the same computation, on its own
-    thread).
+    thread), nor on the devices: chunk `j` runs on device `j mod D` as the one-device
+    program, so 1, 2 or 8 devices, or several processes under
+    `jax.distributed.initialize()` (each runs and keeps the chunks of its own devices and
+    returns the whole ensemble), give the same ensemble bit for bit
+    (docs/guide/scale-out.md).
 
     A plane scenario (`Scenario(plane.Sensors(...))`) runs the plane's ensemble
     (`jaxsense.plane.run_ensemble`, one chunk at a time; its filter is the scenario's
@@ -242,6 +251,9 @@ def run_ensemble(
         gain (Gain | None): deprecated: give the scenario an `AveragedOutputs(gain)` observer.
         prior (Float[Array, 'n n'] | None): deprecated, as `gain`.
         workers (int | None): chunks run at once, an integer `>= 1` (`None`: `default_workers()`).
+        devices (int | Sequence[jax.Device] | None): the devices the chunks run on: `None`
+            (default): `jax.devices()`; an integer `k`: the first `k` of them; or a sequence
+            of distinct devices.
 
     Returns:
         An `Ensemble`: `times` `(num_saves,)`, `error_norms` `(runs, num_saves)`,
@@ -250,8 +262,9 @@ def run_ensemble(
 
     Raises:
         ValueError: if `scenario.noise` is `None`; if `runs`, `chunk_size` or `workers`
-            is not an integer `>= 1`; if the ensemble would not fit in memory; for a plane
-            scenario, if `gain`, `prior` or `workers > 1` is given.
+            is not an integer `>= 1`; if `devices` is not one of the above; if the
+            ensemble would not fit in memory; for a plane scenario, if `gain`, `prior` or
+            `workers > 1` is given.
 
     Examples:
         >>> import jaxsense as js
@@ -275,12 +288,13 @@ def run_ensemble(
             )
         return run_plane_ensemble(
             planned_plane(scenario), runs=runs, seed=seed, chunk_size=chunk_size, progress=progress,
-            parts=parts,
+            parts=parts, devices=devices,
         )  # fmt: skip
     if scenario.noise is None:
         raise ValueError("scenario.noise is None: a Monte Carlo ensemble needs noise")
     check_counts(runs, chunk_size)
-    workers = check_workers(workers)
+    devices = check_devices(devices)
+    workers = check_workers(workers, devices)
     if older_gain_arguments(scenario, gain, prior, "run_ensemble"):
         observer = AveragedOutputs(gain, prior)
         scenario = eqx.tree_at(lambda s: s.observer, scenario, observer)
@@ -302,6 +316,7 @@ def run_ensemble(
         progress=progress,
         parts=parts,
         workers=workers,
+        devices=devices,
     )
     return Ensemble(scenario.save_times(), *columns)
 

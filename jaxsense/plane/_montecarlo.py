@@ -11,14 +11,14 @@ The result is a `jaxsense.montecarlo.Ensemble` (positions `[runs, k, m, 2]`);
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
 from .._checks import check_memory
-from .._ensemble import Ensemble, check_counts, run_chunks
+from .._ensemble import Ensemble, check_counts, check_devices, local_devices, run_chunks
 from .._problem import Scenario
 from ._simulate import simulate_traced
 
@@ -40,8 +40,11 @@ def run_ensemble(
     chunk_size: int = 16,
     progress: Callable[[Iterable], Iterable] = lambda it: it,
     parts: str | os.PathLike | None = None,
+    devices: int | Sequence[jax.Device] | None = None,
 ) -> Ensemble:
-    """`runs` noisy simulations of `scenario`, vmapped in chunks of `chunk_size`.
+    """`runs` noisy simulations of `scenario`, vmapped in chunks of `chunk_size`, one
+    chunk at a time on each of `devices` (as `jaxsense.run_ensemble`: the same ensemble
+    bit for bit whatever the devices).
 
     `integrated_squared_error` is `∫_0^T ‖e‖² dt`, the solver's integral (as on the
     line). A run whose solve fails is kept with its `result` code. With `parts` (a
@@ -56,6 +59,8 @@ def run_ensemble(
         chunk_size: runs per vmapped chunk, an integer `>= 1` (default 16).
         progress: wraps the iterable of chunks (e.g. `tqdm`).
         parts: a directory to keep finished chunks in, or `None`.
+        devices: `None` (default): every device (`jax.devices()`); an integer `k`: the
+            first `k`; or a sequence of distinct `jax.Device`s.
 
     Returns:
         An `Ensemble`: `error_norms` `(runs, num_saves)`, `sensor_positions`
@@ -64,7 +69,8 @@ def run_ensemble(
     Raises:
         TypeError: if `scenario` is not a plane scenario.
         ValueError: if `scenario.noise` is `None`, `runs` or `chunk_size` is not an
-            integer `>= 1`, or a chunk would not fit in memory.
+            integer `>= 1`, `devices` is not one of the above, or the chunks would not fit
+            in memory.
 
     Examples:
         >>> from jaxsense import Scenario, plane
@@ -82,15 +88,19 @@ def run_ensemble(
     if scenario.noise is None:
         raise ValueError("scenario.noise is None: a Monte Carlo ensemble needs a PlaneNoise")
     check_counts(runs, chunk_size)
+    devices = check_devices(devices)
+    # one chunk in flight on each of this process's devices
+    workers = max(1, min(len(local_devices(devices)), -(-runs // min(chunk_size, runs))))
     scenario.check_memory()
     size = min(chunk_size, runs)
     grid = scenario.mesh
     # A run's stages hold a few dozen fields; the result keeps every run's norms and paths.
     check_memory(
-        f"an ensemble of {runs} planar runs in chunks of {size}",
+        f"an ensemble of {runs} planar runs in chunks of {size}"
+        + (f", {workers} at a time" if workers > 1 else ""),
         8
         * (
-            size * 60 * grid.n_unknowns
+            workers * size * 60 * grid.n_unknowns
             + runs * scenario.num_saves * (1 + 6 * scenario.sensors.count)
         ),
         "reduce the chunk size, the runs or the grid",
@@ -103,6 +113,8 @@ def run_ensemble(
         chunk_size=size,
         progress=progress,
         parts=parts,
+        workers=workers,
+        devices=devices,
     )
     times = jnp.linspace(0.0, scenario.t_final, scenario.num_saves)
     return Ensemble(times, *columns)
