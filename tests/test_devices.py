@@ -207,3 +207,19 @@ def test_devices_default_to_every_device():
         check_devices(jax.devices() * 2)
     # at least one chunk in flight per device, and the CPU's one per core
     assert default_workers(jax.devices()) >= max(len(jax.devices()), default_workers())
+
+
+def test_cli_devices_beyond_the_machine_are_refused(cli, tmp_path):
+    import inspect
+
+    from jaxsense.cli import build_parser
+
+    library = inspect.signature(run_ensemble).parameters["devices"].default
+    assert build_parser().parse_args(["montecarlo"]).devices == library  # every device
+    asked = str(len(jax.devices()) + 1)
+    done = cli("montecarlo", "--runs", "2", "--devices", asked, "--out", str(tmp_path / "mc"))
+    assert done.returncode == 2
+    assert f"devices={asked} is invalid: need an integer in [1, {len(jax.devices())}]" in (
+        done.stderr
+    )
+    assert not (tmp_path / "mc" / "montecarlo.json").exists()

@@ -230,6 +230,7 @@ LINE_COMMANDS = [
             o.Option("--workers", {"type": o.int_at_least(1), "default": None,
                                    "help": "chunks run at once, one thread each (default: one "
                                            "per CPU core; memory grows with it)"}),
+            o.DEVICES,
             o.out("montecarlo"), o.FORCE, o.NO_PROGRESS, *o.FILTER, o.INITIAL_STATE,
             o.preset("montecarlo"), *o.MODEL, *o.noise(noisy_by_default=True),
         ],

@@ -360,7 +360,8 @@ def montecarlo(args: Namespace, out: Output) -> str:
         policy: observed(args, paper.make_scenario(args.sensors, policy, config_, noisy=True))
         for policy in args.policy
     }
-    workers = montecarlo.check_workers(args.workers)
+    devices = montecarlo.check_devices(args.devices)
+    workers = montecarlo.check_workers(args.workers, devices)
     for scenario in scenarios.values():
         montecarlo.check_ensemble(scenario, args.runs, args.chunk_size, workers=workers)
     start = time.perf_counter()
@@ -384,6 +385,7 @@ def montecarlo(args: Namespace, out: Output) -> str:
             progress=progress,
             parts=out.parts / policy,
             workers=workers,
+            devices=devices,
         )
         chunks.close()
         stats[policy] = montecarlo.statistics(ensemble)
@@ -397,6 +399,7 @@ def montecarlo(args: Namespace, out: Output) -> str:
                 "sensors": list(args.sensors),
                 "chunk_size": args.chunk_size,
                 "workers": workers,
+                "devices": len(devices),
                 "preset": args.preset,
                 **filter_fields(args),
                 **config_.as_dict(),

@@ -18,6 +18,7 @@ from pathlib import Path
 from .._defaults import PLANE, PLANE_COMMANDS
 from .._rules import check_plane_positions, check_plane_separation
 from .options import (
+    DEVICES,
     FORCE,
     NO_PROGRESS,
     CommandGroup,
@@ -155,6 +156,7 @@ ENSEMBLE = [
     Option("--chunk-size", {"type": int_at_least(1), "default": 16,
                             "help": "runs vmapped together"}),
     NO_PROGRESS,
+    DEVICES,
 ]  # fmt: skip
 
 
@@ -463,6 +465,7 @@ def _ensemble(args: Namespace, scenario_, parts, label: str):
         chunk_size=args.chunk_size,
         progress=progress,
         parts=parts,
+        devices=args.devices,
     )
     bar.close()
     return ensemble, statistics(ensemble)
