@@ -60,6 +60,7 @@ nav:
       - Filters (Kalman–Bucy): guide/filters.md
       - The plane: guide/plane.md
       - The command line: guide/cli.md
+      - Scaling out (devices, hosts): guide/scale-out.md
       - Extending jaxsense: guide/extending.md
   - Studies:
       - Reproduction of the paper: reproduction.md

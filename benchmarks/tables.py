@@ -593,6 +593,54 @@ def noise_exponential() -> str:
     )
 
 
+def devices() -> str:
+    d = _load("devices.json")
+    sc = d["scenario"]
+    rows = [
+        [label, _num(r["forced_host_devices"]), _num(r["devices"]), _num(r["workers"]),
+         ", ".join(_num(t) for t in r["cold_s"]), _num(r["warm_min_s"]), _num(r["warm_median_s"]),
+         _num(r["runs_per_s"]), _num(r["runs_per_s_per_device"]), _num(r["warm_min / baseline"]),
+         ", ".join(f"`{x}`" for x in r["digests"])]
+        for label, r in d["devices"].items()
+    ]  # fmt: skip
+    gpu = [[name, ", ".join(f"{k} {v}" for k, v in r.items() if k != "status"), r["status"]]
+           for name, r in d["gpu"].items()]  # fmt: skip
+    loads = d.get("load_average", [])
+    return "\n".join(
+        [
+            _machine(d, loads[0] if loads else None),
+            "",
+            f"`run_ensemble`, {sc['policy']} with sensors {sc['sensors']}, n = {sc['elements']}, "
+            f"T = {sc['t_final']:g} ({sc['steps']} steps), {sc['runs']} runs in chunks of "
+            f"{sc['chunk_size']}; each configuration in its own process, {d['rounds']} "
+            f"interleaved rounds of one cold and {d['repeats']} warm ensembles; 1-minute load "
+            f"{_load_avg(min(loads, key=lambda x: x[0]) if loads else None)}-"
+            f"{_load_avg(max(loads, key=lambda x: x[0]) if loads else None)} during the run. "
+            f"Baseline: {d['baseline']}. Note: {d['note']}. The same digest in every row: "
+            f"the same ensemble bit for bit ({_num(d['bit_identical_across_configs'])}).",
+            "",
+            _table(
+                [
+                    "configuration",
+                    "forced host devices",
+                    "devices",
+                    "workers",
+                    "cold s",
+                    "warm min s",
+                    "warm median s",
+                    "runs/s",
+                    "runs/s per device",
+                    "warm min / baseline",
+                    "digest",
+                ],
+                rows,
+            ),  # fmt: skip
+            "",
+            _table(["GPU row", "setting", "status"], gpu),
+        ]
+    )
+
+
 TABLES = {
     "work_precision": work_precision,
     "scipy_baseline": scipy_baseline,
@@ -608,6 +656,7 @@ TABLES = {
     "ci_times": ci_times,
     "first_result": first_result,
     "design_convergence": design_convergence,
+    "devices": devices,
 }
 
 

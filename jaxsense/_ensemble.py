@@ -168,7 +168,7 @@ def run_chunks(
     size = min(chunk_size, runs)
     keys = run_keys(seed, runs)
     store = None if parts is None else _ChunkStore(Path(parts), fingerprint, runs, seed, size)
-    devices = [jax.devices()[0]] if devices is None else list(devices)
+    devices = jax.local_devices()[:1] if devices is None else list(devices)
     here = jax.process_index()
 
     def chunk_at(start: int) -> list[np.ndarray]:

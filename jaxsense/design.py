@@ -25,10 +25,12 @@ whatever mesh the caller chooses.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
@@ -36,7 +38,8 @@ from jaxtyping import Array, Bool, Float, Int
 
 from ._checks import float_leaf
 from ._defaults import LIBRARY, PLANE
-from ._descent import check_iterations, check_method, descend, lower_descent
+from ._descent import Descent, check_iterations, check_method, descend, lower_descent
+from ._ensemble import check_devices, local_devices
 from ._fem import Mesh
 from ._filtering import KALMAN, Gain, check_filter, filter_steps, integrate_filter_error
 from ._guidance import FixedGuidance, OpenLoopGuidance, check_speed
@@ -250,6 +253,7 @@ def optimal_placement(
     progress: Callable[[Iterable], Iterable] | None = None,
     method: str | None = None,
     tolerance: float | None = None,
+    devices: int | Sequence[jax.Device] | None = None,
 ) -> PlacementResult:
     """Minimise the objective over the positions of `m` fixed sensors, from every start.
 
@@ -267,6 +271,11 @@ def optimal_placement(
     is kept. `objective` is `"expected"` by default; `gain` and `prior` go with
     `objective="filter"` (see `objective_function`). `iterations`, `learning_rate`,
     `method` and `tolerance` default to `jaxsense._defaults.LIBRARY`'s.
+
+    Over several devices (`devices`, this process's of them) the starts run side by
+    side, start `i` on device `i mod D`, each from its own thread: every start is the
+    same one-device computation wherever it runs, so the result is the same bit for bit
+    (docs/guide/scale-out.md). With one device they run one after another.
 
     The default converges in 5-13 iterations on one to four sensors (`Mesh(24)`, the
     paper's horizon and noise) where 40 Adam steps stopped up to 0.02 % above the
@@ -302,6 +311,9 @@ def optimal_placement(
             `"adam"`.
         tolerance (float | None): the stopping rule's relative projected gradient
             (default `LIBRARY["placement_tolerance"]` = 1e-4; 0: run every iteration).
+        devices (int | Sequence[jax.Device] | None): the devices the starts run on (those
+            of this process): `None` (default): every device; an integer `k`: the first
+            `k`; or a sequence of distinct devices (as `run_ensemble`'s).
 
     Returns:
         A `PlacementResult`: `positions` `(m,)` (the best found) and its `objective`,
@@ -312,8 +324,9 @@ def optimal_placement(
     Raises:
         ValueError: for an unknown `objective` or `method`; a negative `tolerance`;
             `gain` or `prior` without `objective="filter"`; a `prior` of the wrong shape;
-            `starts` of the wrong shape or outside `[dxi, l - dxi]`; line-only options
-            for a plane scenario.
+            `starts` of the wrong shape or outside `[dxi, l - dxi]`; `devices` not one of
+            the above, or none of them this process's; line-only options for a plane
+            scenario.
 
     Examples:
         >>> import jaxsense as js
@@ -336,6 +349,7 @@ def optimal_placement(
             prior=prior,
             method=method,
             tolerance=tolerance,
+            devices=devices,
         )
         return _plane_placement(scenario, starts, iterations, learning_rate, progress)
     objective = "expected" if objective is None else objective
@@ -344,6 +358,12 @@ def optimal_placement(
     method = LIBRARY["placement_method"] if method is None else method
     tolerance = LIBRARY["placement_tolerance"] if tolerance is None else tolerance
     progress = _unchanged if progress is None else progress
+    asked, devices = devices, local_devices(check_devices(devices))
+    if not devices:
+        raise ValueError(
+            f"devices={asked!r} is invalid: none is this process's (process "
+            f"{jax.process_index()}), and a design runs on this process's devices"
+        )
     scenario.check_memory()
     cost = _placement_cost(scenario, objective, model_elements, gain, prior)
     check_iterations(iterations, learning_rate)
@@ -365,10 +385,23 @@ def optimal_placement(
 
     project = _Box(lower, upper)
     options = {"method": method, "tolerance": tolerance, "scale": float(scenario.mesh.length)}
-    runs = [
-        descend(cost, start, iterations, learning_rate, project, progress, **options)
-        for start in starts
-    ]
+
+    def from_start(i: int) -> Descent:
+        start = jax.device_put(starts[i], devices[i % len(devices)])
+        run = descend(cost, start, iterations, learning_rate, project, progress, **options)
+        home = devices[0]  # the starts' results side by side, on one device
+        return run._replace(
+            history=jax.device_put(run.history, home), best=jax.device_put(run.best, home)
+        )
+
+    if len(devices) == 1:
+        runs = [
+            descend(cost, start, iterations, learning_rate, project, progress, **options)
+            for start in starts
+        ]
+    else:
+        with ThreadPoolExecutor(min(len(devices), len(starts))) as pool:
+            runs = list(pool.map(from_start, range(len(starts))))
     longest = max(run.history.size for run in runs)
     histories = jnp.stack(
         [jnp.pad(run.history, (0, longest - run.history.size), "edge") for run in runs]

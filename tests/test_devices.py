@@ -19,7 +19,7 @@ import textwrap
 import jax
 import pytest
 
-from jaxsense import Mesh, Noise, Scenario, Sensors, plane, run_ensemble
+from jaxsense import Mesh, Noise, Scenario, Sensors, optimal_placement, plane, run_ensemble
 from jaxsense.montecarlo import check_devices, default_workers
 
 TINY = """
@@ -66,6 +66,10 @@ FORCED_SCRIPT = TINY + textwrap.dedent(
 
     columns = run_chunks(counted, TINY, runs=RUNS, seed=SEED, chunk_size=CHUNK, progress=iter,
                          parts=parts, workers=1, devices=jax.devices()[:2])
+    # a design's three starts: one after another on one device, side by side on two
+    design = js.Scenario(js.Sensors([0.3]), mesh=js.Mesh(8), t_final=0.5, num_saves=3)
+    designs = {k: js.optimal_placement(design, iterations=3, tolerance=0, devices=k)
+              for k in (1, 2)}
     print("RESULT " + json.dumps({
         "devices": jax.device_count(),
         "same": {k: same(e, ens[1]) for k, e in ens.items()},
@@ -75,6 +79,9 @@ FORCED_SCRIPT = TINY + textwrap.dedent(
         "kept": same(kept, ens[1]),
         "rerun": len(called),
         "resumed": all(np.array_equal(c, getattr(ens[1], f)) for c, f in zip(columns, FIELDS)),
+        "design": all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(designs[1]),
+                                                            jax.tree.leaves(designs[2]))),
+        "starts_moved": bool((designs[1].final_positions != designs[1].starts).all()),
     }))
     """
 )
@@ -82,6 +89,7 @@ FORCED_SCRIPT = TINY + textwrap.dedent(
 
 @pytest.mark.slow
 def test_ensemble_is_the_same_on_1_2_and_4_devices(tmp_path):
+    """Also a design's multi-start on one and on two devices."""
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
     env["JAX_PLATFORMS"] = "cpu"
     done = subprocess.run(
@@ -98,6 +106,7 @@ def test_ensemble_is_the_same_on_1_2_and_4_devices(tmp_path):
     assert out["placed"] == [0, 1, 2, 3]  # chunk j on device j mod 4
     assert out["files"] == 4 and out["kept"]
     assert out["rerun"] == 1 and out["resumed"]  # only the lost chunk ran again
+    assert out["design"] and out["starts_moved"]  # the same descents, bit for bit
 
 
 # jax.distributed first: before anything (a scenario's arrays) starts JAX's backend
@@ -197,6 +206,14 @@ def test_bad_devices_are_refused_before_any_run(devices):
     planar = Scenario(plane.Sensors(), mesh=plane.Grid(8, 8), noise=plane.PlaneNoise())
     with pytest.raises(ValueError, match=r"devices=.* is invalid"):
         plane.run_ensemble(planar, runs=2, devices=devices)
+
+
+def test_a_design_refuses_bad_devices_before_compiling():
+    with pytest.raises(ValueError, match=re.escape("devices='gpu' is invalid: need")):
+        optimal_placement(CHEAP, devices="gpu")
+    with pytest.raises(ValueError, match="devices is invalid for a plane scenario"):
+        planar = Scenario(plane.Sensors(), mesh=plane.Grid(8, 8))
+        optimal_placement(planar, devices=2)
 
 
 def test_devices_default_to_every_device():
