@@ -112,6 +112,12 @@ def local_devices(devices: Sequence) -> list:
     return [d for d in devices if d.process_index == jax.process_index()]
 
 
+def on_device(x: Array, device) -> Array:
+    """`x` on `device`: itself where it is there already (left uncommitted, so that the
+    call finds the program compiled ahead for the default device), else a copy put there."""
+    return x if x.devices() == {device} else jax.device_put(x, device)
+
+
 def default_workers(devices: Sequence | None = None) -> int:
     """How many chunks of an ensemble run at once by default: on the CPU one per core
     this process may use (a batch runs on one core, see the module docstring), and at
@@ -178,7 +184,7 @@ def run_chunks(
             valid = chunk.shape[0]
             if valid < size:
                 chunk = jnp.concatenate([chunk, keys[: size - valid]])
-            chunk = jax.device_put(chunk, devices[(start // size) % len(devices)])
+            chunk = on_device(chunk, devices[(start // size) % len(devices)])
             kept = [np.asarray(a[:valid]) for a in batch(chunk)]
             if store is not None:
                 store.save(start, kept)

@@ -39,7 +39,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ._checks import float_leaf
 from ._defaults import LIBRARY, PLANE
 from ._descent import Descent, check_iterations, check_method, descend, lower_descent
-from ._ensemble import check_devices, local_devices
+from ._ensemble import check_devices, local_devices, on_device
 from ._fem import Mesh
 from ._filtering import KALMAN, Gain, check_filter, filter_steps, integrate_filter_error
 from ._guidance import FixedGuidance, OpenLoopGuidance, check_speed
@@ -387,12 +387,10 @@ def optimal_placement(
     options = {"method": method, "tolerance": tolerance, "scale": float(scenario.mesh.length)}
 
     def from_start(i: int) -> Descent:
-        start = jax.device_put(starts[i], devices[i % len(devices)])
+        start = on_device(starts[i], devices[i % len(devices)])
         run = descend(cost, start, iterations, learning_rate, project, progress, **options)
         home = devices[0]  # the starts' results side by side, on one device
-        return run._replace(
-            history=jax.device_put(run.history, home), best=jax.device_put(run.best, home)
-        )
+        return run._replace(history=on_device(run.history, home), best=on_device(run.best, home))
 
     if len(devices) == 1:
         runs = [
