@@ -81,11 +81,19 @@ def run_keys(seed: int, runs: int) -> Array:
 
 def check_devices(devices) -> list:
     """The devices an ensemble runs on: `None`: `jax.devices()` (every process's under
-    `jax.distributed`); an integer `k`: the first `k` of them; or a non-empty sequence of
-    distinct `jax.Device`s. `ValueError` otherwise, before any run."""
+    `jax.distributed`), but on the CPU the first device of each process (forced host
+    devices share the cores that the threads of one device already use, and were slower:
+    benchmarks/results/devices.json); an integer `k`: the first `k` of `jax.devices()`;
+    or a non-empty sequence of distinct `jax.Device`s. `ValueError` otherwise, before any
+    run."""
     every = jax.devices()
     if devices is None:
-        return every
+        if jax.default_backend() != "cpu":
+            return every
+        first = {}
+        for device in every:
+            first.setdefault(device.process_index, device)
+        return list(first.values())
     if isinstance(devices, int | np.integer) and not isinstance(devices, bool):
         if not 1 <= devices <= len(every):
             raise ValueError(

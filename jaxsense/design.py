@@ -312,8 +312,8 @@ def optimal_placement(
         tolerance (float | None): the stopping rule's relative projected gradient
             (default `LIBRARY["placement_tolerance"]` = 1e-4; 0: run every iteration).
         devices (int | Sequence[jax.Device] | None): the devices the starts run on (those
-            of this process): `None` (default): every device; an integer `k`: the first
-            `k`; or a sequence of distinct devices (as `run_ensemble`'s).
+            of this process): `None` (default): every device (on the CPU one); an integer
+            `k`: the first `k`; or a sequence of distinct devices (as `run_ensemble`'s).
 
     Returns:
         A `PlacementResult`: `positions` `(m,)` (the best found) and its `objective`,

@@ -210,7 +210,7 @@ def run_ensemble(
 ) -> Ensemble:
     """`runs` noisy simulations of `scenario`, vmapped in chunks of `chunk_size`, `workers`
     chunks at a time (`None`: `default_workers()`, one per CPU core on the CPU), over
-    `devices` (`None`: every device, `jax.devices()`).
+    `devices` (`None`: every device, `jax.devices()`; on the CPU one per process).
 
     The runs are of `scenario.observer`: the paper's (`simulate`), or with
     `AveragedOutputs(gain, prior, initial_state)` that filter (`simulate_filter`, see the
@@ -252,8 +252,9 @@ def run_ensemble(
         prior (Float[Array, 'n n'] | None): deprecated, as `gain`.
         workers (int | None): chunks run at once, an integer `>= 1` (`None`: `default_workers()`).
         devices (int | Sequence[jax.Device] | None): the devices the chunks run on: `None`
-            (default): `jax.devices()`; an integer `k`: the first `k` of them; or a sequence
-            of distinct devices.
+            (default): `jax.devices()` (on the CPU the first device of each process: its
+            threads already use every core); an integer `k`: the first `k` of them; or a
+            sequence of distinct devices.
 
     Returns:
         An `Ensemble`: `times` `(num_saves,)`, `error_norms` `(runs, num_saves)`,

@@ -47,6 +47,7 @@ FORCED_SCRIPT = TINY + textwrap.dedent(
     parts = Path(sys.argv[1])
     ens = {k: montecarlo.run_ensemble(TINY, runs=RUNS, seed=SEED, chunk_size=CHUNK, devices=k)
            for k in (1, 2, 4)}
+    default = montecarlo.check_devices(None)  # on the CPU: one device per process
     placed, called = [], []
 
     def batch(keys):  # the ensemble's batch, recording where each chunk runs
@@ -56,7 +57,8 @@ FORCED_SCRIPT = TINY + textwrap.dedent(
     run_chunks(batch, TINY, runs=RUNS, seed=SEED, chunk_size=CHUNK, progress=iter,
                parts=None, workers=1, devices=jax.devices())
     # resume across device counts: kept on 4 devices, one chunk lost, finished on 2
-    kept = montecarlo.run_ensemble(TINY, runs=RUNS, seed=SEED, chunk_size=CHUNK, parts=parts)
+    kept = montecarlo.run_ensemble(TINY, runs=RUNS, seed=SEED, chunk_size=CHUNK, parts=parts,
+                                   devices=4)
     files = sorted(parts.rglob("*.npz"))
     files[1].unlink()
 
@@ -72,6 +74,7 @@ FORCED_SCRIPT = TINY + textwrap.dedent(
               for k in (1, 2)}
     print("RESULT " + json.dumps({
         "devices": jax.device_count(),
+        "default": [d.id for d in default],
         "same": {k: same(e, ens[1]) for k, e in ens.items()},
         "distinct": len(np.unique(np.asarray(ens[1].error_norms[:, -1]))),
         "placed": placed,
@@ -100,7 +103,7 @@ def test_ensemble_is_the_same_on_1_2_and_4_devices(tmp_path):
     lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
     assert len(lines) == 1, done.stdout
     out = json.loads(lines[0].removeprefix("RESULT "))
-    assert out["devices"] == 4
+    assert out["devices"] == 4 and out["default"] == [0]
     assert out["same"] == {"1": True, "2": True, "4": True}  # bit for bit
     assert out["distinct"] == 7  # the runs differ, so the equalities compare something
     assert out["placed"] == [0, 1, 2, 3]  # chunk j on device j mod 4
@@ -185,6 +188,7 @@ def test_two_processes_give_the_single_process_ensemble(tmp_path):
             if proc.poll() is None:
                 proc.kill()
     assert [o["processes"] for o in outs] == [2, 2] and [o["devices"] for o in outs] == [2, 2]
+    # by default (devices=None) on the CPU: the first device of each process, here both
     # chunk j on device j mod 2, i.e. on process j mod 2: each chunk run (and written) once
     assert outs[0]["ran"] == [0, 4] and outs[1]["ran"] == [2, 6]
     assert len(list(tmp_path.rglob("*.npz"))) == 4
@@ -216,8 +220,9 @@ def test_a_design_refuses_bad_devices_before_compiling():
         optimal_placement(planar, devices=2)
 
 
-def test_devices_default_to_every_device():
-    assert check_devices(None) == jax.devices()
+def test_devices_default_to_every_device_on_the_cpu_one_per_process():
+    # this process: one CPU device (the forced-device subprocess checks the rule with 4)
+    assert check_devices(None) == jax.devices()[:1]
     assert check_devices(1) == jax.devices()[:1]
     assert check_devices(tuple(jax.devices())) == jax.devices()
     with pytest.raises(ValueError, match="distinct"):

@@ -199,7 +199,7 @@ NO_PROGRESS = flag("--no-progress", "hide the progress bar")
 DEVICES = Option("--devices", {
     "type": int_at_least(1), "default": None, "metavar": "K",
     "help": "run the chunks on the first K devices, chunk j on device j mod K (default: "
-            "every device; the same numbers bit for bit whatever K)"})  # fmt: skip
+            "every device, on the CPU one; the same numbers bit for bit whatever K)"})  # fmt: skip
 NO_CACHE = flag(
     "--no-cache",
     "do not keep compiled programs on disk (default: kept in $JAXSENSE_CACHE_DIR, else "

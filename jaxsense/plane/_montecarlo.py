@@ -59,8 +59,9 @@ def run_ensemble(
         chunk_size: runs per vmapped chunk, an integer `>= 1` (default 16).
         progress: wraps the iterable of chunks (e.g. `tqdm`).
         parts: a directory to keep finished chunks in, or `None`.
-        devices: `None` (default): every device (`jax.devices()`); an integer `k`: the
-            first `k`; or a sequence of distinct `jax.Device`s.
+        devices: `None` (default): every device (`jax.devices()`; on the CPU the first of
+            each process); an integer `k`: the first `k`; or a sequence of distinct
+            `jax.Device`s.
 
     Returns:
         An `Ensemble`: `error_norms` `(runs, num_saves)`, `sensor_positions`
