@@ -61,6 +61,7 @@ nav:
       - Your own measurements: guide/data.md
       - The plane: guide/plane.md
       - The command line: guide/cli.md
+      - Scaling out (devices, hosts): guide/scale-out.md
       - Extending jaxsense: guide/extending.md
   - Studies:
       - Reproduction of the paper: reproduction.md
