@@ -51,7 +51,9 @@ _HOMES = {
         "assemble_advection",
         "assemble_mass",
         "assemble_stiffness",
+        "assemble_weighted_advection",
         "assemble_weighted_mass",
+        "assemble_weighted_stiffness",
         "evaluate",
         "interpolate",
     ),
@@ -89,6 +91,7 @@ _HOMES = {
     ),
     "_problem": (
         "Noise",
+        "PiecewiseLinear",
         "Process",
         "Scenario",
         "Sensors",

@@ -279,6 +279,68 @@ def assemble_advection(mesh: Mesh) -> Tridiagonal:
     return assemble_tridiagonal(local)
 
 
+def assemble_weighted_stiffness(
+    mesh: Mesh, coefficient: Float[ArrayLike, "n_elements q"] | float
+) -> Tridiagonal:
+    """Bands of `K_ij = ∫ kappa(xi) phi_i' phi_j' dxi` for `kappa` given at the Gauss points.
+
+    With `kappa = a1(xi)` it is the stiffness of the divergence-form diffusion
+    `(a1 x_xi)_xi`; the mesh's composite Gauss rule integrates it exactly for `kappa` a
+    polynomial of degree `2 q - 1` on each element, and otherwise with an error that
+    leaves the P1 element's order (2 in the L2 error) intact.
+
+    Arguments:
+        mesh: the mesh (`Mesh`): its elements, Gauss points and P1 basis.
+        coefficient: `kappa` at the Gauss points, shape `(n_elements, q)` with `q` the
+            mesh's `quadrature_order`, or a scalar (broadcast).
+
+    Returns:
+        (Tridiagonal): the bands, each of shape `(n_unknowns,)` (units of `kappa` per
+            length).
+
+    Examples:
+        >>> import jaxsense as js
+        >>> mesh = js.Mesh(4)
+        >>> stiffness = js.assemble_weighted_stiffness(mesh, 2.0)
+        >>> (stiffness.to_dense() / 8).tolist()  # 2/h tridiag(-1, 2, -1), h = 1/4
+        [[2.0, -1.0, 0.0], [-1.0, 2.0, -1.0], [0.0, -1.0, 2.0]]
+    """
+    _, weights = mesh.quadrature()
+    _, slopes = mesh.local_basis()
+    length = jnp.sum(weights * jnp.asarray(coefficient, dtype=weights.dtype), axis=1)
+    local = length[:, None, None] * slopes[None, :, None] * slopes[None, None, :]
+    return assemble_tridiagonal(local)
+
+
+def assemble_weighted_advection(
+    mesh: Mesh, coefficient: Float[ArrayLike, "n_elements q"] | float
+) -> Tridiagonal:
+    """Bands of `G_ij = ∫ kappa(xi) phi_j' phi_i dxi` for `kappa` given at the Gauss points.
+
+    With `kappa = a2(xi)` it is the weak form of `a2 x_xi` tested with `phi_i` (the
+    orientation of `assemble_advection`); it is skew-symmetric only for constant `kappa`
+    (its symmetric part is `-1/2 ∫ kappa' phi_i phi_j`).
+
+    Arguments:
+        mesh: the mesh (`Mesh`): its elements, Gauss points and P1 basis.
+        coefficient: `kappa` at the Gauss points, shape `(n_elements, q)` with `q` the
+            mesh's `quadrature_order`, or a scalar (broadcast).
+
+    Returns:
+        (Tridiagonal): the bands, each of shape `(n_unknowns,)` (units of `kappa`).
+
+    Examples:
+        >>> import jaxsense as js
+        >>> (js.assemble_weighted_advection(js.Mesh(4), 2.0).to_dense()).tolist()
+        [[0.0, 1.0, 0.0], [-1.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
+    """
+    _, weights = mesh.quadrature()
+    values, slopes = mesh.local_basis()
+    kw = weights * jnp.asarray(coefficient, dtype=weights.dtype)
+    local = jnp.einsum("eq,qa,b->eab", kw, values, slopes)
+    return assemble_tridiagonal(local)
+
+
 def interpolate(mesh: Mesh, function) -> Float[Array, " n_unknowns"]:
     """Nodal interpolant: coefficients `X_i = f(xi_i)` at the interior nodes.
 

@@ -24,6 +24,9 @@ from ._fem import (
     assemble_advection,
     assemble_mass,
     assemble_stiffness,
+    assemble_weighted_advection,
+    assemble_weighted_mass,
+    assemble_weighted_stiffness,
     at_quadrature,
     integrate,
     load_vector,
@@ -31,7 +34,7 @@ from ._fem import (
 )
 from ._guidance import AbstractGuidance, LyapunovGuidance
 from ._integrators import StiffLinearTerm
-from ._problem import DENSE_LIMIT, Process, Scenario
+from ._problem import DENSE_LIMIT, Process, Scenario, coefficient_values
 from ._sensors import (
     AbstractShape,
     admissible_bounds,
@@ -43,11 +46,23 @@ from ._sensors import (
 
 
 def assemble_system_bands(mesh: Mesh, process: Process) -> Tridiagonal:
-    """Bands of the Galerkin operator `A = -a1 K - a2 G - a3 M`."""
+    """Bands of the Galerkin operator `A = -a1 K - a2 G - a3 M`.
+
+    A constant coefficient scales its constant matrix (the paper's case, unchanged); one
+    that varies with position is integrated with it by the mesh's Gauss rule
+    (`-∫ a1 phi_j' phi_i'`, `-∫ a2 phi_j' phi_i`, `-∫ a3 phi_j phi_i`): A stays tridiagonal.
+    """
+    points, _ = mesh.quadrature()
+
+    def term(coefficient, constant, weighted) -> Tridiagonal:
+        if callable(coefficient):
+            return weighted(mesh, -coefficient_values(coefficient, points))
+        return (-coefficient) * constant(mesh)
+
     return (
-        (-process.diffusion) * assemble_stiffness(mesh)
-        + (-process.advection) * assemble_advection(mesh)
-        + (-process.decay) * assemble_mass(mesh)
+        term(process.diffusion, assemble_stiffness, assemble_weighted_stiffness)
+        + term(process.advection, assemble_advection, assemble_weighted_advection)
+        + term(process.decay, assemble_mass, assemble_weighted_mass)
     )
 
 
@@ -114,6 +129,7 @@ class Observer(eqx.Module):
     upper: Float[Array, ""]
     process_input: Float[Array, " n"]  # M^-1 B1 sqrt(q)
     measurement_scale: Float[Array, ""]  # sqrt(r)
+    source: object = None  # Process.source, f(xi, t): the known input b2 u, or None
 
     def __init__(self, scenario: Scenario, *, banded: bool | None = None):
         self.mesh = scenario.mesh
@@ -131,6 +147,7 @@ class Observer(eqx.Module):
             # M is well conditioned (cond <= 3): its dense inverse is accurate.
             self.mass_inverse = jnp.linalg.inv(self.mass.to_dense())
             self.generator = self.mass_inverse @ self.system.to_dense()
+        self.source = scenario.process.source
         self.active = scenario.sensors.active.astype(scenario.sensors.positions.dtype)
         self.lower, self.upper = admissible_bounds(self.mesh.length, self.shape.half_width)
         noise = scenario.noise
@@ -150,6 +167,15 @@ class Observer(eqx.Module):
         column = rhs.ndim == 1
         out = self.mass.solve(rhs[:, None] if column else rhs)
         return out[:, 0] if column else out
+
+    def source_load(self, t) -> Float[Array, " n"]:
+        """`b(t)_i = ∫ f(xi, t) phi_i`, the known input's load vector (before the mass
+        solve), by the mesh's Gauss rule; zero without a source."""
+        if self.source is None:
+            return jnp.zeros(self.mesh.n_unknowns)
+        points, _ = self.mesh.quadrature()
+        t = jnp.asarray(t, points.dtype)
+        return load_vector(self.mesh, jnp.broadcast_to(self.source(points, t), points.shape))
 
     def admissible(self, positions: Float[Array, " m"]) -> Float[Array, " m"]:
         """Positions clipped into `[dxi, l - dxi]`."""
@@ -177,11 +203,16 @@ class Observer(eqx.Module):
         fields = ["state", "estimate"] + (["nominal"] if "nominal" in y else [])
         if self.banded:
             rhs = jnp.stack([self.system.matvec(y[name]) for name in fields], axis=1)
+            if self.source is not None:  # the known input drives every field (3.1), (3.9)
+                rhs = rhs + self.source_load(t)[:, None]
             rates = self.solve_mass(rhs.at[:, 1].add(gain))
             out = {name: rates[:, i] for i, name in enumerate(fields)}
         else:
             out = {name: self.generator @ y[name] for name in fields}
             out["estimate"] = out["estimate"] + self.mass_inverse @ gain
+            if self.source is not None:
+                forced = self.mass_inverse @ self.source_load(t)
+                out = {name: rate + forced for name, rate in out.items()}
         nominal_error = y["nominal"] - y["estimate"] if "nominal" in y else error
         out["positions"] = self.sensor_velocity(t, y["positions"], nominal_error)
         out["cost"] = error @ self.mass.matvec(error)
@@ -342,10 +373,11 @@ def lyapunov_functional(
 
     Integrating by parts with `ebar(0) = ebar(l) = 0`,
 
-        V = a1 ∫ g ebar'^2 + ∫ (a1 g' + a2 g) ebar ebar' + a3 ∫ g ebar^2
+        V = ∫ a1 g ebar'^2 + ∫ (a1 g' + a2 g) ebar ebar' + ∫ a3 g ebar^2
             + ∫ g sum_k c_k^2 ebar^2,
 
-    with `g'` from autodiff. For `g = 1`, `V = -(1/2) d/dt ||ebar||^2`: the rate at which the
+    with `g'` from autodiff and the coefficients constants or functions of `xi` (the
+    divergence form of `Process`). For `g = 1`, `V = -(1/2) d/dt ||ebar||^2`: the rate at which the
     error norm falls.
 
     Arguments:
@@ -380,11 +412,11 @@ def lyapunov_functional(
     dg = jax.vmap(jax.vmap(jax.grad(lambda x: weight(x[None])[0])))(points)
     e = at_quadrature(mesh, error)
     de = slope_per_element(mesh, error)[:, None]
-    integrand = (
-        process.diffusion * g * de**2
-        + (process.diffusion * dg + process.advection * g) * e * de
-        + process.decay * g * e**2
+    a1, a2, a3 = (
+        coefficient_values(c, points)
+        for c in (process.diffusion, process.advection, process.decay)
     )
+    integrand = a1 * g * de**2 + (a1 * dg + a2 * g) * e * de + a3 * g * e**2
     # The sensor term by the mesh's sensor rule, like Q(s) in the vector field.
     return integrate(mesh, integrand) + seen_error_energy(
         mesh, shape, positions, error, weight, active

@@ -16,6 +16,7 @@ from collections.abc import Callable
 
 import diffrax
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
@@ -106,12 +107,142 @@ def _concrete(value) -> np.ndarray | None:
     return np.asarray(value) if is_concrete(value) else None
 
 
-class Process(eqx.Module):
-    """`x_t = a1 x_xixi - a2 x_xi - a3 x` on `[0, l]`, `x = 0` at both ends (2.1).
+class PiecewiseLinear(eqx.Module):
+    """A field on `[0, length]` by its values at `k` equally spaced knots, ends included.
 
-    `a2 > 0` transports the field towards `xi = l`. The control input `b2 u` of (2.1) is
-    zero in the paper's study and here. The model is nondimensional: lengths in units of
-    the domain, times in the paper's time units.
+    Between the knots the field is linear (`jnp.interp`): with `k = n_elements + 1` the
+    values are those of the mesh's nodes, the field a P1 function of the mesh; with a few
+    knots it is a low-dimensional profile. `values` is an array leaf, so `jax.grad` and
+    `jax.vmap` go through it. It is accepted wherever the line's `Process` takes a field
+    of position: a coefficient (`a1`, `a2`, `a3`) or an initial field (as an initial
+    field, only its values at the interior nodes enter: the ends are held at 0).
+
+    Arguments:
+        values (ArrayLike): the values at the knots `i length / (k - 1)`, `i = 0 ... k-1`,
+            shape `(k,)`, `k >= 2`, finite.
+        length (float): the domain length the knots span, `> 0` (default
+            `LIBRARY["length"]` = 1); must equal the scenario's `Mesh.length`.
+
+    Returns:
+        (PiecewiseLinear): a pytree whose `values` are a float leaf; calling it at an
+            array of positions gives the field there (constant beyond the ends).
+
+    Raises:
+        ValueError: if `values` is not a 1-D array of at least two finite values, or
+            `length` not a finite value `> 0`.
+
+    Examples:
+        >>> import jax.numpy as jnp
+        >>> import jaxsense as js
+        >>> profile = js.PiecewiseLinear([1.0, 3.0, 2.0])  # knots 0, 0.5, 1
+        >>> profile(jnp.array([0.25, 0.5, 0.75])).tolist()
+        [2.0, 3.0, 2.5]
+        >>> process = js.Process(diffusion=js.PiecewiseLinear([5e-3, 1e-2]))
+        >>> js.PiecewiseLinear([1.0])
+        Traceback (most recent call last):
+        ...
+        ValueError: values=[1.0] is invalid: need a 1-D array of at least two knot values
+    """
+
+    values: Float[ArrayLike, " k"]
+    length: float = eqx.field(static=True)
+
+    def __init__(self, values, length: float = LIBRARY["length"]):
+        v = _concrete(values)
+        if v is not None:
+            shown = v.tolist() if v.dtype.kind in "biuf" else values
+            if v.ndim != 1 or v.shape[0] < 2:
+                raise ValueError(
+                    f"values={shown!r} is invalid: need a 1-D array of at least two knot values"
+                )
+            if v.dtype.kind not in "biuf" or not np.all(np.isfinite(v)):
+                raise ValueError(f"values={shown!r} is invalid: every value must be finite")
+        if not isinstance(length, int | float | np.integer | np.floating) or not (
+            np.isfinite(length) and length > 0
+        ):
+            raise ValueError(f"length={length!r} is invalid: need a finite value > 0")
+        self.values = float_leaf(values)
+        self.length = float(length)
+
+    def knots(self) -> Float[Array, " k"]:
+        """The knots `i length / (k - 1)`."""
+        return jnp.linspace(0.0, self.length, jnp.shape(self.values)[-1])
+
+    def __call__(self, xi: Float[ArrayLike, "..."]) -> Float[Array, "..."]:
+        return jnp.interp(jnp.asarray(xi), self.knots(), jnp.asarray(self.values))
+
+
+class _Function(eqx.Module):
+    """A plain function of position (or of position and time) as a pytree without leaves:
+    the function is static, as the initial fields always were, so a `Process` holding one
+    flattens to the same leaves as before and passes through `jax.vmap`."""
+
+    function: Callable = eqx.field(static=True)
+
+    def __call__(self, *args):
+        return self.function(*args)
+
+
+def _is_field(value) -> bool:
+    return callable(value) and not isinstance(value, jax.Array | np.ndarray)
+
+
+def _coefficient(value):
+    """Converter of a coefficient: a scalar (a float leaf, as always), or a field of
+    position (a module such as `PiecewiseLinear` stays as it is, with its leaves; a plain
+    function becomes a leafless `_Function`)."""
+    if isinstance(value, eqx.Module) and callable(value):
+        return value
+    if _is_field(value):
+        return _Function(value)
+    return float_leaf(value)
+
+
+def _field(name: str, *, of: str = "xi"):
+    def convert(value):
+        if isinstance(value, eqx.Module) and callable(value):
+            return value
+        if _is_field(value):
+            return _Function(value)
+        if value is None and name == "source":
+            return None
+        arrays = " or PiecewiseLinear(values) for values at equally spaced points"
+        raise ValueError(
+            f"{name}={value!r} is invalid: need a function of {of}"
+            + (" or None" if name == "source" else arrays)
+        )
+
+    return convert
+
+
+def coefficient_values(coefficient, points: Float[Array, "..."]):
+    """A coefficient at `points`: the scalar itself (a constant), or the field evaluated
+    there, broadcast to the shape of `points`."""
+    if callable(coefficient):
+        return jnp.broadcast_to(jnp.asarray(coefficient(points), points.dtype), points.shape)
+    return coefficient
+
+
+_COEFFICIENTS = (("diffusion", "a1"), ("advection", "a2"), ("decay", "a3"))
+
+
+class Process(eqx.Module):
+    """`x_t = (a1 x_xi)_xi - a2 x_xi - a3 x + f(xi, t)` on `[0, l]`, `x = 0` at both ends (2.1).
+
+    `a2 > 0` transports the field towards `xi = l`. The model is nondimensional: lengths in
+    units of the domain, times in the paper's time units. With constant coefficients (the
+    paper's, the default) the diffusion term is the paper's `a1 x_xixi`; a diffusivity that
+    varies with position enters in divergence form, `(a1(xi) x_xi)_xi`, the flux form of
+    heterogeneous media. The known input `b2 u` of (2.1) is `source`, a function
+    `f(xi, t)`: it drives the true state, the nominal process (3.9) and the estimate
+    (3.1) alike, so the error does not see it. The paper's study has none.
+
+    Each coefficient is a scalar (a float leaf, as in the paper), a function of an array
+    of positions, or a `PiecewiseLinear` (values at equally spaced points: nodal values,
+    array leaves that `jax.grad` and `jax.vmap` go through). Varying coefficients are
+    assembled by the mesh's composite Gauss rule (`Mesh.quadrature_order`), which keeps
+    the P1 element's second order in the L2 error (`docs/guide/line.md`, "Coefficients that
+    vary"). Plain functions are static, like the initial fields.
 
     The fields, which are also the constructor's arguments (in this order):
 
@@ -119,45 +250,82 @@ class Process(eqx.Module):
         diffusion: `a1 > 0`, the diffusivity (default `LIBRARY["diffusion"]` = 5e-3).
         advection: `a2`, the transport speed (default `LIBRARY["advection"]` = 0.15).
         decay: `a3`, the decay rate (default `LIBRARY["decay"]` = 3e-3).
-        initial_condition: `x(0, xi)`, a function of an array of `xi` (default
-            `paper_initial_condition`, Figure 4.1).
-        initial_estimate: `xhat(0, xi)` (default `zero_field`).
+        initial_condition: `x(0, xi)`, a function of an array of `xi` or a
+            `PiecewiseLinear` (default `paper_initial_condition`, Figure 4.1).
+        initial_estimate: `xhat(0, xi)`, likewise (default `zero_field`).
+        source: the known input `f(xi, t) = b2(xi) u(t)`, a function of an array of
+            positions and a time returning the values there, or `None` (default: none).
 
     Returns:
-        (Process): a pytree whose three coefficients are float leaves (differentiable).
+        (Process): a pytree whose scalar coefficients are float leaves (differentiable);
+            `constant_coefficients` says whether all three are scalars.
 
     Raises:
-        ValueError: if a coefficient is not a finite scalar (or `diffusion` not `> 0`),
-            or an initial field is not callable.
+        ValueError: if a coefficient is not a finite scalar (or `diffusion` not `> 0`), a
+            function or a `PiecewiseLinear` (whose values for `diffusion` must be `> 0`),
+            an initial field not a function or a `PiecewiseLinear`, or `source` not a
+            function or `None`. A function's values are checked where the scenario's mesh
+            samples them (`Scenario`).
 
     Examples:
+        >>> import jax.numpy as jnp
         >>> import jaxsense as js
         >>> process = js.Process(advection=0.0)
         >>> float(process.diffusion), float(process.advection)
         (0.005, 0.0)
+        >>> river = js.Process(advection=lambda xi: 0.1 + 0.1 * xi,
+        ...                    source=lambda xi, t: jnp.exp(-50 * (xi - 0.3) ** 2))
+        >>> river.constant_coefficients
+        False
         >>> js.Process(diffusion=-1.0)
         Traceback (most recent call last):
         ...
         ValueError: diffusion (a1)=-1.0 is invalid: need a finite scalar > 0
     """
 
-    diffusion: Float[ArrayLike, ""] = eqx.field(default=LIBRARY["diffusion"], converter=float_leaf)
-    advection: Float[ArrayLike, ""] = eqx.field(default=LIBRARY["advection"], converter=float_leaf)
-    decay: Float[ArrayLike, ""] = eqx.field(default=LIBRARY["decay"], converter=float_leaf)
-    initial_condition: Callable[[Array], Array] = eqx.field(
-        static=True, default=paper_initial_condition
+    diffusion: Float[ArrayLike, ""] | Callable = eqx.field(
+        default=LIBRARY["diffusion"], converter=_coefficient
     )
-    initial_estimate: Callable[[Array], Array] = eqx.field(static=True, default=zero_field)
+    advection: Float[ArrayLike, ""] | Callable = eqx.field(
+        default=LIBRARY["advection"], converter=_coefficient
+    )
+    decay: Float[ArrayLike, ""] | Callable = eqx.field(
+        default=LIBRARY["decay"], converter=_coefficient
+    )
+    initial_condition: Callable[[Array], Array] = eqx.field(
+        default=paper_initial_condition, converter=_field("initial_condition")
+    )
+    initial_estimate: Callable[[Array], Array] = eqx.field(
+        default=zero_field, converter=_field("initial_estimate")
+    )
+    source: Callable[[Array, Array], Array] | None = eqx.field(
+        default=None, converter=_field("source", of="(xi, t)")
+    )
 
     def __check_init__(self):
-        check_scalar("diffusion (a1)", self.diffusion, positive=True)
-        check_scalar("advection (a2)", self.advection)
-        check_scalar("decay (a3)", self.decay)
-        for name in ("initial_condition", "initial_estimate"):
-            if not callable(getattr(self, name)):
-                raise ValueError(
-                    f"{name}={getattr(self, name)!r} is invalid: need a function of xi"
-                )
+        for name, label in _COEFFICIENTS:
+            value = getattr(self, name)
+            if isinstance(value, PiecewiseLinear):
+                v = _concrete(value.values)
+                if name == "diffusion" and v is not None and not np.all(v > 0):
+                    raise ValueError(
+                        f"diffusion (a1)=PiecewiseLinear({v.tolist()}) is invalid: need every "
+                        "value > 0"
+                    )
+            elif not callable(value):
+                v = _concrete(value)
+                if v is not None and v.ndim != 0:
+                    raise ValueError(
+                        f"{name} ({label})={v.tolist()!r} is invalid: need a finite scalar, a "
+                        "function of xi or PiecewiseLinear(values) (an array of values at "
+                        "equally spaced points)"
+                    )
+                check_scalar(f"{name} ({label})", value, positive=name == "diffusion")
+
+    @property
+    def constant_coefficients(self) -> bool:
+        """Whether `a1`, `a2` and `a3` are all scalars (the paper's case)."""
+        return not any(callable(getattr(self, name)) for name, _ in _COEFFICIENTS)
 
 
 class Sensors(AbstractSensors):
@@ -775,6 +943,7 @@ def check_line_scenario(scenario: Scenario) -> None:
             f"matrices, allowed up to {FIXED_STEP_LIMIT} unknowns; above that choose "
             "SolverSettings('tsit5') or 'kvaerno5' (banded operators, O(n) a step)"
         )
+    _check_process(scenario)
     length = scenario.mesh.length
     hw = _concrete(scenario.sensors.shape.half_width)
     if hw is not None:  # the rule the CLI also applies before importing JAX
@@ -809,6 +978,70 @@ def check_line_scenario(scenario: Scenario) -> None:
                 f"noise.sample_window={scenario.noise.sample_window!r} is invalid: it may "
                 f"not exceed switch_period={period!r}"
             )
+
+
+def _check_process(scenario: Scenario) -> None:
+    """The process's fields against the scenario: a `PiecewiseLinear` spans the mesh's
+    domain; a function of position is sampled at the mesh's Gauss points (where the
+    assembly reads it): finite, of the points' shape, and `a1 > 0`; the source likewise at
+    `t = 0`; the source's paths that exist."""
+    process, mesh = scenario.process, scenario.mesh
+    points, _ = mesh.quadrature()
+    fields = [*((name, label) for name, label in _COEFFICIENTS)]
+    fields += [("initial_condition", None), ("initial_estimate", None), ("source", None)]
+    for name, label in fields:
+        value = getattr(process, name)
+        shown = name if label is None else f"{name} ({label})"
+        if isinstance(value, PiecewiseLinear) and not math.isclose(
+            value.length, mesh.length, rel_tol=1e-12
+        ):
+            raise ValueError(
+                f"{shown}=PiecewiseLinear(..., length={value.length!r}) is invalid: its knots "
+                f"must span the mesh's domain, length={mesh.length!r}"
+            )
+        if label is None or not callable(value) or isinstance(value, PiecewiseLinear):
+            continue
+        _check_sampled(shown, value(points), points, positive=name == "diffusion")
+    if process.source is not None:
+        try:
+            sampled = process.source(points, jnp.zeros((), points.dtype))
+        except Exception as error:  # noqa: BLE001  (any failure: the message names it)
+            raise ValueError(
+                f"source={process.source!r} is invalid: calling it as f(xi, t) with an array "
+                f"of positions and t = 0 failed ({type(error).__name__}: {error})"
+            ) from error
+        _check_sampled("source", sampled, points)
+        if scenario.noise is not None and scenario.noise.method == "exponential":
+            raise ValueError(
+                "source is not supported yet with Noise(method='exponential'), whose step "
+                "propagates the nominal process without input: use method='shark'"
+            )
+        if isinstance(scenario.observer, AveragedOutputs):
+            raise ValueError(
+                "source is not supported yet with AveragedOutputs (the filters' runs "
+                "integrate the process without input): use DistributedOutputs()"
+            )
+
+
+def _check_sampled(name: str, sampled, points, *, positive: bool = False) -> None:
+    if not is_concrete(sampled):
+        return
+    values = np.asarray(sampled)
+    try:
+        values = np.broadcast_to(values, points.shape)
+    except ValueError:
+        raise ValueError(
+            f"{name} is invalid: at an array of positions of shape {points.shape} it returned "
+            f"shape {values.shape}; need a function returning one value per position"
+        ) from None
+    if not np.all(np.isfinite(values)):
+        raise ValueError(f"{name} is invalid: it is not finite at some of the mesh's points")
+    if positive and not np.all(values > 0):
+        where = float(np.asarray(points)[np.unravel_index(np.argmin(values), points.shape)])
+        raise ValueError(
+            f"{name} is invalid: need a value > 0 everywhere, and it is {values.min()!r} at "
+            f"xi = {where!r}"
+        )
 
 
 def check_line_memory(scenario: Scenario) -> None:

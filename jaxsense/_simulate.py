@@ -411,6 +411,35 @@ def _true_states(observer: Observer, state0, num_saves: int, t_final: float):
     return jnp.concatenate([state0[None], later])
 
 
+def _forced_states(
+    observer: Observer, settings: SolverSettings, state0, ts, t_final: float, steps: int
+):
+    """The noise-free true state driven by the known input: `M X' = A X + b(t)`.
+
+    The scenario's exponential method on `steps` equal steps of `[0, T]` (the error run's
+    step or finer), `A` exact and the load `b(t)` its non-stiff rest. Like `_true_states`
+    it does not depend on the sensors.
+    """
+    solver = settings.make_solver()
+    linear = observer.linear_term("state").with_step(
+        t_final / steps, getattr(solver, "method", None), True
+    )
+    forcing = diffrax.ODETerm(lambda t, y, args: {"state": observer.source_load(t)})
+    sol = diffrax.diffeqsolve(
+        diffrax.MultiTerm(linear, forcing),
+        solver,
+        0.0,
+        t_final,
+        t_final / steps,
+        {"state": state0},
+        saveat=diffrax.SaveAt(ts=ts),
+        stepsize_controller=diffrax.ConstantStepSize(),
+        adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=steps),
+        max_steps=steps,
+    )
+    return sol.ys["state"]
+
+
 def _integrate(scenario, key, brownian, throw, intervals, steps=0) -> Trajectory:
     scenario = planned_scenario(scenario)
     observer = Observer(scenario)
@@ -502,7 +531,12 @@ def _integrate(scenario, key, brownian, throw, intervals, steps=0) -> Trajectory
     else:
         ys, final, (taken, rejected, result) = solve(0.0, scenario.t_final, y0, ts, max_steps)
     if solve.error_form:
-        states = _true_states(observer, state0, scenario.num_saves, scenario.t_final)
+        if observer.source is None:
+            states = _true_states(observer, state0, scenario.num_saves, scenario.t_final)
+        else:
+            states = _forced_states(
+                observer, scenario.solver, state0, ts, scenario.t_final, steps * max(1, intervals)
+            )
         ys = {**ys, "state": states, "estimate": states - ys["error"]}
     if stochastic is not None:
         nominal = _true_states(observer, y0["state"], scenario.num_saves, scenario.t_final)
