@@ -182,6 +182,9 @@ class _Function(eqx.Module):
     def __call__(self, *args):
         return self.function(*args)
 
+    def __repr__(self) -> str:
+        return repr(self.function)
+
 
 def _is_field(value) -> bool:
     return callable(value) and not isinstance(value, jax.Array | np.ndarray)

@@ -89,7 +89,9 @@ class PlaneProcess(eqx.Module):
         (PlaneProcess): a pytree; the coefficients are float leaves (differentiable).
 
     Raises:
-        ValueError: if `diffusion` is not a finite value `> 0` or `decay` not `>= 0`.
+        ValueError: if `diffusion` is not a finite value `> 0` or `decay` not `>= 0`, or
+            either is a function or an array (coefficients that vary with position are
+            the line's only, for now).
         TypeError: if `wind` is not a `ConstantWind` or `Swirl`, or `initial` is not
             callable.
 
@@ -113,6 +115,14 @@ class PlaneProcess(eqx.Module):
     initial: Callable  # (ξ, η, lx, ly) -> x(0) at those points; a Blob by default
 
     def __init__(self, diffusion=PLANE["diffusion"], decay=PLANE["decay"], wind=None, initial=None):
+        for name, value in (("diffusion", diffusion), ("decay", decay)):
+            if callable(value) or np.ndim(value) != 0:
+                raise ValueError(
+                    f"{name}={value!r} is invalid in the plane: coefficients that vary with "
+                    "position are not supported yet in the plane (its engine is diagonal in "
+                    "the sine modes of constant a1 and a3); need a scalar. The line's "
+                    "Process takes functions of position and PiecewiseLinear values"
+                )
         self.diffusion = float_leaf(diffusion)
         self.decay = float_leaf(decay)
         self.wind = ConstantWind() if wind is None else wind
