@@ -526,6 +526,29 @@ def design_convergence() -> str:
     )
 
 
+def variable_coefficients() -> str:
+    d = _load("variable_coefficients.json")
+    rows = []
+    for entry, variants in d["rows"].items():
+        for name, r in variants.items():
+            rows.append(
+                [entry, name, _ms(r["median_s"]), _ms(r["min_s"]), _num(r["over_constant"]),
+                 _num(r["first_call_s"])]
+            )  # fmt: skip
+    return "\n".join(
+        [
+            _machine(d, d.get("load_average")),
+            "",
+            f"What: {d['what']}.",
+            "",
+            _table(
+                ["call", "process", "median ms", "min ms", "median / constant", "first call s"],
+                rows,
+            ),
+        ]
+    )
+
+
 def noise_exponential() -> str:
     d = _load("noise_exponential.json")
     sc, sec, ratios = d["scenario"], d["seconds"], d["ratios_of_min"]
@@ -608,6 +631,7 @@ TABLES = {
     "ci_times": ci_times,
     "first_result": first_result,
     "design_convergence": design_convergence,
+    "variable_coefficients": variable_coefficients,
 }
 
 

@@ -413,8 +413,7 @@ def lyapunov_functional(
     e = at_quadrature(mesh, error)
     de = slope_per_element(mesh, error)[:, None]
     a1, a2, a3 = (
-        coefficient_values(c, points)
-        for c in (process.diffusion, process.advection, process.decay)
+        coefficient_values(c, points) for c in (process.diffusion, process.advection, process.decay)
     )
     integrand = a1 * g * de**2 + (a1 * dg + a2 * g) * e * de + a3 * g * e**2
     # The sensor term by the mesh's sensor rule, like Q(s) in the vector field.

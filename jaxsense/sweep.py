@@ -272,6 +272,12 @@ def grid(
             scenario = scenario0
             for name, value in zip(names, combo, strict=True):
                 current = AXES[name](scenario)
+                if callable(current):
+                    raise ValueError(
+                        f"axis {name!r} is invalid for this scenario: its process's {name} "
+                        "varies with position (a function or a PiecewiseLinear), not a "
+                        "scalar; vary a PiecewiseLinear's values with jax.vmap instead"
+                    )
                 value = jnp.asarray(value, dtype=jnp.result_type(current))
                 if value.shape != np.shape(current):
                     raise ValueError(

@@ -3,6 +3,7 @@ line): the assembly against scikit-fem, identities with the constant case, the L
 functional, gradients and vmap through nodal coefficients, a manufactured solution's
 measured L2 order, and every refusal."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -248,8 +249,9 @@ def _l2_error(scenario, states):
 @pytest.mark.slow
 def test_manufactured_solution_converges_at_second_order():
     sizes = np.array([8, 16, 32])
-    runs = [js.simulate(_manufactured(n)) for n in sizes]
-    errors = np.array([_l2_error(_manufactured(n), r.states[-1]) for n, r in zip(sizes, runs)])
+    scenarios = [_manufactured(n) for n in sizes]
+    runs = [js.simulate(s) for s in scenarios]
+    errors = np.array([_l2_error(s, r.states[-1]) for s, r in zip(scenarios, runs, strict=True)])
     slope = -np.polyfit(np.log(sizes), np.log(errors), 1)[0]
     print(f"L2 errors {errors.tolist()}, measured order {slope:.4f}")
     assert 1.85 < slope < 2.15, (errors, slope)  # P1 in L2: order 2
@@ -265,8 +267,9 @@ def test_manufactured_solution_converges_at_second_order():
 def test_runs_differentiate_and_vmap_through_nodal_coefficients():
     def scenario(values):
         process = js.Process(advection=js.PiecewiseLinear(values), decay=a3)
-        return js.Scenario(js.Sensors([0.4]), process=process, mesh=js.Mesh(N), t_final=0.5,
-                           num_saves=3)
+        return js.Scenario(
+            js.Sensors([0.4]), process=process, mesh=js.Mesh(N), t_final=0.5, num_saves=3
+        )
 
     def cost(values):
         return js.simulate(scenario(values)).integrated_squared_error
@@ -280,10 +283,16 @@ def test_runs_differentiate_and_vmap_through_nodal_coefficients():
     np.testing.assert_allclose(gradient, (batched[:3] - batched[3:]) / (2 * step), rtol=1e-6)
     looped = jnp.stack([cost(v) for v in values + bumps])
     np.testing.assert_allclose(batched, looped, rtol=1e-12)
-    # The expected error (the covariance in the modes of A's symmetric part, which a
-    # varying a2 changes) equals the realised squared error without noise.
+    # The expected error of moving sensors (the covariance in the modes of A's symmetric
+    # part, which a varying a2 changes by 1/2 ∫ a2' phi_i phi_j) equals the realised
+    # squared error without noise, to the two solves' accuracy.
+    moving = eqx.tree_at(
+        lambda s: s.policy,
+        scenario(values),
+        js.OpenLoopGuidance([[0.2, -0.1]], knot_spacing=0.25),
+    )
     np.testing.assert_allclose(
-        js.expected_error(scenario(values)).expected_squared_errors,
-        js.simulate(scenario(values)).error_norms ** 2,
-        rtol=1e-9,
+        js.expected_error(moving).expected_squared_errors,
+        js.simulate(moving).error_norms ** 2,
+        rtol=1e-6,
     )
