@@ -212,6 +212,51 @@ def test_bad_sources_and_unsupported_paths_are_refused():
 def test_the_plane_refuses_variable_coefficients():
     with pytest.raises(ValueError, match=r"diffusion=.* is invalid in the plane: .*not supported"):
         plane.PlaneProcess(diffusion=lambda xi, eta: 0.01 + 0 * xi)
+    with pytest.raises(ValueError, match=r"velocity=0.1 is invalid: need a function"):
+        plane.WindField(0.1)
+
+
+# ---------------------------------------------------------------- the plane's wind
+
+GRID = plane.Grid(6, 5, 1.0, 1.2)
+
+
+def test_wind_field_assembly_matches_scikit_fem_and_the_separable_winds():
+    from test_plane import _skfem
+
+    from jaxsense.plane._filtering import modal_advection
+
+    def vx(x, y):
+        return 0.1 + x * y**2
+
+    def vy(x, y):
+        return 0.2 - x**2 * y
+
+    swirl, uniform = plane.Swirl(0.07), plane.ConstantWind()
+    winds = {
+        # Not separable; polynomial: exact for both rules.
+        "polynomial": plane.WindField(lambda x, y: (vx(x, y), vy(x, y))),
+        # The separable winds as functions (Swirl integrates with 6 points per axis).
+        "swirl": plane.WindField(lambda x, y: swirl(x, y, GRID.lx, GRID.ly), quadrature_order=6),
+        "uniform": plane.WindField(lambda x, y: (0.15 + 0 * x, 0.05 + 0 * y)),
+    }
+
+    @jax.jit  # one program: eager dispatch of the many small ops costs more
+    def matrices():
+        ours = {name: w.operator(GRID).to_dense() for name, w in winds.items()}
+        theirs = {"swirl": swirl.operator(GRID).to_dense(),
+                  "uniform": uniform.operator(GRID).to_dense()}  # fmt: skip
+        blocks = [modal_advection(GRID, w.operator(GRID), (3, 2)) for w in (winds["swirl"], swirl)]
+        return ours, theirs, blocks
+
+    ours, theirs, blocks = matrices()
+    reference = _skfem(6, 5, 1.0, 1.2, lambda u, v, w: (
+        vx(w.x[0], w.x[1]) * u.grad[0] + vy(w.x[0], w.x[1]) * u.grad[1]) * v)  # fmt: skip
+    np.testing.assert_allclose(ours["polynomial"], reference, atol=1e-15)  # float64 rounding
+    for name in ("swirl", "uniform"):
+        np.testing.assert_allclose(ours[name], theirs[name], atol=1e-16)
+    # The Kalman gain's and the expected error's block M^-1 Adv on the lowest modes.
+    np.testing.assert_allclose(blocks[0], blocks[1], atol=1e-14)
 
 
 # ---------------------------------------------------------------- runs (slow tier)
@@ -296,3 +341,17 @@ def test_runs_differentiate_and_vmap_through_nodal_coefficients():
         js.simulate(moving).error_norms ** 2,
         rtol=1e-6,
     )
+
+
+@pytest.mark.slow
+def test_a_plane_run_with_a_wind_field_is_the_swirls_run():
+    swirl = plane.Swirl(0.05)
+    runs = [
+        js.simulate(
+            js.Scenario(plane.Sensors(), process=plane.PlaneProcess(wind=wind),
+                        mesh=plane.Grid(8, 8), t_final=0.5, num_saves=3,
+                        solver=plane.SolverSettings(dt=0.025))
+        )
+        for wind in (swirl, plane.WindField(lambda x, y: swirl(x, y), quadrature_order=6))
+    ]  # fmt: skip
+    np.testing.assert_allclose(runs[1].error_norms, runs[0].error_norms, rtol=1e-12)

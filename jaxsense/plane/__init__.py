@@ -21,7 +21,7 @@ import importlib as _importlib
 _HOMES = {
     "_design": ("PlaneDesign", "optimal_path", "optimal_placement", "receding_horizon"),
     "_filtering": ("PlaneFilter",),
-    "_grid": ("ConstantWind", "Grid", "Swirl"),
+    "_grid": ("ConstantWind", "Grid", "Swirl", "WindField"),
     "_montecarlo": ("run_ensemble",),
     "_noise": ("PlaneNoise",),
     "_guidance": (

@@ -249,10 +249,15 @@ def modal_advection(grid: Grid, wind: Kronecker, block: tuple[int, int]) -> Arra
     kx, ky = block
     sx = jnp.asarray(sine_columns(grid.nx, kx)[1:-1])
     sy = jnp.asarray(sine_columns(grid.ny, ky)[1:-1])
-    total = sum(
-        jnp.kron(sx.T @ a.to_dense() @ sx, sy.T @ b.to_dense() @ sy)
-        for a, b in zip(wind.x_factors, wind.y_factors, strict=True)
-    )
+    if isinstance(wind, Kronecker):
+        total = sum(
+            jnp.kron(sx.T @ a.to_dense() @ sx, sy.T @ b.to_dense() @ sy)
+            for a, b in zip(wind.x_factors, wind.y_factors, strict=True)
+        )
+    else:  # a general stencil (WindField): applied to each of the block's modes
+        modes = jnp.einsum("ip,jq->pqij", sx, sy).reshape(kx * ky, *grid.shape)
+        applied = jax.vmap(wind)(modes)  # (r, Nx, Ny): Adv ψ_q
+        total = jnp.einsum("ip,jq,sij->pqs", sx, sy, applied).reshape(kx * ky, kx * ky)
     mx, _, my, _ = grid.mass_eigenvalues()
     mass = (mx[:kx, None] * my[None, :ky]).reshape(-1)
     return total / mass[:, None]

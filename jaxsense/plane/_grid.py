@@ -18,9 +18,11 @@ so everything vmaps and differentiates.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import ClassVar
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
@@ -345,9 +347,138 @@ class Swirl(eqx.Module):
         return Kronecker(((self.strength * ky) * ax, (-self.strength * kx) * ay), (bx, by))
 
 
+class Stencil(eqx.Module):
+    """A general 9-point operator on the interior nodes: `(W U)[i, j] = Σ_{a,b ∈ {-1,0,1}}
+    weights[a+1, b+1, i, j] U[i+a, j+b]` (neighbours on the boundary are 0), applied in
+    O(n) like `Kronecker`; the matrix of a Q1 form whose coefficients are not separable."""
+
+    weights: Float[Array, "3 3 Nx Ny"]
+
+    def __call__(self, u: Float[Array, "Nx Ny"]) -> Float[Array, "Nx Ny"]:
+        nx, ny = u.shape
+        padded = jnp.pad(u, 1)
+        out = jnp.zeros_like(u)
+        for a in (-1, 0, 1):
+            for b in (-1, 0, 1):
+                shifted = padded[1 + a : 1 + a + nx, 1 + b : 1 + b + ny]
+                out = out + self.weights[a + 1, b + 1] * shifted
+        return out
+
+    def to_dense(self) -> Float[Array, "n n"]:
+        """The matrix on `vec(U)` (row-major: index `i * Ny + j`), for tests."""
+        nx, ny = self.weights.shape[2:]
+        columns = jnp.eye(nx * ny).reshape(nx * ny, nx, ny)
+        return jax.vmap(self)(columns).reshape(nx * ny, nx * ny).T
+
+
+class _Velocity(eqx.Module):
+    """A plain velocity function as a leafless pytree (the function is static)."""
+
+    function: Callable = eqx.field(static=True)
+
+    def __call__(self, xi, eta):
+        return self.function(xi, eta)
+
+    def __repr__(self) -> str:
+        return repr(self.function)
+
+
+class WindField(eqx.Module):
+    """Any velocity field `a2(ξ, η) = (vx, vy)`, given as a function of the positions.
+
+    Its advection matrix `Adv_ij = ∫ (a2·∇φ_j) φ_i` is assembled element by element with a
+    tensor Gauss rule of `quadrature_order` points per axis into a 9-point `Stencil` (not
+    a sum of Kronecker products: the field need not be separable). The plane's engine
+    treats advection as the explicit part of its step in either form, so the cost per
+    step is that of `ConstantWind` (one 9-point pass); the Kalman gain's and the expected
+    error's block `M⁻¹ Adv` on the lowest modes is formed once per solve by applying the
+    stencil to each of the block's `Kx Ky` modes (`O(Kx Ky n)`).
+
+    Arguments:
+        velocity (Callable): `(ξ, η) -> (vx, vy)`, JAX-traceable, on arrays of positions of
+            one shape (units of length per time unit); an `equinox.Module` keeps its
+            array leaves (differentiable), a plain function is static.
+        quadrature_order (int): Gauss points per axis and element, 1..8 (default 4).
+
+    Returns:
+        (WindField): the wind, for `PlaneProcess(wind=...)`; calling it at `(ξ, η)` gives
+            the velocity there.
+
+    Raises:
+        ValueError: if `velocity` is not callable or `quadrature_order` not in 1..8.
+
+    Examples:
+        >>> import jax.numpy as jnp
+        >>> from jaxsense import plane
+        >>> shear = plane.WindField(lambda xi, eta: (0.1 + 0.2 * eta, 0.05 * jnp.sin(3 * xi)))
+        >>> [round(float(v), 3) for v in shear(0.5, 0.5)]
+        [0.2, 0.05]
+        >>> plane.PlaneProcess(wind=shear).wind is shear
+        True
+    """
+
+    velocity: Callable
+    quadrature_order: int = eqx.field(static=True, default=4)
+
+    def __init__(self, velocity, quadrature_order: int = 4):
+        if not callable(velocity):
+            raise ValueError(
+                f"velocity={velocity!r} is invalid: need a function (ξ, η) -> (vx, vy)"
+            )
+        if not isinstance(quadrature_order, int | np.integer) or not 1 <= quadrature_order <= 8:
+            raise ValueError(
+                f"quadrature_order={quadrature_order!r} is invalid: need an integer in 1..8"
+            )
+        self.velocity = velocity if isinstance(velocity, eqx.Module) else _Velocity(velocity)
+        self.quadrature_order = int(quadrature_order)
+
+    def __call__(self, xi, eta):
+        vx, vy = self.velocity(xi, eta)
+        shape = jnp.broadcast_shapes(jnp.shape(xi), jnp.shape(eta))
+        return jnp.broadcast_to(vx, shape), jnp.broadcast_to(vy, shape)
+
+    def operator(self, grid: Grid) -> Stencil:
+        """`Adv_ij = ∫ (a2·∇φ_j) φ_i` as a 9-point stencil on the interior nodes."""
+        mesh_x = grid.axis(0, quadrature_order=self.quadrature_order)
+        mesh_y = grid.axis(1, quadrature_order=self.quadrature_order)
+        (px, wx), (py, wy) = mesh_x.quadrature(), mesh_y.quadrature()
+        (lx_, sx), (ly_, sy) = mesh_x.local_basis(), mesh_y.local_basis()
+        # Velocity at every element's Gauss points: (ex, ey, q, r).
+        vx, vy = self(px[:, None, :, None], py[None, :, None, :])
+        w = wx[:, None, :, None] * wy[None, :, None, :]
+        # local[ex, ey, a, b, c, d] = ∫_e (vx ℓc' ℓd + vy ℓc ℓd') ℓa ℓb: row node (a, b)
+        # (the test hat), column node (c, d) (the trial hat).
+        local = jnp.einsum("xyqr,qa,rb,c,rd->xyabcd", w * vx, lx_, ly_, sx, ly_) + jnp.einsum(
+            "xyqr,qa,rb,qc,d->xyabcd", w * vy, lx_, ly_, lx_, sy
+        )
+        weights = jnp.zeros((3, 3, grid.nx + 1, grid.ny + 1), local.dtype)
+        for a in (0, 1):
+            for b in (0, 1):
+                for c in (0, 1):
+                    for d in (0, 1):
+                        rows = (c - a + 1, d - b + 1, slice(a, a + grid.nx), slice(b, b + grid.ny))
+                        weights = weights.at[rows].add(local[:, :, a, b, c, d])
+        return Stencil(weights[:, :, 1:-1, 1:-1])
+
+
 def wind_speed_bound(wind, grid: Grid) -> float:
     """An upper bound of `|a2|` over the rectangle (sets the default time step). The wind's
     leaves must be concrete (NumPy), since the bound fixes the number of steps."""
+    if isinstance(wind, WindField):
+        # Sampled at the nodes and the element midpoints (a bound of the sampled field).
+        hx, hy = grid.spacing
+        xs = jnp.arange(2 * grid.nx + 1) * (hx / 2)
+        ys = jnp.arange(2 * grid.ny + 1) * (hy / 2)
+        vx, vy = wind(xs[:, None], ys[None, :])
+        if not is_concrete(vx, vy):
+            raise ValueError(
+                "dt=None needs a concrete wind (it fixes the number of steps): give dt when "
+                "the wind is traced (under jit, vmap or grad over the wind)"
+            )
+        speed = np.hypot(np.asarray(vx), np.asarray(vy))
+        if not np.all(np.isfinite(speed)):
+            raise ValueError("wind is invalid: its velocity is not finite on the grid")
+        return float(speed.max())
     leaves = (wind.strength,) if isinstance(wind, Swirl) else (wind.vx, wind.vy)
     if not is_concrete(*leaves):
         raise ValueError(

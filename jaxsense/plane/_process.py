@@ -12,7 +12,7 @@ from jaxtyping import ArrayLike, Float
 
 from .._checks import check_scalar, float_leaf
 from .._defaults import PLANE
-from ._grid import ConstantWind, Swirl
+from ._grid import ConstantWind, Swirl, WindField
 
 
 class Blob(eqx.Module):
@@ -80,8 +80,9 @@ class PlaneProcess(eqx.Module):
     Arguments:
         diffusion (float | ArrayLike): `a1 > 0` (default `PLANE["diffusion"]` = 5e-3).
         decay (float | ArrayLike): `a3 >= 0` (default `PLANE["decay"]` = 3e-3).
-        wind (ConstantWind | Swirl | None): the velocity field `a2(ξ)` (default
-            `ConstantWind()`, `PLANE["wind"]` = (0.15, 0.05)).
+        wind (ConstantWind | Swirl | WindField | None): the velocity field `a2(ξ)`
+            (default `ConstantWind()`, `PLANE["wind"]` = (0.15, 0.05)); `WindField` takes
+            any velocity function.
         initial (Callable | None): `x(0)` as a function `(ξ, η, lx, ly)` (default
             `Blob()`, a Gaussian at `PLANE["blob_center"]`).
 
@@ -92,7 +93,7 @@ class PlaneProcess(eqx.Module):
         ValueError: if `diffusion` is not a finite value `> 0` or `decay` not `>= 0`, or
             either is a function or an array (coefficients that vary with position are
             the line's only, for now).
-        TypeError: if `wind` is not a `ConstantWind` or `Swirl`, or `initial` is not
+        TypeError: if `wind` is not a `ConstantWind`, `Swirl` or `WindField`, or `initial` is not
             callable.
 
     Examples:
@@ -111,7 +112,7 @@ class PlaneProcess(eqx.Module):
 
     diffusion: Float[ArrayLike, ""]
     decay: Float[ArrayLike, ""]
-    wind: ConstantWind | Swirl
+    wind: ConstantWind | Swirl | WindField
     initial: Callable  # (ξ, η, lx, ly) -> x(0) at those points; a Blob by default
 
     def __init__(self, diffusion=PLANE["diffusion"], decay=PLANE["decay"], wind=None, initial=None):
@@ -131,7 +132,9 @@ class PlaneProcess(eqx.Module):
     def __check_init__(self):
         check_scalar("diffusion", self.diffusion, positive=True)
         check_scalar("decay", self.decay, nonnegative=True)
-        if not isinstance(self.wind, ConstantWind | Swirl):
-            raise TypeError(f"wind={self.wind!r} is invalid: need a ConstantWind or a Swirl")
+        if not isinstance(self.wind, ConstantWind | Swirl | WindField):
+            raise TypeError(
+                f"wind={self.wind!r} is invalid: need a ConstantWind, a Swirl or a WindField"
+            )
         if not callable(self.initial):
             raise TypeError(f"initial={self.initial!r} is invalid: need a function (ξ, η, lx, ly)")
