@@ -209,6 +209,14 @@ def test_bad_sources_and_unsupported_paths_are_refused():
         js.Scenario(sensors, process=process, observer=js.AveragedOutputs())
 
 
+def test_a_sweep_axis_over_a_varying_coefficient_is_refused():
+    from jaxsense import sweep
+
+    base = js.Scenario(js.Sensors([0.5]), process=js.Process(diffusion=a1), mesh=js.Mesh(N))
+    with pytest.raises(ValueError, match=r"axis 'diffusion' is invalid for this scenario"):
+        sweep.grid(base, {"diffusion": [0.005, 0.01]})
+
+
 def test_the_plane_refuses_variable_coefficients():
     with pytest.raises(ValueError, match=r"diffusion=.* is invalid in the plane: .*not supported"):
         plane.PlaneProcess(diffusion=lambda xi, eta: 0.01 + 0 * xi)
