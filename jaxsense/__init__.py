@@ -33,6 +33,7 @@ __version__ = "0.1.0"
 _HOMES = {
     "_covariance": ("ExpectedError", "ModalBasis"),
     "_estimate": ("Estimate", "draw_data", "estimate", "log_likelihood"),
+    "_identify": ("Identification", "identify"),
     "data": ("DataError", "SensorData", "read_data", "write_data"),
     "_filtering": (
         "ExponentialEulerMaruyama",

@@ -317,6 +317,19 @@ def log_likelihood(scenario: Scenario, data: SensorData) -> Float[Array, ""]:
     return _run_filter_jit(scenario, _shape_of(data), *_arrays(scenario, data))[4]
 
 
+def likelihood_inputs(scenario: Scenario, data: SensorData) -> tuple:
+    """The arrays of `data` the filter reads, `(shape, step, positions, outputs, observed)`,
+    in the scenario's dtype: the leaves of a likelihood that is compiled once and called
+    with many data sets of one shape (`jaxsense.identify`)."""
+    return (_shape_of(data), *_arrays(scenario, data))
+
+
+def sampled_log_likelihood(scenario: Scenario, *inputs) -> Float[Array, ""]:
+    """`log_likelihood` on `likelihood_inputs`, unchecked and not compiled: traceable
+    inside another program (the objective of `jaxsense.identify`)."""
+    return _run_filter(scenario, *inputs)[4]
+
+
 def _sensor_paths(scenario: Scenario, times: Array, substeps: int = 8) -> Array:
     """The sensors' positions at `times` under a policy that reads no measurement: fixed,
     or an open-loop path (its velocity integrated by the classical Runge–Kutta method,

@@ -1,5 +1,5 @@
-"""Command line: `jaxsense reproduce | compare | simulate | estimate | montecarlo | sweep | plane`
-(`plane simulate | montecarlo | compare | animate`).
+"""Command line: `jaxsense reproduce | compare | simulate | estimate | identify | montecarlo |
+sweep | plane` (`plane simulate | montecarlo | compare | animate`).
 
 A thin layer over one registry of commands, line and plane (`REGISTRY`: an
 `options.CommandSpec` each, with its path, options, the function that runs it and what it
@@ -259,6 +259,33 @@ LINE_COMMANDS = [
                             + "; a sample's noise variance is r / (sampling step)"),
         ],
         run=c.estimate, files=lambda args: list(c.ESTIMATE_FILES), check=c.check_estimate,
+    ),
+    CommandSpec(
+        ("identify",),
+        "learn the process's parameters from recorded outputs (a data file)",
+        "Maximise the Kalman filter's innovation log-likelihood of the outputs recorded in "
+        "--data (the sampled-data filter of `jaxsense estimate`) over --parameters, by "
+        "gradients through the filter (L-BFGS, then Newton steps), starting from the model "
+        "options' values; write identify.json: per parameter the estimate, its standard "
+        "error (Laplace: the inverse Hessian, by the delta method), the 95 % interval and "
+        "whether the data identify it, and the fit's log-likelihood, convergence and "
+        "Hessian eigenvalues. The file and the names are checked before any compute.",
+        [
+            o.Option("--data", {"type": Path, "default": None, "metavar": "FILE",
+                                "help": "the recorded data (.csv or .npz; required)"}),
+            o.Option("--parameters", {"default": "advection", "metavar": "NAMES",
+                                      "help": "comma-separated names from diffusion, "
+                                      "advection, decay, process_intensity, "
+                                      "measurement_intensity, prior_variance, "
+                                      "prior_length_scale"}),
+            o.out("identify"), o.FORCE, o.NO_PROGRESS,
+            *o.gain("", prior_variance=o.FILTER_PRIOR_VARIANCE)[2:],
+            *(o.config_option(name) for name in (
+                "elements", "diffusion", "advection", "decay", "process_noise")),
+            o.config_option("measurement_noise", help=o.OPTION_META["measurement_noise"]["help"]
+                            + "; a sample's noise variance is r / (sampling step)"),
+        ],
+        run=c.identify, files=lambda args: list(c.IDENTIFY_FILES), check=c.check_identify,
     ),
     CommandSpec(
         ("sweep",),

@@ -55,6 +55,7 @@ COMPARISON_FILES = (
     "comparison_designs.png",
 )
 ESTIMATE_FILES = ("estimate.npz", "estimate.json", "estimate.png")
+IDENTIFY_FILES = ("identify.json",)
 FILTER_COMPARISON_FILES = ("comparison.json", "comparison.md", "comparison_filters.png")
 
 
@@ -730,30 +731,38 @@ def check_estimate(args: Namespace) -> None:
     check_sampled_gain(args.sensor_data, args.gain, args.gain_scale)
 
 
-def estimate(args: Namespace, out: Output) -> str:
-    """`jaxsense estimate`: the field from `--data` by the observer of `--gain`, written as
-    estimate.npz (field, innovations, bounds), estimate.json (summary) and estimate.png."""
+def _data_scenario(args: Namespace, data):
+    """The line scenario of the model options on the data's domain and sensor shape."""
     import jax.numpy as jnp
-    import numpy as np
 
-    from .._estimate import estimate as run_estimate
     from .._fem import Mesh
     from .._observers import AveragedOutputs
     from .._problem import Noise, Process, Scenario, Sensors
     from .._sensors import SmoothedBox
-    from ..plot import figure_estimate
 
-    data = args.sensor_data
     mesh = Mesh(args.elements, data.length)
     shape = SmoothedBox(data.half_width, data.flat_fraction)
     first = jnp.asarray(data.positions[0], float)
-    scenario = Scenario(
+    return Scenario(
         Sensors(first, shape),
         process=Process(args.diffusion, args.advection, args.decay),
         mesh=mesh,
         noise=Noise(args.process_noise, args.measurement_noise),
         observer=AveragedOutputs(gain(args), prior(args, mesh)),
     )
+
+
+def estimate(args: Namespace, out: Output) -> str:
+    """`jaxsense estimate`: the field from `--data` by the observer of `--gain`, written as
+    estimate.npz (field, innovations, bounds), estimate.json (summary) and estimate.png."""
+    import numpy as np
+
+    from .._estimate import estimate as run_estimate
+    from ..plot import figure_estimate
+
+    data = args.sensor_data
+    scenario = _data_scenario(args, data)
+    mesh = scenario.mesh
     with ticking(args, "estimate"):
         start = time.perf_counter()
         run = run_estimate(scenario, data)
@@ -798,4 +807,58 @@ def estimate(args: Namespace, out: Output) -> str:
         f"estimated the field from {data.num_rows} rows of {args.data} ({args.gain} gain): "
         f"log-likelihood {float(run.log_likelihood):.6g}, final error bound "
         f"{bounds[-1]:.3g}; wrote {', '.join(str(out.directory / n) for n in ESTIMATE_FILES)}"
+    )
+
+
+def check_identify(args: Namespace) -> None:
+    """Read and check `--data` and the names of `--parameters` before any compute."""
+    from .._identify import check_parameters
+
+    args.gain, args.gain_scale = "kalman", 1.0  # the likelihood is the Kalman filter's
+    names = [name.strip() for name in str(args.parameters).split(",") if name.strip()]
+    try:
+        args.parameter_names = check_parameters(names)
+    except ValueError as error:
+        raise ValueError(f"--parameters: {error}") from None
+    check_estimate(args)
+    if any(name.startswith("prior_") for name in names) and args.prior_variance == 0:
+        raise ValueError("--prior-variance=0 is invalid with a prior parameter to learn: "
+                         "give its starting value > 0")  # fmt: skip
+
+
+def identify(args: Namespace, out: Output) -> str:
+    """`jaxsense identify`: the maximum-likelihood parameters of `--data`, written as
+    identify.json."""
+    from .._identify import identify as run_identify
+
+    data = args.sensor_data
+    scenario = _data_scenario(args, data)
+    start = {"prior_variance": args.prior_variance,
+             "prior_length_scale": args.prior_length_scale}  # fmt: skip
+    with ticking(args, "identify"):
+        begin = time.perf_counter()
+        fit = run_identify(scenario, data, args.parameter_names, start=start)
+        wall = time.perf_counter() - begin
+    out.json("identify.json", {
+        "data": str(args.data), "rows": data.num_rows, "sensors": list(data.sensors),
+        "sampling_step": data.step, **fit.to_json(),
+        "config": {
+            "parameters": list(args.parameter_names), "gain": "kalman",
+            "prior_variance": args.prior_variance,
+            "prior_length_scale": args.prior_length_scale, "elements": args.elements,
+            "diffusion": args.diffusion, "advection": args.advection, "decay": args.decay,
+            "process_noise": args.process_noise, "measurement_noise": args.measurement_noise,
+            "half_width": data.half_width, "length": data.length,
+        },
+        "wall_time_s": wall, "versions": _versions(),
+    })  # fmt: skip
+    summary = ", ".join(
+        f"{name} {float(fit.estimates[j]):.4g} +- {float(fit.standard_errors[j]):.2g}"
+        + ("" if bool(fit.identifiable[j]) else " (not identifiable from these data)")
+        for j, name in enumerate(fit.names)
+    )
+    state = "converged" if bool(fit.converged) else "NOT converged"
+    return (
+        f"identified from {data.num_rows} rows of {args.data} ({state}, log-likelihood "
+        f"{float(fit.log_likelihood):.6g}): {summary}; wrote {out.directory / 'identify.json'}"
     )
