@@ -26,8 +26,11 @@ gradient (the same compiled program: `2 p` calls; its error is `O(h^2)` in the s
 of `theta` follow by the delta method, `se(theta) = |d theta / d u| se(u)`, and the 95 %
 intervals are `u +- 1.96 se(u)` mapped back (so a positive parameter's interval stays
 positive). A parameter is reported identifiable when `H` is positive definite and its
-standard error is below its own size (`se(u) < 1` for a log-parameter: the data pin it
-within a factor `e`; `se(theta) < |theta|` otherwise); the eigenvalues of `H` and its
+standard error is below its own size: `se(u) < 1` for a log-parameter (the data pin it
+within a factor `e`), `se(theta) < scale` for `a2` and `a3`, whose size is not their
+estimate (a noisy estimate far from 0 would look learnt) but a stated scale: the library's
+default value (`LIBRARY["advection"]`, `LIBRARY["decay"]`) unless `scales=` says
+otherwise. The eigenvalues of `H` and its
 flattest direction say which combination the data do not see.
 """
 
@@ -42,6 +45,7 @@ import numpy as np
 import optax
 from jaxtyping import Array, Bool, Float
 
+from ._defaults import LIBRARY
 from ._estimate import check_estimate, likelihood_inputs, sampled_log_likelihood
 from ._problem import Scenario
 from .data import SensorData
@@ -134,7 +138,7 @@ class Identification(eqx.Module):
         start: the starting values.
         identifiable: per parameter, whether the data pin it within its own size (module
             docstring).
-        relative_standard_errors: `se(u)` for a log-parameter, `se(theta) / |theta_hat|`
+        relative_standard_errors: `se(u)` for a log-parameter, `se(theta) / scale`
             otherwise: the quantity `identifiable` compares with 1.
         hessian: the Hessian of `-log p` in the unconstrained `u`, shape `(p, p)`.
         hessian_eigenvalues: its eigenvalues, ascending.
@@ -327,6 +331,7 @@ def identify(
     parameters=("advection",),
     *,
     start: dict | None = None,
+    scales: dict | None = None,
     max_iterations: int = 200,
     tolerance: float = 1e-9,
 ) -> Identification:
@@ -351,6 +356,9 @@ def identify(
         start: starting values by name, overriding the scenario's (the prior's default
             to `variance=0.01`, `length_scale=0.1`; a prior parameter not chosen stays at
             its start).
+        scales: the sizes against which the standard errors of `advection` and `decay`
+            are judged identifiable (default `LIBRARY["advection"]` = 0.15,
+            `LIBRARY["decay"]` = 3e-3: the paper's values), each `> 0`.
         max_iterations: L-BFGS iterations at most (`>= 1`); Newton steps follow.
         tolerance: the Newton decrement `g^T H^-1 g` below which the fit has converged.
 
@@ -360,7 +368,8 @@ def identify(
 
     Raises:
         ValueError: if a parameter name is unknown or repeated, a starting value is not
-            finite (or not `> 0` for a positive parameter), or as `estimate`.
+            finite (or not `> 0` for a positive parameter), a scale is not `> 0`, or as
+            `estimate`.
         RuntimeError: if the log-likelihood becomes non-finite during the descent.
 
     Examples:
@@ -386,6 +395,13 @@ def identify(
         raise ValueError(f"max_iterations={max_iterations!r} is invalid: need an integer >= 1")
     if not (isinstance(tolerance, int | float) and math.isfinite(tolerance) and tolerance > 0):
         raise ValueError(f"tolerance={tolerance!r} is invalid: need a finite value > 0")
+    scale = {name: abs(LIBRARY[name]) for name in ("advection", "decay")}
+    for name, value in ({} if scales is None else dict(scales)).items():
+        if name not in scale:
+            raise ValueError(f"scales[{name!r}] is invalid: scales are for advection and decay")
+        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            raise ValueError(f"scales[{name!r}]={value!r} is invalid: need a finite value > 0")
+        scale[name] = float(value)
     check_estimate(scenario, data)
     values = _start_values(scenario, names, start)
     dtype = scenario.sensors.positions.dtype
@@ -420,11 +436,13 @@ def identify(
             break
         u, value, grad = trial, new_value, new_grad
         iterations += 1
-    return _result(cost, names, logs, theta0, u, value, value0, hessian, decrement, positive,
-                   decrement <= tolerance and positive, iterations, evaluations)  # fmt: skip
+    sizes = np.array([scale.get(name, 1.0) for name in names])
+    converged = positive and decrement <= tolerance
+    return _result(cost, names, logs, sizes, theta0, u, value, value0, hessian, decrement,
+                   positive, converged, iterations, evaluations)  # fmt: skip
 
 
-def _result(cost, names, logs, theta0, u, value, value0, hessian, decrement, positive,
+def _result(cost, names, logs, sizes, theta0, u, value, value0, hessian, decrement, positive,
             converged, iterations, evaluations) -> Identification:  # fmt: skip
     u = np.asarray(u)
     theta = np.asarray(cost.natural(jnp.asarray(u)))
@@ -439,7 +457,7 @@ def _result(cost, names, logs, theta0, u, value, value0, hessian, decrement, pos
     with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
         lower = np.where(logs, np.exp(low), low)
         upper = np.where(logs, np.exp(high), high)
-        relative = np.where(logs, se_u, se / np.abs(theta))
+        relative = np.where(logs, se_u, se / sizes)
     relative = np.where(np.isnan(relative), np.inf, relative)
     return Identification(
         estimates=jnp.asarray(theta),
