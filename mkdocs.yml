@@ -66,6 +66,7 @@ nav:
       - Reproduction of the paper: reproduction.md
       - Gradient-based guidance: gradient_guidance.md
       - Optimal filtering: optimal_filtering.md
+      - Learning the process from data: identification.md
       - The plane: plane.md
       - The plane study: plane_study.md
   - Architecture: architecture.md

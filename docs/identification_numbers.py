@@ -6,9 +6,11 @@ squared-exponential prior (variance 0.01, length 0.1), q = 1e-3, r = 1e-4, four 
 sensors at 0.2, 0.4, 0.6, 0.8, sampled every 0.05 up to t = 2 (41 samples). Each
 replication draws a data set with `jaxsense.draw_data` (seed = replication index) and
 learns (advection, decay, measurement_intensity) with `jaxsense.identify` from a start
-away from the truth (a2 = 0.05, a3 = 0, r = 3e-4). Writes docs/identification.json.
+away from the truth (a2 = 0.05, a3 = 0, r = 3e-4). Writes docs/identification.json and
+the table of docs/identification.md (between its `identification-table` markers).
 
-Run: `python docs/identification_numbers.py` (about a minute on 2 cores).
+Run: `python docs/identification_numbers.py` (about a minute on 2 cores);
+`--table-only` rewrites the table from the JSON.
 """
 
 import json
@@ -31,6 +33,8 @@ TRUTH = {"advection": 0.15, "decay": 3e-3, "measurement_intensity": 1e-4}
 START = {"advection": 0.05, "decay": 0.0, "measurement_intensity": 3e-4}
 STEP = 0.05
 OUT = Path(__file__).parent / "identification.json"
+PAGE = Path(__file__).parent / "identification.md"
+BEGIN, END = "<!-- identification-table -->", "<!-- /identification-table -->"
 
 
 def scenario() -> js.Scenario:
@@ -82,7 +86,38 @@ def table(runs: dict) -> dict:
     return rows
 
 
+def render(numbers: dict) -> str:
+    """The markdown table of `numbers` (the JSON this script writes)."""
+    lines = [
+        f"{numbers['replications']} replications, {numbers['converged']} converged.",
+        "",
+        "| parameter | truth | mean of the estimates | bias | its standard error "
+        "| spread of the estimates | median Laplace standard error | 95 % coverage "
+        "| flagged identifiable |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, row in numbers["parameters"].items():
+        lines.append(
+            f"| `{name}` | {row['truth']:.3g} | {row['mean']:.4g} | {row['bias']:.2g} "
+            f"| {row['standard_error_of_mean']:.2g} | {row['spread']:.3g} "
+            f"| {row['median_laplace_standard_error']:.3g} | {100 * row['coverage_95']:.1f} % "
+            f"| {100 * row['identifiable_fraction']:.0f} % |"
+        )
+    return "\n".join(lines)
+
+
+def write_table(numbers: dict) -> None:
+    text = PAGE.read_text()
+    head, rest = text.split(BEGIN)
+    _, tail = rest.split(END)
+    PAGE.write_text(f"{head}{BEGIN}\n{render(numbers)}\n{END}{tail}")
+
+
 def main() -> dict:
+    if "--table-only" in sys.argv:
+        numbers = json.loads(OUT.read_text())
+        write_table(numbers)
+        return numbers
     runs = replicate(REPLICATIONS)
     out = {
         "setting": __doc__.split("\n\n")[1].replace("\n", " "),
@@ -92,6 +127,7 @@ def main() -> dict:
         "versions": {"jax": jax.__version__, "jaxsense": js.__version__},
     }
     OUT.write_text(json.dumps(out, indent=2) + "\n")
+    write_table(out)
     return out
 
 

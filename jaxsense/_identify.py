@@ -156,9 +156,9 @@ class Identification(eqx.Module):
         >>> truth = js.Scenario(js.Sensors([0.3, 0.7]), mesh=js.Mesh(8), t_final=1.0,
         ...                     noise=js.Noise(1e-3, 1e-3), observer=js.AveragedOutputs())
         >>> data, _ = js.draw_data(truth, jax.random.key(0), 0.05)
-        >>> fit = js.identify(truth, data, ("measurement_intensity",))
-        >>> fit.names, bool(fit.converged), bool(fit.identifiable[0])
-        (('measurement_intensity',), True, True)
+        >>> fit = js.identify(truth, data, ("advection", "measurement_intensity"))
+        >>> fit.names, bool(fit.converged), fit.hessian.shape
+        (('advection', 'measurement_intensity'), True, (2, 2))
         >>> sorted(fit.to_json()["parameters"]["measurement_intensity"])[:3]
         ['estimate', 'identifiable', 'lower']
     """
@@ -328,7 +328,7 @@ def _hessian(cost, u):
 def identify(
     scenario: Scenario,
     data: SensorData,
-    parameters=("advection",),
+    parameters: tuple[str, ...] | str = ("advection",),
     *,
     start: dict | None = None,
     scales: dict | None = None,

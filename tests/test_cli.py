@@ -443,6 +443,7 @@ DOCUMENTED_COMMANDS = {
     ("compare",),
     ("simulate",),
     ("estimate",),
+    ("identify",),
     ("montecarlo",),
     ("sweep",),
     ("plane", "simulate"),

@@ -77,9 +77,10 @@ def test_over_replications_the_estimates_are_unbiased_and_the_intervals_cover(re
     assert all(bool(f.converged) for f in fits)
     estimates = np.array([f.estimates for f in fits])
     inside = np.array([(f.lower <= TRUTH) & (TRUTH <= f.upper) for f in fits])
-    # The coverage counts a 95 % interval may give over `count` draws: the central 99 % of
-    # Binomial(count, 0.95) (for 100 draws 89 ... 99), inside the 90-99 %.
-    low, high = stats.binom.ppf([0.005, 0.995], count, 0.95)
+    # The coverage count of a calibrated 95 % interval over 100 draws is Binomial(100, 0.95):
+    # at least 89 with probability 99.5 %, and at most 99 (the upper bound) with
+    # probability 99.4 % (all 100 has 0.95^100 = 0.6 %).
+    low, high = stats.binom.ppf(0.005, count, 0.95), 0.99 * count
     for j in (0, 2):  # advection and r: identified by these data
         mean = estimates[:, j].mean()
         standard_error = estimates[:, j].std(ddof=1) / math.sqrt(count)
