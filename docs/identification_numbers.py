@@ -25,7 +25,6 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 import jaxsense as js  # noqa: E402
-from jaxsense._problem import paper_initial_condition  # noqa: E402
 
 REPLICATIONS = 200
 NAMES = ("advection", "decay", "measurement_intensity")
@@ -40,7 +39,7 @@ BEGIN, END = "<!-- identification-table -->", "<!-- /identification-table -->"
 def scenario() -> js.Scenario:
     mesh = js.Mesh(8)
     process = js.Process(
-        initial_condition=paper_initial_condition, initial_estimate=paper_initial_condition
+        initial_condition=js.paper_initial_condition, initial_estimate=js.paper_initial_condition
     )
     return js.Scenario(
         js.Sensors([0.2, 0.4, 0.6, 0.8]), process=process, mesh=mesh, t_final=2.0,

@@ -19,8 +19,8 @@ import pytest
 from scipy import stats
 
 import jaxsense as js
-from jaxsense._identify import _Objective, _value_and_grad
-from jaxsense._problem import paper_initial_condition
+from jaxsense._estimate import likelihood_inputs
+from jaxsense._identify import PARAMETERS, _Objective, _value_and_grad
 from jaxsense.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,7 +34,7 @@ STEP = 0.05
 def scenario() -> js.Scenario:
     # The initial field is known up to an honest prior, so the likelihood is the model's.
     process = js.Process(
-        initial_condition=paper_initial_condition, initial_estimate=paper_initial_condition
+        initial_condition=js.paper_initial_condition, initial_estimate=js.paper_initial_condition
     )
     return js.Scenario(
         js.Sensors([0.2, 0.4, 0.6, 0.8]), process=process, mesh=MESH, t_final=2.0,
@@ -56,18 +56,22 @@ def replications():
 
 
 @pytest.mark.slow
-def test_the_objectives_gradient_in_the_unconstrained_parameters_is_central_differences():
+def test_the_objectives_gradient_in_every_unconstrained_parameter_is_central_differences():
+    # All seven parameters in one program: every path into the scenario (the process, the
+    # noise, the rebuilt prior) and every transform is differentiated.
+    names = tuple(PARAMETERS)
     sc = scenario()
     data, _ = js.draw_data(sc, jax.random.key(1000), STEP)
-    cost = _Objective(sc, js._estimate.likelihood_inputs(sc, data), jnp.array([0.01, 0.1]), NAMES)
-    u = jnp.array([0.1, 0.01, math.log(2e-4)])
+    cost = _Objective(sc, likelihood_inputs(sc, data), jnp.array([0.01, 0.1]), names)
+    u = jnp.array([math.log(6e-3), 0.1, 0.01, math.log(2e-3), math.log(2e-4), math.log(0.02),
+                   math.log(0.15)])  # fmt: skip
     _, grad = _value_and_grad(cost, u)
     h = 1e-5
-    for j in range(3):
-        e = jnp.zeros(3).at[j].set(h)
+    for j in range(len(names)):
+        e = jnp.zeros(len(names)).at[j].set(h)
         difference = (_value_and_grad(cost, u + e)[0] - _value_and_grad(cost, u - e)[0]) / (2 * h)
         # central differences' error O(h^2 f''') plus rounding ~1e-16 |f| / h
-        assert float(grad[j]) == pytest.approx(float(difference), rel=1e-6, abs=1e-6)
+        assert float(grad[j]) == pytest.approx(float(difference), rel=1e-6, abs=1e-6), names[j]
 
 
 @pytest.mark.slow
@@ -106,8 +110,9 @@ def test_a_decay_the_data_cannot_see_is_flagged_and_its_profile_is_flat(replicat
     # The profile: the log-likelihood at a3 = 0 and at twice the truth differs by less
     # than the 95 % likelihood-ratio threshold (chi2_1 / 2 = 1.92): a flat profile.
     data, _ = js.draw_data(sc, jax.random.key(0), STEP)
-    cost = _Objective(sc, js._estimate.likelihood_inputs(sc, data), jnp.array([0.01, 0.1]), NAMES)
-    at = [float(cost(jnp.array([0.15, a3, math.log(1e-4)]))) for a3 in (0.0, 6e-3)]
+    cost = _Objective(sc, likelihood_inputs(sc, data), jnp.array([0.01, 0.1]), NAMES)
+    at = [float(_value_and_grad(cost, jnp.array([0.15, a3, math.log(1e-4)]))[0])
+          for a3 in (0.0, 6e-3)]  # fmt: skip
     assert abs(at[0] - at[1]) < 1.92
 
 
@@ -139,7 +144,27 @@ def test_unknown_parameter_names_and_bad_starts_are_refused_before_any_compute(t
                                   "--parameters", "advection,wind")  # fmt: skip
     assert code == 2 and not out.exists()
     assert "--parameters: parameter 'wind' is invalid: choose from diffusion" in captured.err
+    bad = tmp_path / "bad.csv"  # the data's checks are estimate's: a bad file, one line
+    bad.write_text((ROOT / "examples" / "data" / "numpy_example.csv").read_text()
+                   .replace("0.0500,probe,0.522479", "0.0500,probe,1.522479"))  # fmt: skip
+    code, captured = run_identify(bad, out, capsys)
+    assert code == 2 and not out.exists() and captured.err.count("\n") == 1
+    assert "row 2" in captured.err and "jaxsense identify: error:" in captured.err, captured.err
     with pytest.raises(ValueError, match="a parameter is named twice"):
         js.identify(None, None, ("advection", "advection"))
     with pytest.raises(ValueError, match="parameters=.. is invalid: choose at least one"):
         js.identify(None, None, ())
+
+
+def test_the_pages_replication_table_is_the_one_its_script_writes_from_the_json():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "identification_numbers", ROOT / "docs" / "identification_numbers.py"
+    )
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    numbers = json.loads((ROOT / "docs" / "identification.json").read_text())
+    page = (ROOT / "docs" / "identification.md").read_text()
+    assert f"{script.BEGIN}\n{script.render(numbers)}\n{script.END}" in page
+    assert numbers["replications"] >= 50 and set(numbers["parameters"]) == set(script.NAMES)
