@@ -50,7 +50,7 @@ from ._estimate import check_estimate, likelihood_inputs, sampled_log_likelihood
 from ._problem import Scenario
 from .data import SensorData
 
-# name -> (where in the scenario, "log" or "identity")
+# name -> the optimiser's unknown: "log" (u = log theta, theta > 0) or "identity" (u = theta)
 PARAMETERS = {
     "diffusion": "log",
     "advection": "identity",
@@ -70,14 +70,6 @@ _LBFGS_GRADIENT = 1e-3  # L-BFGS hands over to Newton's steps below this gradien
 _ARMIJO = 1e-4  # sufficient decrease
 _BACKTRACKS = 30  # halvings before a line search gives up
 IDENTIFIABLE_BELOW = 1.0  # relative standard error under which a parameter is learnt
-
-
-def _quiet(steps):
-    return steps
-
-
-def _identity(u):
-    return u
 
 
 class _Objective(eqx.Module):
@@ -413,16 +405,18 @@ def identify(
 
     u, value, grad, value0, iterations, evaluations = _lbfgs(cost, u0, max_iterations)
     decrement, positive = math.inf, False
-    for _ in range(_NEWTON_STEPS + 1):
+    for newton_step in range(_NEWTON_STEPS + 1):
+        # the Hessian is always the final iterate's: the loop ends right after computing it
         hessian, calls = _hessian(cost, u)
         evaluations += calls
         eigenvalues = np.linalg.eigvalsh(hessian)
         positive = bool(eigenvalues[0] > 0)
-        if not positive:
+        if not positive:  # no Newton step and no decrement: not converged
+            decrement = math.inf
             break
         newton = np.linalg.solve(hessian, np.asarray(grad))
         decrement = float(np.asarray(grad) @ newton)
-        if decrement <= tolerance:
+        if decrement <= tolerance or newton_step == _NEWTON_STEPS:
             break
         step = 1.0
         for _ in range(30):  # backtrack until the likelihood does not fall
