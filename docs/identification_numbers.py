@@ -6,7 +6,8 @@ squared-exponential prior (variance 0.01, length 0.1), q = 1e-3, r = 1e-4, four 
 sensors at 0.2, 0.4, 0.6, 0.8, sampled every 0.05 up to t = 2 (41 samples). Each
 replication draws a data set with `jaxsense.draw_data` (seed = replication index) and
 learns (advection, decay, measurement_intensity) with `jaxsense.identify` from a start
-away from the truth (a2 = 0.05, a3 = 0, r = 3e-4). Writes docs/identification.json and
+away from the truth (a2 = 0.05, a3 = 0, r = 3e-4). Also checks the Hessian of the standard
+errors against `jax.hessian`. Writes docs/identification.json and
 the table of docs/identification.md (between its `identification-table` markers).
 
 Run: `python docs/identification_numbers.py` (about a minute on 2 cores);
@@ -22,9 +23,13 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import equinox as eqx  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxsense as js  # noqa: E402
+from jaxsense._estimate import likelihood_inputs  # noqa: E402
+from jaxsense._identify import _hessian, _Objective  # noqa: E402
 
 REPLICATIONS = 200
 NAMES = ("advection", "decay", "measurement_intensity")
@@ -64,6 +69,19 @@ def replicate(count: int) -> dict:
         "identifiable": np.array([f.identifiable for f in fits]),
         "converged": np.array([bool(f.converged) for f in fits]),
     }
+
+
+def hessian_check() -> float:
+    """The largest relative difference between identify's Hessian (central differences of
+    the exact gradient) and `jax.hessian` (forward over reverse; too slow to compile for
+    the tests), at the truth on the first replication's data."""
+    sc = scenario()
+    data, _ = js.draw_data(sc, jax.random.key(0), STEP)
+    cost = _Objective(sc, likelihood_inputs(sc, data), jnp.array([0.01, 0.1]), NAMES)
+    u = jnp.array([TRUTH["advection"], TRUTH["decay"], math.log(TRUTH["measurement_intensity"])])
+    differences, _ = _hessian(cost, u)
+    exact = np.asarray(eqx.filter_jit(lambda c, x: jax.hessian(c)(x))(cost, u))
+    return float(np.max(np.abs(differences - exact) / np.abs(exact)))
 
 
 def table(runs: dict) -> dict:
@@ -123,6 +141,7 @@ def main() -> dict:
         "replications": REPLICATIONS,
         "converged": int(runs["converged"].sum()),
         "parameters": table(runs),
+        "hessian_relative_difference_to_jax_hessian": hessian_check(),
         "versions": {"jax": jax.__version__, "jaxsense": js.__version__},
     }
     OUT.write_text(json.dumps(out, indent=2) + "\n")
