@@ -17,6 +17,7 @@ from ._brownian import GridBrownianPath
 from ._covariance import (
     ExpectedError,
     check_predictable,
+    head_modes,
     initial_second_moment,
     predict,
     predict_fixed,
@@ -675,10 +676,10 @@ def expected_error(
     if initial_covariance is not None:
         initial_second_moment(scenario, initial_covariance)  # validates the shape eagerly
     view = second_moment_view(scenario)
-    return _expected_jit(view, initial_covariance, throw, grid_steps(view))
+    return _expected_jit(view, initial_covariance, throw, grid_steps(view), _modes(view))
 
 
-def _expected(scenario, initial_covariance, throw, steps: int = 0) -> ExpectedError:
+def _expected(scenario, initial_covariance, throw, steps: int = 0, modes: int = 0) -> ExpectedError:
     # `steps` is read outside any trace, where the knots of a planned path are concrete.
     steps = steps if steps else grid_steps(scenario)
     scenario = planned_scenario(scenario)
@@ -712,6 +713,7 @@ def _expected(scenario, initial_covariance, throw, steps: int = 0) -> ExpectedEr
         ts,
         steps=steps,
         throw=throw,
+        modes=modes,
     )
     return ExpectedError(
         times=ts,
@@ -736,7 +738,15 @@ def _lower_expected_error(scenario, *, initial_covariance=None, throw=True):
         return lower_expected_error_observed(scenario, initial_covariance, throw)
     check_predictable(scenario)
     view = second_moment_view(scenario)
-    return _expected_jit.lower(view, initial_covariance, throw, grid_steps(view))
+    return _expected_jit.lower(view, initial_covariance, throw, grid_steps(view), _modes(view))
+
+
+def _modes(scenario: Scenario) -> int:
+    # The modes the moving-sensor covariance time-steps (the others are quasi-static);
+    # 0 (all) where the solve is exact (fixed sensors) or adaptive.
+    if isinstance(scenario.policy, FixedGuidance) or not scenario.solver.fixed_step:
+        return 0
+    return head_modes(scenario)
 
 
 def _check_plane_expected(scenario: Scenario, initial_covariance) -> None:
