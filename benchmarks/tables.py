@@ -275,8 +275,54 @@ def covariance() -> str:
             f"The n = 40 design model's objectives differ from n = 80's by "
             f"{_num(diff['realised'], 2)} (realised) and {_num(diff['expected'], 2)} (expected), "
             "relative.",
+            *_covariance_moving(d.get("moving")),
         ]
     )
+
+
+def _covariance_moving(d: dict | None) -> list[str]:
+    # The moving-sensor covariance (issue 30 item 3): every mode stepped (before) and the
+    # quasi-static tail (now), against the `simulate` of the same scenario, same run.
+    if d is None:
+        return []
+    rows = []
+    for n, m in d["meshes"].items():
+        t = m["times_s"]
+        rows.append(
+            [n, f"{m['modes']} / {m['unknowns']}", _ms(t["simulate_moving"]),
+             _ms(t["expected_moving_all_modes"]), _num(m["moving_all_modes_over_simulate"]),
+             _ms(t["expected_moving"]), _num(m["moving_over_simulate"]),
+             _num(m["moving_relative_difference"], 2),
+             _num(m.get("expected_moving_all_modes_grad_over_forward")),
+             _num(m.get("expected_moving_grad_over_forward")), _num(m["fixed_over_simulate"]),
+             _load_avg(m.get("load_average_1min"))]
+        )  # fmt: skip
+    header = [
+        "n",
+        "modes stepped",
+        "simulate ms",
+        "all modes ms",
+        "all modes / simulate",
+        "now ms",
+        "now / simulate",
+        "now vs all modes, relative",
+        "gradient / forward, all modes",
+        "gradient / forward, now",
+        "fixed sensors / simulate",
+        "load",
+    ]
+    return [
+        "",
+        "Moving sensors (an open-loop path of two sensors, T = 10, q = r = 1e-3): "
+        "`expected_error` with every mode time-stepped (the previous default) and now "
+        "(modes faster than the tail rate quasi-static), against the noise-free `simulate` "
+        "of the same scenario in the same rounds; the fixed-sensor column is the exact "
+        "save-to-save solve against the fixed-sensor `simulate`.",
+        "",
+        _table(header, rows),
+        "",
+        f"Target: {d['target']}.",
+    ]
 
 
 def cost_ratios() -> str:

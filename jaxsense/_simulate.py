@@ -599,7 +599,12 @@ def expected_error(
     covariance the result is the realised error of `simulate`). The policy must not read
     the measurements: fixed, open loop or receding horizon. Fixed sensors are solved
     exactly from save to save with any `SolverSettings` (`num_steps` is then the number of
-    save intervals); moving ones with the scenario's solver. Differentiable like `simulate`.
+    save intervals); moving ones with the scenario's solver. With the default fixed-step
+    solver, moving sensors' modes faster than `_covariance.TAIL_RATE` = 200 (1 / time) are
+    quasi-static: only the slower ones are time-stepped (54 of 79 at n = 80, all up to
+    n = 40; measured within 3e-7 of every mode stepped on `∫ tr(M P)`, 2e-6 save by save
+    in the first save interval, `tests/test_covariance_tail.py`), and `final_covariance`'s
+    fast blocks are their quasi-steady values. Differentiable like `simulate`.
 
     With `scenario.observer` an `AveragedOutputs`, it is that filter's expected error
     (`filter_error` with its gain and prior, a `FilterError`).
