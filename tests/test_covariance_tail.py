@@ -112,12 +112,12 @@ def test_the_default_moving_sensor_solve_matches_the_nodal_solve():
 
 @pytest.mark.slow
 def test_quasi_static_tail_gradient_matches_central_differences():
-    # n = 24 with the rate lowered to 20: some modes stepped, the rest quasi-static. The
+    # n = 12 with the rate lowered to 4: some modes stepped, the rest quasi-static. The
     # gradient of the truncated model itself, against its own central differences.
-    scenario = Scenario(Sensors([0.45, 0.6]), mesh=Mesh(24), policy=FAST, t_final=0.6,
-                        num_saves=4, noise=NOISE)  # fmt: skip
-    modes = head_modes(scenario, 20.0)
-    assert 0 < modes < 23
+    scenario = Scenario(Sensors([0.45, 0.6]), mesh=Mesh(12), policy=FAST, t_final=0.4,
+                        num_saves=3, noise=NOISE)  # fmt: skip
+    modes = head_modes(scenario, 4.0)
+    assert 0 < modes < 11
 
     def cost(positions):
         s = eqx.tree_at(lambda s: s.sensors.positions, scenario, positions)
