@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 
 # Every solver name `SolverSettings` accepts (checked against its classes in `_problem`).
-SOLVERS = ("etdrk4", "lawson4", "lawson3", "tsit5", "dopri5", "dopri8", "kvaerno5")
+SOLVERS = ("etdrk4", "eigen", "lawson4", "lawson3", "tsit5", "dopri5", "dopri8", "kvaerno5")
 SENSOR_RULES = ("exact", "gauss")  # checked against `_fem`'s rules
 NOISE_METHODS = ("shark", "exponential")  # `Noise.method`: the SDE step of a noisy line run
 
@@ -216,7 +216,7 @@ class StudyConfig:
         LIBRARY["atol"], "absolute tolerance of the adaptive solvers", kind="positive"
     )
     dt: float = _param(
-        LIBRARY["dt"], "largest step of the fixed-step solvers (etdrk4, lawson4, lawson3)",
+        LIBRARY["dt"], "largest step of the fixed-step solvers (etdrk4, eigen, lawson*)",
         kind="positive",
     )  # fmt: skip
     profile_times: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)  # Figure 4.3 snapshots

@@ -47,6 +47,8 @@ _SOLVER_CLASSES = {
 # Fixed-step exponential methods (jaxsense.ExponentialRK, LawsonRK): solver class and its method.
 _FIXED_STEP = {
     "etdrk4": ("ExponentialRK", "krogstad"),
+    # The same method in the eigenvectors of M^-1 A (`SolverSettings`, `_simulate`).
+    "eigen": ("DiagonalExponentialRK", "krogstad"),
     "lawson4": ("LawsonRK", "rk4"),
     "lawson3": ("LawsonRK", "rk3"),
 }
@@ -401,9 +403,19 @@ class SolverSettings(eqx.Module):
     study within 1e-6 of a run at `dt / 10` (`benchmarks/work_precision.py` measures it,
     `tests/test_integrators.py` and `tests/test_simulate.py` check it). `dt = 0.05` is
     twice as fast and still 1.6e-7 on the paper run, but 1.3e-6 for Case 1 with period 0.1
-    and 3.4e-6 for the reversed two-sensor Case 2. `"lawson4"` and `"lawson3"` are
-    integrating-factor (Lawson) methods with the RK4 and Kutta tableaus: less accurate at
-    a given step, but the only ones that also integrate the covariance (`expected_error`).
+    and 3.4e-6 for the reversed two-sensor Case 2.
+
+    `"eigen"` is the same method in the eigenvectors of `M^-1 A`
+    (`jaxsense.DiagonalExponentialRK`): exact in the whole linear part there, element by
+    element, with two `n x n` products per stage where the nodal step reads eleven `phi`
+    matrices; the same numbers up to rounding amplified by the eigenvectors' condition
+    number (8.5e5 at the paper's values; the paper run's error norms to T = 2 agree to
+    5e-13) and faster single runs (`benchmarks/README.md`, "Engines"). It refuses, naming
+    `"etdrk4"`, a process whose eigenvalues are complex or whose eigenvectors are too
+    ill-conditioned (`cond > 1e10`: stronger transport against diffusion, e.g. half the
+    paper's `a1`). `"lawson4"` and `"lawson3"` are integrating-factor (Lawson) methods with
+    the RK4 and Kutta tableaus: less accurate at a given step, but the only ones that also
+    integrate the covariance (`expected_error`).
 
     The adaptive diffrax solvers (`"tsit5"`, `"dopri5"`, `"dopri8"`, `"kvaerno5"`) use PID
     step-size control at `rtol`, `atol` on the full state/estimate system; `dt` is then
@@ -417,8 +429,8 @@ class SolverSettings(eqx.Module):
     The fields, which are also the constructor's arguments (in this order):
 
     Attributes:
-        solver: one of `"etdrk4"` (default, `LIBRARY["solver"]`), `"lawson4"`,
-            `"lawson3"`, `"tsit5"`, `"dopri5"`, `"dopri8"`, `"kvaerno5"`.
+        solver: one of `"etdrk4"` (default, `LIBRARY["solver"]`), `"eigen"`,
+            `"lawson4"`, `"lawson3"`, `"tsit5"`, `"dopri5"`, `"dopri8"`, `"kvaerno5"`.
         rtol: the adaptive solvers' relative tolerance, in `[1e-14, 1)` (default
             `LIBRARY["rtol"]` = 1e-10).
         atol: their absolute tolerance, in `(0, 1)` (default `LIBRARY["atol"]` = 1e-12).

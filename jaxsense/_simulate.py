@@ -41,6 +41,7 @@ from ._guidance import (
     FixedGuidance,
     RecedingHorizonGuidance,
 )
+from ._integrators import DiagonalLinearTerm
 from ._observer import Observer, error_norm
 from ._observers import AveragedOutputs
 from ._problem import Scenario, SolverSettings
@@ -119,6 +120,73 @@ class Trajectory(AbstractRun):
 NONFINITE = int(Result.NONFINITE_STATE)  # Trajectory.result when the state became non-finite
 
 
+# cond(V) above which `SolverSettings("eigen")` refuses the basis: rounding in `V z` and
+# `V^-1 r` is amplified by up to cond(V), which at this bound leaves ~1e-6 of float64.
+EIGEN_CONDITION_LIMIT = 1e10
+
+
+class _EigenError(eqx.Module):
+    """The noise-free error system in the eigenvectors of `F0 = M^-1 A`
+    (`SolverSettings("eigen")`).
+
+    With `F0 V = V diag(lambda)` (real at the paper's values) and `E = V z`,
+    `M E' = A E - Q(s) E` becomes `z' = diag(lambda) z + W (-Q(s) E)`, `W = V^-1 M^-1`:
+    `DiagonalExponentialRK` takes the whole linear part (diffusion, advection and decay)
+    exactly and element by element, and the sensor terms (the observer's `error_field`, in
+    nodal form) to fourth order, as `ExponentialRK` does with its dense `phi(h F0)`
+    matrices; a stage costs the two `n x n` products `V z` and `W r`, and the two
+    matrices stay in cache where the nodal step reads eleven. `V` is ill-conditioned
+    (`cond(V)` grows like `exp(a2 l / (2 a1))`, 8.5e5 at the paper's values): the basis is
+    refused, with an error naming the alternative, if an eigenvalue is complex or
+    `cond(V) > EIGEN_CONDITION_LIMIT`.
+    """
+
+    observer: Observer
+    vectors: Float[Array, "n n"]  # V, unit columns
+    inverse: Float[Array, "n n"]  # W = V^-1 M^-1
+    eigenvalues: Float[Array, " n"]
+
+    def __init__(self, observer: Observer):
+        generator = observer.linear_term("error").generator
+        # Distinct eigenvalues (a tridiagonal Toeplitz pencil), so the eigenvectors are
+        # differentiable (d/d a1 of a solve goes through them).
+        values, vectors = jax.lax.linalg.eig(
+            generator, compute_left_eigenvectors=False, enable_eigvec_derivs=True
+        )[:2]
+        imaginary = jnp.max(jnp.abs(values.imag)) > 1e-10 * jnp.max(jnp.abs(values.real))
+        vectors = vectors.real / jnp.linalg.norm(vectors.real, axis=0)
+        condition = jnp.linalg.cond(vectors)
+        vectors = eqx.error_if(
+            vectors,
+            imaginary,
+            "SolverSettings('eigen') needs real eigenvalues of M^-1 A (advection too strong "
+            "for the mesh): use solver='etdrk4'",
+        )
+        self.vectors = eqx.error_if(
+            vectors,
+            ~(condition <= EIGEN_CONDITION_LIMIT),
+            f"SolverSettings('eigen'): the eigenvectors of M^-1 A are too ill-conditioned "
+            f"(cond > {EIGEN_CONDITION_LIMIT:g}: transport too strong against diffusion): "
+            "use solver='etdrk4'",
+        )
+        mass_inverse = observer.linear_term("error").mass_inverse
+        self.inverse = jnp.linalg.solve(self.vectors, mass_inverse)
+        self.eigenvalues = values.real
+        self.observer = observer
+
+    def to_modal(self, error: Float[Array, "... n"]) -> Float[Array, "... n"]:
+        """`z = V^-1 E = W M E` (over the last axis)."""
+        return self.observer.mass.matvec(error) @ self.inverse.T
+
+    def to_nodal(self, modes: Float[Array, "... n"]) -> Float[Array, "... n"]:
+        """`E = V z` (over the last axis)."""
+        return modes @ self.vectors.T
+
+    def __call__(self, t, y: dict, args) -> dict:
+        rest = self.observer.error_field(t, {**y, "error": self.vectors @ y["error"]}, args)
+        return {**rest, "error": self.inverse @ rest["error"]}
+
+
 class _Solver(eqx.Module):
     """How one stretch `[t0, t1]` of the coupled system is integrated.
 
@@ -133,6 +201,9 @@ class _Solver(eqx.Module):
     throw: bool = eqx.field(static=True, default=True)
     steps: int = eqx.field(static=True, default=0)
     linear: object = None  # integrators.StiffLinearTerm of the error, with its step cached
+    # SolverSettings("eigen"): the error system in the eigenvectors of M^-1 A; `linear` is
+    # then their DiagonalLinearTerm, and the `error` leaf is `z` inside a solve only.
+    eigen: _EigenError | None = None
     # Noise(method="exponential"): (StochasticLinearTerm, NoisyRest), built once per run.
     stochastic: tuple | None = None
 
@@ -151,7 +222,14 @@ class _Solver(eqx.Module):
         return diffrax.RecursiveCheckpointAdjoint()
 
     def __call__(self, t0, t1, y0, ts, max_steps: int):
-        if self.error_form:
+        if self.eigen is not None:
+            terms = diffrax.MultiTerm(self.linear, diffrax.ODETerm(self.eigen))
+            solver = self.settings.make_solver()
+            controller = diffrax.ConstantStepSize()
+            dt0 = jnp.where(t1 > t0, (t1 - t0) / self.steps, 1.0)
+            max_steps = self.steps
+            y0 = {**y0, "error": self.eigen.to_modal(y0["error"])}
+        elif self.error_form:
             terms = diffrax.MultiTerm(self.linear, diffrax.ODETerm(self.observer.error_field))
             solver = self.settings.make_solver()
             controller = diffrax.ConstantStepSize()
@@ -199,8 +277,11 @@ class _Solver(eqx.Module):
             max_steps=max_steps,
             throw=self.throw,
         )
-        saved = jax.tree.map(lambda a: a[:-1], sol.ys)
-        end = jax.tree.map(lambda a: a[-1], sol.ys)
+        ys = sol.ys
+        if self.eigen is not None:
+            ys = {**ys, "error": self.eigen.to_nodal(ys["error"])}
+        saved = jax.tree.map(lambda a: a[:-1], ys)
+        end = jax.tree.map(lambda a: a[-1], ys)
         stats = (
             sol.stats["num_steps"],
             sol.stats["num_rejected_steps"],
@@ -461,7 +542,7 @@ def _integrate(scenario, key, brownian, throw, intervals, steps=0) -> Trajectory
             y0["nominal"] = y0["state"]
         max_steps = scenario.steps + 1
     policy = scenario.policy
-    linear = None
+    linear = eigen = None
     if steps:
         stretch = scenario.t_final
         # One stretch, or Case 1 intervals of one length, all step by the cached size;
@@ -470,8 +551,15 @@ def _integrate(scenario, key, brownian, throw, intervals, steps=0) -> Trajectory
         if isinstance(policy, AbstractSwitchedGuidance):
             stretch = jnp.minimum(jnp.asarray(policy.switch_period, dtype), scenario.t_final)
             only = _whole_periods(policy, scenario.t_final)
-        method = getattr(scenario.solver.make_solver(), "method", None)
-        linear = observer.linear_term("error").with_step(stretch / steps, method, only)
+        if scenario.solver.solver == "eigen":
+            eigen = _EigenError(observer)
+            linear = DiagonalLinearTerm({"error": eigen.eigenvalues})
+            # Cached only when every solve steps by this size (each step checks it); a
+            # last, shorter Case 1 interval computes its O(n) coefficients in `init`.
+            linear = linear.with_step(stretch / steps) if only else linear
+        else:
+            method = getattr(scenario.solver.make_solver(), "method", None)
+            linear = observer.linear_term("error").with_step(stretch / steps, method, only)
     stochastic = None
     if scenario.noise is not None and scenario.noise.method == "exponential":
         stiff = observer.linear_term("state")
@@ -493,6 +581,7 @@ def _integrate(scenario, key, brownian, throw, intervals, steps=0) -> Trajectory
         throw=throw,
         steps=steps,
         linear=linear,
+        eigen=eigen,
         stochastic=stochastic,
     )
     if isinstance(policy, AbstractSwitchedGuidance):

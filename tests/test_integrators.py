@@ -12,7 +12,9 @@ import scipy.linalg
 from jaxsense import (
     LawsonRK,
     LyapunovGuidance,
+    Mesh,
     Observer,
+    Process,
     Scenario,
     Sensors,
     SolverSettings,
@@ -78,6 +80,63 @@ def test_etdrk4_converges_at_fourth_order_and_the_default_meets_1e_6(reference):
     assert int(default.num_steps) == 80
 
 
+def test_eigen_engine_is_the_default_method_in_another_basis(reference):
+    # SolverSettings("eigen"): ETDRK4-B in the eigenvectors of M^-1 A, which is the same
+    # method as the nodal default (phi(h F0) = V phi(h Lambda) V^-1) up to rounding
+    # amplified by cond(V) (8.5e5 here).
+    run = simulate(paper_run(SolverSettings("eigen")))
+    default = simulate(paper_run(SolverSettings()))
+    assert deviation(run, default) <= 1e-10  # measured 5e-13
+    assert deviation(run, reference) <= 1e-6
+    np.testing.assert_allclose(run.states, default.states, rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(run.estimates, default.estimates, rtol=0, atol=1e-9)  # 1.7e-11
+    assert int(run.num_steps) == 80
+
+
+@pytest.mark.slow
+def test_eigen_engine_converges_at_the_default_order(reference):
+    steps = [0.05, 0.025, 0.0125]
+    errors = [
+        deviation(simulate(paper_run(SolverSettings("eigen", dt=dt))), reference) for dt in steps
+    ]
+    slope = np.polyfit(np.log(steps), np.log(errors), 1)[0]
+    assert slope >= 3.5  # measured 5.6 (9.7e-8, 3.8e-9, 3.9e-11), as the nodal engine
+
+
+@pytest.mark.slow
+def test_eigen_engine_matches_the_default_for_case1():
+    # Period 0.3 on T = 2: the last interval is shorter, so it computes its step's
+    # coefficients in the solver (the others use the cached ones).
+    from jaxsense import SwitchingGuidance
+
+    runs = [
+        simulate(eqx.tree_at(lambda s: s.policy, paper_run(settings), SwitchingGuidance(0.3)))
+        for settings in (SolverSettings(), SolverSettings("eigen"))
+    ]
+    assert deviation(runs[1], runs[0]) <= 1e-10  # measured 8e-13 (period 0.5)
+    np.testing.assert_allclose(runs[1].sensor_positions, runs[0].sensor_positions, atol=1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("elements", "message"),
+    [(48, "ill-conditioned.*etdrk4"), (24, "real eigenvalues.*etdrk4")],
+)
+def test_eigen_engine_refuses_a_basis_it_cannot_trust(elements, message):
+    # Half the paper's diffusion: at n = 48 cond(V) ~ 2e12, past EIGEN_CONDITION_LIMIT; at
+    # n = 24 the cell Peclet number a2 h / (2 a1) is 1.25 > 1 and eigenvalues are complex.
+    scenario = Scenario(
+        Sensors([0.5]),
+        process=Process(diffusion=2.5e-3),
+        mesh=Mesh(elements),
+        t_final=0.1,
+        num_saves=2,
+        solver=SolverSettings("eigen"),
+    )
+    with pytest.raises(Exception, match=message):
+        simulate(scenario)
+
+
 @pytest.mark.slow
 def test_lawson_methods_converge_with_their_reduced_order(reference):
     # Integrating factors lose order on this stiff problem (NOTES: ||h F0|| ~ 20):
@@ -104,7 +163,7 @@ def cost(gamma, positions, solver):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["etdrk4", "lawson4"])
+@pytest.mark.parametrize("name", ["etdrk4", "eigen", "lawson4"])
 def test_gradient_matches_central_differences(name):
     # A fixed-step solution is a smooth function of the parameters (no step control), so
     # its gradient is that of the discrete scheme: central differences at h = 1e-5 agree
@@ -123,11 +182,14 @@ def test_gradient_matches_central_differences(name):
 
 
 @pytest.mark.slow
-def test_gradient_through_the_phi_functions_matches_central_differences():
+@pytest.mark.parametrize("name", ["etdrk4", "eigen"])
+def test_gradient_through_the_phi_functions_matches_central_differences(name):
     # The diffusion a1 enters M^-1 A, hence every phi matrix: the gradient goes through
-    # the scaling-and-doubling loop (lax.cond inside lax.scan).
+    # the scaling-and-doubling loop (lax.cond inside lax.scan); with "eigen", through the
+    # eigenvectors of M^-1 A (distinct eigenvalues).
     def loss(a1):
-        scenario = eqx.tree_at(lambda s: s.process.diffusion, paper_run(SolverSettings()), a1)
+        scenario = paper_run(SolverSettings(name))
+        scenario = eqx.tree_at(lambda s: s.process.diffusion, scenario, a1)
         return simulate(scenario).integrated_squared_error
 
     a1, h = jnp.asarray(5e-3), 1e-7
@@ -138,7 +200,7 @@ def test_gradient_through_the_phi_functions_matches_central_differences():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["etdrk4", "tsit5"])
+@pytest.mark.parametrize("name", ["etdrk4", "eigen", "tsit5"])
 def test_batched_gradient_equals_member_by_member_gradients(name):
     # vmap of grad through the solve: adaptive solves under vmap are a reported source of
     # silently wrong gradients elsewhere; here every member must match its own gradient.
@@ -149,7 +211,7 @@ def test_batched_gradient_equals_member_by_member_gradients(name):
     looped = jnp.stack([grad(jnp.asarray(1.0), p, solver) for p in starts])
     # fixed steps: the same float64 operations; adaptive: the batched step sequence is
     # the slowest member's, so only solver tolerance (rtol 1e-10 on the state) remains
-    rtol = 1e-10 if name == "etdrk4" else 1e-5
+    rtol = 1e-5 if name == "tsit5" else 1e-10
     np.testing.assert_allclose(batched, looped, rtol=rtol, atol=1e-14)
 
 
