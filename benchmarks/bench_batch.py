@@ -1,7 +1,9 @@
 """What a jaxsense simulation costs: single runs, batches, sweeps, mesh size, gradients.
 
 One run, so every ratio is same-run, on the paper's two-sensor Case 2 scenario (sensors at
-0.475 and 0.525, gamma = 1, n = 80, Tsit5 at rtol 1e-10 / atol 1e-12):
+0.475 and 0.525, gamma = 1, n = 80) with the library's default solver (ETDRK4 at dt 0.025,
+the exact sensor rule; `PRESETS["library"]`; the modal engines are measured by
+`work_precision.py --engines`):
 
 - `baseline`: the SciPy baseline of `scipy_baseline.py` (the method it picked, read from
   results/scipy_baseline.json; that script is run first if the file is missing), timed here
@@ -28,7 +30,10 @@ One run, so every ratio is same-run, on the paper's two-sensor Case 2 scenario (
   throughput, and the floor it implies against the measured times.
 
 Run: `python benchmarks/bench_batch.py` (writes benchmarks/results/batch.json, ~8 min on 2 cores;
-`--quick`: a 2-minute smoke run at small sizes, results/batch_quick.json).
+`--quick`: a 2-minute smoke run at small sizes, results/batch_quick.json). `--sections
+single,gradient,batches` reruns those sections (and the baseline, which the single run's
+and the batches' ratios need) and keeps the others from the existing batch.json;
+each such run appends the sections it reran to `partial_runs`.
 """
 
 from __future__ import annotations
@@ -61,6 +66,7 @@ import numpy as np  # noqa: E402
 
 import jaxsense as js  # noqa: E402
 from jaxsense import sweep  # noqa: E402
+from jaxsense._defaults import PRESETS  # noqa: E402
 from jaxsense._observer import DENSE_LIMIT  # noqa: E402
 from jaxsense.studies import paper  # noqa: E402
 
@@ -75,10 +81,23 @@ N_VALUES = (80, 160, 320, 640, 1280, 2560, 5120, 10240)
 DENSE_MAX_N = 1280
 ABLATION_N = (1280, 2560, 5120)
 MAX_SENSORS = 8
+# Issue 30's targets: a batch member >= 150x below the strongest SciPy method (toward
+# 300x), a single run >= 20x, a reverse-mode gradient <= 3x its forward run.
 TARGETS = {
-    "batch1024_speedup_vs_baseline": 300.0,  # per-simulation time, at least 300x below
-    "gradient_over_forward": 4.0,  # at most
+    "batch1024_speedup_vs_baseline": 150.0,  # per-simulation time, at least 150x below
+    "single_speedup_vs_baseline": 20.0,  # at least
+    "gradient_over_forward": 3.0,  # at most
     "n_scaling_slope": 1.0,  # per-step time ~ n^slope, at most linear
+}
+# What each target's measurement is limited by (benchmarks/README.md, "Engines").
+LIMITS = {
+    "batch": "T = 0.5 here, where the baseline's start-up is much of its time; per member "
+    "of 1024 on the paper run's T = 10 see work_precision.json: the dense n x n products "
+    "of every step (GEMM throughput, `flops`)",
+    "single": "the 400 steps' own work (11 dense n x n phi products and the sensor terms "
+    "per step); the eigenvector engine SolverSettings('eigen') saves 4-24 % (engines.json)",
+    "gradient": "the checkpointed adjoint replays each step before its VJP: forward + "
+    "replay + VJP is at least 3 forward runs, in the nodal and the eigenvector basis alike",
 }
 STARTED = time.perf_counter()
 # `--quick`: a smoke run of every section at small sizes (results/batch_quick.json).
@@ -88,6 +107,9 @@ if QUICK:
     N_VALUES = (80, 160, 320)
     ABLATION_N = (160, 320)
     MAX_SENSORS = 2
+SECTIONS = None  # `--sections a,b`: only these (and the baseline), merged into batch.json
+if "--sections" in sys.argv:
+    SECTIONS = set(sys.argv[sys.argv.index("--sections") + 1].split(","))
 
 
 def log(*args):
@@ -136,6 +158,8 @@ def public(entry: dict) -> dict:
 
 def scenario_for(t_final: float, policy: str = "case2", positions=POSITIONS, **config):
     saves = int(round(t_final / 0.05)) + 1 if t_final >= 0.05 else 2
+    # The library's default solver and sensor rule, not the paper study's Tsit5 / Gauss.
+    config = {**PRESETS["library"], **config}
     cfg = dataclasses.replace(paper.StudyConfig(), t_final=t_final, saves=saves, **config)
     return paper.make_scenario(positions, policy, cfg)
 
@@ -167,19 +191,20 @@ def section_baseline() -> dict:
     return out
 
 
-def section_single() -> dict:
-    scenario = scenario_for(10.0)
+def section_single(solver: str = PRESETS["library"]["solver"]) -> dict:
+    scenario = scenario_for(10.0, solver=solver)
     fn = eqx.filter_jit(lambda s: js.simulate(s))
     compiled, compile_times = aot(fn, scenario)
     run = timed(compiled, scenario, repeats=5)
     trajectory = run["_out"]
     steps = int(trajectory.num_steps)
     # the ordinary first call (trace + compile + run) of a fresh scenario shape
-    fresh = scenario_for(9.95)
+    fresh = scenario_for(9.95, solver=solver)
     start = time.perf_counter()
     jax.block_until_ready(js.simulate(fresh))
     first_call = time.perf_counter() - start
     return {
+        "solver": solver,
         **compile_times,
         "first_run_after_compile_s": run["first_run_s"],
         "run_median_s": run["seconds"],
@@ -192,8 +217,8 @@ def section_single() -> dict:
     }
 
 
-def section_gradient() -> dict:
-    base = scenario_for(10.0)
+def section_gradient(solver: str = PRESETS["library"]["solver"]) -> dict:
+    base = scenario_for(10.0, solver=solver)
 
     def cost(params):
         scenario = eqx.tree_at(
@@ -206,19 +231,31 @@ def section_gradient() -> dict:
     params = {"positions": jnp.asarray(POSITIONS), "gamma": jnp.asarray(1.0)}
     forward, forward_compile = aot(jax.jit(cost), params)
     gradient, gradient_compile = aot(jax.jit(jax.grad(cost)), params)
-    f = timed(forward, params, repeats=3)
-    g = timed(gradient, params, repeats=3)
-    grads = g["_out"]
+    grads = jax.block_until_ready(gradient(params))
+    jax.block_until_ready(forward(params))
+    # Interleaved rounds (a shared machine's load moves between two separate timings):
+    # the ratio of the minima, and of the medians.
+    times = {"forward": [], "gradient": []}
+    for _ in range(7):
+        for name, fn in (("forward", forward), ("gradient", gradient)):
+            start = time.perf_counter()
+            jax.block_until_ready(fn(params))
+            times[name].append(time.perf_counter() - start)
+    f, g = min(times["forward"]), min(times["gradient"])
     return {
+        "solver": solver,
         "scenario": "paper two-sensor Case 2, T = 10; d ISE / d (s_1(0), s_2(0), gamma)",
         "adjoint": "diffrax.RecursiveCheckpointAdjoint (jaxsense's default)",
-        "forward_s": f["seconds"],
-        "gradient_s": g["seconds"],
-        "ratio": g["seconds"] / f["seconds"],
+        "timing": "7 interleaved rounds; forward_s, gradient_s and ratio from the minima",
+        "forward_s": f,
+        "gradient_s": g,
+        "ratio": g / f,
+        "ratio_of_medians": float(np.median(times["gradient"]) / np.median(times["forward"])),
+        "repeats_s": times,
         "forward_compile": forward_compile,
         "gradient_compile": gradient_compile,
         "gradient_value": {k: np.asarray(v).tolist() for k, v in grads.items()},
-        "load_average": g["load_average"],
+        "load_average": load(),
     }
 
 
@@ -534,11 +571,16 @@ def section_batches(baseline_s: float) -> dict:
             ("vmap_positions_leaf", vmap_positions, jnp.asarray(grid)),
             ("library", sweep.run, batch),
         ):
-            compiled, compile_times = aot(fn, arg)
-            # At 1024 members the run after compilation is the measurement (no warm-up run).
+            if hasattr(fn, "lower"):
+                compiled, compile_times = aot(fn, arg)
+                warmup = size < 1024  # at 1024 the run after compilation is the measurement
+            else:
+                # `sweep.run` is not one jitted function (it splits the shared leaves
+                # eagerly): its first call compiles, so it is the warm-up, untimed.
+                compiled, compile_times, warmup = fn, {}, True
             # the library path is ~3x slower: one timed run at 1024 keeps the script short
             n_runs = 1 if (size == 1024 and key == "library") else repeats
-            run = timed(compiled, arg, repeats=n_runs, warmup=size < 1024)
+            run = timed(compiled, arg, repeats=n_runs, warmup=warmup)
             trajectories = run["_out"]
             entry = {
                 "members": size,
@@ -546,7 +588,7 @@ def section_batches(baseline_s: float) -> dict:
                 "per_simulation_s": run["seconds"] / size,
                 "speedup_vs_baseline": baseline_s / (run["seconds"] / size),
                 "repeats_s": run["repeats_seconds"],
-                "warm_up_run": size < 1024,
+                "warm_up_run": warmup,
                 **compile_times,
                 **step_stats(trajectories.num_steps),
                 "all_succeeded": bool(np.all(np.asarray(trajectories.result) == 0)),
@@ -723,19 +765,31 @@ def targets(report: dict) -> dict:
     out = {}
     b = report.get("batches", {})
     for key in ("vmap_positions_leaf", "library"):
-        entry = b.get(key, {}).get(1024) or b.get(key, {}).get(max(BATCH_SIZES))
+        rows = {int(size): row for size, row in b.get(key, {}).items()}  # str keys from JSON
+        entry = rows.get(1024) or rows.get(max(BATCH_SIZES))
         if entry:
             out[f"batch{entry['members']}_speedup_vs_baseline [{key}]"] = {
                 "target": f">= {TARGETS['batch1024_speedup_vs_baseline']:g}",
                 "measured": entry["speedup_vs_baseline"],
                 "met": entry["speedup_vs_baseline"] >= TARGETS["batch1024_speedup_vs_baseline"],
+                "limited_by": LIMITS["batch"],
             }
+    single = report.get("single")
+    if single and "baseline" in report:
+        speedup = report["baseline"]["t10"]["seconds"] / single["run_median_s"]
+        out["single_run_speedup_vs_baseline_T10"] = {
+            "target": f">= {TARGETS['single_speedup_vs_baseline']:g}",
+            "measured": speedup,
+            "met": speedup >= TARGETS["single_speedup_vs_baseline"],
+            "limited_by": LIMITS["single"],
+        }
     if "gradient" in report:
         r = report["gradient"]["ratio"]
         out["gradient_over_forward"] = {
             "target": f"<= {TARGETS['gradient_over_forward']:g}",
             "measured": r,
             "met": r <= TARGETS["gradient_over_forward"],
+            "limited_by": LIMITS["gradient"],
         }
     if "n_scaling" in report:
         for key in ("slope_banded_n_ge_640", "slope_automatic_path_all_n", "slope_banded_all_n"):
@@ -747,10 +801,6 @@ def targets(report: dict) -> dict:
                 "measured": s,
                 "met": s <= TARGETS["n_scaling_slope"] + 0.05,  # fit noise
             }
-    if "single" in report and "baseline" in report:
-        out["single_run_speedup_vs_baseline_T10 (no target)"] = (
-            report["baseline"]["t10"]["seconds"] / report["single"]["run_median_s"]
-        )
     return out
 
 
@@ -765,6 +815,15 @@ def write(report: dict) -> None:
 
 def main() -> dict:
     report = {"machine": machine(), "load_average_start": load()}
+    path = RESULTS / ("batch_quick.json" if QUICK else "batch.json")
+    if SECTIONS is not None:
+        kept = json.loads(path.read_text()) if path.exists() else {}
+        rerun = SECTIONS | ({"baseline"} if SECTIONS & {"single", "batches"} else set())
+        # Each partial run appends what it reran (the rest of the file is older).
+        runs = kept.get("partial_runs", []) + [
+            {"sections": sorted(rerun), "load_average_start": report["load_average_start"]}
+        ]
+        report = {**kept, **report, "partial_runs": runs}
     sections = (
         ("baseline", section_baseline),
         ("single", section_single),
@@ -775,18 +834,29 @@ def main() -> dict:
         ("heterogeneous", section_heterogeneous),
         ("vector_field", section_vector_field),
     )
+
+    def wanted(name):
+        if SECTIONS is None or name in SECTIONS:
+            return True
+        # the single run's and the batches' ratios need the baseline of the same run
+        return name == "baseline" and bool(SECTIONS & {"single", "batches"})
+
     for name, fn in sections:
+        if not wanted(name):
+            continue
         log(f"section {name} (load {load()})")
         start = time.perf_counter()
         report[name] = public(fn()) if name != "n_scaling" else fn()
         report[name]["section_s"] = time.perf_counter() - start
         write(report)
-    log(f"section batches (load {load()})")
-    start = time.perf_counter()
-    report["batches"] = section_batches(report["baseline"]["t_batch"]["seconds"])
-    report["batches"]["section_s"] = time.perf_counter() - start
-    write(report)
-    report["flops"] = section_flops(report)
+    if wanted("batches"):
+        log(f"section batches (load {load()})")
+        start = time.perf_counter()
+        report["batches"] = section_batches(report["baseline"]["t_batch"]["seconds"])
+        report["batches"]["section_s"] = time.perf_counter() - start
+        write(report)
+    if wanted("flops"):
+        report["flops"] = section_flops(report)
     write(report)
     print(json.dumps(report["targets"], indent=1))
     log("done")

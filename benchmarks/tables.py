@@ -114,6 +114,76 @@ def work_precision() -> str:
     return "\n".join(text)
 
 
+def engines() -> str:
+    d = _load("engines.json")
+    names = d["engines"]
+    rows = []
+    for policy, entry in d["policies"].items():
+        for p in entry["points"]:
+            rows.append(
+                [policy, p["engine"], _num(p["dt"]), _num(p["accuracy"], 2),
+                 _ms(p["seconds_min"]), _ms(p["seconds_median"]), _num(p["steps"])]
+            )  # fmt: skip
+    equal = []
+    for policy, entry in d["policies"].items():
+        for bar, best in entry["fastest_at_or_below_bar"].items():
+            cells = [
+                MISSING if best.get(e) is None
+                else f"{_ms(best[e]['seconds_min'])} (dt {_num(best[e]['dt'])})"
+                for e in names
+            ]  # fmt: skip
+            ratios = [_num(best.get(f"{e}_over_nodal")) for e in names[1:]]
+            equal.append([policy, bar, *cells, *ratios])
+    batch = [
+        [b["engine"], _num(b["dt"]), _num(b["members"]), _ms(b["per_member_s"]),
+         _num(b["accuracy_paper_member"], 2)]
+        for b in d["batch"].values()
+    ]  # fmt: skip
+    gradient = [
+        [e, _ms(g["forward_min_s"]), _ms(g["gradient_min_s"]), _num(g["ratio_of_minima"])]
+        for e, g in d["gradient"].items()
+    ]
+    eigen = next(
+        (p for entry in d["policies"].values() for p in entry["points"] if "cond_V" in p), None
+    )
+    facts = (
+        ""
+        if eigen is None
+        else f" The eigenvectors' condition number: {_num(eigen['cond_V'], 2)} (largest "
+        f"imaginary part of an eigenvalue: {_num(eigen['max_imaginary_eigenvalue'], 2)})."
+    )
+    return "\n".join(
+        [
+            _machine(d, d.get("load_average_start")),
+            "",
+            "Single runs, T = 10, the paper study's scenarios at the paper positions, exact "
+            "sensor rule (minimum and median of interleaved rounds); accuracy as in the "
+            "work-precision table, against Dopri8 at rtol 1e-12 of each scenario." + facts,
+            "",
+            _table(
+                ["policy", "engine", "dt", "accuracy", "ms (min)", "ms (median)", "steps"], rows
+            ),
+            "",
+            "Each engine's fastest point at or below each accuracy bar (ms, minimum times), "
+            "and the ratio to the nodal engine's:",
+            "",
+            _table(
+                ["policy", "bar", *names, *[f"{e} / nodal" for e in names[1:]]], equal
+            ),  # fmt: skip
+            "",
+            "Per member of a `vmap` batch over the initial positions (the paper run; the "
+            "minimum of two calls):",
+            "",
+            _table(["engine", "dt", "members", "ms / member", "accuracy (paper member)"], batch),
+            "",
+            "Reverse-mode gradient of `∫ ||e||^2 dt` over both initial positions at dt 0.025 "
+            "(a checkpoint per step), against the forward run (minima of interleaved rounds):",
+            "",
+            _table(["engine", "forward ms", "gradient ms", "gradient / forward"], gradient),
+        ]
+    )
+
+
 def scipy_baseline() -> str:
     d = _load("scipy_baseline.json")
     rows = []
@@ -163,11 +233,18 @@ def batch() -> str:
              _ms(leaf.get("per_simulation_s")), _num(leaf.get("speedup_vs_baseline"))]
         )  # fmt: skip
     targets = [
-        [name, t["target"], _num(t["measured"]), _num(t["met"])]
+        [name, t["target"], _num(t["measured"]), _num(t["met"]), t.get("limited_by", "")]
         if isinstance(t, dict)
-        else [name, "none", _num(t), "–"]
+        else [name, "none", _num(t), "–", ""]
         for name, t in d["targets"].items()
     ]
+    wp = _load("work_precision.json")["summary"]
+    horizon = (
+        f"On the paper run's own horizon T = 10 (`work_precision.json`, its run): the default "
+        f"single {_num(wp.get('ratio_baseline_over_single'))}x and per member of a batch of "
+        f"1024 {_num(wp.get('ratio_baseline_over_per_member'))}x below the SciPy baseline of "
+        f"that run."
+    )
     text = [
         _machine(d, d.get("load_average_start")),
         "",
@@ -191,7 +268,9 @@ def batch() -> str:
             rows,
         ),  # fmt: skip
         "",
-        _table(["target", "wanted", "measured", "met"], targets),
+        _table(["target", "wanted", "measured", "met", "limited by"], targets),
+        "",
+        horizon,
     ]
     return "\n".join(text)
 
@@ -595,6 +674,7 @@ def noise_exponential() -> str:
 
 TABLES = {
     "work_precision": work_precision,
+    "engines": engines,
     "scipy_baseline": scipy_baseline,
     "batch": batch,
     "batch_n_scaling": batch_n_scaling,

@@ -26,6 +26,16 @@ exact and the Gauss sensor rule, ETDRK4 per member of a batch (1024 at the defau
 rtol (atol = rtol * 1e-2). The summary compares the public-API default (`js.simulate(scenario)`
 with no SolverSettings) against the fastest SciPy point with accuracy <= 1e-6.
 
+`--engines` (results/engines.json, the "Engines" table): issue 30's "one engine for both
+spaces". ETDRK4-B in three bases (`engine_solver`): nodal (the library's default engine),
+the diffusion modes (`ModalBasis`, advection explicit) and the eigenvectors of the whole
+`M^-1 A` (exact linear part, ill-conditioned), at dt = 0.05 / k on the paper run (Case 2)
+and with fixed sensors (single runs: interleaved rounds, minimum and median), each engine's
+fastest point at or below each accuracy bar, per member of a `vmap` batch of 256 on the
+paper run, and the reverse-mode gradient over the forward run. The eigenvectors are the
+library's `SolverSettings("eigen")`; the diffusion modes are not offered (slower at equal
+accuracy: benchmarks/README.md, "Engines"), this keeps that experiment.
+
 Run: `python benchmarks/work_precision.py` (about 8 minutes on 2 cores; writes
 benchmarks/results/work_precision.json and work_precision.png). `--quick`: a smoke run with
 a batch of 64 and fewer points (work_precision_quick.json / .png). `--plot-only`: redraw the
@@ -71,6 +81,7 @@ RESULTS = Path(__file__).parent / "results"
 QUICK = "--quick" in sys.argv
 PLOT_ONLY = "--plot-only" in sys.argv
 COST_RATIOS_ONLY = "--cost-ratios" in sys.argv  # only cost_ratios(): results/cost_ratios.json
+ENGINES_ONLY = "--engines" in sys.argv  # only engines(): results/engines.json
 NAME = "work_precision_quick" if QUICK else "work_precision"
 STARTED = time.perf_counter()
 
@@ -90,6 +101,18 @@ BATCH = 1024
 DEFAULT_DT = js.SolverSettings().dt  # the public API's fixed step
 FINE_BATCH = 256
 FINE_BATCH_DTS = (0.05, 0.0125)  # around the default step (0.025)
+ENGINES = ("nodal", "modal", "eigen")  # the bases of `engine_solver`; nodal: the default's
+ENGINE_POLICIES = ("case2", "fixed")  # the paper study's continuous policies
+ENGINE_DTS = (0.05, 0.025, 0.0125, 0.00625)
+ENGINE_BATCH = 256
+ENGINE_BATCH_DTS = (0.025, 0.0125)
+ENGINE_ROUNDS = 5
+ENGINE_BARS = (1e-6, 1e-7)
+if QUICK:
+    ENGINE_DTS = (0.05, 0.025)
+    ENGINE_BATCH = 16
+    ENGINE_BATCH_DTS = (0.025,)
+    ENGINE_ROUNDS = 2
 if QUICK:
     DTS = (0.05, 0.025)
     TSIT5_RTOLS = (1e-6, 1e-10)
@@ -413,6 +436,246 @@ def batch_curves(ref_paper) -> list[dict]:
     return points
 
 
+# ------------------------------------------------------------------------------ engines
+
+
+def engine_scenario(policy: str, settings: js.SolverSettings | None = None):
+    """The paper study's scenario `policy` at the paper positions, the exact sensor rule."""
+    from jaxsense.studies import paper
+
+    settings = settings or js.SolverSettings()
+    config = paper.StudyConfig(
+        sensor_rule="exact",
+        solver=settings.solver,
+        rtol=settings.rtol,
+        atol=settings.atol,
+        dt=settings.dt,
+        t_final=T_FINAL,
+        gamma=GAMMA,
+    )
+    return paper.make_scenario(POSITIONS, policy, config)
+
+
+def skew_part(system: js.Tridiagonal) -> js.Tridiagonal:
+    """`A_k = (A - A^T) / 2` by its bands (the advection of `A`)."""
+    below = 0.5 * (system.lower[1:] - system.upper[:-1])
+    zero = jnp.zeros_like(below[:1])
+    return js.Tridiagonal(
+        jnp.concatenate([zero, below]),
+        jnp.zeros_like(system.diagonal),
+        jnp.concatenate([-below, zero]),
+    )
+
+
+def engine_solver(policy: str, engine: str, dt: float):
+    """`positions -> (error norms at the saves, ∫ ||e||^2 dt)` of the noise-free error
+    system `M E' = A E - Q(s) E` by ETDRK4-B (Krogstad) with `T / dt` equal steps, in one of
+    three bases (continuous policies only: fixed sensors and Case 2):
+
+    - `"nodal"`: the library's engine (`ExponentialRK`, dense `phi(h F0)` matrices);
+    - `"modal"`: the diffusion modes (`ModalBasis`: `A_s V = M V diag(lambda)`, `V^T M V =
+      I`), `z' = lambda z + V^T (A_k E - Q(s) E)`, `E = V z`: diffusion and decay exact, the
+      advection `A_k` explicit with the sensors (`DiagonalExponentialRK`);
+    - `"eigen"`: the eigenvectors of the whole `F0 = M^-1 A` (real at the paper's values),
+      `z' = Lambda z + V^-1 M^-1 (-Q(s) E)`: exact in the whole linear part, only the sensor
+      terms explicit (mathematically the nodal method: `phi(h F0) = V phi(h Lambda) V^-1`),
+      with an ill-conditioned `V` (`cond(V)` below): `SolverSettings("eigen")`.
+
+    The last two cost two `n x n` products per stage (`V z` and the rate back), the nodal
+    one eleven per step (stacked); all three use the observer's own sensor terms.
+    Returns the function and a dict of facts about the basis.
+    """
+    scenario = engine_scenario(policy, js.SolverSettings(dt=dt))
+    observer = js.Observer(scenario)
+    mesh, process = scenario.mesh, scenario.process
+    e0 = js.interpolate(mesh, process.initial_condition) - js.interpolate(
+        mesh, process.initial_estimate
+    )
+    steps = round(T_FINAL / dt)
+    facts = {}
+    if engine == "nodal":
+        linear = observer.linear_term("error").with_step(dt, "krogstad", True)
+        rest, solver, z0 = observer.error_field, js.ExponentialRK(), e0
+        v = None
+    else:
+        if engine == "modal":
+            basis = js.ModalBasis(observer)
+            v, eigenvalues, w = basis.vectors, basis.eigenvalues, basis.vectors.T
+            skew = skew_part(observer.system)
+        else:
+            eigenvalues, vectors = np.linalg.eig(np.asarray(observer.generator))
+            facts["max_imaginary_eigenvalue"] = float(np.max(np.abs(eigenvalues.imag)))
+            vectors = vectors.real / np.linalg.norm(vectors.real, axis=0)
+            facts["cond_V"] = float(np.linalg.cond(vectors))
+            v, eigenvalues = jnp.asarray(vectors), jnp.asarray(eigenvalues.real)
+            w = jnp.asarray(np.linalg.inv(vectors) @ np.asarray(observer.mass_inverse))
+            skew = None
+        linear = js.DiagonalLinearTerm({"error": eigenvalues}).with_step(dt)
+        solver, z0 = js.DiagonalExponentialRK(), jnp.linalg.solve(v, e0)
+
+        def rest(t, y, args):
+            error = v @ y["error"]
+            r = observer.error_field(t, {**y, "error": error}, None)
+            rate = r["error"] if skew is None else r["error"] + skew.matvec(error)
+            return {**r, "error": w @ rate}
+
+    def solve(positions):
+        y0 = {"error": z0, "positions": positions, "cost": jnp.zeros(())}
+        sol = diffrax.diffeqsolve(
+            diffrax.MultiTerm(linear, diffrax.ODETerm(rest)),
+            solver,
+            0.0,
+            T_FINAL,
+            dt,
+            y0,
+            saveat=diffrax.SaveAt(ts=jnp.linspace(0.0, T_FINAL, 201)),
+            stepsize_controller=diffrax.ConstantStepSize(),
+            adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=steps),
+            max_steps=steps,
+        )
+        errors = sol.ys["error"] if v is None else sol.ys["error"] @ v.T
+        return js.error_norm(observer.mass, errors), sol.ys["cost"][-1]
+
+    return solve, facts
+
+
+def min_median(fn, arg, rounds: int) -> tuple[float, float]:
+    times = []
+    for _ in range(rounds):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(arg))
+        times.append(time.perf_counter() - start)
+    return min(times), float(np.median(times))
+
+
+def fastest_at(points: list[dict], bar: float) -> dict | None:
+    ok = [p for p in points if p["accuracy"] <= bar]
+    return min(ok, key=lambda p: p["seconds_min"]) if ok else None
+
+
+def engines() -> dict:
+    """The three bases of `engine_solver`: single runs over dt (interleaved rounds), each
+    engine's fastest point at each accuracy bar, a `vmap` batch and the reverse-mode
+    gradient over the forward run (module doc)."""
+    out = {"engines": list(ENGINES), "policies": {}, "batch": {}, "gradient": {}}
+    paper_positions = jnp.asarray(POSITIONS)
+    for policy in ENGINE_POLICIES:
+        reference = js.simulate(engine_scenario(policy, js.SolverSettings(**REFERENCE)))
+        ref = np.asarray(reference.error_norms)
+        runs = {}
+        for engine in ENGINES:
+            for dt in ENGINE_DTS:
+                solve, facts = engine_solver(policy, engine, dt)
+                fn = jax.jit(solve)
+                start = time.perf_counter()
+                norms, _ = jax.block_until_ready(fn(paper_positions))
+                runs[engine, dt] = {
+                    "fn": fn,
+                    "first_call_s": time.perf_counter() - start,
+                    "accuracy": accuracy(norms, ref),
+                    "facts": facts,
+                    "times": [],
+                }
+        for _ in range(ENGINE_ROUNDS):  # interleaved: every setting once per round
+            for run in runs.values():
+                start = time.perf_counter()
+                jax.block_until_ready(run["fn"](paper_positions))
+                run["times"].append(time.perf_counter() - start)
+        points = []
+        for (engine, dt), run in runs.items():
+            points.append(
+                {
+                    "engine": engine,
+                    "dt": dt,
+                    "steps": round(T_FINAL / dt),
+                    "accuracy": run["accuracy"],
+                    "seconds_min": min(run["times"]),
+                    "seconds_median": float(np.median(run["times"])),
+                    "first_call_s": run["first_call_s"],
+                    **run["facts"],
+                }
+            )
+            log(
+                f"engines {policy:6s} {engine:6s} dt {dt:<8g} x={run['accuracy']:.2e} "
+                f"{1e3 * min(run['times']):.2f} ms"
+            )
+        equal = {}
+        for bar in ENGINE_BARS:
+            best = {e: fastest_at([p for p in points if p["engine"] == e], bar) for e in ENGINES}
+            entry = {e: (None if b is None else {"dt": b["dt"], "seconds_min": b["seconds_min"]})
+                     for e, b in best.items()}  # fmt: skip
+            for e in ENGINES[1:]:
+                if best[e] and best["nodal"]:
+                    entry[f"{e}_over_nodal"] = best[e]["seconds_min"] / best["nodal"]["seconds_min"]
+            equal[f"{bar:g}"] = entry
+        out["policies"][policy] = {
+            "points": points,
+            "fastest_at_or_below_bar": equal,
+            "load_average": load(),
+        }
+    # Per member of a vmap batch over the initial positions, and the gradient, on the paper
+    # run (Case 2); rounds interleave the engines.
+    grid = jnp.asarray(position_grid(ENGINE_BATCH))
+    reference = js.simulate(engine_scenario("case2", js.SolverSettings(**REFERENCE)))
+    ref = np.asarray(reference.error_norms)
+    paper_member = int(np.argmin(np.sum((np.asarray(grid) - np.asarray(POSITIONS)) ** 2, 1)))
+    batches = {}
+    for dt in ENGINE_BATCH_DTS:
+        for engine in ENGINES:
+            fn = jax.jit(jax.vmap(engine_solver("case2", engine, dt)[0]))
+            start = time.perf_counter()
+            norms, _ = jax.block_until_ready(fn(grid))
+            batches[engine, dt] = {
+                "fn": fn,
+                "first_call_s": time.perf_counter() - start,
+                "accuracy_paper_member": accuracy(norms[paper_member], ref),
+                "times": [],
+            }
+    for _ in range(2):
+        for run in batches.values():
+            start = time.perf_counter()
+            jax.block_until_ready(run["fn"](grid))
+            run["times"].append(time.perf_counter() - start)
+    for (engine, dt), run in batches.items():
+        out["batch"][f"{engine} dt {dt:g}"] = {
+            "engine": engine,
+            "dt": dt,
+            "members": ENGINE_BATCH,
+            "per_member_s": min(run["times"]) / ENGINE_BATCH,
+            "accuracy_paper_member": run["accuracy_paper_member"],
+            "paper_member": np.asarray(grid[paper_member]).tolist(),
+            "repeats_s": run["times"],
+            "first_call_s": run["first_call_s"],
+        }
+        log(f"engines batch {engine} dt {dt:g}: {min(run['times']):.3f} s/call")
+    costs = {}
+    for engine in ENGINES:
+        solve = engine_solver("case2", engine, DEFAULT_DT)[0]
+        forward = jax.jit(lambda p, solve=solve: solve(p)[1])
+        gradient = jax.jit(jax.grad(lambda p, solve=solve: solve(p)[1]))
+        jax.block_until_ready((forward(paper_positions), gradient(paper_positions)))
+        costs[engine] = (forward, gradient)
+    times = {e: {"forward": [], "gradient": []} for e in ENGINES}
+    for _ in range(ENGINE_ROUNDS):
+        for engine, (forward, gradient) in costs.items():
+            for name, fn in (("forward", forward), ("gradient", gradient)):
+                start = time.perf_counter()
+                jax.block_until_ready(fn(paper_positions))
+                times[engine][name].append(time.perf_counter() - start)
+    for engine, t in times.items():
+        out["gradient"][engine] = {
+            "dt": DEFAULT_DT,
+            "of": "∫ ||e||^2 dt over both initial positions, reverse mode, a checkpoint per step",
+            "forward_min_s": min(t["forward"]),
+            "gradient_min_s": min(t["gradient"]),
+            "ratio_of_minima": min(t["gradient"]) / min(t["forward"]),
+            "value": np.asarray(costs[engine][1](paper_positions)).tolist(),
+        }
+        log(f"engines gradient {engine}: {out['gradient'][engine]['ratio_of_minima']:.2f}x")
+    out["load_average"] = load()
+    return out
+
+
 # ------------------------------------------------------------------------------ summary
 
 
@@ -691,6 +954,14 @@ def main() -> dict:
         out |= {"date": time.strftime("%Y-%m-%d"), "machine": machine()}
         out |= {"load_average_1min": os.getloadavg()[0], **cost_ratios()}
         (RESULTS / "cost_ratios.json").write_text(json.dumps(out, indent=1) + "\n")
+        return out
+    if ENGINES_ONLY:
+        out = {"what": "engines() of work_precision.py (--engines)", "quick": QUICK}
+        out |= {"machine": machine(), "load_average_start": load()}
+        out |= {"reference": REFERENCE, "accuracy_metric": "as work_precision.json"}
+        out |= engines()
+        out["load_average_end"] = load()
+        write_json(out, RESULTS / ("engines_quick.json" if QUICK else "engines.json"))
         return out
     if PLOT_ONLY:
         plot(json.loads(json_path.read_text()), png_path)
