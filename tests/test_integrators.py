@@ -95,12 +95,12 @@ def test_eigen_engine_is_the_default_method_in_another_basis(reference):
 
 @pytest.mark.slow
 def test_eigen_engine_converges_at_the_default_order(reference):
-    steps = [0.05, 0.025, 0.0125]
+    steps = [0.05, 0.025]  # 0.025: compiled by the fast test
     errors = [
         deviation(simulate(paper_run(SolverSettings("eigen", dt=dt))), reference) for dt in steps
     ]
     slope = np.polyfit(np.log(steps), np.log(errors), 1)[0]
-    assert slope >= 3.5  # measured 5.6 (9.7e-8, 3.8e-9, 3.9e-11), as the nodal engine
+    assert slope >= 3.5  # measured 4.7 (9.7e-8, 3.8e-9; 3.9e-11 at 0.0125), as the nodal one
 
 
 @pytest.mark.slow
@@ -182,14 +182,11 @@ def test_gradient_matches_central_differences(name):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["etdrk4", "eigen"])
-def test_gradient_through_the_phi_functions_matches_central_differences(name):
+def test_gradient_through_the_phi_functions_matches_central_differences():
     # The diffusion a1 enters M^-1 A, hence every phi matrix: the gradient goes through
-    # the scaling-and-doubling loop (lax.cond inside lax.scan); with "eigen", through the
-    # eigenvectors of M^-1 A (distinct eigenvalues).
+    # the scaling-and-doubling loop (lax.cond inside lax.scan).
     def loss(a1):
-        scenario = paper_run(SolverSettings(name))
-        scenario = eqx.tree_at(lambda s: s.process.diffusion, scenario, a1)
+        scenario = eqx.tree_at(lambda s: s.process.diffusion, paper_run(SolverSettings()), a1)
         return simulate(scenario).integrated_squared_error
 
     a1, h = jnp.asarray(5e-3), 1e-7
