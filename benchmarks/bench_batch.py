@@ -91,9 +91,9 @@ TARGETS = {
 }
 # What each target's measurement is limited by (benchmarks/README.md, "Engines").
 LIMITS = {
-    "batch": "T = 0.5 here, where the baseline's start-up is much of its time; per member "
-    "of 1024 on the paper run's T = 10 see work_precision.json: the dense n x n products "
-    "of every step (GEMM throughput, `flops`)",
+    "batch": "T = 0.5 here, where the baseline's start-up is much of its time (T = 10: "
+    "below); per member, the dense n x n products of every step (eleven phi-matrix "
+    "products a step: a batch makes them matrix-matrix products, bound by GEMM throughput)",
     "single": "the 400 steps' own work (11 dense n x n phi products and the sensor terms "
     "per step); the eigenvector engine SolverSettings('eigen') saves 4-24 % (engines.json)",
     "gradient": "the checkpointed adjoint replays each step before its VJP: forward + "
