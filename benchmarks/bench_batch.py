@@ -95,7 +95,7 @@ LIMITS = {
     "below); per member, the dense n x n products of every step (eleven phi-matrix "
     "products a step: a batch makes them matrix-matrix products, bound by GEMM throughput)",
     "single": "the 400 steps' own work (11 dense n x n phi products and the sensor terms "
-    "per step); the eigenvector engine SolverSettings('eigen') saves 4-24 % (engines.json)",
+    "per step); SolverSettings('eigen') takes 0.65-1.06 of its time (engines.json)",
     "gradient": "the checkpointed adjoint replays each step before its VJP: forward + "
     "replay + VJP is at least 3 forward runs, in the nodal and the eigenvector basis alike",
 }

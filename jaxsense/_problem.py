@@ -410,7 +410,7 @@ class SolverSettings(eqx.Module):
     element, with two `n x n` products per stage where the nodal step reads eleven `phi`
     matrices; the same numbers up to rounding amplified by the eigenvectors' condition
     number (8.5e5 at the paper's values; the paper run's error norms to T = 2 agree to
-    5e-13) and faster single runs (`benchmarks/README.md`, "Engines"). It refuses, naming
+    5e-13), at about the same cost (`benchmarks/README.md`, "Engines"). It refuses, naming
     `"etdrk4"`, a process whose eigenvalues are complex or whose eigenvectors are too
     ill-conditioned (`cond > 1e10`: stronger transport against diffusion, e.g. half the
     paper's `a1`). `"lawson4"` and `"lawson3"` are integrating-factor (Lawson) methods with
