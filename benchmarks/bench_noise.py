@@ -24,15 +24,19 @@ Run: `python benchmarks/bench_noise.py` (writes benchmarks/results/noise.json).
 benchmarks/results/noise_exponential.json) times, on the same scenario over [0, 10]:
 
 - `noise_free`: `jaxsense.simulate` without noise (ETDRK4, 400 steps of 0.025): the baseline;
-- `shark`: the default noisy run (GeneralShARK, 2000 steps of 0.005);
-- `exponential`: `Noise(method="exponential", time_step=0.025)` (StochasticExponentialRK2,
-  400 steps), and `exponential_dt0.05` (200 steps);
+- `shark`: `Noise(method="shark")` (GeneralShARK, 2000 steps of 0.005; the default until
+  the exponential step replaced it);
+- `exponential`: the default noisy run, `Noise(method="exponential")` at 0.025
+  (StochasticExponentialRK2, 400 steps), and `exponential_dt0.05` (200 steps);
 - `..._batch256_per_member`: per member of a vmapped batch of 256 keys;
 
-in interleaved rounds (min, first quartile and median over the rounds), and `paper_shift`:
-the paper study's noisy numbers (docs/figures/summary.json, 256 runs of the default step)
-against 128 runs of the exponential step, in standard errors of their difference, with the
-fixed sensors' Lyapunov `∫ tr(M P) dt` beside them.
+in interleaved rounds (min, first quartile and median over the rounds), and with
+`--shift` `paper_shift`: the paper study's noisy numbers as committed with GeneralShARK
+(docs/figures/summary.json before the default changed, 256 runs) against 128 runs of the
+exponential step, in standard errors of their difference, with the fixed sensors' Lyapunov
+`∫ tr(M P) dt` beside them. Without `--shift` the file's earlier `paper_shift` is kept (the
+study itself now runs the exponential step: docs/reproduction.md tables its old and new
+numbers, 256 runs each).
 
 Targets (issue 30): `exponential / noise_free <= 1.5`, and per member of the batch of 256
 `<= 0.3` of a single `exponential` run.
@@ -271,14 +275,14 @@ def main() -> None:
 ROUNDS = 15  # interleaved rounds of the exponential comparison (the machine is shared)
 
 
-def _exponential_noise(noise: js.Noise, step: float) -> js.Noise:
+def _exponential_noise(noise: js.Noise, step: float | None, method="exponential") -> js.Noise:
     return js.Noise(
         noise.process_intensity,
         noise.measurement_intensity,
         noise.process_shape,
         time_step=step,
         sample_window=noise.sample_window,
-        method="exponential",
+        method=method,
     )
 
 
@@ -294,7 +298,9 @@ def exponential_timings(scenario) -> dict:
             (None, js.SolverSettings()),
             is_leaf=lambda x: x is None,
         ),
-        "shark": scenario,
+        "shark": eqx.tree_at(
+            lambda s: s.noise, scenario, _exponential_noise(scenario.noise, 0.005, "shark")
+        ),
         "exponential": eqx.tree_at(
             lambda s: s.noise, scenario, _exponential_noise(scenario.noise, 0.025)
         ),
@@ -337,11 +343,18 @@ def exponential_timings(scenario) -> dict:
     }
 
 
+SHARK_SUMMARY_COMMIT = "32995a0"  # the last commit whose summary.json ran GeneralShARK
+
+
 def paper_shift(config, runs: int) -> dict:
-    """The paper's noisy numbers (docs/figures/summary.json, 256 runs of the default) against
+    """The paper's noisy numbers as committed with GeneralShARK (256 runs at 0.005) against
     `runs` runs of the exponential step at 0.025, in standard errors of the difference."""
-    summary = Path(__file__).parents[1] / "docs" / "figures" / "summary.json"
-    committed = json.loads(summary.read_text())["noisy"]["layouts"]
+    # the study's summary as last committed with GeneralShARK, the default then
+    shown = subprocess.run(
+        ["git", "show", f"{SHARK_SUMMARY_COMMIT}:docs/figures/summary.json"],
+        cwd=Path(__file__).parents[1], capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    committed = json.loads(shown.stdout)["noisy"]["layouts"]
     out = {}
     for layout, positions in paper.SENSOR_LAYOUTS.items():
         out[layout] = {}
@@ -408,6 +421,11 @@ def exponential_main() -> None:
         / best["exponential_dt0.05"],
     }
     shift_runs = 128
+    out = Path(__file__).parent / "results" / "noise_exponential.json"
+    if "--shift" in sys.argv:
+        shift = {"runs": shift_runs, "seed": 1, "layouts": paper_shift(config, shift_runs)}
+    else:
+        shift = json.loads(out.read_text())["paper_shift"]
     report = {
         "machine": {
             "platform": platform.platform(),
@@ -424,7 +442,7 @@ def exponential_main() -> None:
             "sensor_rule": scenario.mesh.sensor_rule,
             "steps": {
                 "noise_free": 400,
-                "shark": scenario.steps,
+                "shark": 2000,
                 "exponential": 400,
                 "exponential_dt0.05": 200,
             },
@@ -436,9 +454,8 @@ def exponential_main() -> None:
             "exponential_batch256_per_member/exponential": 0.3,
         },
         "load_average_before_shift": os.getloadavg(),
-        "paper_shift": {"runs": shift_runs, "seed": 1, "layouts": paper_shift(config, shift_runs)},
+        "paper_shift": shift,
     }
-    out = Path(__file__).parent / "results" / "noise_exponential.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps(report, indent=1) + "\n")
     print(json.dumps(report, indent=1))

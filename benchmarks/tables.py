@@ -570,8 +570,8 @@ def noise_exponential() -> str:
             "",
             _table(["run", "min ms", "q25 ms", "median ms", "repeats", "min / noise_free"], rows),
             "",
-            f"The paper's noisy `∫ ||e||^2 dt` (docs/figures/summary.json, 256 runs of the "
-            f"default step) against {shift['runs']} runs of the exponential step at 0.025 "
+            f"The paper's noisy `∫ ||e||^2 dt` as committed with GeneralShARK (256 runs at "
+            f"0.005, the default then) against {shift['runs']} runs of the exponential step at 0.025 "
             "(seed 1); shifts in standard errors of the difference:",
             "",
             _table(

@@ -16,6 +16,10 @@ import dataclasses
 SOLVERS = ("etdrk4", "lawson4", "lawson3", "tsit5", "dopri5", "dopri8", "kvaerno5")
 SENSOR_RULES = ("exact", "gauss")  # checked against `_fem`'s rules
 NOISE_METHODS = ("shark", "exponential")  # `Noise.method`: the SDE step of a noisy line run
+# Each method's default fixed step (`Noise.time_step` and `--noise-step` when not given):
+# GeneralShARK is explicit and needs 0.005 at n = 80 (eigenvalues down to about -400); the
+# exponential step is exact in the stiff part and runs at the noise-free `dt`.
+NOISE_STEPS = {"shark": 0.005, "exponential": 0.025}
 
 # The library's defaults, read by the pytrees (`Process`, `Mesh`, `Sensors`, `Noise`,
 # `SolverSettings`, `Scenario`, `LyapunovGuidance`) and by `StudyConfig`. The paper's
@@ -36,7 +40,8 @@ LIBRARY = {
     "gamma": 1.0,
     "process_noise": 1e-3,
     "measurement_noise": 1e-3,
-    "noise_step": 0.005,
+    "noise_method": "exponential",  # the SDE step (docs/reproduction.md, "Noise")
+    "noise_step": NOISE_STEPS["exponential"],  # the default method's (NOISE_STEPS)
     "sample_window": 0.05,
     # the designs (`design.optimal_placement`, `design.optimal_path`; not in the paper)
     # placements: projected L-BFGS until the relative projected gradient is below the
@@ -231,13 +236,16 @@ class StudyConfig:
         "intensity r of each sensor's noise v_k(t)",
         kind="nonnegative",
     )
-    noise_step: float = _param(
-        LIBRARY["noise_step"], "fixed step of the SDE solver", kind="positive"
-    )
+    # None: the method's step (NOISE_STEPS), filled in by __post_init__
+    noise_step: float | None = _param(
+        None, "fixed step of the SDE solver (default: the --noise-method's, "
+        + ", ".join(f"{name} {step}" for name, step in NOISE_STEPS.items()) + ")",
+        kind="positive",
+    )  # fmt: skip
     noise_method: str = _param(
-        "shark", "the SDE step: shark (GeneralShARK, strong order 1.5 at --noise-step) or "
-        "exponential (exact in the stiff part, the process noise sampled exactly; stable "
-        "at the noise-free step, e.g. --noise-step 0.025)", kind="choice",
+        LIBRARY["noise_method"], "the SDE step: exponential (exact in the stiff part, the "
+        "process noise sampled exactly; stable at the noise-free step) or shark "
+        "(GeneralShARK, strong order 1.5 at --noise-step)", kind="choice",
         choices=NOISE_METHODS,
     )  # fmt: skip
     sample_window: float = _param(
@@ -260,6 +268,10 @@ class StudyConfig:
         40, "elements of the reduced model that rhc predicts with and compare designs on",
         kind="integer", minimum=2,
     )  # fmt: skip
+
+    def __post_init__(self):
+        if self.noise_step is None and self.noise_method in NOISE_STEPS:
+            object.__setattr__(self, "noise_step", NOISE_STEPS[self.noise_method])
 
     @classmethod
     def preset(cls, name: str, **changes) -> StudyConfig:

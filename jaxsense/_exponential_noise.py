@@ -46,7 +46,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._integrators import doublings, phi_functions
-from ._sensors import apply_observer_gain
+from ._sensors import apply_observer_gain, noise_input_vectors
 
 _DOUBLINGS = 48  # the most halvings of the step convolution_covariance may take
 _TERMS = 18  # Taylor terms at ||tau L|| <= 1: truncation below 1/18! ~ 2e-16
@@ -112,17 +112,18 @@ class StochasticLinearTerm(diffrax.AbstractTerm):
     """The constant stiff part `F0` of the leaves `leaves`, with one step's matrices.
 
     Built once per scenario by `with_noise` for the step `dt`: `e^{hF0}`, `phi_k(hF0) M^-1`
-    for the drift (given before the mass solve, as `StiffLinearTerm`), `phi1(hF0)` and
-    `6 (phi1 - 2 phi2)(hF0)` for the noise, and for each leaf in `residuals` the factor of
-    the conditional covariance `R` of its constant noise (module docstring), scaled to be
-    driven by the increments of the path's last `n` channels.
+    for the drift and `phi1(hF0) M^-1`, `6 (phi1 - 2 phi2)(hF0) M^-1` for the noise (both
+    given before the mass solve, as `StiffLinearTerm`: the step needs no solve of its
+    own), and for each leaf in `residuals` the factor of the conditional covariance `R`
+    of its constant noise (module docstring), scaled to be driven by the increments of
+    the path's last `n` channels.
     """
 
     leaves: tuple[str, ...] = eqx.field(static=True)
     step_size: Float[Array, ""]
-    # [e^{hF0}, h phi1(hF0) M^-1, phi1(hF0), 6 (phi1 - 2 phi2)(hF0)] side by side: the
-    # predictor is one product of this with [y0; r0; g W; g H] (a few large GEMMs for a
-    # batch instead of many small ones).
+    # [e^{hF0}, h phi1(hF0) M^-1, phi1(hF0) M^-1, 6 (phi1 - 2 phi2)(hF0) M^-1] side by
+    # side: the predictor is one product of this with [y0; r0; M g W; M g H] (a few large
+    # GEMMs for a batch instead of many small ones, and no mass solve per step).
     predictor: Float[Array, "n 4n"]
     phi2_mass: Float[Array, "n n"]  # h phi2(hF0) M^-1
     residuals: dict[str, Float[Array, "n n"]]  # leaf -> R^{1/2} / sqrt(h), symmetric
@@ -144,7 +145,7 @@ class StochasticLinearTerm(diffrax.AbstractTerm):
         dt,
     ) -> StochasticLinearTerm:
         """The term for step `dt`, sampling the noise of each leaf of `constant_columns`
-        (one constant column, e.g. the process noise `G`) exactly."""
+        (one constant column after the mass solve, e.g. the process noise `G`) exactly."""
         dt = jnp.asarray(dt, generator.dtype)
         _, (e, p1, p2, _) = phi_functions(dt * generator)
         levy = 6.0 * (p1 - 2.0 * p2)
@@ -166,7 +167,8 @@ class StochasticLinearTerm(diffrax.AbstractTerm):
             scale = jnp.where(kept, jnp.sqrt(jnp.where(kept, values, 1.0) / dt), 0.0)
             root = (vectors * scale) @ vectors.T
             residuals[leaf] = root
-        predictor = jnp.concatenate([e, dt * (p1 @ mass_inverse), p1, levy], axis=1)
+        p1_mass = p1 @ mass_inverse
+        predictor = jnp.concatenate([e, dt * p1_mass, p1_mass, levy @ mass_inverse], axis=1)
         return cls(
             leaves, dt, predictor, dt * (p2 @ mass_inverse), residuals, generator, mass_inverse
         )
@@ -205,7 +207,8 @@ class StochasticExponentialRK2(diffrax.AbstractItoSolver):
     the others Heun's method. `terms` is `MultiTerm(StochasticLinearTerm, ODETerm(r),
     ControlTerm(g, path))`: `r` returns the stiff leaves' rates before the mass solve (and
     the others' rates as they are), `g` a dict like `y` whose stiff leaves are `(n, k)`
-    columns for the first `k` channels of the path (the others are not read); the path
+    columns for the first `k` channels of the path, also before the mass solve (`M g`;
+    the others are not read); the path
     (e.g. `GridBrownianPath`) gives `W` and the space-time Lévy area `H`, and its last
     `auxiliary_channels` channels drive the exact residuals. Exact for the linear part
     with zero rest and noise (stable at any step); second order in the drift, weak order
@@ -263,15 +266,16 @@ class StochasticExponentialRK2(diffrax.AbstractItoSolver):
         # The noise of the step: its conditional mean given (W, H) (in the predictor's
         # product), plus the exact residual of the constant columns.
         k = columns[stiff[0]].shape[1]
-        w, hh = levy.W[:k], levy.H[:k]
+        increments = jnp.stack([levy.W[:k], levy.H[:k]], axis=1)  # (k, 2): W and H at once
         zero = jnp.zeros_like(y0[stiff[0]])
         f0 = rest.vf(t0, y0, args)
+        driven = [columns[leaf] @ increments for leaf in stiff]  # (n, 2) each
         sources = jnp.concatenate(
             [
                 stack(y0),
                 stack(f0),
-                jnp.stack([columns[leaf] @ w for leaf in stiff], axis=1),
-                jnp.stack([columns[leaf] @ hh for leaf in stiff], axis=1),
+                jnp.stack([d[:, 0] for d in driven], axis=1),
+                jnp.stack([d[:, 1] for d in driven], axis=1),
             ]
         )
         xp = linear.predictor @ sources
@@ -348,14 +352,17 @@ class NoisyRest(eqx.Module):
         }
 
     def diffusion(self, t, y: dict, args) -> dict:
-        """Columns for the channels `(w, v_1, ..., v_m)`: `G` into the state, `N(s)` into
-        the estimate (the positions carry no noise)."""
+        """Columns for the channels `(w, v_1, ..., v_m)` before the mass solve: `M G` into
+        the state, `M N(s) = sqrt(r) C*D(s)` into the estimate (the positions carry no
+        noise). `StochasticLinearTerm`'s noise matrices hold the solve."""
         observer = self.observer
-        inputs = observer.measurement_inputs(observer.admissible(y["positions"]))
+        positions = observer.admissible(y["positions"])
+        rows = noise_input_vectors(observer.mesh, observer.shape, observer.noise_shape, positions)
+        inputs = observer.measurement_scale * (observer.active[:, None] * rows).T
         n, m = inputs.shape
         zeros = jax.tree.map(lambda a: jnp.zeros(a.shape + (1 + m,), a.dtype), y)
         return {
             **zeros,
-            "state": zeros["state"].at[:, 0].set(observer.process_input),
+            "state": zeros["state"].at[:, 0].set(observer.mass.matvec(observer.process_input)),
             "estimate": zeros["estimate"].at[:, 1:].set(inputs),
         }

@@ -24,6 +24,7 @@ from . import _integrators as integrators
 from ._checks import check_memory, check_scalar, float_leaf, is_concrete, require_float64
 from ._defaults import LIBRARY
 from ._defaults import NOISE_METHODS as _NOISE_METHOD_NAMES
+from ._defaults import NOISE_STEPS
 from ._defaults import SOLVERS as _SOLVER_NAMES
 from ._fem import Mesh
 from ._guidance import (
@@ -304,14 +305,16 @@ class Noise(eqx.Module):
         process_intensity: `q >= 0` (default `LIBRARY["process_noise"]` = 1e-3).
         measurement_intensity: `r >= 0` (default `LIBRARY["measurement_noise"]` = 1e-3).
         process_shape: `b1(xi)`, a function of `xi` (default `uniform_field`, 1).
-        time_step: the SDE solver's fixed step, in time units, `> 0` (default
-            `LIBRARY["noise_step"]` = 0.005); `t_final` must be a whole multiple of it.
+        time_step: the SDE solver's fixed step, in time units, `> 0`; not given (None),
+            the method's (`_defaults.NOISE_STEPS`: 0.025, the noise-free `dt`, for
+            `"exponential"`; 0.005 for `"shark"`); `t_final` must be a whole multiple of it.
         sample_window: Case 1's averaging window, in time units (default
             `LIBRARY["sample_window"]` = 0.05), a whole multiple of `time_step`.
-        method: the SDE step, `"shark"` (the default: GeneralShARK, strong order 1.5
-            for additive noise) or `"exponential"` (`StochasticExponentialRK2`: exact in
-            the stiff linear part and in the process noise's law, weak order one in the
-            measurement noise; stable at the noise-free step, e.g. `time_step=0.025`).
+        method: the SDE step, `"exponential"` (the default, `LIBRARY["noise_method"]`:
+            `StochasticExponentialRK2`, exact in the stiff linear part and in the process
+            noise's law, weak order one in the measurement noise; stable at the
+            noise-free step) or `"shark"` (GeneralShARK, strong order 1.5 for additive
+            noise, explicit: it needs the smaller step).
 
     Returns:
         (Noise): a pytree: the intensities are float leaves, the steps are static.
@@ -328,14 +331,14 @@ class Noise(eqx.Module):
         ...                     num_saves=3, noise=js.Noise(measurement_intensity=1e-4))
         >>> js.simulate(noisy, jax.random.key(0)).error_norms.shape
         (3,)
-        >>> fast = js.Scenario(js.Sensors([0.5]), mesh=js.Mesh(8), t_final=0.5, num_saves=3,
-        ...                    noise=js.Noise(time_step=0.025, method="exponential"))
-        >>> js.simulate(fast, jax.random.key(0)).num_steps.item()  # 20 steps, not 100
+        >>> js.simulate(noisy, jax.random.key(0)).num_steps.item()  # 0.5 / 0.025 steps
         20
-        >>> js.Noise(sample_window=0.012)
+        >>> js.Noise(method="shark").time_step
+        0.005
+        >>> js.Noise(sample_window=0.06)
         Traceback (most recent call last):
         ...
-        ValueError: sample_window=0.012 is invalid: need a whole multiple of time_step=0.005
+        ValueError: sample_window=0.06 is invalid: need a whole multiple of time_step=0.025
     """
 
     process_intensity: Float[ArrayLike, ""] = eqx.field(
@@ -345,9 +348,13 @@ class Noise(eqx.Module):
         default=LIBRARY["measurement_noise"], converter=float_leaf
     )
     process_shape: Callable[[Array], Array] = eqx.field(static=True, default=uniform_field)
-    time_step: float = eqx.field(static=True, default=LIBRARY["noise_step"])
+    time_step: float | None = eqx.field(static=True, default=None)
     sample_window: float = eqx.field(static=True, default=LIBRARY["sample_window"])
-    method: str = eqx.field(static=True, default="shark")
+    method: str = eqx.field(static=True, default=LIBRARY["noise_method"])
+
+    def __post_init__(self):
+        if self.time_step is None and self.method in NOISE_STEPS:
+            self.time_step = NOISE_STEPS[self.method]
 
     def __check_init__(self):
         if self.method not in NOISE_METHODS:
@@ -407,8 +414,8 @@ class SolverSettings(eqx.Module):
 
     The adaptive diffrax solvers (`"tsit5"`, `"dopri5"`, `"dopri8"`, `"kvaerno5"`) use PID
     step-size control at `rtol`, `atol` on the full state/estimate system; `dt` is then
-    unused. With noise the SDE solver is GeneralShARK (written out, `_shark.py`) at
-    `noise.time_step`, or with `Noise(method="exponential")` `StochasticExponentialRK2`.
+    unused. With noise the SDE step is `Noise.method`'s at `noise.time_step`:
+    `StochasticExponentialRK2` (the default) or GeneralShARK (written out, `_shark.py`).
 
     `banded` chooses how the constant operators are applied by the adaptive solvers:
     `None` (automatic: banded above `DENSE_LIMIT` unknowns, the measured crossover),
@@ -783,7 +790,12 @@ def check_line_scenario(scenario: Scenario) -> None:
     if scenario.noise is not None:
         if not isinstance(scenario.noise, Noise):
             raise ValueError(f"noise={scenario.noise!r} is invalid: need a Noise or None")
-        if scenario.noise.method == "exponential" and scenario.mesh.n_unknowns > FIXED_STEP_LIMIT:
+        # (the averaged outputs' filters have their own step, whatever the method)
+        if (
+            scenario.noise.method == "exponential"
+            and isinstance(scenario.observer, DistributedOutputs)
+            and scenario.mesh.n_unknowns > FIXED_STEP_LIMIT
+        ):
             raise ValueError(
                 f"noise.method='exponential' is invalid with n_elements="
                 f"{scenario.mesh.n_elements}: its step holds dense n x n matrices, allowed up "

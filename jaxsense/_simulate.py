@@ -172,7 +172,11 @@ class _Solver(eqx.Module):
             )
             solver = StochasticExponentialRK2()
             controller = diffrax.ConstantStepSize()
-            dt0 = self.brownian.dt
+            # The stretch's whole number of steps: diffrax takes ceil(stretch / dt0), and a
+            # Case 1 interval a few ulps longer than its k steps (k * 0.1 + 0.1 in floats)
+            # would take k + 1 shorter ones, which this step refuses.
+            count = jnp.round((t1 - t0) / self.brownian.dt)
+            dt0 = jnp.where(count > 0, (t1 - t0) / jnp.maximum(count, 1), self.brownian.dt)
         else:
             terms = diffrax.MultiTerm(
                 diffrax.ODETerm(self.observer.vector_field),
@@ -223,21 +227,21 @@ def simulate(
     ETDRK4 (`SolverSettings(solver="etdrk4", dt=0.025)`, equal steps landing on every save
     time and knot); the adaptive diffrax solvers (`"tsit5"`, `"dopri5"`, `"dopri8"`,
     `"kvaerno5"`) are chosen with `scenario.solver`. With noise, the true state, the nominal
-    process (3.9) and the estimate form an SDE with additive noise, integrated with
-    GeneralShARK (strong order 1.5 for additive noise; written out in
-    `_shark.UnrolledShARK`) at the fixed step `noise.time_step` on a `GridBrownianPath`
-    drawn from `key`; the same key gives the same run, bit for bit. With
-    `Noise(method="exponential")` the step is `StochasticExponentialRK2` instead (exact in
-    the stiff part and in the process noise's law: stable at the noise-free step), its
-    path has `n` more channels, and the nominal process is propagated once, outside the
-    steps (`_exponential_noise.py`).
+    process (3.9) and the estimate form an SDE with additive noise, integrated at the fixed
+    step `noise.time_step` on a `GridBrownianPath` drawn from `key`; the same key gives the
+    same run, bit for bit. By default (`Noise(method="exponential")`) the step is
+    `StochasticExponentialRK2` (exact in the stiff part and in the process noise's law:
+    stable at the noise-free step), its path has `n` more channels, and the nominal
+    process is propagated once, outside the steps (`_exponential_noise.py`); with
+    `Noise(method="shark")` it is GeneralShARK (strong order 1.5 for additive noise;
+    written out in `_shark.UnrolledShARK`).
 
     Case 1 is a switched system (3.6)-(3.8): one solve per interval of constant positions,
     the state carried across each switch unchanged (Assumption 3.1), the jump of (3.5)
     taken from the output error at the end of the interval.
 
-    Instead of `key`, a ready `brownian` path with `1 + m` channels on the grid of
-    `noise.time_step` may be given (e.g. one path coarsened to several steps, for a
+    Instead of `key`, a ready `brownian` path with `1 + m` channels (`1 + m + n` for the
+    exponential step) on the grid of `noise.time_step` may be given (e.g. one path coarsened to several steps, for a
     convergence study).
 
     With `throw=True` a solver failure (e.g. `max_steps` reached) raises; with

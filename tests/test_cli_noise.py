@@ -197,23 +197,25 @@ def test_simulate_seed_fixes_the_noise(capsys):
     assert first["config"]["noisy"] is True and first["config"]["seed"] == 3
     assert first["config"]["process_noise"] == 1e-3
     assert first["config"]["measurement_noise"] == 0.0  # simulate is noise-free by default
-    assert first["solver"]["name"] == "general_shark (fixed step)"
-    assert first["solver"]["num_steps"] == round(1.0 / first["config"]["noise_step"])
+    assert first["solver"]["name"] == "stochastic_exponential_rk2 (fixed step)"  # the default
+    assert first["config"]["noise_method"] == "exponential"
+    assert first["solver"]["num_steps"] == round(1.0 / first["config"]["noise_step"]) == 40
     assert first["error_l2"] == again["error_l2"]
     assert first["integrated_squared_error"] == again["integrated_squared_error"]
     assert first["error_l2"][0] == other["error_l2"][0]  # same initial error
     assert all(a != b for a, b in zip(first["error_l2"][1:], other["error_l2"][1:], strict=True))
 
 
-@pytest.mark.slow  # a program of its own (the exponential noisy step)
-def test_simulate_with_the_exponential_noise_step(capsys):
-    # --noise-method exponential runs Noise(method="exponential"): the JSON names the step
-    # and its count, and the Python API's run of the same key gives the same numbers.
-    args = ["--process-noise", "1e-3", "--seed", "3", "--noise-step", "0.025"]
-    run = simulate_json(capsys, *args, "--noise-method", "exponential")
-    assert run["config"]["noise_method"] == "exponential"
-    assert run["solver"]["name"] == "stochastic_exponential_rk2 (fixed step)"
-    assert run["solver"]["num_steps"] == 40  # T / noise step
+@pytest.mark.slow  # a program of its own (GeneralShARK, no longer the default)
+def test_simulate_with_the_shark_noise_step(capsys):
+    # --noise-method shark runs Noise(method="shark") at its own step when --noise-step is
+    # not given: the JSON names the step and its count, and the Python API's run of the
+    # same key gives the same numbers.
+    args = ["--process-noise", "1e-3", "--seed", "3"]
+    run = simulate_json(capsys, *args, "--noise-method", "shark")
+    assert run["config"]["noise_method"] == "shark" and run["config"]["noise_step"] == 0.005
+    assert run["solver"]["name"] == "general_shark (fixed step)"
+    assert run["solver"]["num_steps"] == 200  # T / noise step
     import jax
 
     import jaxsense as js
@@ -221,9 +223,9 @@ def test_simulate_with_the_exponential_noise_step(capsys):
     from jaxsense.cli.line import config as _config
     from jaxsense.studies import paper
 
-    parsed = build_parser().parse_args(["simulate", *SMALL, *args, "--noise-method", "exponential"])
+    parsed = build_parser().parse_args(["simulate", *SMALL, *args, "--noise-method", "shark"])
     scenario = paper.make_scenario([0.5], "fixed", _config(parsed), noisy=True)
-    assert scenario.noise.method == "exponential"
+    assert scenario.noise.method == "shark" and scenario.noise.time_step == 0.005
     python = js.simulate(scenario, jax.random.key(3))
     np.testing.assert_allclose(run["error_l2"], np.asarray(python.error_norms), rtol=1e-12)
 

@@ -43,6 +43,7 @@ from jaxsense import (
     simulate,
 )
 from jaxsense._brownian import GridBrownianPath
+from jaxsense._defaults import LIBRARY, StudyConfig
 
 Z = scipy.stats.norm.isf(0.5e-6)  # ~ 4.9: two-sided probability 1e-6 per bound
 
@@ -56,7 +57,7 @@ SAVES = 9  # every 0.25
 POSITIONS = (0.45, 0.55)
 DXI = 0.1
 SIGMA_MIN, SIGMA_MAX = 0.1, 1.0  # QuarticNoiseProfile defaults
-STEP = 0.005  # the default noise.time_step
+STEP = 0.005  # GeneralShARK's step (NOISE_STEPS["shark"]); this file tests that method
 WINDOW = 0.05  # a multiple of STEP and STEP / 2, below the Case 1 period
 SWITCH_PERIOD, SEARCH_POINTS, GAMMA = 0.5, 201, 1.0  # the paper study's defaults
 POLICIES = {
@@ -82,7 +83,7 @@ def make_scenario(policy: str, noise: Noise | None = None, positions=POSITIONS) 
 
 def noise(q: float, r: float, step: float = STEP) -> Noise:
     # intensities are array leaves: every (q, r) at one step shares one compilation
-    return Noise(q, r, time_step=step, sample_window=WINDOW)
+    return Noise(q, r, time_step=step, sample_window=WINDOW, method="shark")
 
 
 @functools.cache
@@ -428,7 +429,7 @@ def test_a_fixed_step_beyond_stability_is_reported():
         mesh=MESH,
         t_final=40.0,
         num_saves=9,
-        noise=Noise(1e-2, 1e-2, time_step=0.25, sample_window=0.25),
+        noise=Noise(1e-2, 1e-2, time_step=0.25, sample_window=0.25, method="shark"),
     )
     tr = simulate(scenario, jax.random.key(0), throw=False)
     assert int(tr.result) == Result.NONFINITE_STATE and not bool(tr.succeeded)
@@ -582,7 +583,7 @@ def test_strong_order(policy):
             policy=POLICIES[policy],
             t_final=1.0,
             num_saves=2,
-            noise=Noise(1.0, 1.0, time_step=dt, sample_window=dt),
+            noise=Noise(1.0, 1.0, time_step=dt, sample_window=dt, method="shark"),
         )
         tr = simulate(scenario, brownian=path)
         return jnp.concatenate([tr.states[-1], tr.estimates[-1], tr.sensor_positions[-1]])
@@ -628,6 +629,16 @@ NEED_NONNEGATIVE = "is invalid: need a finite scalar >= 0"
 def test_noise_validation(kwargs, message):
     with pytest.raises(ValueError, match=message):
         Noise(**kwargs)
+
+
+def test_the_step_not_given_is_the_methods():
+    # the exponential step (the default) runs at the noise-free dt, GeneralShARK at its own
+    assert Noise().method == "exponential"
+    assert Noise().time_step == LIBRARY["dt"] == 0.025
+    assert Noise(method="shark").time_step == 0.005
+    assert Noise(time_step=0.01, method="shark").time_step == 0.01
+    assert StudyConfig().noise_step == 0.025
+    assert StudyConfig(noise_method="shark").noise_step == 0.005
 
 
 def test_scenario_validation_with_noise():

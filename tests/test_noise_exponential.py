@@ -124,8 +124,10 @@ def test_the_process_increment_has_the_exact_covariance():
         jnp.asarray(f0), jnp.asarray(mass_inverse), ("state",), {"state": g}, STEP
     )
     n = f0.shape[0]
+    # the noise matrices act on the columns before the mass solve, M G
     phi1, levy = term.predictor[:, 2 * n : 3 * n], term.predictor[:, 3 * n :]
-    a, b, res = phi1 @ g, levy @ g, term.residuals["state"]
+    raw = observer.mass.matvec(g)
+    a, b, res = phi1 @ raw, levy @ raw, term.residuals["state"]
     total = STEP * jnp.outer(a, a) + STEP / 12 * jnp.outer(b, b) + STEP * res @ res.T
     q = convolution_covariance(jnp.asarray(f0), g[:, None], STEP)
     np.testing.assert_allclose(total, q, rtol=0, atol=1e-10 * float(jnp.abs(q).max()))
@@ -155,13 +157,21 @@ def test_jit_and_vmap_agree_with_the_eager_run():
                                        rtol=0, atol=1e-12 * scale)  # fmt: skip
 
 
-def test_same_key_same_run_and_the_default_method_is_shark():
+def test_same_key_same_run_and_the_default_method_is_exponential():
     s = scenario()
     a, b = simulate(s, jax.random.key(5)), simulate(s, jax.random.key(5))
     np.testing.assert_array_equal(a.estimates, b.estimates)
-    assert Noise().method == "shark"
+    assert Noise().method == "exponential" and Noise().time_step == 0.025
     with pytest.raises(ValueError, match=r"method='euler' is invalid: choose one of"):
         Noise(method="euler")
+
+
+def test_case1_intervals_a_few_ulps_long_take_their_whole_steps():
+    # In floats the interval [0.2, 0.1 + 0.2] is longer than 4 steps of 0.025, and diffrax's
+    # ConstantStepSize would take ceil(...) = 5 shorter steps, which the step refuses (the
+    # comparison's window-limited Case 1 failed so): the solve takes the stretch's 4.
+    run = simulate(scenario(SwitchingGuidance(0.1, 11)), jax.random.key(0), throw=False)
+    assert int(run.result) == 0 and int(run.num_steps) == round(0.5 / STEP)
 
 
 def test_a_mesh_beyond_the_dense_limit_is_refused():

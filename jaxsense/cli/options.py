@@ -117,6 +117,9 @@ def int_at_least(lowest: int):
 
 _KINDS = {"positive": positive_float, "finite": finite_float, "nonnegative": nonnegative_float}
 OPTION_META = {f.name: f.metadata for f in dataclasses.fields(StudyConfig)}
+# Fields whose default depends on another (None, filled in by `StudyConfig.__post_init__`,
+# e.g. `noise_step` from `noise_method`): their options default to None, "not given".
+DEPENDENT_DEFAULTS = tuple(f.name for f in dataclasses.fields(StudyConfig) if f.default is None)
 
 
 # The fields a preset sets: their options default to None, which `line.config` reads
@@ -140,6 +143,8 @@ def config_option(name: str, default=None, help: str | None = None) -> Option:
     if name in PRESET_FIELDS and default is None:
         kwargs["default"] = None
         kwargs["help"] += _preset_default(name)
+    elif name in DEPENDENT_DEFAULTS and default is None:
+        kwargs["default"] = None
     if kind == "choice":
         kwargs["choices"] = meta["choices"]
     elif kind == "integer":
