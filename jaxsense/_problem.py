@@ -376,6 +376,18 @@ class Noise(eqx.Module):
             )
 
 
+def check_noise_method(scenario) -> None:
+    """Refuse `noise.method="exponential"` beyond `FIXED_STEP_LIMIT` unknowns, when the
+    step is built (`simulate`): the averaged outputs' filters, which have their own step,
+    and a scenario built before its observer is swapped in are not refused for it."""
+    if scenario.noise.method == "exponential" and scenario.mesh.n_unknowns > FIXED_STEP_LIMIT:
+        raise ValueError(
+            f"noise.method='exponential' is invalid with n_elements="
+            f"{scenario.mesh.n_elements}: its step holds dense n x n matrices, allowed up "
+            f"to {FIXED_STEP_LIMIT} unknowns; above that use method='shark'"
+        )
+
+
 def _interval_count(scenario) -> int:
     # Case 1 intervals, or 0 for policies that do not switch (or cannot say: traced period).
     if not isinstance(scenario.policy, AbstractSwitchedGuidance):
@@ -790,17 +802,6 @@ def check_line_scenario(scenario: Scenario) -> None:
     if scenario.noise is not None:
         if not isinstance(scenario.noise, Noise):
             raise ValueError(f"noise={scenario.noise!r} is invalid: need a Noise or None")
-        # (the averaged outputs' filters have their own step, whatever the method)
-        if (
-            scenario.noise.method == "exponential"
-            and isinstance(scenario.observer, DistributedOutputs)
-            and scenario.mesh.n_unknowns > FIXED_STEP_LIMIT
-        ):
-            raise ValueError(
-                f"noise.method='exponential' is invalid with n_elements="
-                f"{scenario.mesh.n_elements}: its step holds dense n x n matrices, allowed up "
-                f"to {FIXED_STEP_LIMIT} unknowns; above that use method='shark'"
-            )
         step = scenario.noise.time_step
         if not _is_multiple(scenario.t_final, step):
             raise ValueError(

@@ -43,7 +43,7 @@ from ._guidance import (
 )
 from ._observer import Observer, error_norm
 from ._observers import AveragedOutputs
-from ._problem import Scenario, SolverSettings
+from ._problem import Scenario, SolverSettings, check_noise_method
 from ._program import Program
 from ._receding import planned_scenario
 from ._shark import UnrolledShARK
@@ -438,6 +438,7 @@ def _integrate(scenario, key, brownian, throw, intervals, steps=0) -> Trajectory
             raise ValueError("key or brownian was given but scenario.noise is None")
         max_steps = scenario.solver.max_steps
     else:
+        check_noise_method(scenario)
         exponential = scenario.noise.method == "exponential"
         # The exponential step's exact process noise reads n auxiliary channels.
         channels = 1 + scenario.sensors.count + (mesh.n_unknowns if exponential else 0)

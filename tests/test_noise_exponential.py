@@ -177,13 +177,14 @@ def test_case1_intervals_a_few_ulps_long_take_their_whole_steps():
 def test_a_mesh_beyond_the_dense_limit_is_refused():
     from jaxsense._problem import FIXED_STEP_LIMIT
 
+    big = Scenario(
+        Sensors(jnp.asarray([0.5])),
+        mesh=Mesh(FIXED_STEP_LIMIT + 2),  # n_unknowns = n_elements - 1
+        solver=SolverSettings("tsit5"),  # (the noise-free default refuses it too)
+        noise=Noise(time_step=STEP, method="exponential"),
+    )  # built: a filter swapped in later would not run the step
     with pytest.raises(ValueError, match=r"noise.method='exponential' is invalid with n_elem"):
-        Scenario(
-            Sensors(jnp.asarray([0.5])),
-            mesh=Mesh(FIXED_STEP_LIMIT + 2),  # n_unknowns = n_elements - 1
-            solver=SolverSettings("tsit5"),  # (the noise-free default refuses it too)
-            noise=Noise(time_step=STEP, method="exponential"),
-        )
+        simulate(big, jax.random.key(0))  # refused when the step is built, before any solve
 
 
 def test_a_ready_path_needs_the_auxiliary_channels():
