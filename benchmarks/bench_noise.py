@@ -36,7 +36,8 @@ in interleaved rounds (min, first quartile and median over the rounds), and with
 exponential step, in standard errors of their difference, with the fixed sensors' Lyapunov
 `∫ tr(M P) dt` beside them. Without `--shift` the file's earlier `paper_shift` is kept (the
 study itself now runs the exponential step: docs/reproduction.md tables its old and new
-numbers, 256 runs each).
+numbers, 256 runs each). `fixed_sensor_check`: the default step's fixed-sensor mean over 2048
+runs (seed 7) against the Lyapunov `∫ tr(M P) dt`, in standard errors.
 
 Targets (issue 30): `exponential / noise_free <= 1.5`, and per member of the batch of 256
 `<= 0.3` of a single `exponential` run.
@@ -403,6 +404,22 @@ def paper_shift(config, runs: int) -> dict:
     return out
 
 
+def fixed_sensor_check(config, runs: int = 2048, seed: int = 7) -> dict:
+    """The default (exponential) step's fixed-sensor mean `∫ ||e||^2 dt` over `runs` runs
+    against the exact expectation `∫ tr(M P) dt` (Lyapunov), in standard errors."""
+    out = {}
+    for layout, positions in paper.SENSOR_LAYOUTS.items():
+        sc = paper.make_scenario(positions, "fixed", config, noisy=True)
+        expected = js.expected_error(eqx.tree_at(lambda s: s.solver, sc, js.SolverSettings()))
+        lyapunov = float(expected.integrated_expected_error)
+        cost = np.asarray(js.run_ensemble(sc, runs=runs, seed=seed).integrated_squared_error)
+        mean, se = float(cost.mean()), float(cost.std(ddof=1) / np.sqrt(runs))
+        out[layout] = {"method": sc.noise.method, "step": sc.noise.time_step, "runs": runs,
+                       "seed": seed, "mean": mean, "se": se, "lyapunov": lyapunov,
+                       "z": (mean - lyapunov) / se}  # fmt: skip
+    return out
+
+
 def exponential_main() -> None:
     config = paper.StudyConfig()
     scenario = paper.make_scenario((0.475, 0.525), "case2", config, noisy=True)
@@ -455,6 +472,7 @@ def exponential_main() -> None:
         },
         "load_average_before_shift": os.getloadavg(),
         "paper_shift": shift,
+        "fixed_sensor_check": fixed_sensor_check(config),
     }
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps(report, indent=1) + "\n")

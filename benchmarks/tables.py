@@ -402,7 +402,8 @@ def compare_wall_time() -> str:
             )  # fmt: skip
     return "\n".join(
         [
-            "Every full `jaxsense compare` in the file, each alone on the machine. Compare "
+            "Every full `jaxsense compare` in the file, each alone on the machine but the "
+            "section `exponential_default` (at a load of about 15: see its note). Compare "
             "runs only within one section: each section is one A/B on one host, its baseline "
             "named in the run's key, and the hosts' speed differed between sections.",
             "",
@@ -589,8 +590,26 @@ def noise_exponential() -> str:
             ),  # fmt: skip
             "",
             "Fixed sensors against the Lyapunov `∫ tr(M P) dt`: " + "; ".join(lyapunov) + ".",
+            *_fixed_sensor_check(d.get("fixed_sensor_check")),
         ]
     )
+
+
+def _fixed_sensor_check(check: dict | None) -> list[str]:
+    if not check:
+        return []
+    parts = [
+        f"{layout}: {r['mean']:.5f} ± {r['se']:.5f} against {r['lyapunov']:.5f}, "
+        f"z = {_num(r['z'], 2)}"
+        for layout, r in check.items()
+    ]
+    first = next(iter(check.values()))
+    return [
+        "",
+        f"The default step ({first['method']}, {first['step']}) with fixed sensors over "
+        f"{first['runs']} runs (seed {first['seed']}) against the Lyapunov `∫ tr(M P) dt`: "
+        + "; ".join(parts) + ".",
+    ]
 
 
 TABLES = {
