@@ -166,6 +166,7 @@ def test_same_key_same_run_and_the_default_method_is_exponential():
         Noise(method="euler")
 
 
+@pytest.mark.slow  # a switched program of its own
 def test_case1_intervals_a_few_ulps_long_take_their_whole_steps():
     # In floats the interval [0.2, 0.1 + 0.2] is longer than 4 steps of 0.025, and diffrax's
     # ConstantStepSize would take ceil(...) = 5 shorter steps, which the step refuses (the
