@@ -403,7 +403,8 @@ def compare_wall_time() -> str:
     return "\n".join(
         [
             "Every full `jaxsense compare` in the file, each alone on the machine but the "
-            "section `exponential_default` (at a load of about 15: see its note). Compare "
+            "section `exponential_default`'s run `loaded_23_59` (at a load of about 15: see "
+            "its note). Compare "
             "runs only within one section: each section is one A/B on one host, its baseline "
             "named in the run's key, and the hosts' speed differed between sections.",
             "",
@@ -571,8 +572,9 @@ def noise_exponential() -> str:
             "",
             _table(["run", "min ms", "q25 ms", "median ms", "repeats", "min / noise_free"], rows),
             "",
-            f"The paper's noisy `∫ ||e||^2 dt` as committed with GeneralShARK (256 runs at "
-            f"0.005, the default then) against {shift['runs']} runs of the exponential step at 0.025 "
+            "The paper's noisy `∫ ||e||^2 dt` as committed with GeneralShARK (256 runs at "
+            f"0.005, the default then) against {shift['runs']} runs of the exponential step "
+            "at 0.025 "
             "(seed 1); shifts in standard errors of the difference:",
             "",
             _table(
@@ -608,7 +610,8 @@ def _fixed_sensor_check(check: dict | None) -> list[str]:
         "",
         f"The default step ({first['method']}, {first['step']}) with fixed sensors over "
         f"{first['runs']} runs (seed {first['seed']}) against the Lyapunov `∫ tr(M P) dt`: "
-        + "; ".join(parts) + ".",
+        + "; ".join(parts)
+        + ".",
     ]
 
 

@@ -22,9 +22,8 @@ from jaxtyping import Array, ArrayLike, Bool, Float
 
 from . import _integrators as integrators
 from ._checks import check_memory, check_scalar, float_leaf, is_concrete, require_float64
-from ._defaults import LIBRARY
+from ._defaults import LIBRARY, NOISE_STEPS
 from ._defaults import NOISE_METHODS as _NOISE_METHOD_NAMES
-from ._defaults import NOISE_STEPS
 from ._defaults import SOLVERS as _SOLVER_NAMES
 from ._fem import Mesh
 from ._guidance import (

@@ -241,8 +241,8 @@ def simulate(
     taken from the output error at the end of the interval.
 
     Instead of `key`, a ready `brownian` path with `1 + m` channels (`1 + m + n` for the
-    exponential step) on the grid of `noise.time_step` may be given (e.g. one path coarsened to several steps, for a
-    convergence study).
+    exponential step) on the grid of `noise.time_step` may be given (e.g. one path
+    coarsened to several steps, for a convergence study).
 
     With `throw=True` a solver failure (e.g. `max_steps` reached) raises; with
     `throw=False` it is reported in `Trajectory.result` (useful inside `vmap`).
