@@ -527,7 +527,9 @@ def compare_wall_time() -> str:
             )  # fmt: skip
     return "\n".join(
         [
-            "Every full `jaxsense compare` in the file, each alone on the machine. Compare "
+            "Every full `jaxsense compare` in the file, each alone on the machine but the "
+            "section `exponential_default`'s run `loaded_23_59` (at a load of about 15: see "
+            "its note). Compare "
             "runs only within one section: each section is one A/B on one host, its baseline "
             "named in the run's key, and the hosts' speed differed between sections.",
             "",
@@ -718,8 +720,9 @@ def noise_exponential() -> str:
             "",
             _table(["run", "min ms", "q25 ms", "median ms", "repeats", "min / noise_free"], rows),
             "",
-            f"The paper's noisy `∫ ||e||^2 dt` (docs/figures/summary.json, 256 runs of the "
-            f"default step) against {shift['runs']} runs of the exponential step at 0.025 "
+            "The paper's noisy `∫ ||e||^2 dt` as committed with GeneralShARK (256 runs at "
+            f"0.005, the default then) against {shift['runs']} runs of the exponential step "
+            "at 0.025 "
             "(seed 1); shifts in standard errors of the difference:",
             "",
             _table(
@@ -737,6 +740,7 @@ def noise_exponential() -> str:
             ),  # fmt: skip
             "",
             "Fixed sensors against the Lyapunov `∫ tr(M P) dt`: " + "; ".join(lyapunov) + ".",
+            *_fixed_sensor_check(d.get("fixed_sensor_check")),
         ]
     )
 
@@ -787,6 +791,24 @@ def devices() -> str:
             _table(["GPU row", "setting", "status"], gpu),
         ]
     )
+
+
+def _fixed_sensor_check(check: dict | None) -> list[str]:
+    if not check:
+        return []
+    parts = [
+        f"{layout}: {r['mean']:.5f} ± {r['se']:.5f} against {r['lyapunov']:.5f}, "
+        f"z = {_num(r['z'], 2)}"
+        for layout, r in check.items()
+    ]
+    first = next(iter(check.values()))
+    return [
+        "",
+        f"The default step ({first['method']}, {first['step']}) with fixed sensors over "
+        f"{first['runs']} runs (seed {first['seed']}) against the Lyapunov `∫ tr(M P) dt`: "
+        + "; ".join(parts)
+        + ".",
+    ]
 
 
 TABLES = {
