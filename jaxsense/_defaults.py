@@ -20,6 +20,11 @@ NOISE_METHODS = ("shark", "exponential")  # `Noise.method`: the SDE step of a no
 # GeneralShARK is explicit and needs 0.005 at n = 80 (eigenvalues down to about -400); the
 # exponential step is exact in the stiff part and runs at the noise-free `dt`.
 NOISE_STEPS = {"shark": 0.005, "exponential": 0.025}
+# The averaged outputs' filters have a step of their own (`ExponentialEulerMaruyama`, weak
+# order one: it damps each step's noise by exp(h L), a relative bias of about -lambda h in a
+# mode of rate lambda), kept at its value before the line's default step changed; a
+# `Noise.time_step` that is given is theirs too.
+FILTER_NOISE_STEP = 0.005
 
 # The library's defaults, read by the pytrees (`Process`, `Mesh`, `Sensors`, `Noise`,
 # `SolverSettings`, `Scenario`, `LyapunovGuidance`) and by `StudyConfig`. The paper's
@@ -242,6 +247,9 @@ class StudyConfig:
         + ", ".join(f"{name} {step}" for name, step in NOISE_STEPS.items()) + ")",
         kind="positive",
     )  # fmt: skip
+    # The averaged outputs' filters' step (`Noise.filter_time_step`); None: --noise-step
+    # where that is given, else FILTER_NOISE_STEP (filled in by __post_init__).
+    filter_noise_step: float | None = None
     noise_method: str = _param(
         LIBRARY["noise_method"], "the SDE step: exponential (exact in the stiff part, the "
         "process noise sampled exactly; stable at the noise-free step) or shark "
@@ -270,6 +278,10 @@ class StudyConfig:
     )  # fmt: skip
 
     def __post_init__(self):
+        if self.filter_noise_step is None:
+            given = self.noise_step is not None
+            step = self.noise_step if given else FILTER_NOISE_STEP
+            object.__setattr__(self, "filter_noise_step", step)
         if self.noise_step is None and self.noise_method in NOISE_STEPS:
             object.__setattr__(self, "noise_step", NOISE_STEPS[self.noise_method])
 

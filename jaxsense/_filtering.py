@@ -328,8 +328,14 @@ def planned_for_filter(scenario: Scenario, gain: Gain, prior) -> Scenario:
 
 
 def _run_steps(scenario: Scenario, key) -> int:
-    # A noise-free run steps on the covariance's grid; a noisy one at the noise's step.
-    return filter_steps(scenario) if key is None else scenario.steps
+    # A noise-free run steps on the covariance's grid; a noisy one at the filters' step.
+    return filter_steps(scenario) if key is None else noisy_filter_steps(scenario)
+
+
+def noisy_filter_steps(scenario: Scenario) -> int:
+    # A noisy filter run's steps: `noise.filter_time_step`, whatever the scenario's observer
+    # (the filter functions take the gain as an argument).
+    return round(scenario.t_final / scenario.noise.filter_time_step)
 
 
 def filter_steps(scenario: Scenario) -> int:
@@ -603,7 +609,8 @@ def simulate_filter(
 
     Without `key` the run is noise-free (`DiagonalExponentialRK`, the scenario's `dt`); with
     a key, the process and output noise of `scenario.noise` drive it
-    (`ExponentialEulerMaruyama` with `noise.time_step`, a `VirtualBrownianTree` from `key`).
+    (`ExponentialEulerMaruyama` with `noise.filter_time_step`, a `VirtualBrownianTree` from
+    `key`).
     `initial_error` replaces the known initial error `ebar_0` (e.g. a draw from the prior,
     for Monte Carlo checks of `filter_error`). Policies may read the error (Case 2).
 

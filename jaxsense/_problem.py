@@ -23,7 +23,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float
 
 from . import _integrators as integrators
 from ._checks import check_memory, check_scalar, float_leaf, is_concrete, require_float64
-from ._defaults import LIBRARY, NOISE_STEPS
+from ._defaults import FILTER_NOISE_STEP, LIBRARY, NOISE_STEPS
 from ._defaults import NOISE_METHODS as _NOISE_METHOD_NAMES
 from ._defaults import SOLVERS as _SOLVER_NAMES
 from ._fem import Mesh
@@ -487,6 +487,9 @@ class Noise(eqx.Module):
             noise's law, weak order one in the measurement noise; stable at the
             noise-free step) or `"shark"` (GeneralShARK, strong order 1.5 for additive
             noise, explicit: it needs the smaller step).
+        filter_time_step: the step of the averaged outputs' filters
+            (`ExponentialEulerMaruyama`, weak order one), `> 0`; not given (None):
+            `time_step` where that is given, else `_defaults.FILTER_NOISE_STEP` = 0.005.
 
     Returns:
         (Noise): a pytree: the intensities are float leaves, the steps are static.
@@ -507,6 +510,8 @@ class Noise(eqx.Module):
         20
         >>> js.Noise(method="shark").time_step
         0.005
+        >>> js.Noise().filter_time_step, js.Noise(time_step=0.01).filter_time_step
+        (0.005, 0.01)
         >>> js.Noise(sample_window=0.06)
         Traceback (most recent call last):
         ...
@@ -523,8 +528,12 @@ class Noise(eqx.Module):
     time_step: float | None = eqx.field(static=True, default=None)
     sample_window: float = eqx.field(static=True, default=LIBRARY["sample_window"])
     method: str = eqx.field(static=True, default=LIBRARY["noise_method"])
+    filter_time_step: float | None = eqx.field(static=True, default=None)
 
     def __post_init__(self):
+        if self.filter_time_step is None:
+            given = self.time_step is not None
+            self.filter_time_step = self.time_step if given else FILTER_NOISE_STEP
         if self.time_step is None and self.method in NOISE_STEPS:
             self.time_step = NOISE_STEPS[self.method]
 
@@ -537,7 +546,7 @@ class Noise(eqx.Module):
             raise ValueError(
                 f"process_shape={self.process_shape!r} is invalid: need a function b1(xi)"
             )
-        for name in ("time_step", "sample_window"):
+        for name in ("time_step", "sample_window", "filter_time_step"):
             v = getattr(self, name)
             if not isinstance(v, int | float | np.floating) or not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name}={v!r} is invalid: need a finite value > 0")
@@ -925,9 +934,17 @@ class Scenario(eqx.Module):
         return 8 * self.num_saves * (3 * n + m + 1)
 
     @property
+    def noise_time_step(self) -> float:
+        """The fixed step of a noisy run: `noise.time_step`, or `noise.filter_time_step`
+        where the observer is an `AveragedOutputs` filter."""
+        if isinstance(self.observer, AveragedOutputs) and isinstance(self.noise, Noise):
+            return self.noise.filter_time_step
+        return self.noise.time_step
+
+    @property
     def steps(self) -> int:
         """Number of fixed steps of a noisy run."""
-        return round(self.t_final / self.noise.time_step)
+        return round(self.t_final / self.noise_time_step)
 
     def save_times(self) -> Float[Array, " num_saves"]:
         return jnp.linspace(0.0, self.t_final, self.num_saves)
@@ -985,11 +1002,12 @@ def check_line_scenario(scenario: Scenario) -> None:
     if scenario.noise is not None:
         if not isinstance(scenario.noise, Noise):
             raise ValueError(f"noise={scenario.noise!r} is invalid: need a Noise or None")
-        step = scenario.noise.time_step
+        step = scenario.noise_time_step
         if not _is_multiple(scenario.t_final, step):
+            name = "time_step" if step == scenario.noise.time_step else "filter_time_step"
             raise ValueError(
                 f"t_final={scenario.t_final!r} is invalid with noise: need a whole multiple "
-                f"of noise.time_step={step!r}"
+                f"of noise.{name}={step!r}"
             )
         switched = isinstance(scenario.policy, AbstractSwitchedGuidance)
         period = scenario.policy.switch_period if switched else None

@@ -28,6 +28,7 @@ from ._filtering import (
     check_filter,
     filter_steps,
     integrate_filter,
+    noisy_filter_steps,
     older_gain_arguments,
 )
 from ._guidance import SwitchingGuidance
@@ -595,7 +596,7 @@ def _run_filters(batch, keys, mode, chunk, gain, prior) -> FilterRun:
     if keys is None:
         steps = _static_steps(batch, filter_steps)
     else:
-        steps = round(batch.t_final / batch.noise.time_step)
+        steps = noisy_filter_steps(batch)
     varying, shared = split_shared(batch)
     prior = None if prior is None else jnp.asarray(prior, batch.sensors.positions.dtype)
     return _run_filter_batch(varying, shared, keys, mode, chunk, steps, gain, prior)

@@ -46,6 +46,7 @@ from .._filtering import (
     check_filter,
     filter_error,
     integrate_filter,
+    noisy_filter_steps,
     plan_filter,
     prior_factor,
     squared_exponential_prior,
@@ -303,7 +304,7 @@ def _monte_carlo(scenario, gain, prior, draws, chunk_size) -> np.ndarray:
     """`∫ ||e||^2 dt` of each draw (NaN where the solver failed)."""
     check_filter(scenario, gain, prior)
     errors, keys = draws
-    steps = round(scenario.t_final / scenario.noise.time_step)
+    steps = noisy_filter_steps(scenario)
     chunks = [slice(i, i + chunk_size) for i in range(0, len(keys), chunk_size)]
     return np.concatenate(
         [np.asarray(_batch(scenario, gain, prior, keys[c], errors[c], steps)) for c in chunks]
