@@ -72,6 +72,11 @@ FORCED_SCRIPT = TINY + textwrap.dedent(
     design = js.Scenario(js.Sensors([0.3]), mesh=js.Mesh(8), t_final=0.5, num_saves=3)
     designs = {k: js.optimal_placement(design, iterations=3, tolerance=0, devices=k)
               for k in (1, 2)}
+    # the filter comparison's out-of-sample draws: chunk j on device j mod D
+    from jaxsense.studies import filter_comparison as fc
+    prior = js.squared_exponential_prior(TINY.mesh, 0.01, 0.2)
+    draws = fc._draws(TINY, prior, 6, 0)
+    filtered = {k: fc._monte_carlo(TINY, js.KALMAN, prior, draws, 2, devices=k) for k in (1, 2)}
     print("RESULT " + json.dumps({
         "devices": jax.device_count(),
         "default": [d.id for d in default],
@@ -85,6 +90,8 @@ FORCED_SCRIPT = TINY + textwrap.dedent(
         "design": all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(designs[1]),
                                                             jax.tree.leaves(designs[2]))),
         "starts_moved": bool((designs[1].final_positions != designs[1].starts).all()),
+        "filtered": bool(np.array_equal(filtered[1], filtered[2])),
+        "filtered_distinct": len(np.unique(filtered[1])),
     }))
     """
 )
@@ -92,7 +99,8 @@ FORCED_SCRIPT = TINY + textwrap.dedent(
 
 @pytest.mark.slow
 def test_ensemble_is_the_same_on_1_2_and_4_devices(tmp_path):
-    """Also a design's multi-start on one and on two devices."""
+    """Also a design's multi-start and the filter comparison's draws on one and on two
+    devices."""
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
     env["JAX_PLATFORMS"] = "cpu"
     done = subprocess.run(
@@ -110,6 +118,7 @@ def test_ensemble_is_the_same_on_1_2_and_4_devices(tmp_path):
     assert out["files"] == 4 and out["kept"]
     assert out["rerun"] == 1 and out["resumed"]  # only the lost chunk ran again
     assert out["design"] and out["starts_moved"]  # the same descents, bit for bit
+    assert out["filtered"] and out["filtered_distinct"] == 6  # the filter comparison's draws
 
 
 # jax.distributed first: before anything (a scenario's arrays) starts JAX's backend

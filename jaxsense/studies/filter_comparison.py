@@ -41,6 +41,7 @@ import numpy as np
 
 from .._checks import check_memory, check_speeds
 from .._defaults import DesignSettings, StudyConfig
+from .._ensemble import check_devices, local_devices, on_device
 from .._filtering import (
     Gain,
     check_filter,
@@ -300,15 +301,22 @@ def _batch(scenario, gain, prior, keys, errors, steps: int):
     return jnp.where(runs.result == 0, runs.integrated_squared_error, jnp.nan)
 
 
-def _monte_carlo(scenario, gain, prior, draws, chunk_size) -> np.ndarray:
-    """`∫ ||e||^2 dt` of each draw (NaN where the solver failed)."""
+def _monte_carlo(scenario, gain, prior, draws, chunk_size, devices=None) -> np.ndarray:
+    """`∫ ||e||^2 dt` of each draw (NaN where the solver failed). Chunk `j` runs on this
+    process's device `j mod D` of `check_devices(devices)` (`None`: every accelerator; on
+    the CPU the default device) as the one-device program, as `run_ensemble`'s chunks do,
+    so the numbers are the same on any number of devices; the chunks are dispatched
+    before any is read, so they run on their devices at once."""
     check_filter(scenario, gain, prior)
     errors, keys = draws
     steps = noisy_filter_steps(scenario)
+    here = local_devices(check_devices(devices)) or jax.local_devices()[:1]
     chunks = [slice(i, i + chunk_size) for i in range(0, len(keys), chunk_size)]
-    return np.concatenate(
-        [np.asarray(_batch(scenario, gain, prior, keys[c], errors[c], steps)) for c in chunks]
-    )
+    pending = [
+        _batch(scenario, gain, prior, on_device(keys[c], d), on_device(errors[c], d), steps)
+        for c, d in zip(chunks, itertools.cycle(here))
+    ]
+    return np.concatenate([np.asarray(p) for p in pending])
 
 
 def run_filter_comparison(
