@@ -811,7 +811,88 @@ def _fixed_sensor_check(check: dict | None) -> list[str]:
     ]
 
 
+# What limits each of issue 30's targets that a run missed: the analysis behind the number,
+# from the benchmark that measured it (its JSON and the section of this README named).
+TARGET_LIMITS = {
+    "first_cold": "the trace of diffrax's loop and the imports (jax and diffrax about 1.5 s) "
+    "before XLA compiles",
+    "first_warm": "what the cache cannot save: the trace and the lowering that its key is "
+    "computed from, and the imports",
+    "cli_warm": "the Python warm-cache run plus the command line's imports and its outputs",
+    "noisy_single": "the per-step measurement-noise inputs of the exponential step "
+    "(noise_exponential.json; the stiff part and the nominal process cost nothing extra)",
+    "covariance": "the sensor term is not low rank (about 17 modes per sensor for the "
+    "distributed output), so each stage keeps two dense products; at n = 80 the quasi-static "
+    "tail drops only 25 of 79 modes (at n = 160: 3.0x)",
+    "placement_warm": "two starts of projected L-BFGS on a loaded machine (7-8 load); one "
+    "start took about 0.6 of it",
+    "batch": "T = 0.5, where the baseline's start-up is much of its time; per member the "
+    "eleven dense n x n phi-matrix products of a step (batch.json's limited_by)",
+    "single": "the 400 steps' own work (batch.json's limited_by); SolverSettings('eigen') "
+    "takes 0.65-1.06 of its time (engines.json)",
+    "gradient": "the checkpointed adjoint replays each step before its VJP: at least three "
+    "forward runs (batch.json's limited_by)",
+    "compare": "the six path designs' covariance solves and the noisy ensembles of the "
+    "paper's laws (compare_wall_time.json's progress bars)",
+}
+
+
+def targets() -> str:
+    first = _load("first_result.json")["medians"]
+    noise = _load("noise_exponential.json")
+    cov = _load("covariance.json")["moving"]["meshes"]["80"]
+    designs = _load("design_convergence.json")["meshes"]
+    batch = _load("batch.json")["targets"]
+    quiet = _load("compare_wall_time.json")["exponential_default"]["quiet_00_44"]
+    ratio = noise["ratios_of_min"]
+    beats = all(
+        designs[n][m]["new"]["objective_vs_random_200"] < 0 for n in designs for m in designs[n]
+    )
+    cases = [
+        ("first `js.simulate`, no cache", "<= 4 s", first["python, no cache"], 4, "first_cold"),
+        ("first `js.simulate`, warm cache", "<= 1.5 s", first["python, warm cache"], 1.5,
+         "first_warm"),
+        ("`jaxsense simulate`, warm cache", "<= 2.5 s", first["cli, warm cache"], 2.5,
+         "cli_warm"),
+        ("noisy run / noise-free run", "<= 1.5", ratio["exponential/noise_free"], 1.5,
+         "noisy_single"),
+        ("noisy batch of 256, per member / single noisy run", "<= 0.3",
+         ratio["exponential_batch256_per_member/exponential"], 0.3, None),
+        ("moving-sensor `expected_error` / `simulate`, n = 80", "<= 3",
+         cov["moving_over_simulate"], 3, "covariance"),
+        ("... its relative error on the integral", "<= 1e-6", cov["moving_relative_difference"],
+         1e-6, None),
+        ("warm m = 2 placement, n = 80, s", "<= 5", designs["80"]["2"]["new"]["time_s"], 5,
+         "placement_warm"),
+        ("batch of 1024 per member vs SciPy (T = 0.5)", ">= 150",
+         batch["batch1024_speedup_vs_baseline [vmap_positions_leaf]"]["measured"], -150,
+         "batch"),
+        ("single run vs SciPy (T = 10)", ">= 20",
+         batch["single_run_speedup_vs_baseline_T10"]["measured"], -20, "single"),
+        ("gradient / forward", "<= 3", batch["gradient_over_forward"]["measured"], 3,
+         "gradient"),
+        ("`jaxsense compare`, s", "<= 120", quiet["process_wall_s (/usr/bin/time)"], 120,
+         "compare"),
+    ]  # fmt: skip
+    rows = []
+    for what, wanted, measured, bound, limit in cases:
+        met = measured <= bound if bound > 0 else measured >= -bound
+        rows.append([what, wanted, _num(measured), _num(bool(met)),
+                     "" if met else TARGET_LIMITS[limit]])  # fmt: skip
+    rows.append(["default placement beats the best of 200 random ones, m = 1-4, n = 24 and 80",
+                 "every case", _num(beats), _num(beats), ""])  # fmt: skip
+    return "\n".join(
+        [
+            "Issue 30's targets, each from the table of its benchmark below (its run, machine "
+            "and load there):",
+            "",
+            _table(["target", "wanted", "measured", "met", "limited by"], rows),
+        ]
+    )
+
+
 TABLES = {
+    "targets": targets,
     "work_precision": work_precision,
     "engines": engines,
     "scipy_baseline": scipy_baseline,
