@@ -247,8 +247,9 @@ class StudyConfig:
         + ", ".join(f"{name} {step}" for name, step in NOISE_STEPS.items()) + ")",
         kind="positive",
     )  # fmt: skip
-    # The averaged outputs' filters' step (`Noise.filter_time_step`); None: --noise-step
-    # where that is given, else FILTER_NOISE_STEP (filled in by __post_init__).
+    # The averaged outputs' filters' step (`Noise.filter_time_step`); None: `noise_step`
+    # where it is not the method's own step, else FILTER_NOISE_STEP (`filter_step()`).
+    # Not filled in here: `dataclasses.replace(config, noise_step=...)` must reach it.
     filter_noise_step: float | None = None
     noise_method: str = _param(
         LIBRARY["noise_method"], "the SDE step: exponential (exact in the stiff part, the "
@@ -278,12 +279,18 @@ class StudyConfig:
     )  # fmt: skip
 
     def __post_init__(self):
-        if self.filter_noise_step is None:
-            given = self.noise_step is not None
-            step = self.noise_step if given else FILTER_NOISE_STEP
-            object.__setattr__(self, "filter_noise_step", step)
         if self.noise_step is None and self.noise_method in NOISE_STEPS:
             object.__setattr__(self, "noise_step", NOISE_STEPS[self.noise_method])
+
+    def filter_step(self) -> float:
+        """The averaged outputs' filters' noisy step: `filter_noise_step` if set, else
+        `noise_step` where it is not the method's own (`NOISE_STEPS`: given), else
+        `FILTER_NOISE_STEP`."""
+        if self.filter_noise_step is not None:
+            return self.filter_noise_step
+        if self.noise_step != NOISE_STEPS.get(self.noise_method):
+            return self.noise_step
+        return FILTER_NOISE_STEP
 
     @classmethod
     def preset(cls, name: str, **changes) -> StudyConfig:

@@ -85,7 +85,9 @@ class Objective(eqx.Module):
             return error.integrated_expected_error
         if self.name == "expected":
             return expected_error(scenario).integrated_expected_error
-        noise_free = eqx.tree_at(lambda x: x.noise, scenario, None)
+        noise_free = scenario
+        if scenario.noise is not None:
+            noise_free = eqx.tree_at(lambda x: x.noise, scenario, None)
         return simulate(noise_free).integrated_squared_error
 
 

@@ -315,7 +315,9 @@ def design_programs(
     positions = list(positions)
     designed = design_model(make_scenario(positions, "fixed", config, noisy=noisy))
     law = paper_laws(config, min(tuning, key=tuning.get))["case2-reversed-tuned"]
-    model = eqx.tree_at(lambda s: s.noise, designed.with_elements(config.model_elements), None)
+    model = designed.with_elements(config.model_elements)
+    if model.noise is not None:  # the Case 2 path's start is noise-free
+        model = eqx.tree_at(lambda s: s.noise, model, None)
     objective = {"objective": "expected" if noisy else "realised"}
     reduced = {**objective, "model_elements": config.model_elements}
     path = {**reduced, "max_speed": config.max_speed, "knots": settings.path_knots}

@@ -75,7 +75,7 @@ def make_noise(config: StudyConfig = StudyConfig()) -> Noise:
         time_step=config.noise_step,
         sample_window=config.sample_window,
         method=config.noise_method,
-        filter_time_step=config.filter_noise_step,
+        filter_time_step=config.filter_step(),
     )
 
 
