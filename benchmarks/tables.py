@@ -811,6 +811,18 @@ def _fixed_sensor_check(check: dict | None) -> list[str]:
     ]
 
 
+def reproduce_wall_time() -> str:
+    d = _load("reproduce_wall_time.json")
+    return "\n".join(
+        [
+            f"{d['what']}: {_num(d['wall_s'])} s wall, {_num(d['cpu_user_s'])} s user CPU "
+            f"(target <= {_num(d['target_s'])} s), commit {d['commit']}, {d['date']}, on "
+            f"`{d['machine']['platform']}`, {d['machine']['cpus']} CPUs, 1-minute load "
+            f"{_num(d['load_average_before'])} before the run.",
+        ]
+    )
+
+
 # What limits each of issue 30's targets that a run missed: the analysis behind the number,
 # from the benchmark that measured it (its JSON and the section of this README named).
 TARGET_LIMITS = {
@@ -819,6 +831,8 @@ TARGET_LIMITS = {
     "first_warm": "what the cache cannot save: the trace and the lowering that its key is "
     "computed from, and the imports",
     "cli_warm": "the Python warm-cache run plus the command line's imports and its outputs",
+    "reproduce": "one compilation of each of the study's programs (the trace and XLA; "
+    "reproduce_wall_time.json's CPU time)",
     "noisy_single": "the per-step measurement-noise inputs of the exponential step "
     "(noise_exponential.json; the stiff part and the nominal process cost nothing extra)",
     "covariance": "the sensor term is not low rank (about 17 modes per sensor for the "
@@ -844,6 +858,7 @@ def targets() -> str:
     designs = _load("design_convergence.json")["meshes"]
     batch = _load("batch.json")["targets"]
     quiet = _load("compare_wall_time.json")["exponential_default"]["quiet_00_44"]
+    reproduce = _load("reproduce_wall_time.json")
     ratio = noise["ratios_of_min"]
     beats = all(
         designs[n][m]["new"]["objective_vs_random_200"] < 0 for n in designs for m in designs[n]
@@ -854,6 +869,7 @@ def targets() -> str:
          "first_warm"),
         ("`jaxsense simulate`, warm cache", "<= 2.5 s", first["cli, warm cache"], 2.5,
          "cli_warm"),
+        ("`jaxsense reproduce`, no cache, s", "<= 60", reproduce["wall_s"], 60, "reproduce"),
         ("noisy run / noise-free run", "<= 1.5", ratio["exponential/noise_free"], 1.5,
          "noisy_single"),
         ("noisy batch of 256, per member / single noisy run", "<= 0.3",
@@ -893,6 +909,7 @@ def targets() -> str:
 
 TABLES = {
     "targets": targets,
+    "reproduce_wall_time": reproduce_wall_time,
     "work_precision": work_precision,
     "engines": engines,
     "scipy_baseline": scipy_baseline,
