@@ -133,6 +133,19 @@ _SWEEP_INTENSITIES = [
     for name in ("process_noise", "measurement_noise")
 ]
 
+# `jaxsense estimate` and `jaxsense identify`: the data file and the model it is read with.
+DATA_FILE = o.Option(
+    "--data",
+    {"type": Path, "default": None, "metavar": "FILE",
+     "help": "the recorded data (.csv or .npz; required)"},
+)  # fmt: skip
+DATA_MODEL = (
+    *(o.config_option(name) for name in (
+        "elements", "diffusion", "advection", "decay", "process_noise")),
+    o.config_option("measurement_noise", help=o.OPTION_META["measurement_noise"]["help"]
+                    + "; a sample's noise variance is r / (sampling step)"),
+)  # fmt: skip
+
 # The line's commands; the plane's are beside their options in cli/plane.py.
 LINE_COMMANDS = [
     CommandSpec(
@@ -247,17 +260,13 @@ LINE_COMMANDS = [
         "estimate.png (a space-time image). The file is checked before any compute; a bad "
         "one gets one line naming the row and the problem, and nothing is written.",
         [
-            o.Option("--data", {"type": Path, "default": None, "metavar": "FILE",
-                                "help": "the recorded data (.csv or .npz; required)"}),
+            DATA_FILE,
             o.out("estimate"), o.FORCE, o.NO_PROGRESS,
             o.Option("--gain", {"choices": o.GAINS, "default": "kalman",
                                 "help": "observer gain: the Kalman filter of the sampled "
                                 "model, C*, or --gain-scale times C*"}),
             *o.gain("", prior_variance=o.FILTER_PRIOR_VARIANCE)[1:],
-            *(o.config_option(name) for name in (
-                "elements", "diffusion", "advection", "decay", "process_noise")),
-            o.config_option("measurement_noise", help=o.OPTION_META["measurement_noise"]["help"]
-                            + "; a sample's noise variance is r / (sampling step)"),
+            *DATA_MODEL,
         ],
         run=c.estimate, files=lambda args: list(c.ESTIMATE_FILES), check=c.check_estimate,
     ),
@@ -272,8 +281,7 @@ LINE_COMMANDS = [
         "whether the data identify it, and the fit's log-likelihood, convergence and "
         "Hessian eigenvalues. The file and the names are checked before any compute.",
         [
-            o.Option("--data", {"type": Path, "default": None, "metavar": "FILE",
-                                "help": "the recorded data (.csv or .npz; required)"}),
+            DATA_FILE,
             o.Option("--parameters", {"default": "advection", "metavar": "NAMES",
                                       "help": "comma-separated names from diffusion, "
                                       "advection, decay, process_intensity, "
@@ -281,10 +289,7 @@ LINE_COMMANDS = [
                                       "prior_length_scale"}),
             o.out("identify"), o.FORCE, o.NO_PROGRESS,
             *o.gain("", prior_variance=o.FILTER_PRIOR_VARIANCE)[2:],
-            *(o.config_option(name) for name in (
-                "elements", "diffusion", "advection", "decay", "process_noise")),
-            o.config_option("measurement_noise", help=o.OPTION_META["measurement_noise"]["help"]
-                            + "; a sample's noise variance is r / (sampling step)"),
+            *DATA_MODEL,
         ],
         run=c.identify, files=lambda args: list(c.IDENTIFY_FILES), check=c.check_identify,
     ),
@@ -314,6 +319,7 @@ LINE_COMMANDS = [
 ]  # fmt: skip
 
 # THE registry: the parser is built from it and `main` runs the record the arguments name.
+
 REGISTRY: tuple[CommandSpec, ...] = (*LINE_COMMANDS, *plane_cli.COMMANDS)
 GROUPS: dict[tuple[str, ...], CommandGroup] = {plane_cli.GROUP.path: plane_cli.GROUP}
 # Kept: the commands by their words ("simulate", "plane simulate"), read from the registry.
