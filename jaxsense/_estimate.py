@@ -5,13 +5,14 @@ Recorded outputs are samples `y_k(t_i)` at the uniform times `t_i = t_0 + i D` o
 here works on the *sampled model*, the exact discretisation of the Galerkin process between
 samples (docs/guide/data.md):
 
-    X_{i+1} = Phi X_i + w_i,   Phi = exp(D M^-1 A),   w_i ~ N(0, Q),
+    X_{i+1} = Phi X_i + u_i + w_i,   Phi = exp(D M^-1 A),   w_i ~ N(0, Q),
     Q = ∫_0^D exp(t M^-1 A) q g g^T exp(t M^-1 A)^T dt   (g = M^-1 B1, `time_invariant_interval`),
     y_i = C(s(t_i)) X_i + v_i,   v_i ~ N(0, (r / D) I),
 
-where `r / D` is the variance of the continuous output noise of intensity `r` averaged over
+with `u_i` the known source's input over the step (`Process.source`; zero without one,
+`_source_inputs`), and where `r / D` is the variance of the continuous output noise of intensity `r` averaged over
 one sampling step (so that as `D -> 0` the sampled model is the continuous one). Between
-samples the estimate follows the model (`Xhat <- Phi Xhat`, `P <- Phi P Phi^T + Q`); at
+samples the estimate follows the model (`Xhat <- Phi Xhat + u_i`, `P <- Phi P Phi^T + Q`); at
 each sample it is corrected by the innovation `nu_i = y_i - C_i Xhat`:
 `Xhat <- Xhat + K_i nu_i`, `P <- (I - K_i C_i) P (I - K_i C_i)^T + (r / D) K_i K_i^T`
 (Joseph's form: `P` is the error covariance of any gain). The three gains:
@@ -44,6 +45,7 @@ from ._covariance import time_invariant_interval
 from ._fem import interpolate
 from ._filtering import output_matrix, prior_factor
 from ._guidance import FixedGuidance, OpenLoopGuidance
+from ._integrators import phi_functions
 from ._observer import Observer
 from ._observers import AveragedOutputs
 from ._problem import FIXED_STEP_LIMIT, Scenario, Sensors
@@ -167,7 +169,42 @@ def _sampled_model(scenario: Scenario, step):
     return observer, phi, 0.5 * (q + q.T)
 
 
-def _run_filter(scenario, shape, step, positions, outputs, observed):
+# Steps per sampling step of the known source's input (`_source_inputs`).
+SOURCE_SUBSTEPS = 8
+
+
+def _source_inputs(observer: Observer, times: Array, step) -> Float[Array, "k n"]:
+    """`u_i = ∫_0^D exp((D - t) F0) M^-1 b(t_i + t) dt`, the known source's contribution
+    to `X_{i+1}` (`b(t)`: `Observer.source_load`), zero without a source.
+
+    Exponential substeps, `SOURCE_SUBSTEPS` per sampling step: over each, of length `h`, the
+    load is its quadratic through the substep's ends and midpoint, integrated exactly
+    against the exponential: with `s = t / h` and `∫_0^h exp((h - t) F0) s^k dt = k! h
+    phi_{k+1}(h F0)`, the input is `h phi1 b_0 + h phi2 (4 b_m - 3 b_0 - b_1) + 4 h phi3
+    (b_0 - 2 b_m + b_1)` (after `M^-1`). Exact in the stiff modes, and for a source
+    quadratic in time; otherwise its error falls like `h^4` (Simpson's rule's order,
+    tests/test_estimate.py)."""
+    n = observer.mesh.n_unknowns
+    if observer.source is None:
+        return jnp.zeros((times.shape[0], n), times.dtype)
+    h = step / SOURCE_SUBSTEPS
+    _, (e, p1, p2, p3) = phi_functions(h * observer.generator)
+    p1, p2, p3 = (h * p @ observer.mass_inverse for p in (p1, p2, p3))
+
+    def one(t):
+        def sub(x, j):
+            t0 = t + j * h
+            b0, bm, b1 = (observer.source_load(t0 + c * h) for c in (0.0, 0.5, 1.0))
+            forced = p1 @ b0 + p2 @ (4 * bm - 3 * b0 - b1) + 4 * p3 @ (b0 - 2 * bm + b1)
+            return e @ x + forced, None
+
+        x, _ = jax.lax.scan(sub, jnp.zeros(n, times.dtype), jnp.arange(SOURCE_SUBSTEPS))
+        return x
+
+    return jax.vmap(one)(times)
+
+
+def _run_filter(scenario, shape, step, positions, outputs, observed, start=0.0):
     observer, phi, q = _sampled_model(scenario, step)
     obs = scenario.observer
     dtype = positions.dtype
@@ -178,11 +215,15 @@ def _run_filter(scenario, shape, step, positions, outputs, observed):
     eye_n, eye_m = jnp.eye(n, dtype=dtype), jnp.eye(m, dtype=dtype)
     x0 = interpolate(scenario.mesh, scenario.process.initial_estimate).astype(dtype)
     p0 = jnp.zeros((n, n), dtype) if obs.prior is None else jnp.asarray(obs.prior, dtype)
+    k_samples = positions.shape[0]
+    # The known input over the step that ends at each sample (none before the first).
+    times = start + step * jnp.arange(-1, k_samples - 1, dtype=dtype)
+    forced = _source_inputs(observer, times, step)
 
     def sample(carry, inputs):
         x, p = carry
-        first, s, y, o = inputs
-        x = jnp.where(first, x, phi @ x)
+        first, s, y, o, u = inputs
+        x = jnp.where(first, x, phi @ x + u)
         p = jnp.where(first, p, phi @ p @ phi.T + q)
         weight = o.astype(dtype)
         c = output_matrix(scenario.mesh, shape, s) * weight[:, None]
@@ -206,10 +247,9 @@ def _run_filter(scenario, shape, step, positions, outputs, observed):
         bound = jnp.sqrt(jnp.maximum(jnp.trace(mass @ p), 0.0))
         return (x, p), (x, nu, jnp.diag(innovation), bound, ll)
 
-    k_samples = positions.shape[0]
     first = jnp.arange(k_samples) == 0
     _, (xs, nus, variances, bounds, lls) = jax.lax.scan(
-        sample, (x0, p0), (first, positions, outputs, observed)
+        sample, (x0, p0), (first, positions, outputs, observed, forced)
     )
     finite = jnp.all(jnp.isfinite(xs)) & jnp.all(jnp.isfinite(bounds))
     return xs, nus, variances, bounds, jnp.sum(lls), finite
@@ -225,6 +265,7 @@ def _arrays(scenario: Scenario, data: SensorData):
         jnp.asarray(data.positions, dtype),
         jnp.asarray(data.outputs, dtype),
         jnp.asarray(data.observed),
+        jnp.asarray(data.times[0], dtype),
     )
 
 
@@ -318,7 +359,8 @@ def log_likelihood(scenario: Scenario, data: SensorData) -> Float[Array, ""]:
 
 
 def likelihood_inputs(scenario: Scenario, data: SensorData) -> tuple:
-    """The arrays of `data` the filter reads, `(shape, step, positions, outputs, observed)`,
+    """The arrays of `data` the filter reads, `(shape, step, positions, outputs, observed,
+    start)`,
     in the scenario's dtype: the leaves of a likelihood that is compiled once and called
     with many data sets of one shape (`jaxsense.identify`)."""
     return (_shape_of(data), *_arrays(scenario, data))
@@ -376,17 +418,18 @@ def _draw(scenario, shape, step, times, key):
     values, vectors = jnp.linalg.eigh(q)
     root = vectors * jnp.sqrt(jnp.maximum(values, 0.0))  # Q = root root^T (semidefinite)
     deviation = jnp.sqrt(scenario.noise.measurement_intensity / step)
+    forced = _source_inputs(observer, times, step)  # over the step that starts at t_i
 
     def advance(x, inputs):
-        s, k = inputs
+        s, k, u = inputs
         kw, kv = jax.random.split(k)
         y = output_matrix(scenario.mesh, shape, s) @ x + deviation * jax.random.normal(
             kv, (m,), dtype
         )
-        return phi @ x + root @ jax.random.normal(kw, (n,), dtype), (x, y)
+        return phi @ x + u + root @ jax.random.normal(kw, (n,), dtype), (x, y)
 
     keys = jax.random.split(noise_key, times.shape[0])
-    _, (states, outputs) = jax.lax.scan(advance, x0, (positions, keys))
+    _, (states, outputs) = jax.lax.scan(advance, x0, (positions, keys, forced))
     return states, outputs, positions
 
 
@@ -404,7 +447,7 @@ def draw_data(
 
     The true state starts at the process's `initial_condition` (with an honest prior,
     `initial_state="prior"`, at a draw from `Sigma_0` around the `initial_estimate`) and
-    follows the sampled model of `estimate` exactly: `X_{i+1} = Phi X_i + w_i`,
+    follows the sampled model of `estimate` exactly: `X_{i+1} = Phi X_i + u_i + w_i`,
     `y_i = C(s_i) X_i + v_i`, `v_i ~ N(0, (r / step) I)`, at `t_i = i step` up to
     `scenario.t_final`. The sensors follow the scenario's policy, which must not read the
     measurements (`FixedGuidance` or `OpenLoopGuidance`).

@@ -30,9 +30,9 @@ is computed once (`convolution_covariance`, by scaling and doubling) and drives 
 auxiliary channels of the path. So the true state is sampled exactly (in law, at any
 step: it is an Ornstein-Uhlenbeck process), and the measurement noise, whose columns move
 with the sensors, enters at weak order one through its conditional mean. The nominal
-process (3.9), `Xbar' = F0 Xbar`, reads neither the sensors nor the noise: it is
-`e^{t F0} X0` for every policy and every member of an ensemble, propagated once
-(`nominal_table`) and read by the drift (Case 2's `ebar = Xbar - Xhat`).
+process (3.9), `Xbar' = F0 Xbar` (`+ M^-1 b(t)` with a known source), reads neither the
+sensors nor the noise: it is the same for every policy and every member of an ensemble,
+propagated once (`nominal_table`) and read by the drift (Case 2's `ebar = Xbar - Xhat`).
 """
 
 from __future__ import annotations
@@ -311,15 +311,35 @@ class StochasticExponentialRK2(diffrax.AbstractItoSolver):
         return out
 
 
-def nominal_table(propagator: Float[Array, "n n"], state0: Float[Array, " n"], steps: int):
-    """`Xbar(t_j) = e^{j h F0} X0` for `j = 0 ... steps`, shape `(steps + 1, n)`: the nominal
-    process (3.9) on the step grid, the same for every policy and every ensemble member."""
+def nominal_table(
+    propagator: Float[Array, "n n"], state0: Float[Array, " n"], steps: int, forcing=None
+):
+    """`Xbar(t_j)` for `j = 0 ... steps`, shape `(steps + 1, n)`: the nominal process (3.9)
+    on the step grid, the same for every policy and every ensemble member.
 
-    def advance(x, _):
-        x = propagator @ x
-        return x, x
+    Without a source it is `e^{j h F0} X0`. With one, `forcing = (term, load)` (the
+    `StochasticLinearTerm` and `load(t)`, the source's load vector before the mass solve)
+    takes the ETD2RK step of `Xbar' = F0 Xbar + M^-1 b(t)`, the step the true state takes
+    when its noise is zero, so that `x - xbar` is the noise's response alone."""
+    if forcing is None:
 
-    _, later = jax.lax.scan(advance, state0, None, length=steps)
+        def advance(x, _):
+            x = propagator @ x
+            return x, x
+
+        _, later = jax.lax.scan(advance, state0, None, length=steps)
+    else:
+        term, load = forcing
+        n = state0.shape[0]
+        h = term.step_size
+        phi1_mass = term.predictor[:, n : 2 * n]  # h phi1(hF0) M^-1
+
+        def advance(x, j):
+            b0, b1 = load(j * h), load((j + 1) * h)
+            x = propagator @ x + phi1_mass @ b0 + term.phi2_mass @ (b1 - b0)
+            return x, x
+
+        _, later = jax.lax.scan(advance, state0, jnp.arange(steps, dtype=state0.dtype))
     return jnp.concatenate([state0[None], later])
 
 
@@ -329,7 +349,8 @@ class NoisyRest(eqx.Module):
     `y = {state, estimate, positions, cost}`: the estimate's rate `Q(s)(X - Xhat)` before
     the mass solve (the true state has none: it is all linear and noise), the sensors'
     velocity with `ebar = Xbar - Xhat` read from the nominal table (3.9)-(3.10), and
-    `||e||^2` for the cost.
+    `||e||^2` for the cost. A known source (`Process.source`) drives the state and the
+    estimate alike (its load, before the mass solve, in both rates).
     """
 
     observer: object  # _observer.Observer
@@ -344,9 +365,10 @@ class NoisyRest(eqx.Module):
         gain = apply_observer_gain(observer.mesh, observer.shape, positions, error, observer.active)
         index = jnp.clip(jnp.round(t / self.dt).astype(jnp.int32), 0, self.nominal.shape[0] - 1)
         nominal_error = self.nominal[index] - y["estimate"]
+        load = observer.source_load(t)  # zero without a source
         return {
-            "state": jnp.zeros_like(error),
-            "estimate": gain,
+            "state": load,
+            "estimate": gain + load,
             "positions": observer.sensor_velocity(t, y["positions"], nominal_error),
             "cost": error @ observer.mass.matvec(error),
         }

@@ -1056,16 +1056,6 @@ def _check_process(scenario: Scenario) -> None:
                 f"of positions and t = 0 failed ({type(error).__name__}: {error})"
             ) from error
         _check_sampled("source", sampled, points)
-        if scenario.noise is not None and scenario.noise.method == "exponential":
-            raise ValueError(
-                "source is not supported yet with Noise(method='exponential'), whose step "
-                "propagates the nominal process without input: use method='shark'"
-            )
-        if isinstance(scenario.observer, AveragedOutputs):
-            raise ValueError(
-                "source is not supported yet with AveragedOutputs (the filters' runs "
-                "integrate the process without input): use DistributedOutputs()"
-            )
 
 
 def _check_sampled(name: str, sampled, points, *, positive: bool = False) -> None:

@@ -607,7 +607,8 @@ def _integrate(scenario, key, brownian, throw, intervals, steps=0) -> Trajectory
             dt,
         )
         # The nominal process reads neither sensors nor noise: once for every member.
-        nominal = nominal_table(term.propagator, y0["state"], scenario.steps)
+        forcing = None if observer.source is None else (term, observer.source_load)
+        nominal = nominal_table(term.propagator, y0["state"], scenario.steps, forcing)
         stochastic = (term, NoisyRest(observer, nominal, dt))
     solve = _Solver(
         observer,
@@ -634,7 +635,12 @@ def _integrate(scenario, key, brownian, throw, intervals, steps=0) -> Trajectory
             )
         ys = {**ys, "state": states, "estimate": states - ys["error"]}
     if stochastic is not None:
-        nominal = _true_states(observer, y0["state"], scenario.num_saves, scenario.t_final)
+        if observer.source is None:
+            nominal = _true_states(observer, y0["state"], scenario.num_saves, scenario.t_final)
+        else:
+            nominal = _forced_states(
+                observer, scenario.solver, y0["state"], ts, scenario.t_final, scenario.steps
+            )
         ys = {**ys, "nominal": nominal}
     errors = ys["state"] - ys["estimate"]
     norms = error_norm(observer.mass, errors)

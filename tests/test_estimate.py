@@ -200,3 +200,53 @@ def test_estimate_refuses_a_scenario_it_cannot_serve():
     with pytest.raises(ValueError, match=r"policy=LyapunovGuidance is invalid for draw_data"):
         js.draw_data(eqx.tree_at(lambda s: s.policy, scenario(), js.LyapunovGuidance()),
                      jax.random.key(0), 0.1)  # fmt: skip
+
+
+def test_a_known_source_enters_the_sampled_model_exactly():
+    # u_i = ∫_0^D exp((D - t) F0) M^-1 b(t_i + t) dt, the source's input over a sampling
+    # step: for a source constant in time, D phi1(D F0) M^-1 b = F0^-1 (Phi - I) M^-1 b
+    # (SciPy's expm and solve, to rounding); for one that varies, SciPy's Radau on
+    # X' = F0 X + M^-1 b(t) from X = 0 (the substeps' quadratic rule: measured 2e-11,
+    # falling 16x per halving of the substep).
+    # And the filter is affine in it: the estimate of data drawn with the source is the
+    # source-free filter's on the outputs less the source's response, plus that response.
+    import scipy.integrate
+
+    from jaxsense._estimate import _source_inputs
+
+    def varying(xi, t):
+        return jnp.exp(-50.0 * (xi - 0.3) ** 2) * (1.0 + jnp.sin(3.0 * t))
+
+    step = 0.05
+    times = jnp.array([0.0, 0.4])
+    for source in (lambda xi, t: varying(xi, 0.0) + 0 * t, varying):
+        sc = eqx.tree_at(lambda s: s.process, scenario(), js.Process(source=source))
+        observer = js.Observer(sc, banded=False)
+        f = np.asarray(observer.generator)
+        inputs = np.asarray(_source_inputs(observer, times, step))
+        for t, u in zip(np.asarray(times), inputs, strict=True):
+            if source is varying:
+                reference = scipy.integrate.solve_ivp(
+                    lambda s, x: f @ x + np.asarray(observer.solve_mass(observer.source_load(s))),
+                    (t, t + step), np.zeros(f.shape[0]), method="Radau", rtol=1e-12, atol=1e-14,
+                ).y[:, -1]  # fmt: skip
+                np.testing.assert_allclose(u, reference, rtol=0, atol=1e-9 * np.abs(u).max())
+            else:
+                load = np.asarray(observer.solve_mass(observer.source_load(t)))
+                exact = np.linalg.solve(f, (scipy.linalg.expm(step * f) - np.eye(f.shape[0])) @ load)
+                np.testing.assert_allclose(u, exact, rtol=0, atol=1e-12 * np.abs(u).max())
+    # One key draws the same noise and prior draw with and without the source: the truth
+    # moves by the source's response R_i, the outputs by C_i R_i, and the filter, linear in
+    # the data and the input with a gain that reads neither, moves by R_i too; the
+    # innovations and the likelihood do not move.
+    free = eqx.tree_at(lambda s: s.process, sc, js.Process())
+    data, truth = js.draw_data(sc, jax.random.key(5), step)
+    data0, truth0 = js.draw_data(free, jax.random.key(5), step)
+    response = np.asarray(truth - truth0)
+    assert np.abs(response).max() > 0.01
+    with_source, without = js.estimate(sc, data), js.estimate(free, data0)
+    np.testing.assert_allclose(
+        np.asarray(with_source.estimates - without.estimates), response, rtol=0, atol=1e-12
+    )
+    np.testing.assert_allclose(with_source.innovations, without.innovations, atol=1e-12)
+    assert float(with_source.log_likelihood) == pytest.approx(float(without.log_likelihood))

@@ -202,11 +202,62 @@ def test_bad_sources_and_unsupported_paths_are_refused():
         js.Scenario(sensors, process=js.Process(source=lambda xi: xi), mesh=js.Mesh(N))
     with pytest.raises(ValueError, match=r"source is invalid: at an array of positions"):
         js.Scenario(sensors, process=js.Process(source=lambda xi, t: jnp.ones(3)))
-    process = js.Process(source=lambda xi, t: jnp.sin(jnp.pi * xi))
-    with pytest.raises(ValueError, match=r"source is not supported yet with Noise\(method="):
-        js.Scenario(sensors, process=process, noise=js.Noise(method="exponential"))
-    with pytest.raises(ValueError, match=r"source is not supported yet with AveragedOutputs"):
-        js.Scenario(sensors, process=process, observer=js.AveragedOutputs())
+
+
+def _source(xi, t):
+    return 0.5 * jnp.exp(-50.0 * (xi - 0.3) ** 2) * (1.0 + jnp.sin(3.0 * t))
+
+
+@pytest.mark.slow  # three noisy programs and a noise-free one
+def test_a_source_drives_the_noisy_state_and_cancels_in_the_error():
+    # The exponential noisy step: the known input enters the state, the estimate and the
+    # nominal table by the same affine terms, so on one Brownian path the error, the
+    # nominal error Case 2 reads and hence the sensors' path are the source-free run's: to
+    # rounding for a source constant in time; for one that varies, Heun's stage for the
+    # sensors reads the estimate's predictor against the nominal's corrected value, an
+    # O(h^2) difference (h = 0.025). The state moves by the response to the source alone,
+    # the noise-free run from a zero initial field (to the ETD2RK step's O(h^2), against
+    # the noise-free ETDRK4).
+    key = jax.random.key(4)
+    base = js.Scenario(
+        js.Sensors([0.3, 0.7]), mesh=js.Mesh(N), t_final=1.0, num_saves=6,
+        policy=js.LyapunovGuidance(reverse=True), noise=js.Noise(method="exponential"),
+    )  # fmt: skip
+    plain = js.simulate(base, key)
+    steady = js.simulate(
+        eqx.tree_at(lambda s: s.process, base, js.Process(source=lambda xi, t: _source(xi, 0.0))),
+        key,
+    )
+    np.testing.assert_allclose(steady.error_norms, plain.error_norms, rtol=1e-12)
+    np.testing.assert_allclose(steady.sensor_positions, plain.sensor_positions, atol=1e-13)
+    driven = js.simulate(eqx.tree_at(lambda s: s.process, base, js.Process(source=_source)), key)
+    np.testing.assert_allclose(driven.error_norms, plain.error_norms, rtol=1e-5)
+    np.testing.assert_allclose(driven.sensor_positions, plain.sensor_positions, atol=1e-4)
+    alone = js.simulate(
+        eqx.tree_at(
+            lambda s: s.process,
+            js.Scenario(js.Sensors([0.5]), mesh=js.Mesh(N), t_final=1.0, num_saves=6),
+            js.Process(source=_source, initial_condition=js.zero_field),
+        )
+    )
+    response = np.asarray(driven.states - plain.states)
+    scale = np.abs(np.asarray(alone.states)).max()
+    assert scale > 0.1  # the source moves the field by O(1)
+    # Measured 1.9e-4 of the scale, 4.7e-5 at h / 2 and 1.2e-5 at h / 4 (second order).
+    np.testing.assert_allclose(response, alone.states, rtol=0, atol=5e-4 * scale)
+    # The nominal process carries the source too: x - xbar is the noise's response alone.
+    np.testing.assert_allclose(
+        driven.states - driven.nominal_states,
+        plain.states - plain.nominal_states,
+        rtol=0,
+        atol=5e-4 * scale,
+    )
+    # The filters integrate the error, where the known input cancels exactly.
+    averaged = eqx.tree_at(lambda s: s.observer, base, js.AveragedOutputs(js.Gain("scaled", 2.0)))
+    with_source = eqx.tree_at(lambda s: s.process, averaged, js.Process(source=_source))
+    np.testing.assert_array_equal(
+        js.simulate(with_source, key).error_norms, js.simulate(averaged, key).error_norms
+    )
 
 
 def test_a_sweep_axis_over_a_varying_coefficient_is_refused():
