@@ -121,6 +121,16 @@ PLANE_COMMANDS = {
     "positions": ((0.45, 0.4), (0.45, 0.6)),
     "design_iterations": 20,
 }
+# Learning the process from recorded data (`identify`, and the `jaxsense estimate` and
+# `identify` commands): what is learnt, the descent's limits, the filter's initial estimate.
+IDENTIFY = {
+    "parameters": ("advection",),
+    "max_iterations": 200,  # L-BFGS iterations at most (Newton steps follow)
+    "tolerance": 1e-9,  # on the Newton decrement g^T H^-1 g
+    "knots": 0,  # `--diffusion-knots` etc.: a coefficient's profile knots; 0: a constant
+    "initial_estimate": "zero",  # the filter's start mean: zero, paper or a FILE.npy
+}
+INITIAL_ESTIMATES = ("zero", "paper")  # named initial estimates (else a .npy of values)
 # Named sets of choices that differ from `LIBRARY`: `--preset NAME` on the command line,
 # `StudyConfig.preset(NAME)` in Python. "paper": the section-4 study's integrator and
 # quadrature (MATLAB's ode23s there; Tsit5 at rtol 1e-10 here, and the composite two-point

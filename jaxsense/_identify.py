@@ -32,6 +32,14 @@ estimate (a noisy estimate far from 0 would look learnt) but a stated scale: the
 default value (`LIBRARY["advection"]`, `LIBRARY["decay"]`) unless `scales=` says
 otherwise. The eigenvalues of `H` and its
 flattest direction say which combination the data do not see.
+
+A coefficient that the scenario's process holds as a `PiecewiseLinear(values)` (a profile
+on `k` equally spaced knots) is learnt as its `k` knot values: each knot value is one more
+unknown, with the coefficient's transform (`log` for every knot of `a1`, so the profile
+stays positive, the identity for `a2` and `a3`), and gets its own standard error, interval
+and identifiability flag; the unknowns are named `advection[0]`, ..., `advection[k-1]`
+(`Identification.names`, `knots` their positions). A coefficient given as a plain function
+of position cannot be learnt (it has no values to learn): give its profile instead.
 """
 
 from __future__ import annotations
@@ -45,9 +53,9 @@ import numpy as np
 import optax
 from jaxtyping import Array, Bool, Float
 
-from ._defaults import LIBRARY
+from ._defaults import IDENTIFY, LIBRARY
 from ._estimate import check_estimate, likelihood_inputs, sampled_log_likelihood
-from ._problem import Scenario
+from ._problem import PiecewiseLinear, Scenario
 from .data import SensorData
 
 # name -> the optimiser's unknown: "log" (u = log theta, theta > 0) or "identity" (u = theta)
@@ -61,6 +69,7 @@ PARAMETERS = {
     "prior_length_scale": "log",
 }
 PRIOR_PARAMETERS = ("prior_variance", "prior_length_scale")
+COEFFICIENTS = ("diffusion", "advection", "decay")  # the ones that may be a profile
 PRIOR_START = {"prior_variance": 0.01, "prior_length_scale": 0.1}  # squared_exponential_prior's
 _Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile
 _HESSIAN_STEP = 1e-4  # central differences of the gradient, in u
@@ -80,17 +89,32 @@ class _Objective(eqx.Module):
     inputs: tuple
     fixed_prior: Float[Array, " 2"]  # (variance, length scale) where the prior is rebuilt
     names: tuple = eqx.field(static=True)
+    # per name, the knot count of a profile (its values are unknowns), None for a scalar
+    counts: tuple | None = eqx.field(static=True, default=None)
+
+    def blocks(self):
+        """`(name, its first unknown, its knot count or None)` per parameter."""
+        counts = (None,) * len(self.names) if self.counts is None else self.counts
+        first = 0
+        for name, count in zip(self.names, counts, strict=True):
+            yield name, first, count
+            first += 1 if count is None else count
 
     def natural(self, u):
-        return jnp.stack([
-            jnp.exp(u[j]) if PARAMETERS[name] == "log" else u[j]
-            for j, name in enumerate(self.names)
-        ])  # fmt: skip
+        kinds = [PARAMETERS[name] for name, _, count in self.blocks() for _ in range(count or 1)]
+        return jnp.stack([jnp.exp(u[j]) if kind == "log" else u[j]
+                          for j, kind in enumerate(kinds)])  # fmt: skip
 
     def scenario_at(self, u) -> Scenario:
         theta = self.natural(u)
-        value = dict(zip(self.names, theta, strict=True))
         sc = self.scenario
+        value = {}
+        for name, first, count in self.blocks():
+            if count is None:
+                value[name] = theta[first]
+            else:  # a profile: its knot values
+                knots = theta[first : first + count]
+                sc = eqx.tree_at(lambda s, n=name: getattr(s.process, n).values, sc, knots)
         for name, where in (
             ("diffusion", lambda s: s.process.diffusion),
             ("advection", lambda s: s.process.advection),
@@ -121,8 +145,14 @@ def _value_and_grad(cost, u):
 class Identification(eqx.Module):
     """The parameters learnt from recorded data (`jaxsense.identify`), in the order asked.
 
+    Every array has one entry per unknown: one per scalar parameter, one per knot of a
+    profile (a coefficient the scenario holds as a `PiecewiseLinear`).
+
     Attributes:
-        names: the parameters' names (static).
+        names: the unknowns' names (static): the parameter's name for a scalar,
+            `name[i]` for the `i`-th knot of a profile.
+        knots: per unknown, the knot's position for a profile, `None` for a scalar
+            (static).
         estimates: the maximum-likelihood estimates `theta_hat`, shape `(p,)`.
         standard_errors: Laplace standard errors `se(theta)` (inverse Hessian, delta
             method), `inf` where the Hessian is not positive definite.
@@ -152,7 +182,7 @@ class Identification(eqx.Module):
         >>> fit.names, bool(fit.converged), fit.hessian.shape
         (('advection', 'measurement_intensity'), True, (2, 2))
         >>> sorted(fit.to_json()["parameters"]["measurement_intensity"])[:3]
-        ['estimate', 'identifiable', 'lower']
+        ['estimate', 'identifiable', 'knot']
     """
 
     estimates: Float[Array, " p"]
@@ -172,6 +202,32 @@ class Identification(eqx.Module):
     iterations: int = eqx.field(static=True)
     evaluations: int = eqx.field(static=True)
     names: tuple = eqx.field(static=True, default=())
+    knots: tuple = eqx.field(static=True, default=())
+
+    def parameter(self, j: int) -> str:
+        """The parameter the `j`-th unknown belongs to (`advection` for `advection[2]`)."""
+        return self.names[j].split("[")[0]
+
+    def profile(self, name: str) -> dict:
+        """The learnt profile of the coefficient `name`, as NumPy arrays over its knots:
+        `knots`, `estimate`, `standard_error`, `lower`, `upper`, `identifiable`.
+
+        Raises:
+            ValueError: if `name` was not learnt as a profile.
+        """
+        knots = self.knots or (None,) * len(self.names)
+        rows = [j for j, k in enumerate(knots) if k is not None and self.parameter(j) == name]
+        if not rows:
+            learnt = sorted({self.parameter(j) for j, k in enumerate(knots) if k is not None})
+            raise ValueError(f"profile {name!r} is invalid: the profiles learnt are {learnt}")
+        return {
+            "knots": np.array([knots[j] for j in rows]),
+            "estimate": np.asarray(self.estimates)[rows],
+            "standard_error": np.asarray(self.standard_errors)[rows],
+            "lower": np.asarray(self.lower)[rows],
+            "upper": np.asarray(self.upper)[rows],
+            "identifiable": np.asarray(self.identifiable)[rows],
+        }
 
     @property
     def condition_number(self) -> float:
@@ -180,8 +236,10 @@ class Identification(eqx.Module):
         return high / low if low > 0 else math.inf
 
     def to_json(self) -> dict:
-        """JSON-ready: per parameter its estimate, standard error, interval, start and
-        identifiability (`null` for a non-finite value), then the fit's summary."""
+        """JSON-ready: per unknown (a scalar parameter, or one knot of a profile) its
+        estimate, standard error, interval, start, identifiability, `parameter` and `knot`
+        (the knot's position, `null` for a scalar; `null` for any non-finite value), then
+        the fit's summary."""
 
         def number(x):
             x = float(x)
@@ -194,9 +252,11 @@ class Identification(eqx.Module):
                 "lower": number(self.lower[j]),
                 "upper": number(self.upper[j]),
                 "start": number(self.start[j]),
-                "transform": PARAMETERS[name],
+                "transform": PARAMETERS[self.parameter(j)],
                 "relative_standard_error": number(self.relative_standard_errors[j]),
                 "identifiable": bool(self.identifiable[j]),
+                "parameter": self.parameter(j),
+                "knot": None if not self.knots or self.knots[j] is None else self.knots[j],
             }
             for j, name in enumerate(self.names)
         }
@@ -232,7 +292,29 @@ def check_parameters(parameters) -> tuple[str, ...]:
     return names
 
 
-def _start_values(scenario: Scenario, names, start: dict) -> dict:
+def profile_counts(scenario: Scenario, names) -> tuple:
+    """Per parameter, the knot count of the profile the scenario's process holds for it
+    (a `PiecewiseLinear` coefficient: its values are learnt), `None` for a scalar; a
+    `ValueError` for a coefficient that is a plain function (nothing to learn)."""
+    counts = []
+    for name in names:
+        value = getattr(scenario.process, name) if name in COEFFICIENTS else None
+        if isinstance(value, PiecewiseLinear):
+            counts.append(int(jnp.shape(value.values)[0]))
+        elif callable(value):
+            raise ValueError(
+                f"parameter {name!r} is invalid for this scenario: its process holds {name} "
+                f"as a function ({value!r}), which has no values to learn; give a scalar, or "
+                f"PiecewiseLinear(values) to learn its profile's knot values"
+            )
+        else:
+            counts.append(None)
+    return tuple(counts)
+
+
+def _start_values(scenario: Scenario, names, counts, start: dict) -> dict:
+    """Per name its starting value: a float, or for a profile an array of its knot values
+    (a scalar `start` is every knot's)."""
     values = {}
     for name in set(names) | set(PRIOR_PARAMETERS):
         if name in start:
@@ -242,21 +324,47 @@ def _start_values(scenario: Scenario, names, start: dict) -> dict:
         elif name in ("process_intensity", "measurement_intensity"):
             values[name] = getattr(scenario.noise, name)
         else:
-            values[name] = getattr(scenario.process, name)
-    for name in names:
+            value = getattr(scenario.process, name)
+            values[name] = value.values if isinstance(value, PiecewiseLinear) else value
+    for name, count in zip(names, counts, strict=True):
         value = values[name]
         try:
-            value = float(value)
+            array = np.asarray(value, float)
         except (TypeError, ValueError):
             raise ValueError(f"start[{name!r}]={value!r} is invalid: need a number") from None
-        if not math.isfinite(value) or (PARAMETERS[name] == "log" and not value > 0):
+        if count is None and array.ndim != 0:
+            raise ValueError(f"start[{name!r}]={value!r} is invalid: need a number")
+        if count is not None:
+            if array.ndim == 0:
+                array = np.full(count, float(array))
+            if array.shape != (count,):
+                raise ValueError(
+                    f"start[{name!r}]={value!r} is invalid: need a number or {count} knot "
+                    f"values (the scenario's profile of {name} has {count} knots)"
+                )
+        if not np.all(np.isfinite(array)) or (PARAMETERS[name] == "log" and not np.all(array > 0)):
             need = "> 0" if PARAMETERS[name] == "log" else "finite"
+            shown = array.tolist() if array.ndim else float(array)
             raise ValueError(
-                f"the starting value of {name}={value!r} is invalid: need a finite value "
+                f"the starting value of {name}={shown!r} is invalid: need a finite value "
                 f"{need}" + (" (its logarithm is the optimiser's unknown)" if need == "> 0" else "")
             )
-        values[name] = value
+        values[name] = float(array) if count is None else array
     return values
+
+
+def _unknowns(scenario: Scenario, names, counts) -> tuple[tuple, tuple]:
+    """The unknowns' names (`name`, or `name[i]` per knot) and knot positions."""
+    labels, knots = [], []
+    for name, count in zip(names, counts, strict=True):
+        if count is None:
+            labels.append(name)
+            knots.append(None)
+        else:
+            at = np.asarray(getattr(scenario.process, name).knots())
+            labels += [f"{name}[{i}]" for i in range(count)]
+            knots += [float(x) for x in at]
+    return tuple(labels), tuple(knots)
 
 
 _LBFGS = optax.scale_by_lbfgs(memory_size=10)
@@ -320,12 +428,12 @@ def _hessian(cost, u):
 def identify(
     scenario: Scenario,
     data: SensorData,
-    parameters: tuple[str, ...] | str = ("advection",),
+    parameters: tuple[str, ...] | str = IDENTIFY["parameters"],
     *,
     start: dict | None = None,
     scales: dict | None = None,
-    max_iterations: int = 200,
-    tolerance: float = 1e-9,
+    max_iterations: int = IDENTIFY["max_iterations"],
+    tolerance: float = IDENTIFY["tolerance"],
 ) -> Identification:
     """The maximum-likelihood estimates of `parameters` from recorded data, with Laplace
     standard errors, 95 % intervals and an identifiability report.
@@ -337,6 +445,11 @@ def identify(
     parameters stay at the scenario's values. The objective is compiled once per scenario
     structure and data shape: calls on new data of the same shape reuse it.
 
+    A coefficient that the scenario's process holds as `PiecewiseLinear(values)` is learnt
+    as a profile: its knot values are the unknowns (`log` for `diffusion`'s, so every knot
+    stays `> 0`), each reported like a scalar parameter under the name `name[i]`
+    (`Identification.profile(name)` gathers them); the scenario's values are the start.
+
     Arguments:
         scenario: as for `estimate` (a line `Scenario`, `AveragedOutputs`, `Noise` with
             `r > 0`); its values are the starting point and the fixed parameters.
@@ -344,10 +457,11 @@ def identify(
         parameters: names from `diffusion`, `advection`, `decay`, `process_intensity`,
             `measurement_intensity`, `prior_variance`, `prior_length_scale` (choosing a
             prior parameter replaces the scenario's prior by
-            `squared_exponential_prior(mesh, variance, length_scale)`).
+            `squared_exponential_prior(mesh, variance, length_scale)`; default
+            `IDENTIFY["parameters"]`, advection).
         start: starting values by name, overriding the scenario's (the prior's default
             to `variance=0.01`, `length_scale=0.1`; a prior parameter not chosen stays at
-            its start).
+            its start); for a profile a number (every knot's) or one value per knot.
         scales: the sizes against which the standard errors of `advection` and `decay`
             are judged identifiable (default `LIBRARY["advection"]` = 0.15,
             `LIBRARY["decay"]` = 3e-3: the paper's values), each `> 0`.
@@ -359,12 +473,14 @@ def identify(
             Hessian and its eigenvalues, the log-likelihood, `converged`, iterations.
 
     Raises:
-        ValueError: if a parameter name is unknown or repeated, a starting value is not
-            finite (or not `> 0` for a positive parameter), a scale is not `> 0`, or as
-            `estimate`.
+        ValueError: if a parameter name is unknown or repeated, a chosen coefficient is a
+            plain function of position (no values to learn), a starting value is not
+            finite (or not `> 0` for a positive parameter) or a profile's start has the
+            wrong number of knots, a scale is not `> 0`, or as `estimate`.
         RuntimeError: if the log-likelihood becomes non-finite during the descent.
 
     Examples:
+        >>> import equinox as eqx
         >>> import jax
         >>> import jaxsense as js
         >>> truth = js.Scenario(js.Sensors([0.3, 0.7]), mesh=js.Mesh(8), t_final=1.0,
@@ -378,6 +494,16 @@ def identify(
         Traceback (most recent call last):
         ...
         ValueError: parameter 'wind' is invalid: choose from diffusion, advection, ...
+
+        A profile: the process holds `a2` on three knots, whose values are learnt.
+
+        >>> river = eqx.tree_at(lambda s: s.process.advection, truth,
+        ...                     js.PiecewiseLinear([0.15, 0.15, 0.15]))
+        >>> fit = js.identify(river, data, ("advection",))
+        >>> fit.names, fit.knots
+        (('advection[0]', 'advection[1]', 'advection[2]'), (0.0, 0.5, 1.0))
+        >>> fit.profile("advection")["estimate"].shape
+        (3,)
     """
     names = check_parameters(parameters)
     start = {} if start is None else dict(start)
@@ -395,13 +521,15 @@ def identify(
             raise ValueError(f"scales[{name!r}]={value!r} is invalid: need a finite value > 0")
         scale[name] = float(value)
     check_estimate(scenario, data)
-    values = _start_values(scenario, names, start)
+    counts = profile_counts(scenario, names)
+    values = _start_values(scenario, names, counts, start)
+    labels, knots = _unknowns(scenario, names, counts)
     dtype = scenario.sensors.positions.dtype
-    theta0 = np.array([values[name] for name in names], float)
-    logs = np.array([PARAMETERS[name] == "log" for name in names])
+    theta0 = np.concatenate([np.atleast_1d(values[name]) for name in names]).astype(float)
+    logs = np.array([PARAMETERS[label.split("[")[0]] == "log" for label in labels])
     u0 = jnp.asarray(np.where(logs, np.log(np.where(logs, theta0, 1.0)), theta0), dtype)
     fixed = jnp.asarray([values[name] for name in PRIOR_PARAMETERS], dtype)
-    cost = _Objective(scenario, likelihood_inputs(scenario, data), fixed, names)
+    cost = _Objective(scenario, likelihood_inputs(scenario, data), fixed, names, counts)
 
     u, value, grad, value0, iterations, evaluations = _lbfgs(cost, u0, max_iterations)
     decrement, positive = math.inf, False
@@ -430,14 +558,15 @@ def identify(
             break
         u, value, grad = trial, new_value, new_grad
         iterations += 1
-    sizes = np.array([scale.get(name, 1.0) for name in names])
+    sizes = np.array([scale.get(label.split("[")[0], 1.0) for label in labels])
     converged = positive and decrement <= tolerance
-    return _result(cost, names, logs, sizes, theta0, u, value, value0, hessian, decrement,
-                   positive, converged, iterations, evaluations)  # fmt: skip
+    return _result(cost, (labels, knots), logs, sizes, theta0, u, value, value0, hessian,
+                   decrement, positive, converged, iterations, evaluations)  # fmt: skip
 
 
 def _result(cost, names, logs, sizes, theta0, u, value, value0, hessian, decrement, positive,
             converged, iterations, evaluations) -> Identification:  # fmt: skip
+    names, knots = names  # the unknowns' names and knot positions
     u = np.asarray(u)
     theta = np.asarray(cost.natural(jnp.asarray(u)))
     eigenvalues, vectors = np.linalg.eigh(hessian)
@@ -471,4 +600,5 @@ def _result(cost, names, logs, sizes, theta0, u, value, value0, hessian, decreme
         iterations=int(iterations),
         evaluations=int(evaluations),
         names=names,
+        knots=knots,
     )
