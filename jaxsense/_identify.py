@@ -209,8 +209,14 @@ class Identification(eqx.Module):
         return self.names[j].split("[")[0]
 
     def profile(self, name: str) -> dict:
-        """The learnt profile of the coefficient `name`, as NumPy arrays over its knots:
-        `knots`, `estimate`, `standard_error`, `lower`, `upper`, `identifiable`.
+        """The learnt profile of the coefficient `name`, gathered over its knots.
+
+        Arguments:
+            name: a coefficient learnt as a profile (`diffusion`, `advection`, `decay`).
+
+        Returns:
+            A dict of NumPy arrays over the knots: `knots` (positions), `estimate`,
+                `standard_error`, `lower`, `upper`, `identifiable`.
 
         Raises:
             ValueError: if `name` was not learnt as a profile.

@@ -20,6 +20,7 @@ import re
 import sys
 from pathlib import Path
 
+from .._defaults import IDENTIFY, INITIAL_ESTIMATES
 from .._io import PARTS, Output
 from .._rules import check_sensor_centres
 from . import line as c
@@ -144,6 +145,21 @@ DATA_MODEL = (
         "elements", "diffusion", "advection", "decay", "process_noise")),
     o.config_option("measurement_noise", help=o.OPTION_META["measurement_noise"]["help"]
                     + "; a sample's noise variance is r / (sampling step)"),
+    o.Option("--initial-estimate", {
+        "default": IDENTIFY["initial_estimate"], "metavar": "|".join((*INITIAL_ESTIMATES,
+                                                                      "FILE.npy")),
+        "help": "the filter's initial estimate (the mean of its prior at the first sample): "
+        "zero, paper (the paper's initial field, Figure 4.1) or a .npy file of the field's "
+        "values at equally spaced points spanning the data's length, ends included"}),
+)  # fmt: skip
+# `jaxsense identify`: a coefficient learnt as a profile on K equally spaced knots.
+PROFILE_KNOTS = tuple(
+    o.Option(f"--{name}-knots", {
+        "type": o.int_at_least(0), "default": IDENTIFY["knots"], "metavar": "K",
+        "help": f"learn {name} ({symbol}) as a piecewise-linear profile on K >= 2 equally "
+        f"spaced knots, each starting at --{name} (needs {name} in --parameters); 0: a "
+        "constant"})
+    for name, symbol in (("diffusion", "a1"), ("advection", "a2"), ("decay", "a3"))
 )  # fmt: skip
 
 # The line's commands; the plane's are beside their options in cli/plane.py.
@@ -282,7 +298,8 @@ LINE_COMMANDS = [
         "Hessian eigenvalues. The file and the names are checked before any compute.",
         [
             DATA_FILE,
-            o.Option("--parameters", {"default": "advection", "metavar": "NAMES",
+            o.Option("--parameters", {"default": ",".join(IDENTIFY["parameters"]),
+                                      "metavar": "NAMES",
                                       "help": "comma-separated names from diffusion, "
                                       "advection, decay, process_intensity, "
                                       "measurement_intensity, prior_variance, "
@@ -290,6 +307,7 @@ LINE_COMMANDS = [
             o.out("identify"), o.FORCE, o.NO_PROGRESS,
             *o.gain("", prior_variance=o.FILTER_PRIOR_VARIANCE)[2:],
             *DATA_MODEL,
+            *PROFILE_KNOTS,
         ],
         run=c.identify, files=lambda args: list(c.IDENTIFY_FILES), check=c.check_identify,
     ),

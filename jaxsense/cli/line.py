@@ -17,9 +17,17 @@ import json
 import sys
 import time
 from argparse import Namespace
+from pathlib import Path
 
 from .. import __version__
-from .._defaults import GUIDANCE_POLICIES, POLICIES, SENSOR_LAYOUTS, DesignSettings, StudyConfig
+from .._defaults import (
+    GUIDANCE_POLICIES,
+    INITIAL_ESTIMATES,
+    POLICIES,
+    SENSOR_LAYOUTS,
+    DesignSettings,
+    StudyConfig,
+)
 from .._io import Output
 from .options import (
     DEFAULTS,
@@ -732,6 +740,52 @@ def check_estimate(args: Namespace) -> None:
             "and checked, but estimates from recorded data are implemented on the line only"
         )
     check_sampled_gain(args.sensor_data, args.gain, args.gain_scale)
+    args.initial_estimate_values = _initial_estimate(args.initial_estimate)
+
+
+def _initial_estimate(text: str):
+    """`--initial-estimate`: a name of `INITIAL_ESTIMATES`, or the values of a `.npy` file
+    (a 1-D array of at least two finite values), read and checked before any compute."""
+    import numpy as np
+
+    if text in INITIAL_ESTIMATES:
+        return text
+    allowed = f"{' or '.join(INITIAL_ESTIMATES)} or a .npy file of values"
+    path = Path(text)
+    if path.suffix != ".npy":
+        raise ValueError(f"--initial-estimate {text} is invalid: give {allowed}")
+    try:
+        values = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as error:
+        raise ValueError(f"--initial-estimate {text}: cannot read it ({error})") from None
+    if values.ndim != 1 or values.shape[0] < 2 or values.dtype.kind not in "biuf":
+        raise ValueError(
+            f"--initial-estimate {text}: an array of shape {values.shape} and dtype "
+            f"{values.dtype} is invalid: need a 1-D array of at least two numbers (the "
+            "field's values at equally spaced points, ends included)"
+        )
+    if not np.all(np.isfinite(values)):
+        raise ValueError(f"--initial-estimate {text}: every value must be finite")
+    return values.astype(float)
+
+
+def _data_process(args: Namespace, length: float):
+    """The `Process` of the model options: `--initial-estimate`, and each coefficient a
+    constant or, with `--NAME-knots K`, a flat `PiecewiseLinear` on K knots to learn."""
+    import numpy as np
+
+    from .._problem import PiecewiseLinear, Process, paper_initial_condition, zero_field
+
+    coefficients = {}
+    for name in ("diffusion", "advection", "decay"):
+        value, knots = getattr(args, name), getattr(args, f"{name}_knots", 0)
+        coefficients[name] = PiecewiseLinear(np.full(knots, value), length) if knots else value
+    chosen = args.initial_estimate_values
+    if isinstance(chosen, str):
+        initial = {"zero": zero_field, "paper": paper_initial_condition}[chosen]
+    else:
+        initial = PiecewiseLinear(chosen, length)
+    return Process(**coefficients, initial_estimate=initial)
 
 
 def _data_scenario(args: Namespace, data):
@@ -740,7 +794,7 @@ def _data_scenario(args: Namespace, data):
 
     from .._fem import Mesh
     from .._observers import AveragedOutputs
-    from .._problem import Noise, Process, Scenario, Sensors
+    from .._problem import Noise, Scenario, Sensors
     from .._sensors import SmoothedBox
 
     mesh = Mesh(args.elements, data.length)
@@ -748,7 +802,7 @@ def _data_scenario(args: Namespace, data):
     first = jnp.asarray(data.positions[0], float)
     return Scenario(
         Sensors(first, shape),
-        process=Process(args.diffusion, args.advection, args.decay),
+        process=_data_process(args, data.length),
         mesh=mesh,
         noise=Noise(args.process_noise, args.measurement_noise),
         observer=AveragedOutputs(gain(args), prior(args, mesh)),
@@ -797,6 +851,7 @@ def estimate(args: Namespace, out: Output) -> str:
             "diffusion": args.diffusion, "advection": args.advection, "decay": args.decay,
             "process_noise": args.process_noise, "measurement_noise": args.measurement_noise,
             "half_width": data.half_width, "length": data.length,
+            "initial_estimate": args.initial_estimate,
         },
         "log_likelihood": float(run.log_likelihood),
         "standardized_innovations": {"mean": float(z.mean()), "variance": float(z.var())},
@@ -823,6 +878,16 @@ def check_identify(args: Namespace) -> None:
         args.parameter_names = check_parameters(names)
     except ValueError as error:
         raise ValueError(f"--parameters: {error}") from None
+    for name in ("diffusion", "advection", "decay"):
+        knots = getattr(args, f"{name}_knots")
+        if knots == 1:
+            raise ValueError(f"--{name}-knots 1 is invalid: a profile needs K >= 2 knots "
+                             "(0: a constant)")  # fmt: skip
+        if knots and name not in args.parameter_names:
+            raise ValueError(
+                f"--{name}-knots {knots} is invalid without {name} in --parameters: the "
+                "profile's knot values are what is learnt"
+            )
     check_estimate(args)
     if any(name.startswith("prior_") for name in names) and args.prior_variance == 0:
         raise ValueError("--prior-variance=0 is invalid with a prior parameter to learn: "
@@ -852,6 +917,9 @@ def identify(args: Namespace, out: Output) -> str:
             "diffusion": args.diffusion, "advection": args.advection, "decay": args.decay,
             "process_noise": args.process_noise, "measurement_noise": args.measurement_noise,
             "half_width": data.half_width, "length": data.length,
+            "initial_estimate": args.initial_estimate,
+            **{f"{name}_knots": getattr(args, f"{name}_knots")
+               for name in ("diffusion", "advection", "decay")},
         },
         "wall_time_s": wall, "versions": _versions(),
     })  # fmt: skip
