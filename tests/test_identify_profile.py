@@ -11,6 +11,7 @@ being the process's initial estimate; the refusals before any compute (fast tier
 import importlib.util
 import json
 import math
+from argparse import Namespace
 from pathlib import Path
 
 import equinox as eqx
@@ -24,6 +25,7 @@ import jaxsense as js
 from jaxsense._estimate import likelihood_inputs
 from jaxsense._identify import _Objective, _value_and_grad, profile_counts
 from jaxsense.cli import main
+from jaxsense.cli.line import _data_process, _initial_estimate
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "data" / "line_example.csv"
@@ -75,6 +77,17 @@ def test_an_initial_estimate_file_must_be_a_finite_1d_array(tmp_path, capsys):
         code, captured = run_cli("estimate", capsys, "--data", str(EXAMPLE), "--out", str(out),
                                  "--initial-estimate", str(tmp_path / name))  # fmt: skip
         assert code == 2 and not out.exists() and message in captured.err, captured.err
+    # a good file becomes the process's initial estimate, a PiecewiseLinear on the data
+    values = np.array([0.0, 0.2, 0.1, 0.0])
+    np.save(tmp_path / "good.npy", values)
+    args = Namespace(initial_estimate_values=_initial_estimate(str(tmp_path / "good.npy")),
+                     diffusion=5e-3, advection=0.15, decay=3e-3)  # fmt: skip
+    process = _data_process(args, 1.0)
+    assert isinstance(process.initial_estimate, js.PiecewiseLinear)
+    np.testing.assert_array_equal(process.initial_estimate.values, values)
+    assert _data_process(
+        Namespace(**{**vars(args), "initial_estimate_values": "paper", "advection_knots": 3}), 1.0
+    ).advection.values.shape == (3,)
 
 
 def test_identify_refuses_a_function_coefficient_and_a_start_of_the_wrong_knot_count():
