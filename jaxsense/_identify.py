@@ -510,6 +510,10 @@ def identify(
         (('advection[0]', 'advection[1]', 'advection[2]'), (0.0, 0.5, 1.0))
         >>> fit.profile("advection")["estimate"].shape
         (3,)
+        >>> fit.profile("decay")
+        Traceback (most recent call last):
+        ...
+        ValueError: profile 'decay' is invalid: the profiles learnt are ['advection']
     """
     names = check_parameters(parameters)
     start = {} if start is None else dict(start)
