@@ -34,6 +34,7 @@ _HOMES = {
     "_covariance": ("ExpectedError", "ModalBasis"),
     "_estimate": ("Estimate", "draw_data", "estimate", "log_likelihood"),
     "_identify": ("Identification", "identify"),
+    "_fisher": ("fisher_information",),
     "data": ("DataError", "SensorData", "read_data", "write_data"),
     "_filtering": (
         "ExponentialEulerMaruyama",

@@ -159,7 +159,7 @@ def check_estimate(scenario: Scenario, data: SensorData) -> None:
         check_sampled_gain(data, gain.kind, float(gain.scale))
 
 
-def _sampled_model(scenario: Scenario, step):
+def sampled_model(scenario: Scenario, step):
     """`(observer, Phi, Q)`: the exact one-step map of the Galerkin process and its noise."""
     observer = Observer(scenario, banded=False)
     g = observer.process_input  # M^-1 B1 sqrt(q)
@@ -168,7 +168,7 @@ def _sampled_model(scenario: Scenario, step):
 
 
 def _run_filter(scenario, shape, step, positions, outputs, observed):
-    observer, phi, q = _sampled_model(scenario, step)
+    observer, phi, q = sampled_model(scenario, step)
     obs = scenario.observer
     dtype = positions.dtype
     n = scenario.mesh.n_unknowns
@@ -330,7 +330,7 @@ def sampled_log_likelihood(scenario: Scenario, *inputs) -> Float[Array, ""]:
     return _run_filter(scenario, *inputs)[4]
 
 
-def _sensor_paths(scenario: Scenario, times: Array, substeps: int = 8) -> Array:
+def sensor_paths(scenario: Scenario, times: Array, substeps: int = 8) -> Array:
     """The sensors' positions at `times` under a policy that reads no measurement: fixed,
     or an open-loop path (its velocity integrated by the classical Runge–Kutta method,
     `substeps` steps per sampling step, projected like the solves' sensors)."""
@@ -361,11 +361,11 @@ def _sensor_paths(scenario: Scenario, times: Array, substeps: int = 8) -> Array:
 
 
 def _draw(scenario, shape, step, times, key):
-    observer, phi, q = _sampled_model(scenario, step)
+    observer, phi, q = sampled_model(scenario, step)
     obs = scenario.observer
     dtype = times.dtype
     n = scenario.mesh.n_unknowns
-    positions = _sensor_paths(scenario, times)
+    positions = sensor_paths(scenario, times)
     m = positions.shape[1]
     start, noise_key = jax.random.split(key)
     x0 = interpolate(scenario.mesh, scenario.process.initial_condition).astype(dtype)

@@ -93,7 +93,7 @@ class Objective(eqx.Module):
 
 def objective_function(
     scenario: Scenario,
-    objective: str = "expected",
+    objective: str | Callable[[Scenario], Array] = "expected",
     *,
     gain: Gain | None = None,
     prior: Prior = None,
@@ -106,7 +106,8 @@ def objective_function(
             shape; `"filter"` validates it with `gain` and `prior`).
         objective: one of `OBJECTIVES`: `"expected"` (default, `∫ E||e||^2 dt`),
             `"realised"` (one run's `∫ ||e||^2 dt`) or `"filter"` (a filter's
-            `∫ tr(M P) dt`).
+            `∫ tr(M P) dt`); or a differentiable callable `scenario -> J`, returned as
+            it is (e.g. `1 / I` of `jaxsense.fisher_information`).
         gain: the filter's gain (`Gain`), `"filter"` only; `None` (default): `KALMAN`.
         prior: the filter's `Sigma_0`, shape `(n, n)` on `scenario`'s mesh, or a function of
             the `Mesh` returning it; `"filter"` only; `None` (default): zero.
@@ -134,6 +135,11 @@ def objective_function(
         ...
         ValueError: gain and prior are invalid for objective='expected': they belong to ...
     """
+    if callable(objective):  # the caller's own differentiable `scenario -> J`
+        if any(given is not None for given in (gain, prior)):
+            raise ValueError("gain and prior are invalid with a callable objective: they "
+                             "belong to objective='filter'")  # fmt: skip
+        return objective
     if objective not in OBJECTIVES:
         raise ValueError(f"objective={objective!r} is invalid: choose one of {OBJECTIVES}")
     if objective != "filter":
@@ -624,7 +630,8 @@ def optimal_path(
             (required on the line; the plane's is `scenario.motion.max_speed`).
         knots (int | None): velocity knots over `[0, T]`, an integer `>= 2` (default
             `LIBRARY["path_knots"]` = 21).
-        objective (str | None): `"expected"` (default) or another of `OBJECTIVES`.
+        objective (str | None): `"expected"` (default) or another of `OBJECTIVES`, or a
+            differentiable callable `scenario -> J` to minimise (`objective_function`).
         iterations (int | None): the most Adam steps (default `LIBRARY["path_iterations"]`
             = 60; fewer if the stopping rule, `LIBRARY["path_tolerance"]`, is met).
         learning_rate (float | None): Adam's initial rate on `u` (default
