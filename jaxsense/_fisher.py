@@ -24,6 +24,8 @@ stacked form costs `O((k m)^3)`: meant for the small models of identification st
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -153,7 +155,7 @@ def _check(scenario: Scenario, names, sample_step) -> tuple[tuple, int]:
 
 
 def fisher_information(
-    scenario: Scenario, sample_step: float, parameters=("advection",)
+    scenario: Scenario, sample_step: float, parameters: Sequence[str] = ("advection",)
 ) -> Float[Array, "p p"]:
     """The expected Fisher information of `parameters` in the data `draw_data` would draw.
 

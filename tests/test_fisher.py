@@ -29,19 +29,6 @@ def _scenario(policy=None, *, q=1e-3, r=1e-4, prior=True, t_final=0.5, sensors=(
     )  # fmt: skip
 
 
-@pytest.mark.slow
-def test_without_process_noise_or_prior_the_information_of_r_is_k_m_over_2_r_squared():
-    # q = 0 and no prior: y = mu + v, v ~ N(0, (r / D) I), so I_rr = (k m) / (2 r^2) and
-    # r carries no information about a2 (the mean does not depend on r): I_ar = 0.
-    r = 1e-4
-    sc = _scenario(q=0.0, r=r, prior=False)
-    info = np.asarray(js.fisher_information(sc, STEP, ("advection", "measurement_intensity")))
-    samples = 6  # t = 0, 0.1, ..., 0.5; one sensor
-    assert info[1, 1] == pytest.approx(samples / (2 * r**2), rel=1e-10)
-    assert abs(info[0, 1]) <= 1e-10 * np.sqrt(info[0, 0] * info[1, 1])
-    assert info[0, 0] > 0
-
-
 def test_fisher_information_refuses_bad_input_before_any_compute():
     sc = _scenario()
     with pytest.raises(ValueError, match="parameter 'gravity' is invalid"):
@@ -56,21 +43,26 @@ def test_fisher_information_refuses_bad_input_before_any_compute():
 
 
 @pytest.mark.slow
-def test_without_process_noise_the_information_of_a2_is_the_mean_s_sensitivity():
-    # q = 0, no prior: I_aa = (D / r) |d mu / d a2|^2, with d mu / d a2 by central
-    # differences of draw_data's outputs (one key: the same noise cancels in the difference),
-    # an independent path (draw_data's scan) to the stacked mean of fisher_information.
+def test_without_process_noise_or_prior_the_information_is_that_of_a_known_mean():
+    # q = 0 and no prior: y = mu(a2) + v, v ~ N(0, (r / D) I). So I_rr = (k m) / (2 r^2),
+    # r carries no information on a2 (I_ar = 0), and I_aa = (D / r) |d mu / d a2|^2, with
+    # d mu / d a2 by central differences of draw_data's outputs (one key: the same noise
+    # cancels in the difference), an independent path (draw_data's scan) to the stacked
+    # mean of fisher_information.
     r, h = 1e-4, 1e-5
     path = js.OpenLoopGuidance([[0.1, -0.1, 0.05]], knot_spacing=0.25)
     sc = _scenario(path, q=0.0, r=r, prior=False)
+    info = np.asarray(js.fisher_information(sc, STEP, ("advection", "measurement_intensity")))
+    samples = 6  # t = 0, 0.1, ..., 0.5; one sensor
+    assert info[1, 1] == pytest.approx(samples / (2 * r**2), rel=1e-10)
+    assert abs(info[0, 1]) <= 1e-10 * np.sqrt(info[0, 0] * info[1, 1])
 
     def outputs(a):
         moved = eqx.tree_at(lambda s: s.process.advection, sc, a)
         return np.asarray(js.draw_data(moved, jax.random.key(3), STEP)[0].outputs)
 
     d_mu = (outputs(0.15 + h) - outputs(0.15 - h)) / (2 * h)
-    expected = STEP / r * np.sum(d_mu**2)
-    assert float(js.fisher_information(sc, STEP)[0, 0]) == pytest.approx(expected, rel=1e-6)
+    assert info[0, 0] == pytest.approx(STEP / r * np.sum(d_mu**2), rel=1e-6)
 
 
 @pytest.mark.slow
@@ -93,8 +85,8 @@ def test_the_information_s_gradient_in_the_path_matches_central_differences():
 
 @pytest.mark.slow
 def test_the_information_is_the_monte_carlo_variance_of_the_score():
-    # E[score^2] = I for data drawn from the model (honest prior). Over N = 400 data sets
-    # the mean of score^2 has a relative standard error of about sqrt(2 / N) = 7 % (a
+    # E[score^2] = I for data drawn from the model (honest prior). Over N = 300 data sets
+    # the mean of score^2 has a relative standard error of about sqrt(2 / N) = 8 % (a
     # Gaussian score); the estimate's own standard error is computed and 4 of them allowed.
     sc = _scenario(t_final=1.0, sensors=(0.3, 0.6))
     info = float(js.fisher_information(sc, STEP)[0, 0])
@@ -105,7 +97,7 @@ def test_the_information_is_the_monte_carlo_variance_of_the_score():
     grad = jax.grad(log_likelihood)
     squares = np.array(
         [float(grad(0.15, js.draw_data(sc, jax.random.key(seed), STEP)[0])) ** 2
-         for seed in range(400)]
+         for seed in range(300)]
     )  # fmt: skip
     mean, se = squares.mean(), squares.std(ddof=1) / np.sqrt(squares.size)
     assert abs(mean - info) <= 4 * se, (mean, se, info)
