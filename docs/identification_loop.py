@@ -18,7 +18,8 @@ docs/identification_loop.json, the table of docs/identification.md (between its
 `identification-loop-table` markers) and the figure docs/figures/identification_loop.png.
 
 Run: `python docs/identification_loop.py` (a few minutes on 2 cores); `--table-only`
-rewrites the table and the figure from the JSON.
+rewrites the paired comparisons (from the recorded estimates), the table and the figure
+from the JSON.
 """
 
 import json
@@ -140,6 +141,12 @@ def replicate(scenarios: dict, count: int) -> dict:
     return runs
 
 
+def bootstrap_spread_error(est: np.ndarray, resamples: int = 4000) -> float:
+    rng = np.random.default_rng(0)
+    draws = rng.integers(0, est.size, size=(resamples, est.size))
+    return float(est[draws].std(axis=1, ddof=1).std(ddof=1))
+
+
 def summary(run: dict, predicted_se: float) -> dict:
     est = np.asarray(run["estimates"])
     count = est.size
@@ -152,8 +159,10 @@ def summary(run: dict, predicted_se: float) -> dict:
         "bias": float(est.mean() - TRUTH),
         "standard_error_of_mean": sd / math.sqrt(count),
         "spread": sd,
-        # the standard deviation's standard error, normal approximation: sd / sqrt(2 (R - 1))
-        "spread_standard_error": sd / math.sqrt(2 * (count - 1)),
+        # the standard deviation's standard error: bootstrap over the replications (the
+        # normal formula sd / sqrt(2 (R - 1)) understates it for heavy-tailed estimates)
+        "spread_standard_error": bootstrap_spread_error(est),
+        "spread_standard_error_normal": sd / math.sqrt(2 * (count - 1)),
         "root_mean_square_error": float(np.sqrt(np.mean((est - TRUTH) ** 2))),
         "mean_laplace_standard_error": float(np.mean(run["standard_errors"])),
         "coverage_95": float(inside.mean()),
@@ -172,12 +181,22 @@ def paired(runs: dict) -> dict:
                 np.asarray(runs[second]["estimates"]) - TRUTH
             ) ** 2
             se = float(d.std(ddof=1) / math.sqrt(d.size))
+            closer = int(np.sum(d < 0))  # seeds where the first motion's estimate is closer
             out[f"{first} - {second}"] = {
                 "mean_squared_error_difference": float(d.mean()),
                 "standard_error": se,
                 "z": float(d.mean() / se),
+                "first_closer": closer,
+                "sign_test_p": sign_test(closer, d.size),
             }
     return out
+
+
+def sign_test(successes: int, count: int) -> float:
+    """The two-sided exact binomial (sign) test of `successes` out of `count` at 1/2: robust
+    to the heavy tails that the z statistic of the squared errors assumes away."""
+    tail = min(successes, count - successes)
+    return min(1.0, 2 * sum(math.comb(count, k) for k in range(tail + 1)) / 2**count)
 
 
 def render(numbers: dict) -> str:
@@ -200,14 +219,18 @@ def render(numbers: dict) -> str:
             f"| {row['predicted_standard_error']:.4f} | {100 * row['coverage_95']:.0f} % |"
         )
     lines += ["", "Paired by seed, the mean difference of the squared errors "
-              "`(â₂ − a₂)²` (negative: the first motion's estimates are closer):", "",
-              "| motions | difference | its standard error | z |", "|---|---|---|---|"]  # fmt: skip
+              "`(â₂ − a₂)²` (negative: the first motion's estimates are closer), and on how many "
+              "seeds the first motion's estimate is the closer one (with the two-sided sign "
+              "test's p):", "",
+              "| motions | difference | its standard error | z | first closer | p |",
+              "|---|---|---|---|---|---|"]  # fmt: skip
     for pair, row in numbers["paired"].items():
         first, second = pair.split(" - ")
         lines.append(
             f"| {POLICIES[first]} − {POLICIES[second]} "
             f"| {row['mean_squared_error_difference']:.2e} | {row['standard_error']:.2e} "
-            f"| {row['z']:+.1f} |"
+            f"| {row['z']:+.1f} | {row['first_closer']} / {numbers['replications']} "
+            f"| {row['sign_test_p']:.2g} |"
         )
     return "\n".join(lines)
 
@@ -254,6 +277,9 @@ def figure(numbers: dict) -> None:
 def main() -> dict:
     if "--table-only" in sys.argv:
         numbers = json.loads(OUT.read_text())
+        numbers["paired"] = paired({name: {"estimates": est}
+                                    for name, est in numbers["estimates"].items()})  # fmt: skip
+        OUT.write_text(json.dumps(numbers, indent=2) + "\n")
         write_table(numbers)
         figure(numbers)
         return numbers
@@ -284,6 +310,10 @@ def main() -> dict:
         "paired": paired(runs),
         "smallest_root_mean_square_error": best,
         "estimates": {name: runs[name]["estimates"] for name in runs},
+        "fits": {
+            name: {key: runs[name][key] for key in ("standard_errors", "lower", "upper")}
+            for name in runs
+        },
         "versions": {"jax": jax.__version__, "jaxsense": js.__version__},
     }
     OUT.write_text(json.dumps(out, indent=2) + "\n")

@@ -66,7 +66,7 @@ def test_without_process_noise_or_prior_the_information_is_that_of_a_known_mean(
 
 
 @pytest.mark.slow
-def test_the_information_s_gradient_in_the_path_matches_central_differences():
+def test_the_information_s_gradient_in_the_path_matches_central_differences_and_vmaps():
     path = js.OpenLoopGuidance([[0.1, -0.05, 0.1]], knot_spacing=0.25)
     sc = _scenario(path)
 
@@ -81,6 +81,11 @@ def test_the_information_s_gradient_in_the_path_matches_central_differences():
         e = jnp.zeros_like(v).at[0, j].set(h)
         central = (float(info(v + e)) - float(info(v - e))) / (2 * h)
         assert grad[0, j] == pytest.approx(central, rel=1e-5, abs=1e-6 * abs(float(info(v))))
+    # under vmap (two paths at once), the gradients are the member-by-member ones
+    batch = jnp.stack([v, -v])
+    batched = np.asarray(jax.vmap(jax.grad(info))(batch))
+    np.testing.assert_allclose(batched[0], grad, rtol=1e-10)
+    np.testing.assert_allclose(batched[1], np.asarray(jax.grad(info)(-v)), rtol=1e-10)
 
 
 @pytest.mark.slow
