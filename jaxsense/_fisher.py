@@ -95,9 +95,13 @@ def _information(scenario: Scenario, names: tuple, step, times):
             sc = eqx.tree_at(FISHER_PARAMETERS[name], sc, value)
         return _moments(sc, step, times, positions)
 
-    _, sigma = moments(theta)
-    d_mu, d_sigma = jax.jacfwd(moments)(theta)  # (k m, p), (k m, k m, p)
-    d_mu, d_sigma = jnp.moveaxis(d_mu, -1, 0), jnp.moveaxis(d_sigma, -1, 0)
+    def along(tangent):  # the moments and their derivative along one parameter
+        return jax.jvp(moments, (theta,), (tangent,))
+
+    # d_mu (p, k m), d_sigma (p, k m, k m); the moments themselves computed once
+    (_, sigma), (d_mu, d_sigma) = jax.vmap(along, out_axes=(None, 0))(
+        jnp.eye(len(names), dtype=times.dtype)
+    )
     factor = jax.scipy.linalg.cho_factor(sigma, lower=True)
     white_mu = jax.vmap(lambda d: jax.scipy.linalg.cho_solve(factor, d))(d_mu)  # Sigma^-1 d mu
     solved = jax.vmap(lambda d: jax.scipy.linalg.cho_solve(factor, d))(d_sigma)  # Sigma^-1 dS
