@@ -10,7 +10,7 @@ samples (docs/guide/data.md):
     y_i = C(s(t_i)) X_i + v_i,   v_i ~ N(0, (r / D) I),
 
 with `u_i` the known source's input over the step (`Process.source`; zero without one,
-`_source_inputs`), and where `r / D` is the variance of the continuous output noise of intensity `r` averaged over
+`source_inputs`), and where `r / D` is the variance of the continuous output noise of intensity `r` averaged over
 one sampling step (so that as `D -> 0` the sampled model is the continuous one). Between
 samples the estimate follows the model (`Xhat <- Phi Xhat + u_i`, `P <- Phi P Phi^T + Q`); at
 each sample it is corrected by the innovation `nu_i = y_i - C_i Xhat`:
@@ -161,7 +161,7 @@ def check_estimate(scenario: Scenario, data: SensorData) -> None:
         check_sampled_gain(data, gain.kind, float(gain.scale))
 
 
-def _sampled_model(scenario: Scenario, step):
+def sampled_model(scenario: Scenario, step):
     """`(observer, Phi, Q)`: the exact one-step map of the Galerkin process and its noise."""
     observer = Observer(scenario, banded=False)
     g = observer.process_input  # M^-1 B1 sqrt(q)
@@ -169,11 +169,11 @@ def _sampled_model(scenario: Scenario, step):
     return observer, phi, 0.5 * (q + q.T)
 
 
-# Steps per sampling step of the known source's input (`_source_inputs`).
+# Steps per sampling step of the known source's input (`source_inputs`).
 SOURCE_SUBSTEPS = 8
 
 
-def _source_inputs(observer: Observer, times: Array, step) -> Float[Array, "k n"]:
+def source_inputs(observer: Observer, times: Array, step) -> Float[Array, "k n"]:
     """`u_i = ∫_0^D exp((D - t) F0) M^-1 b(t_i + t) dt`, the known source's contribution
     to `X_{i+1}` (`b(t)`: `Observer.source_load`), zero without a source.
 
@@ -205,7 +205,7 @@ def _source_inputs(observer: Observer, times: Array, step) -> Float[Array, "k n"
 
 
 def _run_filter(scenario, shape, step, positions, outputs, observed, start=0.0):
-    observer, phi, q = _sampled_model(scenario, step)
+    observer, phi, q = sampled_model(scenario, step)
     obs = scenario.observer
     dtype = positions.dtype
     n = scenario.mesh.n_unknowns
@@ -218,7 +218,7 @@ def _run_filter(scenario, shape, step, positions, outputs, observed, start=0.0):
     k_samples = positions.shape[0]
     # The known input over the step that ends at each sample (none before the first).
     times = start + step * jnp.arange(-1, k_samples - 1, dtype=dtype)
-    forced = _source_inputs(observer, times, step)
+    forced = source_inputs(observer, times, step)
 
     def sample(carry, inputs):
         x, p = carry
@@ -372,7 +372,7 @@ def sampled_log_likelihood(scenario: Scenario, *inputs) -> Float[Array, ""]:
     return _run_filter(scenario, *inputs)[4]
 
 
-def _sensor_paths(scenario: Scenario, times: Array, substeps: int = 8) -> Array:
+def sensor_paths(scenario: Scenario, times: Array, substeps: int = 8) -> Array:
     """The sensors' positions at `times` under a policy that reads no measurement: fixed,
     or an open-loop path (its velocity integrated by the classical Runge–Kutta method,
     `substeps` steps per sampling step, projected like the solves' sensors)."""
@@ -403,11 +403,11 @@ def _sensor_paths(scenario: Scenario, times: Array, substeps: int = 8) -> Array:
 
 
 def _draw(scenario, shape, step, times, key):
-    observer, phi, q = _sampled_model(scenario, step)
+    observer, phi, q = sampled_model(scenario, step)
     obs = scenario.observer
     dtype = times.dtype
     n = scenario.mesh.n_unknowns
-    positions = _sensor_paths(scenario, times)
+    positions = sensor_paths(scenario, times)
     m = positions.shape[1]
     start, noise_key = jax.random.split(key)
     x0 = interpolate(scenario.mesh, scenario.process.initial_condition).astype(dtype)
@@ -418,7 +418,7 @@ def _draw(scenario, shape, step, times, key):
     values, vectors = jnp.linalg.eigh(q)
     root = vectors * jnp.sqrt(jnp.maximum(values, 0.0))  # Q = root root^T (semidefinite)
     deviation = jnp.sqrt(scenario.noise.measurement_intensity / step)
-    forced = _source_inputs(observer, times, step)  # over the step that starts at t_i
+    forced = source_inputs(observer, times, step)  # over the step that starts at t_i
 
     def advance(x, inputs):
         s, k, u = inputs

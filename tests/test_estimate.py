@@ -212,7 +212,7 @@ def test_a_known_source_enters_the_sampled_model_exactly():
     # source-free filter's on the outputs less the source's response, plus that response.
     import scipy.integrate
 
-    from jaxsense._estimate import _source_inputs
+    from jaxsense._estimate import source_inputs
 
     def varying(xi, t):
         return jnp.exp(-50.0 * (xi - 0.3) ** 2) * (1.0 + jnp.sin(3.0 * t))
@@ -223,7 +223,7 @@ def test_a_known_source_enters_the_sampled_model_exactly():
         sc = eqx.tree_at(lambda s: s.process, scenario(), js.Process(source=source))
         observer = js.Observer(sc, banded=False)
         f = np.asarray(observer.generator)
-        inputs = np.asarray(_source_inputs(observer, times, step))
+        inputs = np.asarray(source_inputs(observer, times, step))
         for t, u in zip(np.asarray(times), inputs, strict=True):
             if source is varying:
                 reference = scipy.integrate.solve_ivp(
