@@ -10,10 +10,10 @@ samples (docs/guide/data.md):
     y_i = C(s(t_i)) X_i + v_i,   v_i ~ N(0, (r / D) I),
 
 with `u_i` the known source's input over the step (`Process.source`; zero without one,
-`source_inputs`), and where `r / D` is the variance of the continuous output noise of intensity `r` averaged over
-one sampling step (so that as `D -> 0` the sampled model is the continuous one). Between
-samples the estimate follows the model (`Xhat <- Phi Xhat + u_i`, `P <- Phi P Phi^T + Q`); at
-each sample it is corrected by the innovation `nu_i = y_i - C_i Xhat`:
+`source_inputs`), and where `r / D` is the variance of the continuous output noise of
+intensity `r` averaged over one sampling step (so that as `D -> 0` the sampled model is the
+continuous one). Between samples the estimate follows the model (`Xhat <- Phi Xhat + u_i`,
+`P <- Phi P Phi^T + Q`); at each sample it is corrected by the innovation `nu_i = y_i - C_i Xhat`:
 `Xhat <- Xhat + K_i nu_i`, `P <- (I - K_i C_i) P (I - K_i C_i)^T + (r / D) K_i K_i^T`
 (Joseph's form: `P` is the error covariance of any gain). The three gains:
 

@@ -226,14 +226,19 @@ def test_a_known_source_enters_the_sampled_model_exactly():
         inputs = np.asarray(source_inputs(observer, times, step))
         for t, u in zip(np.asarray(times), inputs, strict=True):
             if source is varying:
+
+                def rate(s, x, f=f, observer=observer):
+                    return f @ x + np.asarray(observer.solve_mass(observer.source_load(s)))
+
                 reference = scipy.integrate.solve_ivp(
-                    lambda s, x: f @ x + np.asarray(observer.solve_mass(observer.source_load(s))),
-                    (t, t + step), np.zeros(f.shape[0]), method="Radau", rtol=1e-12, atol=1e-14,
+                    rate, (t, t + step), np.zeros(f.shape[0]), method="Radau", rtol=1e-12,
+                    atol=1e-14,
                 ).y[:, -1]  # fmt: skip
                 np.testing.assert_allclose(u, reference, rtol=0, atol=1e-9 * np.abs(u).max())
             else:
                 load = np.asarray(observer.solve_mass(observer.source_load(t)))
-                exact = np.linalg.solve(f, (scipy.linalg.expm(step * f) - np.eye(f.shape[0])) @ load)
+                growth = scipy.linalg.expm(step * f) - np.eye(f.shape[0])
+                exact = np.linalg.solve(f, growth @ load)
                 np.testing.assert_allclose(u, exact, rtol=0, atol=1e-12 * np.abs(u).max())
     # One key draws the same noise and prior draw with and without the source: the truth
     # moves by the source's response R_i, the outputs by C_i R_i, and the filter, linear in
