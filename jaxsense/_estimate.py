@@ -49,6 +49,8 @@ from ._observers import AveragedOutputs
 from ._problem import FIXED_STEP_LIMIT, Scenario, Sensors
 from ._sensors import SmoothedBox
 from .data import DataError, SensorData, check_sampled_gain
+from .plane._sampled import block_model, check_draw, draw, filter_block
+from .plane._sensors import RadialSmoothedBox
 from .results import AbstractRun, Result
 
 
@@ -116,7 +118,11 @@ def _observer_of(scenario: Scenario) -> AveragedOutputs:
     return observer
 
 
-def _shape_of(data: SensorData) -> SmoothedBox:
+def _shape_of(data: SensorData) -> SmoothedBox | RadialSmoothedBox:
+    """The sensor shape of the data's header: the line's smoothed box, or its radial
+    version in the plane (`plane.RadialSmoothedBox`, the disc of radius `half_width`)."""
+    if data.space == "plane":
+        return RadialSmoothedBox(data.half_width, data.flat_fraction)
     return SmoothedBox(data.half_width, data.flat_fraction)
 
 
@@ -125,12 +131,33 @@ def check_estimate(scenario: Scenario, data: SensorData) -> None:
     compute: the space, the domain, the noise, the prior, the size and the sampling step."""
     if not isinstance(data, SensorData):
         raise ValueError(f"data={type(data).__name__} is invalid: need a jaxsense.SensorData")
-    if scenario.dimension != 1 or data.space != "line":
+    space = "line" if scenario.dimension == 1 else "plane"
+    if data.space != space:
         raise ValueError(
-            f"space={data.space!r} with a {scenario.dimension}-D scenario is invalid: "
-            "estimates from recorded data are implemented on the line only"
+            f"space={data.space!r} with a {scenario.dimension}-D scenario is invalid: the "
+            f"data's space must be the scenario's ({space!r})"
         )
     observer = _observer_of(scenario)
+    if space == "plane":
+        _check_plane(scenario, data)
+    else:
+        _check_line(scenario, data, observer)
+    noise = scenario.noise
+    r = None if noise is None else noise.measurement_intensity
+    # (under `jax.grad` or `vmap` of the intensities the caller checked their values)
+    if r is None or (is_concrete(r) and not float(r) > 0):
+        r = None if r is None else float(r)
+        raise ValueError(
+            f"measurement_intensity={r!r} is invalid for recorded data: the sampled outputs' "
+            "noise variance r / step must be > 0 (give a jaxsense.Noise, in the plane a "
+            "plane.PlaneNoise, with r > 0)"
+        )
+    gain = observer.gain
+    if is_concrete(gain.scale):
+        check_sampled_gain(data, gain.kind, float(gain.scale))
+
+
+def _check_line(scenario: Scenario, data: SensorData, observer: AveragedOutputs) -> None:
     if not np.isclose(float(scenario.mesh.length), data.length, rtol=1e-12):
         raise DataError(
             f"{data.source}: header: length={data.length:g} differs from the scenario's "
@@ -142,21 +169,26 @@ def check_estimate(scenario: Scenario, data: SensorData) -> None:
             f"elements={scenario.mesh.n_elements} is invalid for a filter: its covariance is "
             f"a dense {n} x {n} matrix, allowed up to {FIXED_STEP_LIMIT} unknowns"
         )
-    noise = scenario.noise
-    r = None if noise is None else noise.measurement_intensity
-    # (under `jax.grad` or `vmap` of the intensities the caller checked their values)
-    if r is None or (is_concrete(r) and not float(r) > 0):
-        r = None if r is None else float(r)
-        raise ValueError(
-            f"measurement_intensity={r!r} is invalid for recorded data: the sampled outputs' "
-            "noise variance r / step must be > 0 (give a jaxsense.Noise with r > 0)"
-        )
     prior = observer.prior
     if prior is not None and jnp.shape(prior) != (n, n):
         raise ValueError(f"prior has shape {jnp.shape(prior)}: need ({n}, {n}) on the mesh")
-    gain = observer.gain
-    if is_concrete(gain.scale):
-        check_sampled_gain(data, gain.kind, float(gain.scale))
+
+
+def _check_plane(scenario: Scenario, data: SensorData) -> None:
+    grid = scenario.mesh
+    for name, side in (("lx", grid.lx), ("ly", grid.ly)):
+        if not np.isclose(float(side), data.length, rtol=1e-12):
+            raise DataError(
+                f"{data.source}: header: length={data.length:g} differs from the scenario's "
+                f"grid {name}={float(side):g} (the data's domain is the square [0, length]^2)"
+            )
+    kx, ky = filter_block(scenario)
+    if kx * ky > FIXED_STEP_LIMIT:
+        raise ValueError(
+            f"modes={scenario.solver.modes!r} is invalid for a filter: its covariance on the "
+            f"{kx} x {ky} block is a dense {kx * ky} x {kx * ky} matrix, allowed up to "
+            f"{FIXED_STEP_LIMIT} modes"
+        )
 
 
 def _sampled_model(scenario: Scenario, step):
@@ -167,17 +199,55 @@ def _sampled_model(scenario: Scenario, step):
     return observer, phi, 0.5 * (q + q.T)
 
 
-def _run_filter(scenario, shape, step, positions, outputs, observed):
+class LineModel(eqx.Module):
+    """The line's sampled model as the filter reads it (the plane's is
+    `plane._sampled.BlockModel`): `Phi`, `Q`, `M`, `M^-1`, the start `x0`, `P0` and the
+    output matrix `C(s)`."""
+
+    mesh: eqx.Module
+    shape: SmoothedBox
+    phi: Array
+    q: Array
+    mass: Array
+    mass_inverse: Array
+    x0: Array
+    p0: Array
+
+    def output_matrix(self, positions):
+        return output_matrix(self.mesh, self.shape, positions)
+
+    def to_field(self, coefficients):
+        return coefficients
+
+
+def _line_model(scenario: Scenario, shape, step) -> LineModel:
     observer, phi, q = _sampled_model(scenario, step)
     obs = scenario.observer
-    dtype = positions.dtype
+    dtype = jnp.asarray(step).dtype
     n = scenario.mesh.n_unknowns
-    m = positions.shape[1]
-    variance = scenario.noise.measurement_intensity / step
-    mass = observer.mass.to_dense()
-    eye_n, eye_m = jnp.eye(n, dtype=dtype), jnp.eye(m, dtype=dtype)
     x0 = interpolate(scenario.mesh, scenario.process.initial_estimate).astype(dtype)
     p0 = jnp.zeros((n, n), dtype) if obs.prior is None else jnp.asarray(obs.prior, dtype)
+    return LineModel(scenario.mesh, shape, phi, q, observer.mass.to_dense(),
+                     observer.mass_inverse, x0, p0)  # fmt: skip
+
+
+def sampled_filter_model(scenario: Scenario, shape, step):
+    """The sampled model the filter runs on: the line's Galerkin model (`LineModel`), or
+    the plane's block of lowest modes (`plane._sampled.BlockModel`)."""
+    if scenario.dimension == 2:
+        return block_model(scenario, shape, step)
+    return _line_model(scenario, shape, step)
+
+
+def _run_filter(scenario, shape, step, positions, outputs, observed):
+    model = sampled_filter_model(scenario, shape, step)
+    phi, q, mass = model.phi, model.q, model.mass
+    obs = scenario.observer
+    dtype = positions.dtype
+    n = phi.shape[0]
+    m = positions.shape[1]
+    variance = scenario.noise.measurement_intensity / step
+    eye_n, eye_m = jnp.eye(n, dtype=dtype), jnp.eye(m, dtype=dtype)
 
     def sample(carry, inputs):
         x, p = carry
@@ -185,13 +255,13 @@ def _run_filter(scenario, shape, step, positions, outputs, observed):
         x = jnp.where(first, x, phi @ x)
         p = jnp.where(first, p, phi @ p @ phi.T + q)
         weight = o.astype(dtype)
-        c = output_matrix(scenario.mesh, shape, s) * weight[:, None]
+        c = model.output_matrix(s) * weight[:, None]
         nu = (y - c @ x) * weight
         innovation = c @ p @ c.T + variance * eye_m
         if obs.gain.kind == "kalman":
             k = jnp.linalg.solve(innovation, c @ p).T
         else:
-            k = step * obs.gain.scale * observer.mass_inverse @ c.T
+            k = step * obs.gain.scale * model.mass_inverse @ c.T
         x = x + k @ nu
         a = eye_n - k @ c
         p = a @ p @ a.T + variance * k @ k.T
@@ -208,11 +278,12 @@ def _run_filter(scenario, shape, step, positions, outputs, observed):
 
     k_samples = positions.shape[0]
     first = jnp.arange(k_samples) == 0
+    x0, p0 = model.x0.astype(dtype), model.p0.astype(dtype)
     _, (xs, nus, variances, bounds, lls) = jax.lax.scan(
         sample, (x0, p0), (first, positions, outputs, observed)
     )
     finite = jnp.all(jnp.isfinite(xs)) & jnp.all(jnp.isfinite(bounds))
-    return xs, nus, variances, bounds, jnp.sum(lls), finite
+    return model.to_field(xs), nus, variances, bounds, jnp.sum(lls), finite
 
 
 _run_filter_jit = eqx.filter_jit(_run_filter)
@@ -433,6 +504,8 @@ def draw_data(
         >>> data.outputs.shape, truth.shape, data.metadata
         ((5, 1), (5, 7), {'seed': 0})
     """
+    if scenario.dimension == 2:
+        return _draw_plane(scenario, key, sample_step, metadata)
     sensors = scenario.sensors
     if not isinstance(sensors, Sensors) or not isinstance(sensors.shape, SmoothedBox):
         raise ValueError("scenario.sensors is invalid: draw_data needs line Sensors with a "
@@ -474,3 +547,30 @@ def draw_data(
         source="draw_data",
     )
     return data, states
+
+
+def _draw_plane(scenario: Scenario, key, sample_step, metadata):
+    count = check_draw(scenario, sample_step)
+    grid, shape = scenario.mesh, scenario.sensors.shape
+    if grid.lx != grid.ly:
+        raise ValueError(
+            f"grid lx={grid.lx:g}, ly={grid.ly:g} is invalid for draw_data: the data format's "
+            "plane is the square [0, length]^2"
+        )
+    m = scenario.sensors.count
+    draft = SensorData(
+        times=np.arange(count) * sample_step, positions=np.zeros((count, m, 2)),
+        outputs=np.zeros((count, m)), observed=np.ones((count, m), bool),
+        sensors=tuple(map(str, range(m))), space="plane", length=float(grid.lx),
+        half_width=float(shape.half_width), flat_fraction=shape.flat_fraction,
+        source="draw_data",
+    )  # fmt: skip
+    check_estimate(scenario, draft)
+    times, positions, outputs, truth = draw(scenario, key, sample_step, count)
+    data = SensorData.from_rows(
+        time=np.repeat(times, m), sensor=np.tile(np.arange(m), count).astype(str),
+        position=positions.reshape(-1, 2), output=outputs.reshape(-1), space="plane",
+        length=draft.length, half_width=draft.half_width, flat_fraction=draft.flat_fraction,
+        sensors=list(draft.sensors), metadata=metadata, source="draw_data",
+    )  # fmt: skip
+    return data, truth

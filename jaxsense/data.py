@@ -67,18 +67,29 @@ def box_energy(half_width: float, flat_fraction: float) -> float:
     return 2.0 * half_width * (flat_fraction + (1.0 - flat_fraction) * 13.0 / 35.0)
 
 
+def disc_energy(half_width: float, flat_fraction: float) -> float:
+    """`∫ c(ξ; s)² dξ` of the plane's radial smoothed box with its disc inside the domain:
+    `2π r² (f²/2 + (1 - f)(13 f + 3 (1 - f)) / 35)`, from `∫ p² = 13/35` and
+    `∫ t p² = 3/35` of the ramp `p(t) = 1 - 3t² + 2t³`."""
+    f = flat_fraction
+    return 2.0 * math.pi * half_width**2 * (f**2 / 2 + (1 - f) * (13 * f + 3 * (1 - f)) / 35)
+
+
 def check_sampled_gain(data: SensorData, gain: str, scale: float) -> None:
     """Refuse a sampling step too long for the sampled update of a fixed gain.
 
     `C*` and `kappa C*` update `xhat += step kappa M^-1 C^T (y - C xhat)` at each sample,
     whose error map `I - step kappa M^-1 C^T C` is a contraction when `step kappa
     lambda_max(C M^-1 C^T) < 2`; the eigenvalues lie in `(0, sum_k ||c_k||^2]`, so
-    `step < 2 / (kappa m ∫c^2)` guarantees it. The Kalman gain is stable at any step.
+    `step < 2 / (kappa m ∫c^2)` guarantees it (in the plane `C` is the block's `H_r`, whose
+    `H_r M_r^-1 H_r^T` is bounded the same way, with the disc's `∫c^2`). The Kalman gain is
+    stable at any step.
     """
     if gain == "kalman":
         return
     m = len(data.sensors)
-    limit = 2.0 / (scale * m * box_energy(data.half_width, data.flat_fraction))
+    energy = box_energy if data.space == "line" else disc_energy
+    limit = 2.0 / (scale * m * energy(data.half_width, data.flat_fraction))
     if not data.step < limit:
         raise DataError(
             f"{data.source}: sampling step {data.step:g} is too long for the {gain} gain "

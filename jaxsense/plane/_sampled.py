@@ -1,0 +1,204 @@
+"""The plane's sampled model: the exact discretisation between samples on a block of modes.
+
+`jaxsense.estimate` in the plane runs the line's sampled-data filter (`jaxsense._estimate`)
+on the plane filter's own reduced model, the `Kx x Ky` lowest sine modes of the grid
+(`plane.SolverSettings.modes`, `_filtering`): with `Z_r` the block's modal coefficients
+(row-major `(i, j)`),
+
+    Z_r' = F_r Z_r + w_r,   F_r = diag(rates_r) - (M⁻¹ Adv)_r,   w_r ~ intensity q g_r,
+    Z_{r,i+1} = Phi Z_{r,i} + w_i,  Phi = exp(D F_r),  Q = ∫_0^D exp(t F_r) q g_r exp(t F_r)ᵀ dt,
+    y_i = H_r(s(t_i)) Z_{r,i} + v_i,   H_r[k, (i, j)] = ∫ c_k ψ_ij,   v_i ~ N(0, (r / D) I),
+
+(`rates_r` the diffusion and decay of the block's modes, `(M⁻¹ Adv)_r` `modal_advection`,
+`g_r` the process noise's spectrum `noise_spectrum`, `H_r` `block_outputs`; `Phi` and `Q`
+by `time_invariant_interval`, as on the line). The estimate is the block's field, the modes
+outside it are zero in it: what that neglects is said and measured in docs/guide/data.md.
+
+`draw` draws the truth of `jaxsense.draw_data` from the same construction on *every* mode of
+the grid (the full Galerkin model of the plane, dense: small grids), so a filter on a block
+smaller than the grid meets the modes it neglects.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from .._covariance import time_invariant_interval
+from .._problem import FIXED_STEP_LIMIT
+from ._filtering import block_outputs, filter_model, kept_modes, modal_advection
+from ._grid import Grid, noise_spectrum, to_modal, to_nodal
+from ._guidance import FixedGuidance, OpenLoopGuidance
+from ._sensors import RadialSmoothedBox, sensor_terms
+
+
+class BlockModel(eqx.Module):
+    """The sampled model on a block of modes (`r = Kx Ky` of them, row-major `(i, j)`):
+    what the sampled-data filter reads. `mass` and `mass_inverse` are `M` and `M⁻¹` on the
+    block (diagonal, held dense: `r` is small); `x0`, `p0` the estimate's start and its
+    error covariance.
+
+    Examples:
+        >>> import jax.numpy as jnp
+        >>> import jaxsense as js
+        >>> from jaxsense import plane
+        >>> scenario = js.Scenario(plane.Sensors(), mesh=plane.Grid(8, 8), t_final=0.5,
+        ...                        noise=plane.PlaneNoise(), observer=js.AveragedOutputs(),
+        ...                        solver=plane.SolverSettings(modes=(2, 3)))
+        >>> model = block_model(scenario, plane.RadialSmoothedBox(0.1), jnp.asarray(0.05))
+        >>> model.phi.shape, model.output_matrix(jnp.asarray([[0.5, 0.5]])).shape
+        ((6, 6), (1, 6))
+    """
+
+    grid: Grid
+    shape: RadialSmoothedBox
+    block: tuple[int, int] = eqx.field(static=True)
+    phi: Float[Array, "r r"]
+    q: Float[Array, "r r"]
+    mass: Float[Array, "r r"]
+    mass_inverse: Float[Array, "r r"]
+    x0: Float[Array, " r"]
+    p0: Float[Array, "r r"]
+
+    def output_matrix(self, positions: Float[Array, "m 2"]) -> Float[Array, "m r"]:
+        """`H_r(s)`: the averaged outputs `∫ c_k ψ_ij` of the block's modes."""
+        terms = sensor_terms(self.grid, self.shape, positions)
+        return block_outputs(terms.windows, terms.c * terms.weights, self.grid, self.block)
+
+    def to_field(self, coefficients: Float[Array, "k r"]) -> Float[Array, "k Nx Ny"]:
+        """Nodal fields at the interior nodes of the block's coefficients (the modes
+        outside the block zero)."""
+        kx, ky = self.block
+        modal = coefficients.reshape(*coefficients.shape[:-1], kx, ky)
+        nx, ny = self.grid.shape
+        pad = [(0, 0)] * (modal.ndim - 2) + [(0, nx - kx), (0, ny - ky)]
+        return to_nodal(jnp.pad(modal, pad))
+
+
+def filter_block(scenario) -> tuple[int, int]:
+    """The filter's block: `scenario.solver.modes`, at most the grid's."""
+    return kept_modes(scenario.solver.modes, scenario.mesh)
+
+
+def initial_modes(scenario) -> Float[Array, "Nx Ny"]:
+    """The process's initial field on every mode."""
+    grid = scenario.mesh
+    xs, ys = grid.nodes()
+    return to_modal(scenario.process.initial(xs[:, None], ys[None, :], grid.lx, grid.ly))
+
+
+def block_model(scenario, shape: RadialSmoothedBox, step, block=None) -> BlockModel:
+    """The sampled model of `scenario` on `block` (default: the filter's, `filter_block`)
+    with sampling step `step`; the estimate starts as the plane's filters do: at the
+    process's initial field with an honest prior (`initial_state="prior"`), else at zero,
+    with `P = p0 g` on the block."""
+    grid = scenario.mesh
+    block = filter_block(scenario) if block is None else block
+    kx, ky = block
+    process, noise = scenario.process, scenario.noise
+    rates = grid.diffusion_rates(process.diffusion, process.decay)[:kx, :ky].reshape(-1)
+    advection = modal_advection(grid, process.wind.operator(grid), block)
+    generator = jnp.diag(rates) - advection
+    spectrum = noise_spectrum(grid, noise.length_scale, block).reshape(-1)
+    forcing = jnp.diag(noise.process_intensity * spectrum)
+    phi, q, _, _ = time_invariant_interval(generator, forcing, step)
+    mass = grid.mass()[:kx, :ky].reshape(-1)
+    f = filter_model(scenario)
+    x0 = jnp.zeros(kx * ky, mass.dtype)
+    if f.honest:
+        x0 = initial_modes(scenario)[:kx, :ky].reshape(-1)
+    return BlockModel(
+        grid=grid, shape=shape, block=block, phi=phi, q=0.5 * (q + q.T),
+        mass=jnp.diag(mass), mass_inverse=jnp.diag(1.0 / mass), x0=x0,
+        p0=jnp.diag(f.prior_variance * spectrum),
+    )  # fmt: skip
+
+
+def check_draw(scenario, sample_step: float) -> int:
+    """The plane's refusals of `draw_data` (the shape, the policy, the step, the grid's
+    size); returns the number of samples."""
+    if not isinstance(scenario.policy, FixedGuidance | OpenLoopGuidance):
+        raise ValueError(
+            f"policy={type(scenario.policy).__name__} is invalid for draw_data: the vehicles "
+            "must not read the measurements (plane.FixedGuidance or plane.OpenLoopGuidance)"
+        )
+    t_final = float(scenario.t_final)
+    if not (isinstance(sample_step, int | float) and 0 < sample_step <= t_final):
+        raise ValueError(f"sample_step={sample_step!r} is invalid: need 0 < step <= {t_final:g}")
+    intervals = t_final / sample_step
+    if abs(intervals - round(intervals)) > 1e-9 * max(1.0, intervals):
+        raise ValueError(
+            f"sample_step={sample_step!r} is invalid in the plane: need a whole fraction of "
+            f"t_final={t_final:g} (the vehicles' paths are saved at the samples)"
+        )
+    grid = scenario.mesh
+    if grid.n_unknowns > FIXED_STEP_LIMIT:
+        raise ValueError(
+            f"grid {grid.nx} x {grid.ny} is invalid for draw_data: the truth is drawn on every "
+            f"mode of the grid, a dense model of {grid.n_unknowns} unknowns, allowed up to "
+            f"{FIXED_STEP_LIMIT}; draw on a coarser grid (the data do not depend on the grid)"
+        )
+    return round(intervals) + 1
+
+
+def _paths(scenario, count: int) -> Float[Array, "k m 2"]:
+    """The vehicles' positions at the `count` samples: at rest, or by a noise-free run of
+    the scenario saved there (its paths do not depend on the measurements)."""
+    positions = jnp.asarray(scenario.sensors.positions)
+    if isinstance(scenario.policy, FixedGuidance):
+        return jnp.broadcast_to(positions, (count, *positions.shape))
+    from .._observers import DistributedOutputs
+    from .._problem import Scenario
+    from ._simulate import simulate
+
+    paths = Scenario(
+        scenario.sensors, process=scenario.process, mesh=scenario.mesh,
+        policy=scenario.policy, t_final=scenario.t_final, num_saves=count,
+        solver=scenario.solver, observer=DistributedOutputs(), motion=scenario.motion,
+    )  # fmt: skip
+    return simulate(paths).sensor_positions
+
+
+def _draw(scenario, shape, step, positions, key):
+    grid = scenario.mesh
+    model = block_model(scenario, shape, step, grid.shape)
+    n = grid.n_unknowns
+    dtype = positions.dtype
+    start, noise_key = jax.random.split(key)
+    x0 = initial_modes(scenario).reshape(-1)
+    f = filter_model(scenario)
+    if f.honest:  # the truth at a draw from the prior around the estimate's start
+        spectrum = noise_spectrum(grid, scenario.noise.length_scale).reshape(-1)
+        x0 = x0 + jnp.sqrt(f.prior_variance * spectrum) * jax.random.normal(start, (n,), dtype)
+    values, vectors = jnp.linalg.eigh(model.q)
+    root = vectors * jnp.sqrt(jnp.maximum(values, 0.0))  # Q = root root^T (semidefinite)
+    deviation = jnp.sqrt(scenario.noise.measurement_intensity / step)
+    m = positions.shape[1]
+
+    def advance(x, inputs):
+        s, k = inputs
+        kw, kv = jax.random.split(k)
+        y = model.output_matrix(s) @ x + deviation * jax.random.normal(kv, (m,), dtype)
+        return model.phi @ x + root @ jax.random.normal(kw, (n,), dtype), (x, y)
+
+    keys = jax.random.split(noise_key, positions.shape[0])
+    _, (states, outputs) = jax.lax.scan(advance, x0, (positions, keys))
+    return model.to_field(states), outputs
+
+
+_draw_jit = eqx.filter_jit(_draw)
+
+
+def draw(scenario, key, sample_step: float, count: int):
+    """`(times, positions, outputs, truth)` of `draw_data` in the plane (checked by the
+    caller): the truth's nodal fields `(k, Nx, Ny)`."""
+    dtype = jnp.asarray(scenario.sensors.positions).dtype
+    times = sample_step * np.arange(count)
+    positions = jnp.asarray(_paths(scenario, count), dtype)
+    shape = scenario.sensors.shape
+    truth, outputs = _draw_jit(scenario, shape, jnp.asarray(sample_step, dtype), positions, key)
+    return times, np.asarray(positions), np.asarray(outputs), truth
+
