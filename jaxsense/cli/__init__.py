@@ -146,6 +146,16 @@ DATA_MODEL = (
                     + "; a sample's noise variance is r / (sampling step)"),
 )  # fmt: skip
 
+# `jaxsense estimate` on plane data: the grid, the wind and the filter's block (the line's
+# `--elements` and `--advection` are not read there).
+PLANE_DATA_HELP = {"--modes": "the filter's block, the KX x KY lowest sine modes (every "
+                   "gain runs on it; at most the grid's)"}
+PLANE_DATA_MODEL = tuple(
+    o.Option(option.flag, {**option.kwargs, "help": "plane data: " + PLANE_DATA_HELP.get(
+        option.flag, option.kwargs["help"])})
+    for option in plane_cli.MODEL if option.flag in ("--grid", "--wind", "--modes")
+)
+
 # The line's commands; the plane's are beside their options in cli/plane.py.
 LINE_COMMANDS = [
     CommandSpec(
@@ -266,9 +276,9 @@ LINE_COMMANDS = [
                                 "help": "observer gain: the Kalman filter of the sampled "
                                 "model, C*, or --gain-scale times C*"}),
             *o.gain("", prior_variance=o.FILTER_PRIOR_VARIANCE)[1:],
-            *DATA_MODEL,
+            *DATA_MODEL, *PLANE_DATA_MODEL,
         ],
-        run=c.estimate, files=lambda args: list(c.ESTIMATE_FILES), check=c.check_estimate,
+        run=c.estimate, files=c.estimate_files, check=c.check_estimate,
     ),
     CommandSpec(
         ("identify",),

@@ -55,6 +55,7 @@ COMPARISON_FILES = (
     "comparison_designs.png",
 )
 ESTIMATE_FILES = ("estimate.npz", "estimate.json", "estimate.png")
+PLANE_ESTIMATE_FILES = (*ESTIMATE_FILES, "estimate.gif")
 IDENTIFY_FILES = ("identify.json",)
 FILTER_COMPARISON_FILES = ("comparison.json", "comparison.md", "comparison_filters.png")
 
@@ -726,17 +727,46 @@ def check_estimate(args: Namespace) -> None:
                          "format of docs/guide/data.md")  # fmt: skip
     check_gain_scale(args)
     args.sensor_data = read_data(args.data)
-    if args.sensor_data.space != "line":
-        raise ValueError(
-            f"{args.data}: header: space={args.sensor_data.space!r}: the plane's data are read "
-            "and checked, but estimates from recorded data are implemented on the line only"
-        )
     check_sampled_gain(args.sensor_data, args.gain, args.gain_scale)
 
 
+def estimate_files(args: Namespace) -> list[str]:
+    """What `jaxsense estimate` writes: in the plane also the animation."""
+    plane = getattr(args, "sensor_data", None) is not None and args.sensor_data.space == "plane"
+    return list(PLANE_ESTIMATE_FILES if plane else ESTIMATE_FILES)
+
+
+def _plane_data_scenario(args: Namespace, data):
+    """The plane scenario of the model options on the data's square and radial shape: the
+    filter's block `--modes`, the prior `--prior-variance` on the modes, whose length scale
+    (`--prior-length-scale`) is the process noise's too (the plane's one spectrum)."""
+    from .. import plane
+    from .._observers import AveragedOutputs
+    from .._problem import Scenario
+
+    nx, ny = (args.grid * 2)[:2]
+    grid = plane.Grid(nx, ny, data.length, data.length)
+    shape = plane.RadialSmoothedBox(data.half_width, data.flat_fraction)
+    return Scenario(
+        plane.Sensors(data.positions[0], shape),
+        process=plane.PlaneProcess(args.diffusion, args.decay, plane.ConstantWind(*args.wind)),
+        mesh=grid, t_final=max(float(data.times[-1] - data.times[0]), data.step),
+        solver=plane.SolverSettings(modes=tuple(args.modes)),
+        noise=plane.PlaneNoise(args.process_noise, args.measurement_noise,
+                               args.prior_length_scale),
+        observer=AveragedOutputs(gain(args), args.prior_variance),
+        # the recorded vehicles are where they were: no separation rule to impose
+        motion=plane.Vehicles(min_separation=0.0),
+    )  # fmt: skip
+
+
 def _data_scenario(args: Namespace, data):
-    """The line scenario of the model options on the data's domain and sensor shape."""
+    """The scenario of the model options on the data's domain and sensor shape (line or
+    plane, as the data's header says)."""
     import jax.numpy as jnp
+
+    if data.space == "plane":
+        return _plane_data_scenario(args, data)
 
     from .._fem import Mesh
     from .._observers import AveragedOutputs
@@ -774,6 +804,8 @@ def estimate(args: Namespace, out: Output) -> str:
     if not bool(run.succeeded):
         raise RuntimeError("the filter produced a non-finite value (result code "
                            f"{int(run.result)}); nothing was written")  # fmt: skip
+    if data.space == "plane":
+        return _estimate_plane(args, out, data, scenario, run, wall)
     nodes = np.asarray(mesh.nodes())
     points = np.concatenate([[0.0], nodes, [data.length]])
     estimates = np.asarray(run.estimates)
@@ -813,6 +845,73 @@ def estimate(args: Namespace, out: Output) -> str:
     )
 
 
+def _estimate_plane(args: Namespace, out: Output, data, scenario, run, wall: float) -> str:
+    """`jaxsense estimate` in the plane: estimate.npz, estimate.json, estimate.png (the
+    estimate at five samples and the bound) and estimate.gif (every sample)."""
+    import sys
+
+    import numpy as np
+    from tqdm import tqdm
+
+    from .. import plot
+    from .._io import save_animation
+
+    grid = scenario.mesh
+    xs = np.linspace(0.0, grid.lx, grid.nx + 1)
+    ys = np.linspace(0.0, grid.ly, grid.ny + 1)
+    estimates = np.asarray(run.estimates)
+    field = np.pad(estimates, ((0, 0), (1, 1), (1, 1)))  # Dirichlet: zero on the boundary
+    z = np.asarray(run.standardized_innovations)[data.observed]
+    bounds = np.asarray(run.error_bounds)
+    modes = [min(k, n - 1) for k, n in zip(args.modes, (grid.nx, grid.ny), strict=True)]
+    out.npz("estimate.npz", {
+        "times": np.asarray(run.times), "x": xs, "y": ys, "estimate": field,
+        "error_bound": bounds, "innovations": np.asarray(run.innovations),
+        "innovation_variances": np.asarray(run.innovation_variances),
+        "observed": data.observed, "sensor_positions": data.positions,
+        "sensors": np.asarray(data.sensors), "log_likelihood": float(run.log_likelihood),
+        "modes": np.asarray(modes),
+    })  # fmt: skip
+    out.json("estimate.json", {
+        "data": str(args.data), "space": "plane", "rows": data.num_rows,
+        "sensors": list(data.sensors), "sampling_step": data.step,
+        "t0": float(data.times[0]), "t1": float(data.times[-1]),
+        "config": {
+            "gain": args.gain, "gain_scale": args.gain_scale,
+            "prior_variance": args.prior_variance,
+            "prior_length_scale": args.prior_length_scale, "grid": [grid.nx, grid.ny],
+            "modes": modes, "diffusion": args.diffusion, "wind": list(args.wind),
+            "decay": args.decay, "process_noise": args.process_noise,
+            "measurement_noise": args.measurement_noise, "half_width": data.half_width,
+            "length": data.length,
+        },
+        "log_likelihood": float(run.log_likelihood),
+        "standardized_innovations": {"mean": float(z.mean()), "variance": float(z.var())},
+        "final_error_bound": float(bounds[-1]), "wall_time_s": wall, "versions": _versions(),
+    })  # fmt: skip
+    label = {"adjoint": "C*", "scaled": f"{args.gain_scale:g} C*", "kalman": "Kalman"}
+    title = (f"Estimate from {args.data.name} ({label[args.gain]} gain on the "
+             f"{modes[0]} x {modes[1]} lowest modes, sampled-data filter)")  # fmt: skip
+    extent, radius = (grid.lx, grid.ly), data.half_width
+    indices = np.linspace(0, len(run.times) - 1, 5).round().astype(int).tolist()
+    times = np.asarray(run.times)
+    out.figures({"estimate.png": plot.figure_plane_estimate(
+        times, estimates, bounds, data.positions, extent, radius, indices, title=title)})  # fmt: skip
+    animation = plot.animate_plane_estimate(
+        times, estimates, data.positions, extent, radius, title=title
+    )
+    with tqdm(desc="rendering estimate.gif", total=len(times), unit="frame",
+              disable=args.no_progress, file=sys.stderr) as bar:  # fmt: skip
+        save_animation(out.directory / "estimate.gif", animation, 10,
+                       progress=lambda frame, frames: bar.update(1))  # fmt: skip
+    return (
+        f"estimated the field from {data.num_rows} rows of {args.data} ({args.gain} gain, "
+        f"{modes[0]} x {modes[1]} modes): log-likelihood {float(run.log_likelihood):.6g}, "
+        f"final error bound {bounds[-1]:.3g}; wrote "
+        f"{', '.join(str(out.directory / n) for n in PLANE_ESTIMATE_FILES)}"
+    )
+
+
 def check_identify(args: Namespace) -> None:
     """Read and check `--data` and the names of `--parameters` before any compute."""
     from .._identify import check_parameters
@@ -824,6 +923,11 @@ def check_identify(args: Namespace) -> None:
     except ValueError as error:
         raise ValueError(f"--parameters: {error}") from None
     check_estimate(args)
+    if args.sensor_data.space != "line":
+        raise ValueError(
+            f"{args.data}: header: space={args.sensor_data.space!r}: identify is implemented "
+            "on the line only (jaxsense estimate runs on the plane's data)"
+        )
     if any(name.startswith("prior_") for name in names) and args.prior_variance == 0:
         raise ValueError("--prior-variance=0 is invalid with a prior parameter to learn: "
                          "give its starting value > 0")  # fmt: skip

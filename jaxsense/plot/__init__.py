@@ -57,7 +57,9 @@ from ._line import (  # noqa: F401
 )
 from ._plane import (  # noqa: F401
     animate_plane,
+    animate_plane_estimate,
     figure_plane_compare,
+    figure_plane_estimate,
     figure_plane_snapshots,
     plot_plane_field,
 )

@@ -394,3 +394,117 @@ def figure_plane_compare(times, error_means: dict, *, runs=None, title=None):
     fig.suptitle(f"{head} ({NONDIMENSIONAL})", fontsize="medium")
     _legend_below(fig, axes, ncol=3)
     return fig
+
+
+def figure_plane_estimate(
+    times, estimates, error_bounds, tracks, extent, radius, indices, *, title=None
+):
+    """The field estimated from recorded data in the plane (`jaxsense.estimate`): the
+    estimate `x̂` at the saves `indices` (one column each, its own colour scale, the
+    vehicles' supports and tracks so far), and the filter's own error bound `√tr(M P)`
+    over time below them.
+
+    Arguments:
+        times (ArrayLike): the sample times, shape `(k,)`.
+        estimates (ArrayLike): the estimate at the interior nodes, shape `(k, Nx, Ny)`.
+        error_bounds (ArrayLike): `√tr(M P)` at the times, shape `(k,)`.
+        tracks (ArrayLike): the sensor positions, shape `(k, m, 2)`.
+        extent (tuple[float, float]): the domain's size `(lx, ly)`.
+        radius (float | None): the supports' radius (or `None`: no circles).
+        indices (Sequence[int]): the samples drawn, one column each.
+        title (str | None): the figure's title; `None` (default): a plain description.
+
+    Returns:
+        (matplotlib.figure.Figure): a row of snapshots and the bound's panel.
+
+    Examples:
+        >>> import matplotlib
+        >>> matplotlib.use("Agg")  # no window: this example draws in memory
+        >>> import matplotlib.pyplot as plt
+        >>> import numpy as np
+        >>> from jaxsense import plot
+        >>> times = np.arange(4.0)
+        >>> shape = np.outer(np.hanning(8)[1:-1], np.hanning(8)[1:-1])  # [Nx, Ny] = [6, 6]
+        >>> estimates = np.stack([shape * 0.5**j for j in range(4)])
+        >>> fig = plot.figure_plane_estimate(times, estimates, np.linspace(0.2, 0.1, 4),
+        ...                                  np.full((4, 1, 2), 0.5), (1.0, 1.0), 0.1, [0, 3])
+        >>> [ax.get_title() for ax in fig.axes[:2]]
+        ['estimate x̂, t = 0', 'estimate x̂, t = 3']
+        >>> plt.close(fig)
+    """
+    estimates, tracks = np.asarray(estimates), np.asarray(tracks)
+    columns = len(indices)
+    fig = plt.figure(figsize=(3.3 * columns + 0.4, 6.6))
+    grid = fig.add_gridspec(2, columns, height_ratios=(1.4, 1.0), wspace=0.55, hspace=0.35)
+    panels = [fig.add_subplot(grid[0, c]) for c in range(columns)]
+    for ax, j in zip(panels, indices, strict=True):
+        top = float(np.abs(estimates[j]).max()) or 1.0
+        low = min(0.0, float(estimates[j].min()))
+        _draw_panel(fig, ax, _colour_bar_axes(ax), estimates[j], extent, tracks, j, radius,
+                    f"estimate x̂, t = {times[j]:.3g}", (low, top), _PANELS[1][1], "x-small")  # fmt: skip
+        ax.title.set_fontsize("small")
+    bound = fig.add_subplot(grid[1, :])
+    bound.plot(times, np.asarray(error_bounds), color="C0")
+    bound.set_xlabel("t")
+    bound.set_ylabel("√tr(M P)")
+    bound.set_ylim(bottom=0.0)
+    bound.set_title("the filter's own error bound (its reduced covariance)", fontsize="small")
+    head = title or "field estimated from recorded data"
+    fig.suptitle(f"{head}\n(colour scale per sample; {NONDIMENSIONAL})", fontsize="medium")
+    fig.subplots_adjust(left=0.06, right=0.93, top=0.88, bottom=0.08)
+    return fig
+
+
+def animate_plane_estimate(times, estimates, tracks, extent, radius, *, fps=10, title=None):
+    """A `matplotlib.animation.FuncAnimation` of the field estimated from recorded data in
+    the plane: `x̂` at every sample (its own colour scale) with the vehicles and their
+    tracks so far.
+
+    Arguments:
+        times (ArrayLike): the sample times, shape `(k,)`.
+        estimates (ArrayLike): the estimate at the interior nodes, shape `(k, Nx, Ny)`.
+        tracks (ArrayLike): the sensor positions, shape `(k, m, 2)`.
+        extent (tuple[float, float]): the domain's size `(lx, ly)`.
+        radius (float | None): the supports' radius (or `None`: no circles).
+        fps: frames per second (default 10).
+        title (str | None): the figure's title; `None` (default): a plain description.
+
+    Returns:
+        (matplotlib.animation.FuncAnimation): `k` frames (keep a reference while it saves).
+
+    Examples:
+        >>> import matplotlib
+        >>> matplotlib.use("Agg")  # no window: this example draws in memory
+        >>> import matplotlib.pyplot as plt
+        >>> import numpy as np
+        >>> from jaxsense import plot
+        >>> shape = np.outer(np.hanning(8)[1:-1], np.hanning(8)[1:-1])  # [Nx, Ny] = [6, 6]
+        >>> estimates = np.stack([shape * 0.5**j for j in range(3)])
+        >>> animation = plot.animate_plane_estimate(np.arange(3.0), estimates,
+        ...                                         np.full((3, 1, 2), 0.5), (1.0, 1.0), 0.1)
+        >>> plt.gcf().axes[0].get_title()
+        'estimate x̂'
+        >>> plt.close(plt.gcf())
+    """
+    from matplotlib.animation import FuncAnimation
+
+    estimates, tracks = np.asarray(estimates), np.asarray(tracks)
+    fig, ax = plt.subplots(figsize=(5.6, 5.0))
+    fig.subplots_adjust(left=0.1, right=0.86, top=0.84, bottom=0.08)
+    cax = _colour_bar_axes(ax)
+    head = title or "field estimated from recorded data"
+
+    def draw(j):
+        for artist in [*ax.images, *ax.lines, *ax.patches, *ax.texts]:
+            artist.remove()
+        cax.clear()
+        top = float(np.abs(estimates[j]).max()) or 1.0
+        low = min(0.0, float(estimates[j].min()))
+        _draw_panel(fig, ax, cax, estimates[j], extent, tracks, j, radius, "estimate x̂",
+                    (low, top), _PANELS[1][1], "small")  # fmt: skip
+        fig.suptitle(f"{head}\nt = {times[j]:.3g} (colour scale per frame; {NONDIMENSIONAL})",
+                     fontsize="medium")  # fmt: skip
+        return []
+
+    draw(0)
+    return FuncAnimation(fig, draw, frames=len(times), interval=1000 / fps, blit=False)
