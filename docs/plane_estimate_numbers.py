@@ -27,7 +27,7 @@ import jaxsense as js  # noqa: E402
 from jaxsense import plane  # noqa: E402
 
 GRID, BLOCKS, TIMES = 12, (3, 5, 8, 11), (0.25, 0.5, 1.0)
-OUT = Path(__file__).with_suffix(".json")
+OUT = Path(__file__).parent / "plane_estimate.json"
 
 
 def scenario(k: int) -> js.Scenario:
