@@ -224,7 +224,7 @@ def test_csv_and_npz_round_trips_keep_every_value_and_the_header(tmp_path):
     js.write_data(copy, data, force=True)
 
 
-def test_a_plane_file_reads_with_two_coordinates_and_estimate_says_it_is_line_only(
+def test_a_plane_file_reads_with_two_coordinates_and_its_gain_step_is_checked(
     tmp_path, capsys
 ):
     header = [line.replace("line", "plane") for line in HEADER]
@@ -239,7 +239,9 @@ def test_a_plane_file_reads_with_two_coordinates_and_estimate_says_it_is_line_on
         js.read_data(path)
     path.write_text(csv_text(header, "time,sensor,position_1,position_2,output", rows))
     out = tmp_path / "out"
-    assert_refused(*run_estimate(path, out, capsys), r"implemented on the line only", out)
+    # kappa C* in the plane: the disc's ∫c² bounds the step (2 / (1000 * 2 * 0.0178) = 0.056)
+    assert_refused(*run_estimate(path, out, capsys, "--gain", "scaled", "--gain-scale", "1000"),
+                   r"sampling step 0\.1 is too long for the scaled gain .* = 0\.0563", out)
 
 
 def test_from_rows_checks_like_a_file():

@@ -750,7 +750,8 @@ def _plane_data_scenario(args: Namespace, data):
     return Scenario(
         plane.Sensors(data.positions[0], shape),
         process=plane.PlaneProcess(args.diffusion, args.decay, plane.ConstantWind(*args.wind)),
-        mesh=grid, t_final=max(float(data.times[-1] - data.times[0]), data.step),
+        # (rounded: the duration of the samples, without the grid's last-bit noise)
+        mesh=grid, t_final=round(float(data.times[-1] - data.times[0]), 12),
         solver=plane.SolverSettings(modes=tuple(args.modes)),
         noise=plane.PlaneNoise(args.process_noise, args.measurement_noise,
                                args.prior_length_scale),
