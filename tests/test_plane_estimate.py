@@ -84,6 +84,13 @@ def test_estimate_refuses_plane_data_it_cannot_serve_before_any_compute():
         js.draw_data(scenario(grid=plane.Grid(64, 64)), jax.random.key(0), 0.1)
 
 
+def test_the_committed_plane_example_is_valid_data_with_its_truth_in_the_header():
+    data = js.read_data(EXAMPLE)
+    assert data.space == "plane" and data.sensors == ("0", "1") and data.num_rows == 82
+    assert data.positions.shape == (41, 2, 2) and data.step == pytest.approx(0.05)
+    assert data.metadata["seed"] == "0" and data.metadata["true_measurement_noise"] == "1e-05"
+
+
 def test_the_command_line_refuses_bad_plane_runs_before_any_compute(tmp_path, capsys):
     out = tmp_path / "out"
     code = main(["identify", "--data", str(EXAMPLE), "--out", str(out), "--no-progress"])
@@ -103,9 +110,9 @@ def test_the_command_line_refuses_bad_plane_runs_before_any_compute(tmp_path, ca
 
 @pytest.fixture(scope="module")
 def drawn():
-    # The structure of the command line's scenario on the committed example with --grid 8
-    # --modes 3 3 (the estimate starts at zero, 41 samples): its filter is compiled once.
-    sc = scenario(honest=False, t_final=2.0)
+    # The structure of the command line's scenario on the committed example's first 11
+    # samples with --grid 8 --modes 3 3 (the estimate starts at zero): compiled once.
+    sc = scenario(honest=False, t_final=0.5)
     data, truth = js.draw_data(sc, jax.random.key(5), 0.05)
     return sc, data, truth, js.estimate(sc, data)
 
@@ -211,19 +218,25 @@ def test_the_plane_log_likelihood_gradient_matches_central_differences(drawn):
 
 @pytest.mark.slow
 def test_the_committed_plane_example_runs_through_the_command_line(drawn, tmp_path, capsys):
+    # Its first 11 sample times (22 rows; the whole file is checked by the fast tier): the
+    # filter compiled by `drawn`, an animation of 11 frames.
+    lines = EXAMPLE.read_text().splitlines()
+    first = lines.index("time,sensor,position_1,position_2,output") + 1
+    path = tmp_path / "plane_example_start.csv"
+    path.write_text("\n".join(lines[: first + 22]) + "\n")
     out = tmp_path / "estimate"
-    args = ["estimate", "--data", str(EXAMPLE), "--out", str(out), "--grid", "8",
+    args = ["estimate", "--data", str(path), "--out", str(out), "--grid", "8",
             "--modes", "3", "3", "--measurement-noise", "1e-5", "--no-progress"]  # fmt: skip
     assert main(args) == 0
-    assert "from 82 rows" in capsys.readouterr().out
-    data = js.read_data(EXAMPLE)
-    assert data.metadata["seed"] == "0" and data.metadata["true_measurement_noise"] == "1e-05"
+    assert "from 22 rows" in capsys.readouterr().out
+    data = js.read_data(path)
     files = np.load(out / "estimate.npz")
-    assert files["estimate"].shape == (data.times.size, 9, 9)  # nodes 0 ... 1 both ways
-    assert np.all(files["estimate"][:, [0, -1], :] == 0) and np.all(files["estimate"][:, :, [0, -1]] == 0)
+    assert files["estimate"].shape == (11, 9, 9)  # nodes 0 ... 1 both ways
+    field = files["estimate"]
+    assert np.all(field[:, [0, -1], :] == 0) and np.all(field[:, :, [0, -1]] == 0)  # Dirichlet
     assert files["innovations"].shape == data.outputs.shape and files["modes"].tolist() == [3, 3]
     # The command line's log-likelihood is the library's on the same data and model (the
-    # drawn fixture's scenario, its true r replaced by the example's).
+    # drawn fixture's scenario, its r replaced by the example's).
     sc = eqx.tree_at(lambda s: s.noise, drawn[0], plane.PlaneNoise(1e-3, 1e-5))
     assert float(files["log_likelihood"]) == pytest.approx(
         float(js.log_likelihood(sc, data)), rel=1e-12

@@ -491,17 +491,27 @@ def animate_plane_estimate(times, estimates, tracks, extent, radius, *, fps=10, 
     estimates, tracks = np.asarray(estimates), np.asarray(tracks)
     fig, ax = plt.subplots(figsize=(5.6, 5.0))
     fig.subplots_adjust(left=0.1, right=0.86, top=0.84, bottom=0.08)
-    cax = _colour_bar_axes(ax)
     head = title or "field estimated from recorded data"
+    # The first frame's artists, updated in place frame after frame (one image, one track
+    # line, one marker and one circle per vehicle): redrawing them was most of the time.
+    image = plot_plane_field(estimates[0], extent, ax, positions=tracks[0], tracks=tracks[:1],
+                             radius=radius, title="estimate x̂", **_PANELS[1][1])  # fmt: skip
+    bar = fig.colorbar(image, cax=_colour_bar_axes(ax))
+    bar.formatter.set_powerlimits((-2, 3))
+    m = tracks.shape[1]
+    paths, markers = ax.lines[:m], ax.lines[m:]
+    circles, labels = list(ax.patches), list(ax.texts)
 
     def draw(j):
-        for artist in [*ax.images, *ax.lines, *ax.patches, *ax.texts]:
-            artist.remove()
-        cax.clear()
         top = float(np.abs(estimates[j]).max()) or 1.0
-        low = min(0.0, float(estimates[j].min()))
-        _draw_panel(fig, ax, cax, estimates[j], extent, tracks, j, radius, "estimate x̂",
-                    (low, top), _PANELS[1][1], "small")  # fmt: skip
+        image.set_data(_with_boundary(estimates[j]).T)
+        image.set_clim(min(0.0, float(estimates[j].min())), top)
+        for k in range(m):
+            paths[k].set_data(tracks[: j + 1, k, 0], tracks[: j + 1, k, 1])
+            markers[k].set_data([tracks[j, k, 0]], [tracks[j, k, 1]])
+            labels[k].xy = tuple(tracks[j, k])
+            if circles:
+                circles[k].center = tuple(tracks[j, k])
         fig.suptitle(f"{head}\nt = {times[j]:.3g} (colour scale per frame; {NONDIMENSIONAL})",
                      fontsize="medium")  # fmt: skip
         return []
