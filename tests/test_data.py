@@ -239,9 +239,9 @@ def test_a_plane_file_reads_with_two_coordinates_and_its_gain_step_is_checked(
         js.read_data(path)
     path.write_text(csv_text(header, "time,sensor,position_1,position_2,output", rows))
     out = tmp_path / "out"
-    # kappa C* in the plane: the disc's ∫c² bounds the step (2 / (1000 * 2 * 0.0178) = 0.056)
+    # kappa C* in the plane: the disc's ∫c² bounds the step (2 / (1000 * 2 * 0.01777) = 0.0563)
     assert_refused(*run_estimate(path, out, capsys, "--gain", "scaled", "--gain-scale", "1000"),
-                   r"sampling step 0\.1 is too long for the scaled gain .* = 0\.0563", out)
+                   r"sampling step 0\.1 is too long for the scaled gain .* = 0\.0562669", out)
 
 
 def test_from_rows_checks_like_a_file():
