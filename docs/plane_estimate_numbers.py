@@ -91,13 +91,22 @@ def main() -> None:
         "versions": {"jax": jax.__version__, "jaxsense": js.__version__},
     }, indent=2) + "\n")  # fmt: skip
     for row in summary:
-        print(row["modes"], "bound", np.round(row["bound_tr_MP"], 5), "mse",
-              np.round(row["mean_squared_error"], 5), "+-",
-              np.round(row["mean_squared_error_standard_error"], 5), "block",
-              np.round(row["block_mean_squared_error"], 5), "z",
-              round(row["standardized_innovations_mean"], 3),
-              round(row["standardized_innovations_variance"], 3),
-              "change", np.round(row["relative_change_from_every_mode_mean"], 4))
+        print(
+            row["modes"],
+            "bound",
+            np.round(row["bound_tr_MP"], 5),
+            "mse",
+            np.round(row["mean_squared_error"], 5),
+            "+-",
+            np.round(row["mean_squared_error_standard_error"], 5),
+            "block",
+            np.round(row["block_mean_squared_error"], 5),
+            "z",
+            round(row["standardized_innovations_mean"], 3),
+            round(row["standardized_innovations_variance"], 3),
+            "change",
+            np.round(row["relative_change_from_every_mode_mean"], 4),
+        )
 
 
 if __name__ == "__main__":

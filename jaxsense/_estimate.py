@@ -29,6 +29,11 @@ under the model whatever the gain, so `sum_i log N(nu_i; 0, S_i)` is the data's
 log-likelihood under the scenario (`log_likelihood`; the Kalman gain's is the exact one of
 the sampled model). Sensors without a sample at `t_i` (`observed` false) have their rows
 of `C_i` set to zero: they neither correct the estimate nor enter the likelihood.
+
+In the plane the same filter runs on the plane filter's reduced model, the block of the
+`Kx x Ky` lowest sine modes (`plane._sampled`: `Phi = exp(D F_r)`, `Q` by the same
+`time_invariant_interval`, `C_i` the block's outputs `H_r(s_i)`, `M` the block's mass);
+`draw_data` draws the truth on every mode of the grid.
 """
 
 from __future__ import annotations
@@ -60,14 +65,15 @@ class Estimate(AbstractRun):
     Attributes:
         times: the sample times `t_i`, shape `(k,)`.
         estimates: the estimate after the update at `t_i`, Galerkin coefficients (the
-            field at the interior nodes), shape `(k, n)`.
+            field at the interior nodes), shape `(k, n)`; in the plane the block's field
+            at the grid's interior nodes, shape `(k, Nx, Ny)`.
         error_bounds: the filter's own error bound `sqrt(tr(M P_i))` after the update,
             shape `(k,)` (for the Kalman gain `P = Pi`; for the others the error covariance
             of that gain under the scenario's model).
         innovations: `nu_i = y_i - C_i xhat_i^-`, shape `(k, m)` (0 where not observed).
         innovation_variances: the diagonal of `S_i`, shape `(k, m)`.
         observed: which sensors had a sample at `t_i`, shape `(k, m)`.
-        sensor_positions: the positions used, shape `(k, m)`.
+        sensor_positions: the positions used, shape `(k, m)` (`(k, m, 2)` in the plane).
         log_likelihood: `sum_i log N(nu_i; 0, S_i)` over the observed outputs.
         result: the `Result` code (`NONFINITE_STATE` if the filter produced a non-finite
             value).
@@ -312,20 +318,26 @@ def estimate(scenario: Scenario, data: SensorData) -> Estimate:
     saves are not used: the data's sensors (shape from its header) and times are.
     Differentiable in the scenario's leaves (`jax.grad` through the filter).
 
+    In the plane (a plane scenario and `space: plane` data) the filter runs on the block of
+    the `plane.SolverSettings.modes` lowest sine modes (docs/guide/data.md, "In the
+    plane"): `q, r, ℓ` from its `PlaneNoise`, the prior `p0 g` on the block's modes, the
+    estimate starting at the process's initial field with an honest prior, else at zero.
+
     Arguments:
-        scenario: a line `Scenario` whose observer is `AveragedOutputs` and whose `noise`
-            has `r > 0`; its mesh length must be the data's `length`.
+        scenario: a `Scenario` (line or plane) whose observer is `AveragedOutputs` and
+            whose `noise` has `r > 0`; its mesh length (the plane's `lx` and `ly`) must be
+            the data's `length`.
         data: the checked `SensorData` (`jaxsense.read_data`, `draw_data`).
 
     Returns:
-        (Estimate): `times` `(k,)`, `estimates` `(k, n)`, `error_bounds` `(k,)`,
-            `innovations` and `innovation_variances` `(k, m)`, `observed`,
+        (Estimate): `times` `(k,)`, `estimates` `(k, n)` (plane: `(k, Nx, Ny)`),
+            `error_bounds` `(k,)`, `innovations` and `innovation_variances` `(k, m)`, `observed`,
             `sensor_positions`, `log_likelihood`, `result`.
 
     Raises:
-        ValueError: if the scenario is not on the line, its observer is not
+        ValueError: if the data's space is not the scenario's, its observer is not
             `AveragedOutputs`, `noise` is `None` or `r = 0`, the prior's shape is wrong, or
-            the mesh is too large for a dense covariance.
+            the mesh (the plane's block of modes) is too large for a dense covariance.
         DataError: if the data's length is not the mesh's, or (C* and kappa C*) the
             sampling step is too long for a stable sampled update.
 
@@ -480,9 +492,16 @@ def draw_data(
     `scenario.t_final`. The sensors follow the scenario's policy, which must not read the
     measurements (`FixedGuidance` or `OpenLoopGuidance`).
 
+    In the plane the truth is drawn on every mode of the grid (the full Galerkin model,
+    dense: at most 2048 unknowns), from the blob (with an honest prior, plus a draw of
+    `N(0, p0 g)` on every mode); the vehicles rest or follow their open-loop path through
+    the autopilot (a noise-free run saved at the samples: `sample_step` must divide
+    `t_final`); `truth` is the nodal field `(k, Nx, Ny)`.
+
     Arguments:
-        scenario: a line `Scenario` with `AveragedOutputs`, a `SmoothedBox` sensor shape
-            and `noise` (its `q` and `r > 0`).
+        scenario: a `Scenario` with `AveragedOutputs`, a `SmoothedBox` sensor shape (in
+            the plane a `RadialSmoothedBox` and a square grid) and `noise` (its `q` and
+            `r > 0`).
         key: a `jax.random.key`.
         sample_step: the sampling step, `> 0`, at most `t_final`.
         metadata: extra header keys (e.g. the seed and the true parameters).
@@ -493,7 +512,9 @@ def draw_data(
 
     Raises:
         ValueError: if the policy reads the measurements, the shape is not a
-            `SmoothedBox`, `sample_step` is not in `(0, t_final]`, or as `estimate`.
+            `SmoothedBox`, `sample_step` is not in `(0, t_final]` (in the plane: not a
+            whole fraction of it, or the grid too large for the dense truth), or as
+            `estimate`.
 
     Examples:
         >>> import jax

@@ -70,7 +70,9 @@ def test_estimate_refuses_plane_data_it_cannot_serve_before_any_compute():
     wide = scenario(grid=plane.Grid(8, 8, 2.0, 2.0))
     with pytest.raises(js.DataError, match=r"length=1 differs from the scenario's grid lx=2"):
         js.log_likelihood(wide, data)
-    adjoint = js.Scenario(plane.Sensors(), mesh=GRID, observer=js.AveragedOutputs(js.Gain("adjoint")))
+    adjoint = js.Scenario(
+        plane.Sensors(), mesh=GRID, observer=js.AveragedOutputs(js.Gain("adjoint"))
+    )
     with pytest.raises(ValueError, match=r"measurement_intensity=None is invalid"):
         js.estimate(adjoint, data)
     with pytest.raises(js.DataError, match=r"sampling step 0\.1 is too long for the scaled"):

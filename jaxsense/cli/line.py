@@ -896,8 +896,10 @@ def _estimate_plane(args: Namespace, out: Output, data, scenario, run, wall: flo
     extent, radius = (grid.lx, grid.ly), data.half_width
     indices = np.linspace(0, len(run.times) - 1, 5).round().astype(int).tolist()
     times = np.asarray(run.times)
-    out.figures({"estimate.png": plot.figure_plane_estimate(
-        times, estimates, bounds, data.positions, extent, radius, indices, title=title)})  # fmt: skip
+    figure = plot.figure_plane_estimate(
+        times, estimates, bounds, data.positions, extent, radius, indices, title=title
+    )
+    out.figures({"estimate.png": figure})
     animation = plot.animate_plane_estimate(
         times, estimates, data.positions, extent, radius, title=title
     )

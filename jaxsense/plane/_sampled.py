@@ -201,4 +201,3 @@ def draw(scenario, key, sample_step: float, count: int):
     shape = scenario.sensors.shape
     truth, outputs = _draw_jit(scenario, shape, jnp.asarray(sample_step, dtype), positions, key)
     return times, np.asarray(positions), np.asarray(outputs), truth
-

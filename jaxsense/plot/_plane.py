@@ -440,8 +440,9 @@ def figure_plane_estimate(
     for ax, j in zip(panels, indices, strict=True):
         top = float(np.abs(estimates[j]).max()) or 1.0
         low = min(0.0, float(estimates[j].min()))
+        name = f"estimate x̂, t = {times[j]:.3g}"
         _draw_panel(fig, ax, _colour_bar_axes(ax), estimates[j], extent, tracks, j, radius,
-                    f"estimate x̂, t = {times[j]:.3g}", (low, top), _PANELS[1][1], "x-small")  # fmt: skip
+                    name, (low, top), _PANELS[1][1], "x-small")  # fmt: skip
         ax.title.set_fontsize("small")
     bound = fig.add_subplot(grid[1, :])
     bound.plot(times, np.asarray(error_bounds), color="C0")
