@@ -467,7 +467,7 @@ def animate_plane_estimate(times, estimates, tracks, extent, radius, *, fps=10, 
         tracks (ArrayLike): the sensor positions, shape `(k, m, 2)`.
         extent (tuple[float, float]): the domain's size `(lx, ly)`.
         radius (float | None): the supports' radius (or `None`: no circles).
-        fps: frames per second (default 10).
+        fps (int): frames per second (default 10).
         title (str | None): the figure's title; `None` (default): a plain description.
 
     Returns:
