@@ -8,6 +8,11 @@ model is then the truth's). Over R draws per block: the filter's own bound tr(M_
 against its realised mean squared error ||x - xhat||^2 (whole field) and against the error
 on its own block only, with standard errors; the standardised innovations' mean and
 variance; and how far each block's estimate is from the full filter's on the same data.
+Second, `js.identify` in the plane through the same likelihood: over R draws of an
+informative variant (every mode kept, prior p0 = 1, r = 1e-6, up to t = 2), the estimates
+of (diffusion, decay, measurement_intensity) from a start away from the truth: their mean
+against the truth in standard errors of the mean, the 95 % intervals' coverage, and how
+often each was reported identifiable.
 Run from the repository root: `python docs/plane_estimate_numbers.py [--runs R]`.
 """
 
@@ -41,6 +46,47 @@ def scenario(k: int) -> js.Scenario:
 
 def modal(field):
     return np.asarray(plane._grid.to_modal(field))
+
+
+IDENTIFIED = ("diffusion", "decay", "measurement_intensity")
+TRUTH = {"diffusion": 5e-3, "decay": 3e-3, "measurement_intensity": 1e-6}
+START = {"diffusion": 1e-2, "decay": 0.0, "measurement_intensity": 3e-6}
+
+
+def replications(runs: int) -> dict:
+    truth = js.Scenario(
+        plane.Sensors([(0.3, 0.4), (0.65, 0.6)]), mesh=plane.Grid(8, 8), t_final=2.0,
+        noise=plane.PlaneNoise(1e-3, TRUTH["measurement_intensity"]),
+        observer=js.AveragedOutputs(js.KALMAN, 1.0, initial_state="prior"),
+        solver=plane.SolverSettings(modes=(7, 7)),
+    )  # fmt: skip
+    estimates, lower, upper, learnt, converged = [], [], [], [], []
+    for r in range(runs):
+        data, _ = js.draw_data(truth, jax.random.key(5000 + r), 0.05)
+        fit = js.identify(truth, data, IDENTIFIED, start=START)
+        estimates.append(np.asarray(fit.estimates))
+        lower.append(np.asarray(fit.lower))
+        upper.append(np.asarray(fit.upper))
+        learnt.append(np.asarray(fit.identifiable))
+        converged.append(bool(fit.converged))
+    estimates, lower, upper = np.array(estimates), np.array(lower), np.array(upper)
+    true = np.array([TRUTH[name] for name in IDENTIFIED])
+    mean, se = estimates.mean(axis=0), estimates.std(axis=0, ddof=1) / np.sqrt(runs)
+    return {
+        "grid": [8, 8], "modes": [7, 7], "prior_variance": 1.0, "t_final": 2.0,
+        "sample_step": 0.05, "runs": runs, "start": START, "truth": TRUTH,
+        "converged": int(np.sum(converged)),
+        "parameters": {
+            name: {
+                "mean": float(mean[j]), "standard_error_of_mean": float(se[j]),
+                "bias_in_standard_errors": float((mean[j] - true[j]) / se[j]),
+                "spread": float(estimates[:, j].std(ddof=1)),
+                "coverage_95": float(np.mean((lower[:, j] <= true[j]) & (true[j] <= upper[:, j]))),
+                "identifiable_fraction": float(np.mean(np.array(learnt)[:, j])),
+            }
+            for j, name in enumerate(IDENTIFIED)
+        },
+    }  # fmt: skip
 
 
 def main() -> None:
@@ -84,12 +130,15 @@ def main() -> None:
             "standardized_innovations_variance": float(z.var()),
             "relative_change_from_every_mode_mean": np.array(rows[k]["change"]).mean(0).tolist(),
         })  # fmt: skip
+    identification = replications(args.runs)
     OUT.write_text(json.dumps({
         "what": __doc__.splitlines()[0], "grid": [GRID, GRID], "runs": args.runs,
-        "sample_step": step, "rows": summary, "wall_time_s": time.perf_counter() - start,
+        "sample_step": step, "rows": summary, "identification": identification,
+        "wall_time_s": time.perf_counter() - start,
         "machine": platform.machine(), "python": platform.python_version(),
         "versions": {"jax": jax.__version__, "jaxsense": js.__version__},
     }, indent=2) + "\n")  # fmt: skip
+    print(json.dumps(identification["parameters"], indent=1), identification["converged"])
     for row in summary:
         print(
             row["modes"],

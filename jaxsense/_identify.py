@@ -49,6 +49,7 @@ from ._defaults import LIBRARY
 from ._estimate import check_estimate, likelihood_inputs, sampled_log_likelihood
 from ._problem import Scenario
 from .data import SensorData
+from .plane._sampled import check_identify_names, with_prior
 
 # name -> the optimiser's unknown: "log" (u = log theta, theta > 0) or "identity" (u = theta)
 PARAMETERS = {
@@ -103,6 +104,8 @@ class _Objective(eqx.Module):
         if any(name in value for name in PRIOR_PARAMETERS):
             variance = value.get("prior_variance", self.fixed_prior[0])
             length = value.get("prior_length_scale", self.fixed_prior[1])
+            if sc.dimension == 2:  # the plane's prior: p0 on the modes, its spectrum's length
+                return with_prior(sc, variance, length)
             nodes = sc.mesh.nodes()
             gap = nodes[:, None] - nodes[None, :]
             prior = variance * jnp.exp(-0.5 * (gap / length) ** 2)
@@ -338,8 +341,12 @@ def identify(
     structure and data shape: calls on new data of the same shape reuse it.
 
     Arguments:
-        scenario: as for `estimate` (a line `Scenario`, `AveragedOutputs`, `Noise` with
-            `r > 0`); its values are the starting point and the fixed parameters.
+        scenario: as for `estimate` (a line or plane `Scenario`, `AveragedOutputs`, noise
+            with `r > 0`); its values are the starting point and the fixed parameters. In
+            the plane (the block filter of `estimate`) the parameters are `diffusion`,
+            `decay`, the intensities and the prior's (`prior_variance` its `p0`,
+            `prior_length_scale` the one length scale `ℓ` of the process noise's and the
+            prior's spectrum).
         data: the checked `SensorData`.
         parameters: names from `diffusion`, `advection`, `decay`, `process_intensity`,
             `measurement_intensity`, `prior_variance`, `prior_length_scale` (choosing a
@@ -380,6 +387,8 @@ def identify(
         ValueError: parameter 'wind' is invalid: choose from diffusion, advection, ...
     """
     names = check_parameters(parameters)
+    if scenario.dimension == 2:
+        check_identify_names(names)
     start = {} if start is None else dict(start)
     for name in start:
         check_parameters((name,))

@@ -97,7 +97,8 @@ def test_the_command_line_refuses_bad_plane_runs_before_any_compute(tmp_path, ca
     out = tmp_path / "out"
     code = main(["identify", "--data", str(EXAMPLE), "--out", str(out), "--no-progress"])
     err = capsys.readouterr().err
-    assert code == 2 and "identify is implemented on the line only" in err and not out.exists()
+    assert code == 2 and "--parameters: parameter 'advection' is invalid in the plane" in err
+    assert not out.exists()
     bad = tmp_path / "bad.csv"
     text = EXAMPLE.read_text().replace("0.0,1,0.6,0.6,", "0.0,1,0.6,0.95,", 1)
     bad.write_text(text)
@@ -248,3 +249,28 @@ def test_the_committed_plane_example_runs_through_the_command_line(drawn, tmp_pa
     # The outputs exist: without --force nothing is overwritten, before any compute.
     assert main(args) == 2
     assert "refusing to overwrite" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_identify_learns_the_planes_constants_through_the_same_likelihood():
+    # An informative draw (every mode kept, p0 = 1, r = 1e-6, t = 2): from a start away from
+    # the truth, a converged fit whose 4-standard-error intervals hold the true diffusion and
+    # output noise (false alarm ~1e-4 each, if the Laplace errors are right: their coverage
+    # over 200 draws is in docs/plane_estimate.json); the decay is reported not learnt.
+    truth = js.Scenario(
+        plane.Sensors([(0.3, 0.4), (0.65, 0.6)]), mesh=GRID, t_final=2.0,
+        noise=plane.PlaneNoise(1e-3, 1e-6),
+        observer=js.AveragedOutputs(js.KALMAN, 1.0, initial_state="prior"),
+        solver=plane.SolverSettings(modes=(7, 7)),
+    )  # fmt: skip
+    data, _ = js.draw_data(truth, jax.random.key(7), 0.05)
+    names = ("diffusion", "decay", "measurement_intensity")
+    fit = js.identify(truth, data, names, start={"diffusion": 1e-2, "decay": 0.0,
+                                                 "measurement_intensity": 3e-6})  # fmt: skip
+    assert bool(fit.converged)
+    estimates, errors = np.asarray(fit.estimates), np.asarray(fit.standard_errors)
+    for j, true in ((0, 5e-3), (2, 1e-6)):
+        assert abs(estimates[j] - true) < 4 * errors[j], (names[j], estimates[j], errors[j])
+    assert np.asarray(fit.identifiable).tolist() == [True, False, True]
+    with pytest.raises(ValueError, match=r"parameter 'advection' is invalid in the plane"):
+        js.identify(truth, data, ("advection",))

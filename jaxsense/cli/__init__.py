@@ -296,10 +296,12 @@ LINE_COMMANDS = [
                                       "help": "comma-separated names from diffusion, "
                                       "advection, decay, process_intensity, "
                                       "measurement_intensity, prior_variance, "
-                                      "prior_length_scale"}),
+                                      "prior_length_scale (plane data: all but "
+                                      "advection; prior_length_scale is the one length "
+                                      "scale of the process noise and the prior)"}),
             o.out("identify"), o.FORCE, o.NO_PROGRESS,
             *o.gain("", prior_variance=o.FILTER_PRIOR_VARIANCE)[2:],
-            *DATA_MODEL,
+            *DATA_MODEL, *PLANE_DATA_MODEL,
         ],
         run=c.identify, files=lambda args: list(c.IDENTIFY_FILES), check=c.check_identify,
     ),

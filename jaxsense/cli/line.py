@@ -926,11 +926,13 @@ def check_identify(args: Namespace) -> None:
     except ValueError as error:
         raise ValueError(f"--parameters: {error}") from None
     check_estimate(args)
-    if args.sensor_data.space != "line":
-        raise ValueError(
-            f"{args.data}: header: space={args.sensor_data.space!r}: identify is implemented "
-            "on the line only (jaxsense estimate runs on the plane's data)"
-        )
+    if args.sensor_data.space == "plane":
+        from ..plane._sampled import check_identify_names
+
+        try:
+            check_identify_names(args.parameter_names)
+        except ValueError as error:
+            raise ValueError(f"--parameters: {error}") from None
     if any(name.startswith("prior_") for name in names) and args.prior_variance == 0:
         raise ValueError("--prior-variance=0 is invalid with a prior parameter to learn: "
                          "give its starting value > 0")  # fmt: skip
@@ -959,6 +961,9 @@ def identify(args: Namespace, out: Output) -> str:
             "diffusion": args.diffusion, "advection": args.advection, "decay": args.decay,
             "process_noise": args.process_noise, "measurement_noise": args.measurement_noise,
             "half_width": data.half_width, "length": data.length,
+            **({"space": "plane", "grid": [scenario.mesh.nx, scenario.mesh.ny],
+                "modes": list(args.modes), "wind": list(args.wind)}
+               if data.space == "plane" else {}),
         },
         "wall_time_s": wall, "versions": _versions(),
     })  # fmt: skip

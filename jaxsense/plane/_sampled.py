@@ -201,3 +201,36 @@ def draw(scenario, key, sample_step: float, count: int):
     shape = scenario.sensors.shape
     truth, outputs = _draw_jit(scenario, shape, jnp.asarray(sample_step, dtype), positions, key)
     return times, np.asarray(positions), np.asarray(outputs), truth
+
+
+# `jaxsense.identify` in the plane: the constants the plane has (its wind is not one of
+# `identify`'s parameters yet), the prior's variance `p0` of the modes and the one length
+# scale `ℓ` of the process noise's and the prior's spectrum.
+IDENTIFIABLE = (
+    "diffusion",
+    "decay",
+    "process_intensity",
+    "measurement_intensity",
+    "prior_variance",
+    "prior_length_scale",
+)
+
+
+def check_identify_names(names) -> None:
+    """Refuse a parameter of `identify` that the plane does not have."""
+    other = [name for name in names if name not in IDENTIFIABLE]
+    if other:
+        raise ValueError(
+            f"parameter {other[0]!r} is invalid in the plane: choose from "
+            f"{', '.join(IDENTIFIABLE)} (prior_length_scale is the plane's one spectrum's "
+            "length scale, of the process noise and the prior alike)"
+        )
+
+
+def with_prior(scenario, variance, length_scale):
+    """The scenario with the prior `p0 = variance` on the modes and the spectrum's length
+    scale `ℓ = length_scale` (the process noise's too)."""
+    scenario = eqx.tree_at(lambda s: s.noise.length_scale, scenario, length_scale)
+    return eqx.tree_at(
+        lambda s: s.observer.prior, scenario, variance, is_leaf=lambda x: x is None
+    )
