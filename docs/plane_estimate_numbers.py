@@ -12,7 +12,8 @@ Second, `js.identify` in the plane through the same likelihood: over R draws of 
 informative variant (every mode kept, prior p0 = 1, r = 1e-6, up to t = 2), the estimates
 of (diffusion, decay, measurement_intensity) from a start away from the truth: their mean
 against the truth in standard errors of the mean, the 95 % intervals' coverage, and how
-often each was reported identifiable.
+often each was reported identifiable; and the same with the decay known (fixed at its true
+value), which the data do not identify.
 Run from the repository root: `python docs/plane_estimate_numbers.py [--runs R]`.
 """
 
@@ -53,7 +54,7 @@ TRUTH = {"diffusion": 5e-3, "decay": 3e-3, "measurement_intensity": 1e-6}
 START = {"diffusion": 1e-2, "decay": 0.0, "measurement_intensity": 3e-6}
 
 
-def replications(runs: int) -> dict:
+def replications(runs: int, names=IDENTIFIED) -> dict:
     truth = js.Scenario(
         plane.Sensors([(0.3, 0.4), (0.65, 0.6)]), mesh=plane.Grid(8, 8), t_final=2.0,
         noise=plane.PlaneNoise(1e-3, TRUTH["measurement_intensity"]),
@@ -63,28 +64,37 @@ def replications(runs: int) -> dict:
     estimates, lower, upper, learnt, converged = [], [], [], [], []
     for r in range(runs):
         data, _ = js.draw_data(truth, jax.random.key(5000 + r), 0.05)
-        fit = js.identify(truth, data, IDENTIFIED, start=START)
+        fit = js.identify(truth, data, names, start={name: START[name] for name in names})
         estimates.append(np.asarray(fit.estimates))
         lower.append(np.asarray(fit.lower))
         upper.append(np.asarray(fit.upper))
         learnt.append(np.asarray(fit.identifiable))
         converged.append(bool(fit.converged))
     estimates, lower, upper = np.array(estimates), np.array(lower), np.array(upper)
-    true = np.array([TRUTH[name] for name in IDENTIFIED])
+    true = np.array([TRUTH[name] for name in names])
     mean, se = estimates.mean(axis=0), estimates.std(axis=0, ddof=1) / np.sqrt(runs)
     return {
         "grid": [8, 8], "modes": [7, 7], "prior_variance": 1.0, "t_final": 2.0,
-        "sample_step": 0.05, "runs": runs, "start": START, "truth": TRUTH,
+        "sample_step": 0.05, "runs": runs, "parameters_learnt": list(names),
+        "start": {n: START[n] for n in names}, "truth": TRUTH,
         "converged": int(np.sum(converged)),
         "parameters": {
             name: {
                 "mean": float(mean[j]), "standard_error_of_mean": float(se[j]),
                 "bias_in_standard_errors": float((mean[j] - true[j]) / se[j]),
                 "spread": float(estimates[:, j].std(ddof=1)),
+                "median": float(np.median(estimates[:, j])),
+                # for a log-parameter: exp of the mean log estimate, and its standard error
+                # in log (the optimiser's unknown, in which the Laplace errors are stated)
+                **({"geometric_mean": float(np.exp(np.log(estimates[:, j]).mean())),
+                    "log_bias_in_standard_errors": float(
+                        (np.log(estimates[:, j]).mean() - np.log(true[j]))
+                        / (np.log(estimates[:, j]).std(ddof=1) / np.sqrt(runs)))}
+                   if name != "decay" else {}),
                 "coverage_95": float(np.mean((lower[:, j] <= true[j]) & (true[j] <= upper[:, j]))),
                 "identifiable_fraction": float(np.mean(np.array(learnt)[:, j])),
             }
-            for j, name in enumerate(IDENTIFIED)
+            for j, name in enumerate(names)
         },
     }  # fmt: skip
 
@@ -130,7 +140,10 @@ def main() -> None:
             "standardized_innovations_variance": float(z.var()),
             "relative_change_from_every_mode_mean": np.array(rows[k]["change"]).mean(0).tolist(),
         })  # fmt: skip
-    identification = replications(args.runs)
+    identification = {
+        "all_three": replications(args.runs),
+        "decay_known": replications(args.runs, ("diffusion", "measurement_intensity")),
+    }
     OUT.write_text(json.dumps({
         "what": __doc__.splitlines()[0], "grid": [GRID, GRID], "runs": args.runs,
         "sample_step": step, "rows": summary, "identification": identification,
@@ -138,7 +151,8 @@ def main() -> None:
         "machine": platform.machine(), "python": platform.python_version(),
         "versions": {"jax": jax.__version__, "jaxsense": js.__version__},
     }, indent=2) + "\n")  # fmt: skip
-    print(json.dumps(identification["parameters"], indent=1), identification["converged"])
+    for case in identification.values():
+        print(json.dumps(case["parameters"], indent=1), case["converged"])
     for row in summary:
         print(
             row["modes"],
