@@ -13,9 +13,10 @@ with `u_i` the known source's input over the step (`Process.source`; zero withou
 `source_inputs`), and where `r / D` is the variance of the continuous output noise of
 intensity `r` averaged over one sampling step (so that as `D -> 0` the sampled model is the
 continuous one). Between samples the estimate follows the model (`Xhat <- Phi Xhat + u_i`,
-`P <- Phi P Phi^T + Q`); at each sample it is corrected by the innovation `nu_i = y_i - C_i Xhat`:
-`Xhat <- Xhat + K_i nu_i`, `P <- (I - K_i C_i) P (I - K_i C_i)^T + (r / D) K_i K_i^T`
-(Joseph's form: `P` is the error covariance of any gain). The three gains:
+`P <- Phi P Phi^T + Q`); at each sample it is corrected by the innovation
+`nu_i = y_i - C_i Xhat`: `Xhat <- Xhat + K_i nu_i`,
+`P <- (I - K_i C_i) P (I - K_i C_i)^T + (r / D) K_i K_i^T` (Joseph's form: `P` is the error
+covariance of any gain). The three gains:
 
 - `Gain("kalman")`: `K_i = P C_i^T S_i^-1`, `S_i = C_i P C_i^T + (r / D) I`: the discrete
   Kalman filter of the sampled model (the Kalman–Bucy filter's sampled-data form:
@@ -30,6 +31,11 @@ under the model whatever the gain, so `sum_i log N(nu_i; 0, S_i)` is the data's
 log-likelihood under the scenario (`log_likelihood`; the Kalman gain's is the exact one of
 the sampled model). Sensors without a sample at `t_i` (`observed` false) have their rows
 of `C_i` set to zero: they neither correct the estimate nor enter the likelihood.
+
+In the plane the same filter runs on the plane filter's reduced model, the block of the
+`Kx x Ky` lowest sine modes (`plane._sampled`: `Phi = exp(D F_r)`, `Q` by the same
+`time_invariant_interval`, `C_i` the block's outputs `H_r(s_i)`, `M` the block's mass);
+`draw_data` draws the truth on every mode of the grid.
 """
 
 from __future__ import annotations
@@ -51,6 +57,8 @@ from ._observers import AveragedOutputs
 from ._problem import FIXED_STEP_LIMIT, Scenario, Sensors
 from ._sensors import SmoothedBox
 from .data import DataError, SensorData, check_sampled_gain
+from .plane._sampled import block_model, check_draw, draw, filter_block
+from .plane._sensors import RadialSmoothedBox
 from .results import AbstractRun, Result
 
 
@@ -60,14 +68,15 @@ class Estimate(AbstractRun):
     Attributes:
         times: the sample times `t_i`, shape `(k,)`.
         estimates: the estimate after the update at `t_i`, Galerkin coefficients (the
-            field at the interior nodes), shape `(k, n)`.
+            field at the interior nodes), shape `(k, n)`; in the plane the block's field
+            at the grid's interior nodes, shape `(k, Nx, Ny)`.
         error_bounds: the filter's own error bound `sqrt(tr(M P_i))` after the update,
             shape `(k,)` (for the Kalman gain `P = Pi`; for the others the error covariance
             of that gain under the scenario's model).
         innovations: `nu_i = y_i - C_i xhat_i^-`, shape `(k, m)` (0 where not observed).
         innovation_variances: the diagonal of `S_i`, shape `(k, m)`.
         observed: which sensors had a sample at `t_i`, shape `(k, m)`.
-        sensor_positions: the positions used, shape `(k, m)`.
+        sensor_positions: the positions used, shape `(k, m)` (`(k, m, 2)` in the plane).
         log_likelihood: `sum_i log N(nu_i; 0, S_i)` over the observed outputs.
         result: the `Result` code (`NONFINITE_STATE` if the filter produced a non-finite
             value).
@@ -118,7 +127,11 @@ def _observer_of(scenario: Scenario) -> AveragedOutputs:
     return observer
 
 
-def _shape_of(data: SensorData) -> SmoothedBox:
+def _shape_of(data: SensorData) -> SmoothedBox | RadialSmoothedBox:
+    """The sensor shape of the data's header: the line's smoothed box, or its radial
+    version in the plane (`plane.RadialSmoothedBox`, the disc of radius `half_width`)."""
+    if data.space == "plane":
+        return RadialSmoothedBox(data.half_width, data.flat_fraction)
     return SmoothedBox(data.half_width, data.flat_fraction)
 
 
@@ -127,12 +140,33 @@ def check_estimate(scenario: Scenario, data: SensorData) -> None:
     compute: the space, the domain, the noise, the prior, the size and the sampling step."""
     if not isinstance(data, SensorData):
         raise ValueError(f"data={type(data).__name__} is invalid: need a jaxsense.SensorData")
-    if scenario.dimension != 1 or data.space != "line":
+    space = "line" if scenario.dimension == 1 else "plane"
+    if data.space != space:
         raise ValueError(
-            f"space={data.space!r} with a {scenario.dimension}-D scenario is invalid: "
-            "estimates from recorded data are implemented on the line only"
+            f"space={data.space!r} with a {scenario.dimension}-D scenario is invalid: the "
+            f"data's space must be the scenario's ({space!r})"
         )
     observer = _observer_of(scenario)
+    if space == "plane":
+        _check_plane(scenario, data)
+    else:
+        _check_line(scenario, data, observer)
+    noise = scenario.noise
+    r = None if noise is None else noise.measurement_intensity
+    # (under `jax.grad` or `vmap` of the intensities the caller checked their values)
+    if r is None or (is_concrete(r) and not float(r) > 0):
+        r = None if r is None else float(r)
+        raise ValueError(
+            f"measurement_intensity={r!r} is invalid for recorded data: the sampled outputs' "
+            "noise variance r / step must be > 0 (give a jaxsense.Noise, in the plane a "
+            "plane.PlaneNoise, with r > 0)"
+        )
+    gain = observer.gain
+    if is_concrete(gain.scale):
+        check_sampled_gain(data, gain.kind, float(gain.scale))
+
+
+def _check_line(scenario: Scenario, data: SensorData, observer: AveragedOutputs) -> None:
     if not np.isclose(float(scenario.mesh.length), data.length, rtol=1e-12):
         raise DataError(
             f"{data.source}: header: length={data.length:g} differs from the scenario's "
@@ -144,21 +178,26 @@ def check_estimate(scenario: Scenario, data: SensorData) -> None:
             f"elements={scenario.mesh.n_elements} is invalid for a filter: its covariance is "
             f"a dense {n} x {n} matrix, allowed up to {FIXED_STEP_LIMIT} unknowns"
         )
-    noise = scenario.noise
-    r = None if noise is None else noise.measurement_intensity
-    # (under `jax.grad` or `vmap` of the intensities the caller checked their values)
-    if r is None or (is_concrete(r) and not float(r) > 0):
-        r = None if r is None else float(r)
-        raise ValueError(
-            f"measurement_intensity={r!r} is invalid for recorded data: the sampled outputs' "
-            "noise variance r / step must be > 0 (give a jaxsense.Noise with r > 0)"
-        )
     prior = observer.prior
     if prior is not None and jnp.shape(prior) != (n, n):
         raise ValueError(f"prior has shape {jnp.shape(prior)}: need ({n}, {n}) on the mesh")
-    gain = observer.gain
-    if is_concrete(gain.scale):
-        check_sampled_gain(data, gain.kind, float(gain.scale))
+
+
+def _check_plane(scenario: Scenario, data: SensorData) -> None:
+    grid = scenario.mesh
+    for name, side in (("lx", grid.lx), ("ly", grid.ly)):
+        if not np.isclose(float(side), data.length, rtol=1e-12):
+            raise DataError(
+                f"{data.source}: header: length={data.length:g} differs from the scenario's "
+                f"grid {name}={float(side):g} (the data's domain is the square [0, length]^2)"
+            )
+    kx, ky = filter_block(scenario)
+    if kx * ky > FIXED_STEP_LIMIT:
+        raise ValueError(
+            f"modes={scenario.solver.modes!r} is invalid for a filter: its covariance on the "
+            f"{kx} x {ky} block is a dense {kx * ky} x {kx * ky} matrix, allowed up to "
+            f"{FIXED_STEP_LIMIT} modes"
+        )
 
 
 def sampled_model(scenario: Scenario, step):
@@ -204,21 +243,59 @@ def source_inputs(observer: Observer, times: Array, step) -> Float[Array, "k n"]
     return jax.vmap(one)(times)
 
 
-def _run_filter(scenario, shape, step, positions, outputs, observed, start=0.0):
+class LineModel(eqx.Module):
+    """The line's sampled model as the filter reads it (the plane's is
+    `plane._sampled.BlockModel`): `Phi`, `Q`, `M`, `M^-1`, the start `x0`, `P0` and the
+    output matrix `C(s)`, and the known source's inputs (`source_inputs`)."""
+
+    mesh: eqx.Module
+    shape: SmoothedBox
+    phi: Array
+    q: Array
+    mass: Array
+    mass_inverse: Array
+    x0: Array
+    p0: Array
+    observer: Observer
+
+    def output_matrix(self, positions):
+        return output_matrix(self.mesh, self.shape, positions)
+
+    def source_inputs(self, times, step):
+        return source_inputs(self.observer, times, step)
+
+    def to_field(self, coefficients):
+        return coefficients
+
+
+def _line_model(scenario: Scenario, shape, step) -> LineModel:
     observer, phi, q = sampled_model(scenario, step)
     obs = scenario.observer
-    dtype = positions.dtype
+    dtype = jnp.asarray(step).dtype
     n = scenario.mesh.n_unknowns
-    m = positions.shape[1]
-    variance = scenario.noise.measurement_intensity / step
-    mass = observer.mass.to_dense()
-    eye_n, eye_m = jnp.eye(n, dtype=dtype), jnp.eye(m, dtype=dtype)
     x0 = interpolate(scenario.mesh, scenario.process.initial_estimate).astype(dtype)
     p0 = jnp.zeros((n, n), dtype) if obs.prior is None else jnp.asarray(obs.prior, dtype)
-    k_samples = positions.shape[0]
-    # The known input over the step that ends at each sample (none before the first).
-    times = start + step * jnp.arange(-1, k_samples - 1, dtype=dtype)
-    forced = source_inputs(observer, times, step)
+    return LineModel(scenario.mesh, shape, phi, q, observer.mass.to_dense(),
+                     observer.mass_inverse, x0, p0, observer)  # fmt: skip
+
+
+def sampled_filter_model(scenario: Scenario, shape, step):
+    """The sampled model the filter runs on: the line's Galerkin model (`LineModel`), or
+    the plane's block of lowest modes (`plane._sampled.BlockModel`)."""
+    if scenario.dimension == 2:
+        return block_model(scenario, shape, step)
+    return _line_model(scenario, shape, step)
+
+
+def _run_filter(scenario, shape, step, positions, outputs, observed, start=0.0):
+    model = sampled_filter_model(scenario, shape, step)
+    phi, q, mass = model.phi, model.q, model.mass
+    obs = scenario.observer
+    dtype = positions.dtype
+    n = phi.shape[0]
+    m = positions.shape[1]
+    variance = scenario.noise.measurement_intensity / step
+    eye_n, eye_m = jnp.eye(n, dtype=dtype), jnp.eye(m, dtype=dtype)
 
     def sample(carry, inputs):
         x, p = carry
@@ -226,13 +303,13 @@ def _run_filter(scenario, shape, step, positions, outputs, observed, start=0.0):
         x = jnp.where(first, x, phi @ x + u)
         p = jnp.where(first, p, phi @ p @ phi.T + q)
         weight = o.astype(dtype)
-        c = output_matrix(scenario.mesh, shape, s) * weight[:, None]
+        c = model.output_matrix(s) * weight[:, None]
         nu = (y - c @ x) * weight
         innovation = c @ p @ c.T + variance * eye_m
         if obs.gain.kind == "kalman":
             k = jnp.linalg.solve(innovation, c @ p).T
         else:
-            k = step * obs.gain.scale * observer.mass_inverse @ c.T
+            k = step * obs.gain.scale * model.mass_inverse @ c.T
         x = x + k @ nu
         a = eye_n - k @ c
         p = a @ p @ a.T + variance * k @ k.T
@@ -247,12 +324,17 @@ def _run_filter(scenario, shape, step, positions, outputs, observed, start=0.0):
         bound = jnp.sqrt(jnp.maximum(jnp.trace(mass @ p), 0.0))
         return (x, p), (x, nu, jnp.diag(innovation), bound, ll)
 
+    k_samples = positions.shape[0]
     first = jnp.arange(k_samples) == 0
+    # The known input over the step that ends at each sample (none before the first).
+    times = start + step * jnp.arange(-1, k_samples - 1, dtype=dtype)
+    forced = model.source_inputs(times, step)
+    x0, p0 = model.x0.astype(dtype), model.p0.astype(dtype)
     _, (xs, nus, variances, bounds, lls) = jax.lax.scan(
         sample, (x0, p0), (first, positions, outputs, observed, forced)
     )
     finite = jnp.all(jnp.isfinite(xs)) & jnp.all(jnp.isfinite(bounds))
-    return xs, nus, variances, bounds, jnp.sum(lls), finite
+    return model.to_field(xs), nus, variances, bounds, jnp.sum(lls), finite
 
 
 _run_filter_jit = eqx.filter_jit(_run_filter)
@@ -282,20 +364,26 @@ def estimate(scenario: Scenario, data: SensorData) -> Estimate:
     saves are not used: the data's sensors (shape from its header) and times are.
     Differentiable in the scenario's leaves (`jax.grad` through the filter).
 
+    In the plane (a plane scenario and `space: plane` data) the filter runs on the block of
+    the `plane.SolverSettings.modes` lowest sine modes (docs/guide/data.md, "In the
+    plane"): `q, r, ℓ` from its `PlaneNoise`, the prior `p0 g` on the block's modes, the
+    estimate starting at the process's initial field with an honest prior, else at zero.
+
     Arguments:
-        scenario: a line `Scenario` whose observer is `AveragedOutputs` and whose `noise`
-            has `r > 0`; its mesh length must be the data's `length`.
+        scenario: a `Scenario` (line or plane) whose observer is `AveragedOutputs` and
+            whose `noise` has `r > 0`; its mesh length (the plane's `lx` and `ly`) must be
+            the data's `length`.
         data: the checked `SensorData` (`jaxsense.read_data`, `draw_data`).
 
     Returns:
-        (Estimate): `times` `(k,)`, `estimates` `(k, n)`, `error_bounds` `(k,)`,
-            `innovations` and `innovation_variances` `(k, m)`, `observed`,
+        (Estimate): `times` `(k,)`, `estimates` `(k, n)` (plane: `(k, Nx, Ny)`),
+            `error_bounds` `(k,)`, `innovations` and `innovation_variances` `(k, m)`, `observed`,
             `sensor_positions`, `log_likelihood`, `result`.
 
     Raises:
-        ValueError: if the scenario is not on the line, its observer is not
+        ValueError: if the data's space is not the scenario's, its observer is not
             `AveragedOutputs`, `noise` is `None` or `r = 0`, the prior's shape is wrong, or
-            the mesh is too large for a dense covariance.
+            the mesh (the plane's block of modes) is too large for a dense covariance.
         DataError: if the data's length is not the mesh's, or (C* and kappa C*) the
             sampling step is too long for a stable sampled update.
 
@@ -452,9 +540,16 @@ def draw_data(
     `scenario.t_final`. The sensors follow the scenario's policy, which must not read the
     measurements (`FixedGuidance` or `OpenLoopGuidance`).
 
+    In the plane the truth is drawn on every mode of the grid (the full Galerkin model,
+    dense: at most 2048 unknowns), from the blob (with an honest prior, plus a draw of
+    `N(0, p0 g)` on every mode); the vehicles rest or follow their open-loop path through
+    the autopilot (a noise-free run saved at the samples: `sample_step` must divide
+    `t_final`); `truth` is the nodal field `(k, Nx, Ny)`.
+
     Arguments:
-        scenario: a line `Scenario` with `AveragedOutputs`, a `SmoothedBox` sensor shape
-            and `noise` (its `q` and `r > 0`).
+        scenario: a `Scenario` with `AveragedOutputs`, a `SmoothedBox` sensor shape (in
+            the plane a `RadialSmoothedBox` and a square grid) and `noise` (its `q` and
+            `r > 0`).
         key: a `jax.random.key`.
         sample_step: the sampling step, `> 0`, at most `t_final`.
         metadata: extra header keys (e.g. the seed and the true parameters).
@@ -465,7 +560,9 @@ def draw_data(
 
     Raises:
         ValueError: if the policy reads the measurements, the shape is not a
-            `SmoothedBox`, `sample_step` is not in `(0, t_final]`, or as `estimate`.
+            `SmoothedBox`, `sample_step` is not in `(0, t_final]` (in the plane: not a
+            whole fraction of it, or the grid too large for the dense truth), or as
+            `estimate`.
 
     Examples:
         >>> import jax
@@ -476,6 +573,8 @@ def draw_data(
         >>> data.outputs.shape, truth.shape, data.metadata
         ((5, 1), (5, 7), {'seed': 0})
     """
+    if scenario.dimension == 2:
+        return _draw_plane(scenario, key, sample_step, metadata)
     sensors = scenario.sensors
     if not isinstance(sensors, Sensors) or not isinstance(sensors.shape, SmoothedBox):
         raise ValueError("scenario.sensors is invalid: draw_data needs line Sensors with a "
@@ -517,3 +616,30 @@ def draw_data(
         source="draw_data",
     )
     return data, states
+
+
+def _draw_plane(scenario: Scenario, key, sample_step, metadata):
+    count = check_draw(scenario, sample_step)
+    grid, shape = scenario.mesh, scenario.sensors.shape
+    if grid.lx != grid.ly:
+        raise ValueError(
+            f"grid lx={grid.lx:g}, ly={grid.ly:g} is invalid for draw_data: the data format's "
+            "plane is the square [0, length]^2"
+        )
+    m = scenario.sensors.count
+    draft = SensorData(
+        times=np.arange(count) * sample_step, positions=np.zeros((count, m, 2)),
+        outputs=np.zeros((count, m)), observed=np.ones((count, m), bool),
+        sensors=tuple(map(str, range(m))), space="plane", length=float(grid.lx),
+        half_width=float(shape.half_width), flat_fraction=shape.flat_fraction,
+        source="draw_data",
+    )  # fmt: skip
+    check_estimate(scenario, draft)
+    times, positions, outputs, truth = draw(scenario, key, sample_step, count)
+    data = SensorData.from_rows(
+        time=np.repeat(times, m), sensor=np.tile(np.arange(m), count).astype(str),
+        position=positions.reshape(-1, 2), output=outputs.reshape(-1), space="plane",
+        length=draft.length, half_width=draft.half_width, flat_fraction=draft.flat_fraction,
+        sensors=list(draft.sensors), metadata=metadata, source="draw_data",
+    )  # fmt: skip
+    return data, truth

@@ -162,6 +162,16 @@ PROFILE_KNOTS = tuple(
     for name, symbol in (("diffusion", "a1"), ("advection", "a2"), ("decay", "a3"))
 )  # fmt: skip
 
+# `jaxsense estimate` on plane data: the grid, the wind and the filter's block (the line's
+# `--elements` and `--advection` are not read there).
+PLANE_DATA_HELP = {"--modes": "the filter's block, the KX x KY lowest sine modes (every "
+                   "gain runs on it; at most the grid's)"}
+PLANE_DATA_MODEL = tuple(
+    o.Option(option.flag, {**option.kwargs, "help": "plane data: " + PLANE_DATA_HELP.get(
+        option.flag, option.kwargs["help"])})
+    for option in plane_cli.MODEL if option.flag in ("--grid", "--wind", "--modes")
+)
+
 # The line's commands; the plane's are beside their options in cli/plane.py.
 LINE_COMMANDS = [
     CommandSpec(
@@ -282,9 +292,9 @@ LINE_COMMANDS = [
                                 "help": "observer gain: the Kalman filter of the sampled "
                                 "model, C*, or --gain-scale times C*"}),
             *o.gain("", prior_variance=o.FILTER_PRIOR_VARIANCE)[1:],
-            *DATA_MODEL,
+            *DATA_MODEL, *PLANE_DATA_MODEL,
         ],
-        run=c.estimate, files=lambda args: list(c.ESTIMATE_FILES), check=c.check_estimate,
+        run=c.estimate, files=c.estimate_files, check=c.check_estimate,
     ),
     CommandSpec(
         ("identify",),
@@ -303,10 +313,12 @@ LINE_COMMANDS = [
                                       "help": "comma-separated names from diffusion, "
                                       "advection, decay, process_intensity, "
                                       "measurement_intensity, prior_variance, "
-                                      "prior_length_scale"}),
+                                      "prior_length_scale (plane data: all but "
+                                      "advection; prior_length_scale is the one length "
+                                      "scale of the process noise and the prior)"}),
             o.out("identify"), o.FORCE, o.NO_PROGRESS,
             *o.gain("", prior_variance=o.FILTER_PRIOR_VARIANCE)[2:],
-            *DATA_MODEL,
+            *DATA_MODEL, *PLANE_DATA_MODEL,
             *PROFILE_KNOTS,
         ],
         run=c.identify, files=lambda args: list(c.IDENTIFY_FILES), check=c.check_identify,
