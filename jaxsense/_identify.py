@@ -7,15 +7,17 @@ scenario's values:
 
 - `diffusion` (`a1 > 0`), `advection` (`a2`), `decay` (`a3`): the `Process` coefficients;
 - `process_intensity` (`q > 0`), `measurement_intensity` (`r > 0`): the `Noise` fields;
+- `wind_x`, `wind_y` (in the plane): the components `(vx, vy)` of a `ConstantWind`, the
+  plane's `a2`;
 - `prior_variance`, `prior_length_scale` (`> 0`): the filter's prior
   `Sigma_0 = squared_exponential_prior(mesh, variance, length_scale)`, rebuilt from them
   (choosing either replaces the scenario's prior matrix by that family).
 
 Positivity is by reparametrisation: the optimiser works in `u = log theta` for the
-positive parameters and `u = theta` for `a2` and `a3` (both signs are physical: transport
-either way, growth or decay). The descent is optax's L-BFGS direction with a backtracking
-(Armijo) search, as in `jaxsense._descent` but counting a non-finite trial value as no
-decrease (every trial point one call of one compiled value-and-gradient program), finished
+positive parameters and `u = theta` for `a2` (the plane's wind components too) and `a3`
+(both signs are physical: transport either way, growth or decay). The descent is optax's
+L-BFGS direction with a backtracking (Armijo) search, as in `jaxsense._descent` but
+counting a non-finite trial value as no decrease (every trial point one call of one compiled value-and-gradient program), finished
 by Newton steps on the Hessian; `converged` says
 that the Hessian is positive definite and the Newton decrement `g^T H^-1 g` (twice the
 log-likelihood still to gain, to second order) is below `tolerance`.
@@ -53,7 +55,7 @@ import numpy as np
 import optax
 from jaxtyping import Array, Bool, Float
 
-from ._defaults import IDENTIFY, LIBRARY
+from ._defaults import IDENTIFY, LIBRARY, PLANE
 from ._estimate import check_estimate, likelihood_inputs, sampled_log_likelihood
 from ._problem import PiecewiseLinear, Scenario
 from .data import SensorData
@@ -68,7 +70,10 @@ PARAMETERS = {
     "measurement_intensity": "log",
     "prior_variance": "log",
     "prior_length_scale": "log",
+    "wind_x": "identity",  # the plane's ConstantWind (vx, vy): its a2
+    "wind_y": "identity",
 }
+WIND_PARAMETERS = {"wind_x": "vx", "wind_y": "vy"}
 PRIOR_PARAMETERS = ("prior_variance", "prior_length_scale")
 COEFFICIENTS = ("diffusion", "advection", "decay")  # the ones that may be a profile
 PRIOR_START = {"prior_variance": 0.01, "prior_length_scale": 0.1}  # squared_exponential_prior's
@@ -122,6 +127,8 @@ class _Objective(eqx.Module):
             ("decay", lambda s: s.process.decay),
             ("process_intensity", lambda s: s.noise.process_intensity),
             ("measurement_intensity", lambda s: s.noise.measurement_intensity),
+            ("wind_x", lambda s: s.process.wind.vx),
+            ("wind_y", lambda s: s.process.wind.vy),
         ):
             if name in value:
                 sc = eqx.tree_at(where, sc, value[name])
@@ -332,6 +339,8 @@ def _start_values(scenario: Scenario, names, counts, start: dict) -> dict:
             values[name] = PRIOR_START[name]
         elif name in ("process_intensity", "measurement_intensity"):
             values[name] = getattr(scenario.noise, name)
+        elif name in WIND_PARAMETERS:
+            values[name] = getattr(scenario.process.wind, WIND_PARAMETERS[name])
         else:
             value = getattr(scenario.process, name)
             values[name] = value.values if isinstance(value, PiecewiseLinear) else value
@@ -450,9 +459,10 @@ def identify(
     Maximises `log_likelihood(scenario(theta), data)` (the sampled-data filter of the
     scenario's observer: with the Kalman gain, the exact likelihood of the sampled model)
     over `theta`, in `u = log theta` for positive parameters and `u = theta` for
-    `advection` and `decay` (see the module docstring of `jaxsense._identify`). The other
-    parameters stay at the scenario's values. The objective is compiled once per scenario
-    structure and data shape: calls on new data of the same shape reuse it.
+    `advection`, `decay` and the wind's components (see the module docstring of
+    `jaxsense._identify`). The other parameters stay at the scenario's values. The
+    objective is compiled once per scenario structure and data shape: calls on new data of
+    the same shape reuse it.
 
     A coefficient that the scenario's process holds as `PiecewiseLinear(values)` is learnt
     as a profile: its knot values are the unknowns (`log` for `diffusion`'s, so every knot
@@ -463,7 +473,8 @@ def identify(
         scenario: as for `estimate` (a line or plane `Scenario`, `AveragedOutputs`, noise
             with `r > 0`); its values are the starting point and the fixed parameters. In
             the plane (the block filter of `estimate`) the parameters are `diffusion`,
-            `decay`, the intensities and the prior's (`prior_variance` its `p0`,
+            `decay`, `wind_x` and `wind_y` (a `ConstantWind`'s components), the
+            intensities and the prior's (`prior_variance` its `p0`,
             `prior_length_scale` the one length scale `ℓ` of the process noise's and the
             prior's spectrum).
         data: the checked `SensorData`.
@@ -475,9 +486,10 @@ def identify(
         start: starting values by name, overriding the scenario's (the prior's default
             to `variance=0.01`, `length_scale=0.1`; a prior parameter not chosen stays at
             its start); for a profile a number (every knot's) or one value per knot.
-        scales: the sizes against which the standard errors of `advection` and `decay`
-            are judged identifiable (default `LIBRARY["advection"]` = 0.15,
-            `LIBRARY["decay"]` = 3e-3: the paper's values), each `> 0`.
+        scales: the sizes against which the standard errors of `advection`, `decay`,
+            `wind_x` and `wind_y` are judged identifiable (default `LIBRARY["advection"]` = 0.15,
+            `LIBRARY["decay"]` = 3e-3: the paper's values; for `wind_x` and `wind_y`
+            the plane's default speed `|PLANE["wind"]|` = 0.158), each `> 0`.
         max_iterations: L-BFGS iterations at most (`>= 1`); Newton steps follow.
         tolerance: the Newton decrement `g^T H^-1 g` below which the fit has converged.
 
@@ -524,7 +536,13 @@ def identify(
     """
     names = check_parameters(parameters)
     if scenario.dimension == 2:
-        check_identify_names(names)
+        check_identify_names(names, scenario)
+    elif any(name in WIND_PARAMETERS for name in names):
+        wind = next(name for name in names if name in WIND_PARAMETERS)
+        raise ValueError(
+            f"parameter {wind!r} is invalid on the line: it is the plane's wind; the line's "
+            "transport speed is 'advection'"
+        )
     start = {} if start is None else dict(start)
     for name in start:
         check_parameters((name,))
@@ -533,9 +551,11 @@ def identify(
     if not (isinstance(tolerance, int | float) and math.isfinite(tolerance) and tolerance > 0):
         raise ValueError(f"tolerance={tolerance!r} is invalid: need a finite value > 0")
     scale = {name: abs(LIBRARY[name]) for name in ("advection", "decay")}
+    scale |= dict.fromkeys(WIND_PARAMETERS, math.hypot(*PLANE["wind"]))  # the default speed
     for name, value in ({} if scales is None else dict(scales)).items():
         if name not in scale:
-            raise ValueError(f"scales[{name!r}] is invalid: scales are for advection and decay")
+            raise ValueError(f"scales[{name!r}] is invalid: scales are for advection, decay, "
+                             "wind_x and wind_y")  # fmt: skip
         if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
             raise ValueError(f"scales[{name!r}]={value!r} is invalid: need a finite value > 0")
         scale[name] = float(value)

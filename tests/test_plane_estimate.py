@@ -274,3 +274,32 @@ def test_identify_learns_the_planes_constants_through_the_same_likelihood():
     assert np.asarray(fit.identifiable).tolist() == [True, False, True]
     with pytest.raises(ValueError, match=r"parameter 'advection' is invalid in the plane"):
         js.identify(truth, data, ("advection",))
+    swirl = eqx.tree_at(lambda s: s.process.wind, truth, plane.Swirl())
+    with pytest.raises(ValueError, match=r"parameter 'wind_x' is invalid with wind=Swirl"):
+        js.identify(swirl, data, ("wind_x",))
+    line = js.Scenario(js.Sensors([0.5]), noise=js.Noise(), observer=js.AveragedOutputs())
+    with pytest.raises(ValueError, match=r"parameter 'wind_y' is invalid on the line"):
+        js.identify(line, data, ("wind_y",))
+
+
+@pytest.mark.slow
+def test_identify_learns_the_planes_wind():
+    # The plane's a2, a ConstantWind (0.15, 0.05), learnt as wind_x, wind_y with r from a
+    # start at rest, by four sensors (with two, on this draw, the likelihood of the wind has
+    # a second maximum that a start at rest finds: docs/guide/data.md): a converged fit
+    # whose 4-standard-error intervals hold the truth, every component identifiable.
+    truth = js.Scenario(
+        plane.Sensors([(0.3, 0.4), (0.65, 0.6), (0.5, 0.3), (0.4, 0.7)]), mesh=GRID,
+        t_final=2.0, noise=plane.PlaneNoise(1e-3, 1e-6),
+        observer=js.AveragedOutputs(js.KALMAN, 1.0, initial_state="prior"),
+        solver=plane.SolverSettings(modes=(7, 7)),
+    )  # fmt: skip
+    data, _ = js.draw_data(truth, jax.random.key(7), 0.05)
+    names = ("wind_x", "wind_y", "measurement_intensity")
+    fit = js.identify(truth, data, names, start={"wind_x": 0.0, "wind_y": 0.0,
+                                                 "measurement_intensity": 3e-6})  # fmt: skip
+    assert bool(fit.converged)
+    estimates, errors = np.asarray(fit.estimates), np.asarray(fit.standard_errors)
+    for j, true in enumerate((0.15, 0.05, 1e-6)):
+        assert abs(estimates[j] - true) < 4 * errors[j], (names[j], estimates[j], errors[j])
+    assert np.asarray(fit.identifiable).tolist() == [True, True, True]

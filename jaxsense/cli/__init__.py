@@ -314,8 +314,9 @@ LINE_COMMANDS = [
                                       "advection, decay, process_intensity, "
                                       "measurement_intensity, prior_variance, "
                                       "prior_length_scale (plane data: all but "
-                                      "advection; prior_length_scale is the one length "
-                                      "scale of the process noise and the prior)"}),
+                                      "advection, and wind_x, wind_y, the constant "
+                                      "wind's components; prior_length_scale is the one "
+                                      "length scale of the process noise and the prior)"}),
             o.out("identify"), o.FORCE, o.NO_PROGRESS,
             *o.gain("", prior_variance=o.FILTER_PRIOR_VARIANCE)[2:],
             *DATA_MODEL, *PLANE_DATA_MODEL,

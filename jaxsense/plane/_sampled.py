@@ -30,7 +30,7 @@ from jaxtyping import Array, Float
 from .._covariance import time_invariant_interval
 from .._problem import FIXED_STEP_LIMIT
 from ._filtering import block_outputs, filter_model, kept_modes, modal_advection
-from ._grid import Grid, noise_spectrum, to_modal, to_nodal
+from ._grid import ConstantWind, Grid, noise_spectrum, to_modal, to_nodal
 from ._guidance import FixedGuidance, OpenLoopGuidance
 from ._sensors import RadialSmoothedBox, sensor_terms
 
@@ -208,12 +208,14 @@ def draw(scenario, key, sample_step: float, count: int):
     return times, np.asarray(positions), np.asarray(outputs), truth
 
 
-# `jaxsense.identify` in the plane: the constants the plane has (its wind is not one of
-# `identify`'s parameters yet), the prior's variance `p0` of the modes and the one length
-# scale `ℓ` of the process noise's and the prior's spectrum.
+# `jaxsense.identify` in the plane: the constants the plane has (a `ConstantWind`'s
+# components as `wind_x`, `wind_y`), the prior's variance `p0` of the modes and the one
+# length scale `ℓ` of the process noise's and the prior's spectrum.
 IDENTIFIABLE = (
     "diffusion",
     "decay",
+    "wind_x",
+    "wind_y",
     "process_intensity",
     "measurement_intensity",
     "prior_variance",
@@ -221,15 +223,25 @@ IDENTIFIABLE = (
 )
 
 
-def check_identify_names(names) -> None:
-    """Refuse a parameter of `identify` that the plane does not have."""
+def check_identify_names(names, scenario=None) -> None:
+    """Refuse a parameter of `identify` that the plane (or the scenario's wind) does not
+    have."""
     other = [name for name in names if name not in IDENTIFIABLE]
     if other:
         raise ValueError(
             f"parameter {other[0]!r} is invalid in the plane: choose from "
-            f"{', '.join(IDENTIFIABLE)} (prior_length_scale is the plane's one spectrum's "
-            "length scale, of the process noise and the prior alike)"
+            f"{', '.join(IDENTIFIABLE)} (the wind's components are wind_x and wind_y; "
+            "prior_length_scale is the plane's one spectrum's length scale, of the process "
+            "noise and the prior alike)"
         )
+    wind = None if scenario is None else scenario.process.wind
+    if wind is not None and not isinstance(wind, ConstantWind):
+        learnt = [name for name in names if name.startswith("wind_")]
+        if learnt:
+            raise ValueError(
+                f"parameter {learnt[0]!r} is invalid with wind={type(wind).__name__}: "
+                "wind_x and wind_y are a ConstantWind's components (vx, vy)"
+            )
 
 
 def with_prior(scenario, variance, length_scale):
