@@ -17,9 +17,9 @@ Positivity is by reparametrisation: the optimiser works in `u = log theta` for t
 positive parameters and `u = theta` for `a2` (the plane's wind components too) and `a3`
 (both signs are physical: transport either way, growth or decay). The descent is optax's
 L-BFGS direction with a backtracking (Armijo) search, as in `jaxsense._descent` but
-counting a non-finite trial value as no decrease (every trial point one call of one compiled value-and-gradient program), finished
-by Newton steps on the Hessian; `converged` says
-that the Hessian is positive definite and the Newton decrement `g^T H^-1 g` (twice the
+counting a non-finite trial value as no decrease (every trial point one call of one
+compiled value-and-gradient program), finished by Newton steps on the Hessian; `converged`
+says that the Hessian is positive definite and the Newton decrement `g^T H^-1 g` (twice the
 log-likelihood still to gain, to second order) is below `tolerance`.
 
 The Hessian `H` of the negative log-likelihood in `u` is central differences of the exact
