@@ -224,9 +224,7 @@ def test_csv_and_npz_round_trips_keep_every_value_and_the_header(tmp_path):
     js.write_data(copy, data, force=True)
 
 
-def test_a_plane_file_reads_with_two_coordinates_and_its_gain_step_is_checked(
-    tmp_path, capsys
-):
+def test_a_plane_file_reads_with_two_coordinates_and_its_gain_step_is_checked(tmp_path, capsys):
     header = [line.replace("line", "plane") for line in HEADER]
     rows = ["0.0,a,0.3,0.4,0.1", "0.0,b,0.7,0.6,0.2", "0.1,a,0.31,0.4,0.1", "0.1,b,0.7,0.6,0.2"]
     path = tmp_path / "plane.csv"
@@ -240,8 +238,11 @@ def test_a_plane_file_reads_with_two_coordinates_and_its_gain_step_is_checked(
     path.write_text(csv_text(header, "time,sensor,position_1,position_2,output", rows))
     out = tmp_path / "out"
     # kappa C* in the plane: the disc's ∫c² bounds the step (2 / (1000 * 2 * 0.01777) = 0.0563)
-    assert_refused(*run_estimate(path, out, capsys, "--gain", "scaled", "--gain-scale", "1000"),
-                   r"sampling step 0\.1 is too long for the scaled gain .* = 0\.0562669", out)
+    assert_refused(
+        *run_estimate(path, out, capsys, "--gain", "scaled", "--gain-scale", "1000"),
+        r"sampling step 0\.1 is too long for the scaled gain .* = 0\.0562669",
+        out,
+    )
 
 
 def test_from_rows_checks_like_a_file():

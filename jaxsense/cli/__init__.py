@@ -164,12 +164,20 @@ PROFILE_KNOTS = tuple(
 
 # `jaxsense estimate` on plane data: the grid, the wind and the filter's block (the line's
 # `--elements` and `--advection` are not read there).
-PLANE_DATA_HELP = {"--modes": "the filter's block, the KX x KY lowest sine modes (every "
-                   "gain runs on it; at most the grid's)"}
+PLANE_DATA_HELP = {
+    "--modes": "the filter's block, the KX x KY lowest sine modes (every "
+    "gain runs on it; at most the grid's)"
+}
 PLANE_DATA_MODEL = tuple(
-    o.Option(option.flag, {**option.kwargs, "help": "plane data: " + PLANE_DATA_HELP.get(
-        option.flag, option.kwargs["help"])})
-    for option in plane_cli.MODEL if option.flag in ("--grid", "--wind", "--modes")
+    o.Option(
+        option.flag,
+        {
+            **option.kwargs,
+            "help": "plane data: " + PLANE_DATA_HELP.get(option.flag, option.kwargs["help"]),
+        },
+    )
+    for option in plane_cli.MODEL
+    if option.flag in ("--grid", "--wind", "--modes")
 )
 
 # The line's commands; the plane's are beside their options in cli/plane.py.

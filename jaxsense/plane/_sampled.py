@@ -248,6 +248,4 @@ def with_prior(scenario, variance, length_scale):
     """The scenario with the prior `p0 = variance` on the modes and the spectrum's length
     scale `ℓ = length_scale` (the process noise's too)."""
     scenario = eqx.tree_at(lambda s: s.noise.length_scale, scenario, length_scale)
-    return eqx.tree_at(
-        lambda s: s.observer.prior, scenario, variance, is_leaf=lambda x: x is None
-    )
+    return eqx.tree_at(lambda s: s.observer.prior, scenario, variance, is_leaf=lambda x: x is None)
