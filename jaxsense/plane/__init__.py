@@ -19,6 +19,7 @@ one (docs/architecture.md, "One vocabulary").
 import importlib as _importlib
 
 _HOMES = {
+    "_coefficients": ("PiecewiseBilinear",),
     "_design": ("PlaneDesign", "optimal_path", "optimal_placement", "receding_horizon"),
     "_filtering": ("PlaneFilter",),
     "_grid": ("ConstantWind", "Grid", "Swirl", "WindField"),

@@ -224,6 +224,22 @@ class Kronecker(eqx.Module):
                 out = out + weight * padded[1 + a : 1 + a + nx, 1 + b : 1 + b + ny]
         return out
 
+    def stencil(self) -> Stencil:
+        """The same operator as a general 9-point `Stencil` (to add it to one)."""
+        rows = [
+            jnp.stack(
+                [
+                    sum(
+                        _band(fa, a)[:, None] * _band(fb, b)[None, :]
+                        for fa, fb in zip(self.x_factors, self.y_factors, strict=True)
+                    )
+                    for b in (-1, 0, 1)
+                ]
+            )
+            for a in (-1, 0, 1)
+        ]
+        return Stencil(jnp.stack(rows))
+
     def to_dense(self) -> Float[Array, "n n"]:
         """The matrix on `vec(U)` (row-major: index `i * Ny + j`), for tests."""
         return sum(
@@ -451,14 +467,22 @@ class WindField(eqx.Module):
         local = jnp.einsum("xyqr,qa,rb,c,rd->xyabcd", w * vx, lx_, ly_, sx, ly_) + jnp.einsum(
             "xyqr,qa,rb,qc,d->xyabcd", w * vy, lx_, ly_, lx_, sy
         )
-        weights = jnp.zeros((3, 3, grid.nx + 1, grid.ny + 1), local.dtype)
-        for a in (0, 1):
-            for b in (0, 1):
-                for c in (0, 1):
-                    for d in (0, 1):
-                        rows = (c - a + 1, d - b + 1, slice(a, a + grid.nx), slice(b, b + grid.ny))
-                        weights = weights.at[rows].add(local[:, :, a, b, c, d])
-        return Stencil(weights[:, :, 1:-1, 1:-1])
+        return scatter_elements(grid, local)
+
+
+def scatter_elements(grid: Grid, local: Float[Array, "nx ny 2 2 2 2"]) -> Stencil:
+    """The 9-point `Stencil` of a Q1 form from its element matrices: `local[ex, ey, a, b,
+    c, d]` couples the test hat of the element's corner `(a, b)` (the row) with the trial
+    hat of its corner `(c, d)` (the column); rows and columns on the boundary are dropped
+    (Dirichlet)."""
+    weights = jnp.zeros((3, 3, grid.nx + 1, grid.ny + 1), local.dtype)
+    for a in (0, 1):
+        for b in (0, 1):
+            for c in (0, 1):
+                for d in (0, 1):
+                    rows = (c - a + 1, d - b + 1, slice(a, a + grid.nx), slice(b, b + grid.ny))
+                    weights = weights.at[rows].add(local[:, :, a, b, c, d])
+    return Stencil(weights[:, :, 1:-1, 1:-1])
 
 
 def wind_speed_bound(wind, grid: Grid) -> float:

@@ -35,6 +35,7 @@ from .._guidance import RecedingHorizonGuidance
 from .._observers import AveragedOutputs, DistributedOutputs
 from .._problem import Scenario
 from .._space import AbstractSensors, fill_defaults
+from ._coefficients import check_process
 from ._filtering import PlaneFilter, filter_model
 from ._grid import Grid, wind_speed_bound
 from ._guidance import AbstractPlanePolicy, FixedGuidance, SwitchingGuidance, from_line_law
@@ -257,6 +258,8 @@ class Sensors(AbstractSensors):
             raise ValueError(f"noise={scenario.noise!r} is invalid: need None or a PlaneNoise")
         if isinstance(observer, AveragedOutputs):
             check_averaged(observer, scenario.noise)
+        model = filter_model(scenario)
+        check_process(scenario.process, scenario.mesh, honest=model is not None and model.honest)
         if not isinstance(self.positions, jax.core.Tracer):
             p = check_positions(scenario.mesh, self.shape.half_width, self.positions)
             check_separation(p, scenario.motion)

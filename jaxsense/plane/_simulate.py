@@ -38,6 +38,7 @@ from .._integrators import DiagonalExponentialRK, DiagonalLinearTerm
 from .._observers import AveragedOutputs
 from .._problem import Scenario
 from ..results import AbstractRun, Result, result_code
+from ._coefficients import explicit_operator, initial_values, process_rates, source_load
 from ._filtering import (
     FilterModel,
     block_outputs,
@@ -46,9 +47,10 @@ from ._filtering import (
     modal_advection,
     sine_columns,
 )
-from ._grid import Grid, Kronecker, noise_spectrum, to_modal, to_nodal
+from ._grid import Grid, Kronecker, Stencil, noise_spectrum, to_modal, to_nodal
 from ._guidance import AbstractPlanePolicy
 from ._noise import process_increment, report_noise
+from ._process import PlaneProcess
 from ._sensors import RadialNoiseProfile, RadialSmoothedBox, sensor_terms
 from ._vehicles import Vehicles, acceleration, braking_cap, project
 
@@ -62,7 +64,7 @@ class PlaneModel(eqx.Module):
     shape: RadialSmoothedBox
     vehicles: Vehicles
     policy: AbstractPlanePolicy
-    wind: Kronecker
+    wind: Kronecker | Stencil  # the explicit part's operator (`_coefficients`)
     mass: Float[Array, "Nx Ny"]
     low: Float[Array, "2"]
     high: Float[Array, "2"]
@@ -78,6 +80,7 @@ class PlaneModel(eqx.Module):
     process_scale: Float[Array, "Nx Ny"] | None = None  # per-step std of each mode
     report_scale: Float[Array, ""] | None = None  # std of a period's mean output noise
     noise_shape: RadialNoiseProfile | None = None  # d(ξ; s) of distributed outputs
+    forcing: PlaneProcess | None = None  # the process, when it has a source f(ξ, η, t)
 
     def output_error(self, terms, e, y) -> Float[Array, "m P Q"]:
         """The distributed output error the vehicles report, `c_k e + d(·; s_k) ν_k`, at
@@ -92,8 +95,9 @@ class PlaneModel(eqx.Module):
 
     def vector_field(self, t, y, args):
         """The explicit part: advection, the sensors' `-Q(s) e`, and the vehicles. The true
-        field `x` is carried only when it is saved: noise-free, `e` does not depend on it."""
-        del t, args
+        field `x` is carried only when it is saved: noise-free, `e` does not depend on it;
+        the source drives `x` alone (the estimate knows it, so `e` and `d` do not see it)."""
+        del args
         e = to_nodal(y["e"])
         terms = sensor_terms(self.grid, self.shape, y["pos"])
         out = {name: jnp.zeros_like(value) for name, value in y.items()}
@@ -113,7 +117,10 @@ class PlaneModel(eqx.Module):
             out["covariance_ise"] = jnp.sum(self.block_mass * jnp.diag(y["C"]))
         for name in ("x", "dev"):
             if name in y:
-                out[name] = to_modal(-self.wind(to_nodal(y[name]))) / self.mass
+                rate = -self.wind(to_nodal(y[name]))
+                if name == "x" and self.forcing is not None:  # the known input drives x only
+                    rate = rate + source_load(self.forcing, self.grid, t)
+                out[name] = to_modal(rate) / self.mass
         out["pos"], out["vel"] = y["vel"], y["accel"]
         out["effort"] = jnp.sum(y["accel"] ** 2)  # held over the step: integrated exactly
         # ∫‖e‖² dt (and the Kalman model's ∫ tr(M P) dt) by the solver alongside the state,
@@ -408,14 +415,15 @@ def initial_state(scenario: Scenario, with_field: bool = True, key=None, noisy=N
     """
     grid = scenario.mesh
     noisy = scenario.noise is not None if noisy is None else noisy
-    xs, ys = grid.nodes()
-    x0 = scenario.process.initial(xs[:, None], ys[None, :], grid.lx, grid.ly)
-    z0 = to_modal(x0)
+    process = scenario.process
+    z0 = to_modal(initial_values(process.initial, grid))
     p = jnp.asarray(scenario.sensors.positions, dtype=z0.dtype)
     zero = jnp.zeros_like(p)
     f = filter_model(scenario)
     honest = f is not None and f.honest
     e0 = z0  # x̂(0) = 0: e(0) = x(0)
+    if process.initial_estimate is not None:
+        e0 = z0 - to_modal(initial_values(process.initial_estimate, grid))
     if honest:
         e0 = jnp.zeros_like(z0)
         if key is not None:
@@ -445,7 +453,7 @@ def model(scenario: Scenario, key=None, covariance: bool = False) -> PlaneModel:
     noise = scenario.noise
     noise_parts = {}
     if noise is not None and not covariance:
-        rates = grid.diffusion_rates(scenario.process.diffusion, scenario.process.decay)
+        rates = process_rates(scenario.process, grid)
         noise_parts = dict(
             key=key,
             process_scale=noise.step_scale(grid, rates, dt),
@@ -457,7 +465,7 @@ def model(scenario: Scenario, key=None, covariance: bool = False) -> PlaneModel:
         shape=shape,
         vehicles=scenario.motion,
         policy=scenario.policy,
-        wind=scenario.process.wind.operator(grid),
+        wind=explicit_operator(scenario.process, grid),
         mass=grid.mass(),
         low=jnp.stack([r, r]).astype(jnp.float64) * jnp.ones(2),
         high=jnp.asarray([grid.lx, grid.ly]) - r,
@@ -466,6 +474,7 @@ def model(scenario: Scenario, key=None, covariance: bool = False) -> PlaneModel:
         steps_per_control=solver.steps_per_control,
         **_filter_parts(scenario, covariance),
         **noise_parts,
+        forcing=None if scenario.process.source is None else scenario.process,
     )
 
 
@@ -510,7 +519,7 @@ def _filter_parts(scenario: Scenario, covariance: bool = False) -> dict:
         return {"filter": f}
     grid = scenario.mesh
     block = covariance_block(scenario)
-    wind = scenario.process.wind.operator(grid)
+    wind = explicit_operator(scenario.process, grid)
     parts = {
         "filter": f,
         "advection_block": modal_advection(grid, wind, block),
@@ -540,7 +549,7 @@ def _solve(scenario: Scenario, save_fields: bool, key, covariance: bool):
     n_steps = scenario.solver.step_count(scenario.t_final)
     args = model(scenario, key, covariance)
     grid = scenario.mesh
-    rates = grid.diffusion_rates(scenario.process.diffusion, scenario.process.decay)
+    rates = process_rates(scenario.process, grid)
     noisy = scenario.noise is not None and not covariance
     y0 = initial_state(scenario, with_field=save_fields, key=key, noisy=noisy)
     stiff = {name: rates for name in ("x", "e", "dev") if name in y0}
