@@ -52,6 +52,12 @@ def test_varying_assembly_matches_scikit_fem():
     def polynomial(x, y):
         return 0.01 + x * y**2 - 0.3 * x**3
 
+    class Source(eqx.Module):
+        amplitude: jax.Array  # a leaf: the unforced run below is the same program
+
+        def __call__(self, x, y, t):
+            return self.amplitude * source(x, y, t)
+
     def source(x, y, t):
         return (1.0 + t) * (x**2 - y)
 
@@ -129,14 +135,43 @@ def test_piecewise_bilinear_interpolates_and_differentiates():
 
     @jax.jit  # one program: eager dispatch of the small ops costs more
     def evaluate(values):
-        at = eqx.tree_at(lambda f: f.values, field, values)
-        return at(xi, eta), jax.grad(lambda v: eqx.tree_at(lambda f: f.values, field, v)(0.5, 0.75))(values)
+        def at(v):
+            return eqx.tree_at(lambda f: f.values, field, v)
+
+        return at(values)(xi, eta), jax.grad(lambda v: at(v)(0.5, 0.75))(values)
 
     values, gradient = evaluate(jnp.asarray(field.values))
     # Corners and edges exact, the middle bilinear, constant beyond the edges.
     np.testing.assert_allclose(values, [1.0, 1.5, 0.0, 2.0], rtol=1e-15)
     # ξ = 0.5 is a quarter of the way to the last knot, η = 0.75 half-way between knots 1, 2.
     np.testing.assert_allclose(gradient, [[0.0, 0.375, 0.375], [0.0, 0.125, 0.125]])
+
+
+def _step_functional(values, u):
+    """A smooth functional of everything a step reads from nodal a1 values: the explicit
+    stencil (with the remainder `K(a1 - ā1)`) and the diagonal rates of `ā1`."""
+    process = plane.PlaneProcess(plane.PiecewiseBilinear(values, LX, LY), a3)
+    stencil = explicit_operator(process, GRID)
+    return jnp.sum(u * stencil(jnp.sin(u))) + jnp.sum(process_rates(process, GRID) * u**2)
+
+
+def test_gradient_and_vmap_through_nodal_diffusion():
+    single = jax.jit(_step_functional)
+    batched = jax.jit(jax.vmap(_step_functional, in_axes=(0, None)))
+    values = jnp.array([[1e-2, 2e-2, 1.2e-2], [3e-2, 1.5e-2, 2.5e-2]])  # ā1 = 3e-2, unique
+    u = jnp.outer(jnp.linspace(0.2, 1.0, NX - 1), jnp.linspace(1.0, 0.5, NY - 1))
+    gradient = jax.jit(jax.grad(_step_functional))(values, u).ravel()
+    step = 1e-7
+    bumps = step * jnp.eye(6).reshape(6, 2, 3)
+    difference = (batched(values + bumps, u) - batched(values - bumps, u)) / (2 * step)
+    # Linear in the values (ā1 moves with the largest one): central differences exact up to
+    # rounding, ~eps |f| / step ~ 1e-9 of the largest entry.
+    scale = float(jnp.abs(difference).max())
+    np.testing.assert_allclose(gradient, difference, rtol=1e-7, atol=1e-9 * scale)
+    assert abs(gradient[3]) > 0  # the largest value reaches the rates through ā1
+    batch = jnp.stack([values, 2 * values, values[::-1], values**0.5])
+    looped = jnp.stack([single(v, u) for v in batch])
+    np.testing.assert_allclose(batched(batch, u), looped, rtol=1e-14)
 
 
 # ---------------------------------------------------------------- refusals (fast)
@@ -210,25 +245,41 @@ def test_the_honest_prior_takes_no_initial_estimate():
 def _scenario(process, n=8, **parts):
     parts = dict(t_final=0.5, num_saves=3, solver=plane.SolverSettings(dt=0.025)) | parts
     return js.Scenario(plane.Sensors([(0.45, 0.5)]), process=process, mesh=plane.Grid(n, n),
-                       policy=plane.LyapunovGuidance(), **parts)  # fmt: skip
+                       **parts)  # fmt: skip
 
 
 @pytest.mark.slow
-def test_constant_coefficients_as_functions_and_arrays_give_the_constant_run():
+def test_runs_vmap_over_nodal_fields_and_constant_fields_give_the_constant_run():
+    # One batch of nodal a1, a3 and x̂(0) values through one compiled program, against the
+    # same program member by member and against the constant coefficients' fast path.
+    grid = plane.Grid(8, 8)
     swirl = plane.Swirl(0.05)
-    constant = plane.PlaneProcess(5e-3, 3e-3, swirl)
-    grid_values = plane.PiecewiseBilinear(np.full((3, 4), 3e-3))
-    as_fields = plane.PlaneProcess(lambda x, y: 5e-3 + 0 * x, grid_values, swirl)
-    assert constant.constant_coefficients and not as_fields.constant_coefficients
-    runs = [plane.simulate(_scenario(p), save_fields=True) for p in (constant, as_fields)]
+
+    def process(a1_values, a3_values, estimate):
+        return plane.PlaneProcess(
+            plane.PiecewiseBilinear(a1_values), plane.PiecewiseBilinear(a3_values), swirl,
+            initial_estimate=plane.PiecewiseBilinear(estimate),
+        )  # fmt: skip
+
+    def run(a1_values, a3_values, estimate):
+        return plane.simulate(_scenario(process(a1_values, a3_values, estimate)), save_fields=True)
+
+    blob = jnp.pad(grid.interpolate(lambda x, y: plane.Blob()(x, y)), 1)  # x̂(0) = x(0)
+    zero = jnp.zeros((9, 9))
+    a1_batch = jnp.array([[[1e-2, 2e-2], [3e-2, 1.5e-2]], [[5e-3] * 2] * 2, [[5e-3] * 2] * 2])
+    a3_batch = jnp.array([[[0.0, 0.1], [0.2, 0.05]], [[3e-3] * 2] * 2, [[3e-3] * 2] * 2])
+    batch = jax.vmap(run)(a1_batch, a3_batch, jnp.stack([zero, zero, blob]))
+    for k in (0, 2):
+        member = run(a1_batch[k], a3_batch[k], (zero, zero, blob)[k])
+        np.testing.assert_allclose(batch.states[k], member.states, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(batch.error_norms[k], member.error_norms, rtol=1e-12)
+    constant = plane.simulate(_scenario(plane.PlaneProcess(5e-3, 3e-3, swirl)), save_fields=True)
     # The swirl's Kronecker operator as a stencil and a zero remainder: rounding only.
-    np.testing.assert_allclose(runs[1].error_norms, runs[0].error_norms, rtol=1e-12)
-    np.testing.assert_allclose(runs[1].states, runs[0].states, rtol=0, atol=1e-13)
-    # x̂(0) = x(0) (as a nodal array): the noise-free error stays 0 while the field moves.
-    same = eqx.tree_at(lambda s: s.process.initial_estimate, _scenario(as_fields),
-                       plane.Blob(), is_leaf=lambda x: x is None)  # fmt: skip
-    run = plane.simulate(same, save_fields=True)
-    assert np.all(np.asarray(run.error_norms) == 0.0) and np.abs(run.states[-1]).max() > 0.1
+    np.testing.assert_allclose(batch.error_norms[1], constant.error_norms, rtol=1e-12)
+    np.testing.assert_allclose(batch.states[1], constant.states, rtol=0, atol=1e-13)
+    # x̂(0) = x(0): the noise-free error stays 0 while the field moves.
+    assert np.all(np.asarray(batch.error_norms[2]) == 0.0)
+    assert np.abs(batch.states[2, -1]).max() > 0.1
 
 
 def _manufactured(n):
@@ -238,8 +289,15 @@ def _manufactured(n):
     def wind(x, y):
         return 0.1 + 0.1 * y, -0.05 + 0.1 * x
 
+    class Source(eqx.Module):
+        amplitude: jax.Array  # a leaf: the unforced run below is the same program
+
+        def __call__(self, x, y, t):
+            return self.amplitude * source(x, y, t)
+
     def source(x, y, t):
-        sx, sy, cx, cy = jnp.sin(jnp.pi * x), jnp.sin(jnp.pi * y), jnp.cos(jnp.pi * x), jnp.cos(jnp.pi * y)
+        sx, sy = jnp.sin(jnp.pi * x), jnp.sin(jnp.pi * y)
+        cx, cy = jnp.cos(jnp.pi * x), jnp.cos(jnp.pi * y)
         u, ux, uy = sx * sy, jnp.pi * cx * sy, jnp.pi * sx * cy
         divergence = -2 * jnp.pi**2 * a1(x, y) * u + 0.005 * ux + 0.02 * y * uy  # ∇·(a1 ∇u)
         vx, vy = wind(x, y)
@@ -247,9 +305,10 @@ def _manufactured(n):
 
     process = plane.PlaneProcess(
         a1, a3, plane.WindField(wind),
-        initial=lambda x, y, lx, ly: jnp.sin(jnp.pi * x) * jnp.sin(jnp.pi * y), source=source,
+        initial=lambda x, y, lx, ly: jnp.sin(jnp.pi * x) * jnp.sin(jnp.pi * y),
+        source=Source(jnp.asarray(1.0)),
     )  # fmt: skip
-    return _scenario(process, n, num_saves=2, policy=plane.FixedGuidance())
+    return _scenario(process, int(n), num_saves=2)
 
 
 def _l2_error(grid, nodal, t):
@@ -264,31 +323,14 @@ def test_manufactured_solution_converges_at_second_order():
     sizes = np.array([8, 16, 32])
     scenarios = [_manufactured(n) for n in sizes]
     runs = [plane.simulate(s, save_fields=True) for s in scenarios]
-    errors = np.array([_l2_error(s.mesh, r.states[-1], 0.5) for s, r in zip(scenarios, runs)])
+    pairs = zip(scenarios, runs, strict=True)
+    errors = np.array([_l2_error(s.mesh, r.states[-1], 0.5) for s, r in pairs])
     order = -np.polyfit(np.log(sizes), np.log(errors), 1)[0]
     print(f"L2 errors {errors.tolist()}, measured order {order:.4f}")
     assert 1.8 < order < 2.2, (errors, order)  # Q1 in L2: order 2
     # The source drives the truth only: without it the error is the same run.
-    unforced = eqx.tree_at(lambda s: s.process.source, scenarios[0], None)
+    unforced = eqx.tree_at(lambda s: s.process.source.amplitude, scenarios[0], 0.0)
     np.testing.assert_array_equal(plane.simulate(unforced).error_norms, runs[0].error_norms)
-
-
-@pytest.mark.slow
-def test_gradient_and_vmap_through_nodal_diffusion():
-    def cost(values):
-        process = plane.PlaneProcess(plane.PiecewiseBilinear(values), a3)
-        return plane.simulate(_scenario(process, t_final=0.25, num_saves=2)).integrated_squared_error
-
-    values = jnp.array([[1e-2, 2e-2], [3e-2, 1.5e-2]])
-    gradient = jax.grad(cost)(values)
-    step = 1e-7
-    bumps = step * jnp.eye(4).reshape(4, 2, 2)
-    batched = jax.vmap(cost)(jnp.concatenate([values + bumps, values - bumps]))
-    # Central differences of a smooth solve: O(step²) relative, far below the tolerance.
-    np.testing.assert_allclose(gradient.ravel(), (batched[:4] - batched[4:]) / (2 * step),
-                               rtol=1e-6)  # fmt: skip
-    looped = jnp.stack([cost(v) for v in jnp.concatenate([values + bumps, values - bumps])])
-    np.testing.assert_allclose(batched, looped, rtol=1e-12)
 
 
 @pytest.mark.slow

@@ -93,9 +93,7 @@ class PiecewiseBilinear(eqx.Module):
                     f"values has shape {v.shape}: need a 2-D array of at least 2 x 2 knot values"
                 )
             if v.dtype.kind not in "biuf" or not np.all(np.isfinite(v)):
-                raise ValueError(
-                    f"values is invalid: every value must be finite (shape {v.shape})"
-                )
+                raise ValueError(f"values is invalid: every value must be finite (shape {v.shape})")
         for name, length in (("lx", lx), ("ly", ly)):
             if not isinstance(length, int | float | np.integer | np.floating) or not (
                 np.isfinite(length) and length > 0
@@ -107,7 +105,9 @@ class PiecewiseBilinear(eqx.Module):
     def __call__(self, xi, eta) -> Float[Array, "..."]:
         values = jnp.asarray(self.values)
         kx, ky = values.shape[-2:]
-        xi, eta = jnp.broadcast_arrays(jnp.asarray(xi, values.dtype), jnp.asarray(eta, values.dtype))
+        xi, eta = jnp.broadcast_arrays(
+            jnp.asarray(xi, values.dtype), jnp.asarray(eta, values.dtype)
+        )
 
         def cell(position, length, k):
             u = jnp.clip(position / length * (k - 1), 0.0, k - 1.0)
@@ -218,9 +218,11 @@ def explicit_operator(process, grid: Grid) -> Kronecker | Stencil:
     a1, a3 = reference_coefficients(process, grid)
     weights = wind.stencil().weights if isinstance(wind, Kronecker) else wind.weights
     if is_varying(process.diffusion):
-        weights = weights + assemble_stiffness(grid, at_points(process.diffusion, points) - a1, order).weights
+        excess = at_points(process.diffusion, points) - a1
+        weights = weights + assemble_stiffness(grid, excess, order).weights
     if is_varying(process.decay):
-        weights = weights + assemble_mass(grid, at_points(process.decay, points) - a3, order).weights
+        excess = at_points(process.decay, points) - a3
+        weights = weights + assemble_mass(grid, excess, order).weights
     return Stencil(weights)
 
 
@@ -267,7 +269,7 @@ def check_process(process, grid: Grid, honest: bool = False) -> None:
     for name, rule in (("diffusion", "> 0"), ("decay", ">= 0")):
         value = getattr(process, name)
         if is_varying(value) and not isinstance(value, PiecewiseBilinear):
-            sampled = _sampled(name, lambda: value(*points), points)
+            sampled = _sampled(name, lambda value=value: value(*points), points)
             if sampled is not None and not (
                 np.all(sampled > 0) if rule == "> 0" else np.all(sampled >= 0)
             ):
