@@ -1,7 +1,8 @@
 """Coefficients that vary with position in the plane, a known source and initial fields as
 arrays: the assembly against scikit-fem, the filters' modal block, the constant case as
 functions, a manufactured solution's measured L2 order, gradients and vmap through nodal
-coefficients, the split engine's stability, and every refusal."""
+coefficients, and every refusal. The split engine's stability and time order are measured
+in benchmarks/bench_plane_variable.py."""
 
 import equinox as eqx
 import jax
@@ -150,17 +151,18 @@ def test_piecewise_bilinear_interpolates_and_differentiates():
 def _step_functional(values, u):
     """A smooth functional of everything a step reads from nodal a1 values: the explicit
     stencil (with the remainder `K(a1 - ā1)`) and the diagonal rates of `ā1`."""
-    process = plane.PlaneProcess(plane.PiecewiseBilinear(values, LX, LY), a3)
+    process = plane.PlaneProcess(plane.PiecewiseBilinear(values, LX, LY))
     stencil = explicit_operator(process, GRID)
     return jnp.sum(u * stencil(jnp.sin(u))) + jnp.sum(process_rates(process, GRID) * u**2)
 
 
 def test_gradient_and_vmap_through_nodal_diffusion():
-    single = jax.jit(_step_functional)
+    # Two programs: the batch, and the value with its gradient (also the loop's member).
+    single = jax.jit(jax.value_and_grad(_step_functional))
     batched = jax.jit(jax.vmap(_step_functional, in_axes=(0, None)))
     values = jnp.array([[1e-2, 2e-2, 1.2e-2], [3e-2, 1.5e-2, 2.5e-2]])  # ā1 = 3e-2, unique
     u = jnp.outer(jnp.linspace(0.2, 1.0, NX - 1), jnp.linspace(1.0, 0.5, NY - 1))
-    gradient = jax.jit(jax.grad(_step_functional))(values, u).ravel()
+    gradient = single(values, u)[1].ravel()
     step = 1e-7
     bumps = step * jnp.eye(6).reshape(6, 2, 3)
     difference = (batched(values + bumps, u) - batched(values - bumps, u)) / (2 * step)
@@ -170,7 +172,7 @@ def test_gradient_and_vmap_through_nodal_diffusion():
     np.testing.assert_allclose(gradient, difference, rtol=1e-7, atol=1e-9 * scale)
     assert abs(gradient[3]) > 0  # the largest value reaches the rates through ā1
     batch = jnp.stack([values, 2 * values, values[::-1], values**0.5])
-    looped = jnp.stack([single(v, u) for v in batch])
+    looped = jnp.stack([single(v, u)[0] for v in batch])
     np.testing.assert_allclose(batched(batch, u), looped, rtol=1e-14)
 
 
@@ -331,25 +333,3 @@ def test_manufactured_solution_converges_at_second_order():
     # The source drives the truth only: without it the error is the same run.
     unforced = eqx.tree_at(lambda s: s.process.source.amplitude, scenarios[0], 0.0)
     np.testing.assert_array_equal(plane.simulate(unforced).error_norms, runs[0].error_norms)
-
-
-@pytest.mark.slow
-def test_the_split_step_is_stable_with_a1_varying_by_a_factor_ten():
-    # The step map of the process on a 12 x 12 grid at a long step (4x the default's
-    # advective bound): a1 from 5e-3 to 5e-2, so ā1 - a1 reaches 0.9 ā1 in the explicit part.
-    grid, dt = plane.Grid(12, 12), 0.2
-
-    def a1_tenfold(x, y):
-        return 5e-3 * (1 + 9 * (0.5 + 0.5 * jnp.sin(2 * jnp.pi * x) * jnp.cos(3 * jnp.pi * y)))
-
-    def step(values):
-        process = plane.PlaneProcess(a1_tenfold, initial=plane.PiecewiseBilinear(values))
-        scenario = js.Scenario(plane.Sensors(), process=process, mesh=grid, t_final=dt,
-                               num_saves=2, solver=plane.SolverSettings(dt, dt))  # fmt: skip
-        return plane.simulate(scenario, save_fields=True).states[-1].ravel()
-
-    n = 11 * 11
-    columns = jnp.pad(jnp.eye(n).reshape(n, 11, 11), ((0, 0), (1, 1), (1, 1)))
-    radius = np.abs(np.linalg.eigvals(np.asarray(jax.jit(jax.vmap(step))(columns)).T)).max()
-    print(f"spectral radius of the step map {radius:.6f}")
-    assert radius < 1.0

@@ -182,10 +182,9 @@ def assemble_load(grid: Grid, values, order: int) -> Float[Array, "Nx Ny"]:
     """`b_i = ∫ f ψ_i` at the interior nodes, from `f` at the Gauss points."""
     _, weights, (lx_, _), (ly_, _) = gauss_rule(grid, order)
     local = jnp.einsum("xyqr,qa,rb->xyab", weights * values, lx_, ly_)
-    nodal = jnp.zeros((grid.nx + 1, grid.ny + 1), local.dtype)
-    for a in (0, 1):
-        for b in (0, 1):
-            nodal = nodal.at[a : a + grid.nx, b : b + grid.ny].add(local[:, :, a, b])
+    nodal = sum(
+        jnp.pad(local[:, :, a, b], ((a, 1 - a), (b, 1 - b))) for a in (0, 1) for b in (0, 1)
+    )
     return nodal[1:-1, 1:-1]
 
 

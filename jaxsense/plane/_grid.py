@@ -475,13 +475,17 @@ def scatter_elements(grid: Grid, local: Float[Array, "nx ny 2 2 2 2"]) -> Stenci
     c, d]` couples the test hat of the element's corner `(a, b)` (the row) with the trial
     hat of its corner `(c, d)` (the column); rows and columns on the boundary are dropped
     (Dirichlet)."""
-    weights = jnp.zeros((3, 3, grid.nx + 1, grid.ny + 1), local.dtype)
+    # Each element's row-node corner (a, b) shifted into place by a pad (cheaper to compile
+    # than indexed updates), summed per neighbour offset (c - a, d - b).
+    offsets = {}
     for a in (0, 1):
         for b in (0, 1):
             for c in (0, 1):
                 for d in (0, 1):
-                    rows = (c - a + 1, d - b + 1, slice(a, a + grid.nx), slice(b, b + grid.ny))
-                    weights = weights.at[rows].add(local[:, :, a, b, c, d])
+                    placed = jnp.pad(local[:, :, a, b, c, d], ((a, 1 - a), (b, 1 - b)))
+                    key = (c - a + 1, d - b + 1)
+                    offsets[key] = placed if key not in offsets else offsets[key] + placed
+    weights = jnp.stack([jnp.stack([offsets[i, j] for j in range(3)]) for i in range(3)])
     return Stencil(weights[:, :, 1:-1, 1:-1])
 
 
