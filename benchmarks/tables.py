@@ -676,6 +676,45 @@ def variable_coefficients() -> str:
     )
 
 
+def plane_variable() -> str:
+    d = _load("plane_variable.json")
+    cost = []
+    for entry, variants in d["cost"].items():
+        for name, r in variants.items():
+            cost.append(
+                [entry, name, _ms(r["median_s"]), _ms(r["min_s"]), _num(r["over_constant"]),
+                 _num(r["first_call_s"])]
+            )  # fmt: skip
+    stability = [
+        [r["a1"], _num(r["dt"]), _num(r["dt_over_default"]), _num(r["radius"], 4)]
+        for r in d["stability"]
+    ]
+    order = d["time_order"]
+    steps = ", ".join(_num(s) for s in order["steps"])
+    differences = ", ".join(_num(e) for e in order["l2_differences"])
+    return "\n".join(
+        [
+            _machine(d, d.get("load_average")),
+            "",
+            f"What: {d['what']}.",
+            "",
+            _table(
+                ["call", "process", "median ms", "min ms", "median / constant", "first call s"],
+                cost,
+            ),
+            "",
+            "Stability: the spectral radius of the process's one-step map on 16 x 16 (every "
+            "column of the identity through one step):",
+            "",
+            _table(["a1", "dt", "dt / default", "spectral radius"], stability),
+            "",
+            f"Time order (32 x 32, a1 varying tenfold, a3, a wind field and a source, T = 1): "
+            f"L2 differences {differences} at dt = {steps} from dt = "
+            f"{_num(order['reference_step'])}, measured order {_num(order['order'])}.",
+        ]
+    )
+
+
 def noise_exponential() -> str:
     d = _load("noise_exponential.json")
     sc, sec, ratios = d["scenario"], d["seconds"], d["ratios_of_min"]
@@ -927,6 +966,7 @@ TABLES = {
     "design_convergence": design_convergence,
     "devices": devices,
     "variable_coefficients": variable_coefficients,
+    "plane_variable": plane_variable,
 }
 
 

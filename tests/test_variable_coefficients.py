@@ -217,9 +217,11 @@ def test_a_sweep_axis_over_a_varying_coefficient_is_refused():
         sweep.grid(base, {"diffusion": [0.005, 0.01]})
 
 
-def test_the_plane_refuses_variable_coefficients():
-    with pytest.raises(ValueError, match=r"diffusion=.* is invalid in the plane: .*not supported"):
-        plane.PlaneProcess(diffusion=lambda xi, eta: 0.01 + 0 * xi)
+def test_the_plane_takes_varying_coefficients_and_names_piecewise_bilinear_for_arrays():
+    # The plane's own checks are in tests/test_plane_variable_coefficients.py.
+    assert not plane.PlaneProcess(diffusion=lambda xi, eta: 0.01 + 0 * xi).constant_coefficients
+    with pytest.raises(ValueError, match=r"diffusion is invalid: an array .*PiecewiseBilinear"):
+        plane.PlaneProcess(diffusion=np.full((3, 3), 0.01))
     with pytest.raises(ValueError, match=r"velocity=0.1 is invalid: need a function"):
         plane.WindField(0.1)
 

@@ -1,11 +1,12 @@
 """Simulation in the plane: the process, the `L = C*` observer and the vehicles together.
 
 The Galerkin system (modal basis of `_grid`) for the true field `x` and the observer error
-`e = x - x̂` (`x̂(0) = 0`), noise-free:
+`e = x - x̂` (`x̂(0) = 0` unless the process gives `initial_estimate`), noise-free:
 
-    M x' = -(a1 K + a3 M) x - Adv x,        M e' = -(a1 K + a3 M) e - Adv e - Q(s) e,
+    M x' = -(a1 K + a3 M) x - Adv x + b(t),        M e' = -(a1 K + a3 M) e - Adv e - Q(s) e,
 
-with `Q(s)` the Galerkin form of `C*C` (`_sensors.SensorTerms.gram`). With a `PlaneNoise`
+with `Q(s)` the Galerkin form of `C*C` (`_sensors.SensorTerms.gram`) and `b(t)` the known
+source's load (the estimate receives it too, so the error does not). With a `PlaneNoise`
 both receive the process noise and `e` the gain times the output noise (`_noise`); the
 run then also carries the process's deviation from its noise-free nominal, `d = x - x̄`
 (same dynamics, driven by the noise alone), because the laws read what the estimator
@@ -13,7 +14,11 @@ can compute, the nominal error `ē = x̄ - x̂ = e - d` (1D: (3.9)), and Case 1 
 measured output error. The diffusion is
 diagonal in the modal basis and integrated exactly by the exponential RK4 of the 1D engine
 (`DiagonalExponentialRK`, ETDRK4-B); advection, the sensor terms and the vehicles are its
-explicit part. `PlaneStepper` wraps that solver as a diffrax solver and adds the vehicles'
+explicit part. Coefficients `a1`, `a3` that vary with position keep the constants `ā1 =
+max a1`, `ā3 = max a3` in that exact diagonal part and move `K(a1 - ā1) + M(a3 - ā3)` into
+the explicit stencil beside advection (`_coefficients`: one 9-point pass per stage, the
+constant case's cost; `docs/plane.md`, "Coefficients that vary", for its measured stability,
+order and cost). `PlaneStepper` wraps that solver as a diffrax solver and adds the vehicles'
 sampled-data autopilot (`_vehicles`): commands are held over each step.
 
 Averaged outputs (`AveragedOutputs`, `PlaneFilter`: one `FilterModel`) replace `Q(s) e`
