@@ -12,7 +12,8 @@ stability and time order of the split engine.
    and 100 times it, for constant `a1` and `a1` varying by factors 10 and 100.
 3. Time order. The varying process with a wind field and a source on a 32 x 32 grid to
    T = 1, at dt = 0.05, 0.025, 0.0125 against dt = 0.05 / 32: the L2 difference of the
-   final fields and the slope of its logarithm.
+   final fields and the slope of its logarithm; the same with constant `a1`, `a3` (the
+   baseline).
 
 Writes `results/plane_variable.json`. Run: `python benchmarks/bench_plane_variable.py`
 (about 5 minutes on 2 cores).
@@ -40,6 +41,7 @@ import numpy as np  # noqa: E402
 
 import jaxsense as js  # noqa: E402
 from jaxsense import plane  # noqa: E402
+from jaxsense.plane._grid import to_modal  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 ROUNDS = 5
@@ -155,25 +157,30 @@ def stability() -> list[dict]:
 
 def time_order() -> dict:
     grid = plane.Grid(32, 32)
-    process = plane.PlaneProcess(
-        tenfold, decay, plane.WindField(lambda x, y: (0.15 + 0.1 * y, 0.05 - 0.1 * x)),
-        source=source,
-    )  # fmt: skip
-
-    def final(dt):
-        scenario = js.Scenario(plane.Sensors(), process=process, mesh=grid, t_final=1.0,
-                               num_saves=2, solver=plane.SolverSettings(dt, 0.05))  # fmt: skip
-        return plane.simulate(scenario, save_fields=True).states[-1]
-
+    wind = plane.WindField(lambda x, y: (0.15 + 0.1 * y, 0.05 - 0.1 * x))
+    variants = {
+        "varying": plane.PlaneProcess(tenfold, decay, wind, source=source),
+        "constant (baseline)": plane.PlaneProcess(5e-3, 3e-3, wind, source=source),
+    }
     steps = [0.05, 0.025, 0.0125]
-    reference = final(0.05 / 32)
     mass = grid.mass()
-    from jaxsense.plane._grid import to_modal
+    out = {"steps": steps, "reference_step": 0.05 / 32}
+    for name, process in variants.items():
 
-    errors = [float(jnp.sqrt(jnp.sum(mass * to_modal(final(dt) - reference) ** 2))) for dt in steps]
-    order = float(np.polyfit(np.log(steps), np.log(errors), 1)[0])
-    print("time order", errors, order, flush=True)
-    return {"steps": steps, "reference_step": 0.05 / 32, "l2_differences": errors, "order": order}
+        def final(dt, process=process):
+            scenario = js.Scenario(plane.Sensors(), process=process, mesh=grid, t_final=1.0,
+                                   num_saves=2, solver=plane.SolverSettings(dt, 0.05))  # fmt: skip
+            return to_modal(plane.simulate(scenario, save_fields=True).states[-1])
+
+        reference = final(0.05 / 32)
+        errors = [float(jnp.sqrt(jnp.sum(mass * (final(dt) - reference) ** 2))) for dt in steps]
+        out[name] = {
+            "l2_differences": errors,
+            "order": float(np.polyfit(np.log(steps), np.log(errors), 1)[0]),
+            "field_l2": float(jnp.sqrt(jnp.sum(mass * reference**2))),
+        }
+        print("time order", name, out[name], flush=True)
+    return out
 
 
 def main() -> None:

@@ -691,7 +691,12 @@ def plane_variable() -> str:
     ]
     order = d["time_order"]
     steps = ", ".join(_num(s) for s in order["steps"])
-    differences = ", ".join(_num(e) for e in order["l2_differences"])
+    orders = [
+        [name, ", ".join(_num(e) for e in r["l2_differences"]), _num(r["order"]),
+         _num(r["field_l2"])]
+        for name, r in order.items()
+        if isinstance(r, dict)
+    ]  # fmt: skip
     return "\n".join(
         [
             _machine(d, d.get("load_average")),
@@ -708,9 +713,10 @@ def plane_variable() -> str:
             "",
             _table(["a1", "dt", "dt / default", "spectral radius"], stability),
             "",
-            f"Time order (32 x 32, a1 varying tenfold, a3, a wind field and a source, T = 1): "
-            f"L2 differences {differences} at dt = {steps} from dt = "
-            f"{_num(order['reference_step'])}, measured order {_num(order['order'])}.",
+            f"Time order (32 x 32, a wind field and a source, T = 1): L2 differences of the "
+            f"final field at dt = {steps} from dt = {_num(order['reference_step'])}:",
+            "",
+            _table(["a1, a3", "L2 differences", "measured order", "field L2"], orders),
         ]
     )
 

@@ -2,8 +2,10 @@
 
 A plane scenario is the one `jaxsense.Scenario`, built from the plane's `Sensors`
 (`RadialSmoothedBox` supports at `positions`): its space is a `Grid`, its process a
-`PlaneProcess` (a `ConstantWind` or a `Swirl`, a `Blob` initial field), its motion the
-vehicles' limits (`Vehicles`), its law one of `FixedGuidance`, `SwitchingGuidance` (Case 1),
+`PlaneProcess` (a `ConstantWind`, a `Swirl` or any `WindField`, a `Blob` initial field;
+`a1`, `a3` and the initial fields may vary, as functions or `PiecewiseBilinear` values, and
+a source may drive it), its motion the vehicles' limits (`Vehicles`), its law one of
+`FixedGuidance`, `SwitchingGuidance` (Case 1),
 `LyapunovGuidance` (Case 2), `OpenLoopGuidance` (the line's names), its time stepping a
 `SolverSettings(dt, control_period)`, optionally with a `PlaneFilter` as observer and a
 `PlaneNoise`. `jaxsense.simulate` (or `plane.simulate`) runs it and returns a
