@@ -161,20 +161,32 @@ def at_points(coefficient, points) -> Float[Array, "nx ny q q"]:
     return jnp.broadcast_to(jnp.asarray(coefficient, px.dtype), shape)
 
 
+def _pairs(values: Float[Array, "q 2"]) -> Float[Array, "q 4"]:
+    """`ℓ_a ℓ_c` at each Gauss point, the pair `(a, c)` flattened."""
+    return (values[:, :, None] * values[:, None, :]).reshape(values.shape[0], 4)
+
+
 def assemble_stiffness(grid: Grid, values, order: int) -> Stencil:
     """`K(κ)_ij = ∫ κ ∇ψ_j·∇ψ_i` from `κ` at the Gauss points `(nx, ny, q, q)`."""
     _, weights, (lx_, sx), (ly_, sy) = gauss_rule(grid, order)
     wk = weights * values
-    local = jnp.einsum("xyqr,a,rb,c,rd->xyabcd", wk, sx, ly_, sx, ly_) + jnp.einsum(
-        "xyqr,qa,b,qc,d->xyabcd", wk, lx_, sy, lx_, sy
-    )
-    return scatter_elements(grid, local)
+    nx, ny = wk.shape[:2]
+    # ∂ξ ψ ∂ξ ψ: the slopes' product times ∫ over η of the η hats' product (and likewise),
+    # as two small matrix products (cheaper to compile than one six-index einsum).
+    along_y = (wk.sum(axis=2) @ _pairs(ly_)).reshape(nx, ny, 1, 2, 1, 2)  # (b, d)
+    along_x = (wk.sum(axis=3) @ _pairs(lx_)).reshape(nx, ny, 2, 1, 2, 1)  # (a, c)
+    slopes_x = (sx[:, None] * sx[None, :])[:, None, :, None]  # (a, ·, c, ·)
+    slopes_y = (sy[:, None] * sy[None, :])[None, :, None, :]  # (·, b, ·, d)
+    return scatter_elements(grid, along_y * slopes_x + along_x * slopes_y)
 
 
 def assemble_mass(grid: Grid, values, order: int) -> Stencil:
     """`M(κ)_ij = ∫ κ ψ_j ψ_i` from `κ` at the Gauss points `(nx, ny, q, q)`."""
     _, weights, (lx_, _), (ly_, _) = gauss_rule(grid, order)
-    local = jnp.einsum("xyqr,qa,rb,qc,rd->xyabcd", weights * values, lx_, ly_, lx_, ly_)
+    wk = weights * values
+    nx, ny = wk.shape[:2]
+    local = jnp.einsum("xyqr,qk,rl->xykl", wk, _pairs(lx_), _pairs(ly_))  # k = (a, c), l = (b, d)
+    local = local.reshape(nx, ny, 2, 2, 2, 2).transpose(0, 1, 2, 4, 3, 5)
     return scatter_elements(grid, local)
 
 
