@@ -333,3 +333,27 @@ def test_manufactured_solution_converges_at_second_order():
     # The source drives the truth only: without it the error is the same run.
     unforced = eqx.tree_at(lambda s: s.process.source.amplitude, scenarios[0], 0.0)
     np.testing.assert_array_equal(plane.simulate(unforced).error_norms, runs[0].error_norms)
+
+
+@pytest.mark.slow
+def test_the_split_steps_scalar_amplification_stays_inside_the_unit_disc():
+    # One mode: the exact part's rate -ā k, the explicit remainder +(ā - a) k (0 < a <= ā).
+    # ETD1 tends to (ā - a)/ā as k dt grows; ETDRK4-B (the plane's step) must stay in the
+    # unit disc for every k dt, a/ā from 0.05 to 1 (docs/plane.md quotes these numbers).
+    import diffrax
+
+    z = -np.logspace(-2, 5, 400)
+    ratios = np.array([0.05, 0.1, 0.3, 0.5, 0.9, 1.0])[:, None]
+    stiff = jnp.asarray(np.broadcast_to(z, (6, 400)))
+    remainder = jnp.asarray(-(1 - ratios) * z)
+    terms = diffrax.MultiTerm(
+        js.DiagonalLinearTerm({"p": stiff}),
+        diffrax.ODETerm(lambda t, y, args: {"p": remainder * y["p"]}),
+    )
+    solution = diffrax.diffeqsolve(
+        terms, js.DiagonalExponentialRK(), 0.0, 1.0, 1.0, {"p": jnp.ones_like(stiff)},
+        stepsize_controller=diffrax.ConstantStepSize(),
+    )  # fmt: skip
+    amplification = np.abs(np.asarray(solution.ys["p"][-1]))
+    print("largest |R| per a/ā", amplification.max(axis=1), "at k dt = -1e5", amplification[:, -1])
+    assert np.all(amplification < 1.0)

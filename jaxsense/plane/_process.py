@@ -130,7 +130,7 @@ class PlaneProcess(eqx.Module):
         >>> js.simulate(scenario).error_norms.shape
         (3,)
         >>> soil = plane.PlaneProcess(diffusion=lambda xi, eta: 5e-3 * (1 + eta),
-        ...                           source=lambda xi, eta, t: jnp.sin(jnp.pi * xi) * 0 + t)
+        ...                           source=lambda xi, eta, t: jnp.exp(-t) * jnp.sin(jnp.pi * xi))
         >>> soil.constant_coefficients
         False
         >>> plane.PlaneProcess(diffusion=0.0)
