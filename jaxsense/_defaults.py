@@ -78,6 +78,7 @@ PLANE = {
     "grid": 64,  # elements per side
     "length": 1.0,  # each side of the rectangle
     "gauss_points": 3,  # per element and axis, for the sensor terms
+    "coefficient_quadrature": 4,  # per element and axis, for varying a1, a3 and the source
     "diffusion": 5e-3,  # a1
     "decay": 3e-3,  # a3
     "wind": (0.15, 0.05),  # a constant a2

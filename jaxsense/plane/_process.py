@@ -104,7 +104,7 @@ class PlaneProcess(eqx.Module):
         source (Callable | None): the known input `f(ξ, η, t)`, a function of arrays of
             positions and a time (default `None`: none).
         quadrature_order (int): Gauss points per axis and element for varying `a1`, `a3`
-            and the source, 1..8 (default 4; static).
+            and the source, 1..8 (default `PLANE["coefficient_quadrature"]` = 4; static).
 
     Returns:
         (PlaneProcess): a pytree; scalar coefficients are float leaves (differentiable);
@@ -145,7 +145,7 @@ class PlaneProcess(eqx.Module):
     initial: Callable  # (ξ, η, lx, ly) -> x(0) at those points; a Blob by default
     initial_estimate: Callable | None = None  # x̂(0), likewise; None: 0
     source: Callable | None = None  # (ξ, η, t) -> f there
-    quadrature_order: int = eqx.field(static=True, default=4)
+    quadrature_order: int = eqx.field(static=True, default=PLANE["coefficient_quadrature"])
 
     def __init__(
         self,
@@ -155,7 +155,7 @@ class PlaneProcess(eqx.Module):
         initial=None,
         initial_estimate=None,
         source=None,
-        quadrature_order: int = 4,
+        quadrature_order: int = PLANE["coefficient_quadrature"],
     ):
         self.diffusion = _coefficient("diffusion", diffusion)
         self.decay = _coefficient("decay", decay)
