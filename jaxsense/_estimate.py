@@ -51,7 +51,7 @@ from ._covariance import time_invariant_interval
 from ._fem import interpolate
 from ._filtering import output_matrix, prior_factor
 from ._guidance import FixedGuidance, OpenLoopGuidance
-from ._integrators import phi_functions
+from ._integrators import exponential_inputs
 from ._observer import Observer
 from ._observers import AveragedOutputs
 from ._problem import FIXED_STEP_LIMIT, Scenario, Sensors
@@ -208,39 +208,15 @@ def sampled_model(scenario: Scenario, step):
     return observer, phi, 0.5 * (q + q.T)
 
 
-# Steps per sampling step of the known source's input (`source_inputs`).
-SOURCE_SUBSTEPS = 8
-
-
 def source_inputs(observer: Observer, times: Array, step) -> Float[Array, "k n"]:
     """`u_i = ∫_0^D exp((D - t) F0) M^-1 b(t_i + t) dt`, the known source's contribution
-    to `X_{i+1}` (`b(t)`: `Observer.source_load`), zero without a source.
-
-    Exponential substeps, `SOURCE_SUBSTEPS` per sampling step: over each, of length `h`, the
-    load is its quadratic through the substep's ends and midpoint, integrated exactly
-    against the exponential: with `s = t / h` and `∫_0^h exp((h - t) F0) s^k dt = k! h
-    phi_{k+1}(h F0)`, the input is `h phi1 b_0 + h phi2 (4 b_m - 3 b_0 - b_1) + 4 h phi3
-    (b_0 - 2 b_m + b_1)` (after `M^-1`). Exact in the stiff modes, and for a source
-    quadratic in time; otherwise its error falls like `h^4` (Simpson's rule's order,
-    tests/test_estimate.py)."""
-    n = observer.mesh.n_unknowns
+    to `X_{i+1}` (`b(t)`: `Observer.source_load`; `_integrators.exponential_inputs`), zero
+    without a source."""
     if observer.source is None:
-        return jnp.zeros((times.shape[0], n), times.dtype)
-    h = step / SOURCE_SUBSTEPS
-    _, (e, p1, p2, p3) = phi_functions(h * observer.generator)
-    p1, p2, p3 = (h * p @ observer.mass_inverse for p in (p1, p2, p3))
-
-    def one(t):
-        def sub(x, j):
-            t0 = t + j * h
-            b0, bm, b1 = (observer.source_load(t0 + c * h) for c in (0.0, 0.5, 1.0))
-            forced = p1 @ b0 + p2 @ (4 * bm - 3 * b0 - b1) + 4 * p3 @ (b0 - 2 * bm + b1)
-            return e @ x + forced, None
-
-        x, _ = jax.lax.scan(sub, jnp.zeros(n, times.dtype), jnp.arange(SOURCE_SUBSTEPS))
-        return x
-
-    return jax.vmap(one)(times)
+        return jnp.zeros((times.shape[0], observer.mesh.n_unknowns), times.dtype)
+    return exponential_inputs(
+        observer.generator, observer.mass_inverse, observer.source_load, times, step
+    )
 
 
 class LineModel(eqx.Module):

@@ -797,3 +797,38 @@ class DiagonalExponentialRK(diffrax.AbstractSolver):
     def func(self, terms, t0, y0, args):
         linear, rest = _unwrap(terms.terms[0]), terms.terms[1]
         return _axpy(1.0, linear.vf(t0, y0, args), rest.vf(t0, y0, args))
+
+
+# Substeps per step of a known input (`exponential_inputs`): its error 2e-11 relative on the
+# paper's line with a source 1 + sin 3t sampled every 0.05 (tests/test_estimate.py).
+INPUT_SUBSTEPS = 8
+
+
+def exponential_inputs(generator, mass_inverse, load, times, step, substeps=INPUT_SUBSTEPS):
+    """`u_i = ∫_0^D exp((D - t) F) M^-1 b(t_i + t) dt` for each `t_i` of `times` (`F`:
+    `generator`, `D`: `step`, `b(t)`: `load(t)`, a vector before the mass solve): a known
+    input's contribution to the exact one-step map `X_{i+1} = exp(D F) X_i + u_i`.
+
+    `substeps` exponential substeps per step: over each, of length `h`, the load is its
+    quadratic through the substep's ends and midpoint, integrated exactly against the
+    exponential: with `s = t / h` and `∫_0^h exp((h - t) F) s^k dt = k! h phi_{k+1}(h F)`,
+    the input is `h phi1 b_0 + h phi2 (4 b_m - 3 b_0 - b_1) + 4 h phi3 (b_0 - 2 b_m + b_1)`
+    (after `M^-1`). Exact in the stiff modes and for a load quadratic in time; otherwise
+    its error falls like `h^4` (Simpson's rule's order, tests/test_estimate.py).
+    """
+    n = generator.shape[0]
+    h = step / substeps
+    _, (e, p1, p2, p3) = phi_functions(h * generator)
+    p1, p2, p3 = (h * p @ mass_inverse for p in (p1, p2, p3))
+
+    def one(t):
+        def sub(x, j):
+            t0 = t + j * h
+            b0, bm, b1 = (load(t0 + c * h) for c in (0.0, 0.5, 1.0))
+            forced = p1 @ b0 + p2 @ (4 * bm - 3 * b0 - b1) + 4 * p3 @ (b0 - 2 * bm + b1)
+            return e @ x + forced, None
+
+        x, _ = jax.lax.scan(sub, jnp.zeros(n, times.dtype), jnp.arange(substeps))
+        return x
+
+    return jax.vmap(one)(times)

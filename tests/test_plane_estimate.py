@@ -303,3 +303,46 @@ def test_identify_learns_the_planes_wind():
     for j, true in enumerate((0.15, 0.05, 1e-6)):
         assert abs(estimates[j] - true) < 4 * errors[j], (names[j], estimates[j], errors[j])
     assert np.asarray(fit.identifiable).tolist() == [True, True, True]
+
+
+@pytest.mark.slow
+def test_varying_coefficients_and_a_source_enter_the_sampled_block_model():
+    # The block model's generator is the runs' (the reference rates on the diagonal, the
+    # explicit stencil's block); and a known source enters the truth and the filter by the
+    # same input: with every mode in the block, on one key the truth moves by the source's
+    # response R_i and so does the estimate (the filter is affine in the data and the
+    # input, with a gain that reads neither); the innovations and the likelihood do not.
+    from jaxsense.plane._coefficients import explicit_operator, process_rates
+    from jaxsense.plane._filtering import modal_advection
+    from jaxsense.plane._sampled import block_model
+
+    def a1(x, y):
+        return 5e-3 * (1.0 + x + y**2)
+
+    def source(x, y, t):
+        return jnp.exp(-20.0 * ((x - 0.4) ** 2 + (y - 0.5) ** 2)) * (1.0 + jnp.sin(3.0 * t))
+
+    grid = plane.Grid(6, 6)
+    varying = plane.PlaneProcess(diffusion=a1, decay=lambda x, y: 3e-3 + 0 * x)
+    base = eqx.tree_at(
+        lambda s: s.process, scenario(modes=(5, 5), grid=grid, t_final=0.3), varying
+    )
+    model = block_model(base, base.sensors.shape, jnp.asarray(0.05))
+    expected = jnp.diag(process_rates(varying, grid).reshape(-1)) - modal_advection(
+        grid, explicit_operator(varying, grid), (5, 5)
+    )
+    np.testing.assert_allclose(model.generator, expected, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(
+        model.phi, scipy.linalg.expm(0.05 * np.asarray(expected)), rtol=0, atol=1e-12
+    )
+    forced = eqx.tree_at(lambda s: s.process.source, base, source, is_leaf=lambda x: x is None)
+    data, truth = js.draw_data(forced, jax.random.key(2), 0.05)
+    data0, truth0 = js.draw_data(base, jax.random.key(2), 0.05)
+    response = np.asarray(truth - truth0)
+    assert np.abs(response).max() > 0.01
+    with_source, without = js.estimate(forced, data), js.estimate(base, data0)
+    np.testing.assert_allclose(
+        np.asarray(with_source.estimates - without.estimates), response, rtol=0, atol=1e-12
+    )
+    np.testing.assert_allclose(with_source.innovations, without.innovations, atol=1e-12)
+    assert float(with_source.log_likelihood) == pytest.approx(float(without.log_likelihood))

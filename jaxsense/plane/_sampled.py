@@ -28,7 +28,9 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .._covariance import time_invariant_interval
+from .._integrators import exponential_inputs
 from .._problem import FIXED_STEP_LIMIT
+from ._coefficients import explicit_operator, initial_values, process_rates, source_load
 from ._filtering import block_outputs, filter_model, kept_modes, modal_advection
 from ._grid import ConstantWind, Grid, noise_spectrum, to_modal, to_nodal
 from ._guidance import FixedGuidance, OpenLoopGuidance
@@ -62,6 +64,8 @@ class BlockModel(eqx.Module):
     mass_inverse: Float[Array, "r r"]
     x0: Float[Array, " r"]
     p0: Float[Array, "r r"]
+    generator: Float[Array, "r r"]
+    process: eqx.Module  # the scenario's PlaneProcess (its source, on the block)
 
     def output_matrix(self, positions: Float[Array, "m 2"]) -> Float[Array, "m r"]:
         """`H_r(s)`: the averaged outputs `∫ c_k ψ_ij` of the block's modes."""
@@ -69,9 +73,16 @@ class BlockModel(eqx.Module):
         return block_outputs(terms.windows, terms.c * terms.weights, self.grid, self.block)
 
     def source_inputs(self, times, step) -> Float[Array, "k r"]:
-        """The known source's input over each step: none (`check_estimate` refuses a
-        plane source for recorded data)."""
-        return jnp.zeros((times.shape[0], self.phi.shape[0]), times.dtype)
+        """The known source's input over each step on the block (`_estimate.source_inputs`
+        of the line; zero without a source)."""
+        if self.process.source is None:
+            return jnp.zeros((times.shape[0], self.phi.shape[0]), times.dtype)
+        kx, ky = self.block
+
+        def load(t):  # the load's modal coefficients on the block (the DST is orthonormal)
+            return to_modal(source_load(self.process, self.grid, t))[:kx, :ky].reshape(-1)
+
+        return exponential_inputs(self.generator, self.mass_inverse, load, times, step)
 
     def to_field(self, coefficients: Float[Array, "k r"]) -> Float[Array, "k Nx Ny"]:
         """Nodal fields at the interior nodes of the block's coefficients (the modes
@@ -88,24 +99,26 @@ def filter_block(scenario) -> tuple[int, int]:
     return kept_modes(scenario.solver.modes, scenario.mesh)
 
 
-def initial_modes(scenario) -> Float[Array, "Nx Ny"]:
-    """The process's initial field on every mode."""
-    grid = scenario.mesh
-    xs, ys = grid.nodes()
-    return to_modal(scenario.process.initial(xs[:, None], ys[None, :], grid.lx, grid.ly))
+def initial_modes(scenario, field=None) -> Float[Array, "Nx Ny"]:
+    """The process's initial field (or `field`, a function or `PiecewiseBilinear`) on every
+    mode."""
+    field = scenario.process.initial if field is None else field
+    return to_modal(initial_values(field, scenario.mesh))
 
 
 def block_model(scenario, shape: RadialSmoothedBox, step, block=None) -> BlockModel:
     """The sampled model of `scenario` on `block` (default: the filter's, `filter_block`)
     with sampling step `step`; the estimate starts as the plane's filters do: at the
-    process's initial field with an honest prior (`initial_state="prior"`), else at zero,
-    with `P = p0 g` on the block."""
+    process's initial field with an honest prior (`initial_state="prior"`), else at its
+    `initial_estimate` (zero by default), with `P = p0 g` on the block. Varying
+    coefficients enter as in the runs: the reference rates on the diagonal and the explicit
+    stencil's block (`_coefficients`)."""
     grid = scenario.mesh
     block = filter_block(scenario) if block is None else block
     kx, ky = block
     process, noise = scenario.process, scenario.noise
-    rates = grid.diffusion_rates(process.diffusion, process.decay)[:kx, :ky].reshape(-1)
-    advection = modal_advection(grid, process.wind.operator(grid), block)
+    rates = process_rates(process, grid)[:kx, :ky].reshape(-1)
+    advection = modal_advection(grid, explicit_operator(process, grid), block)
     generator = jnp.diag(rates) - advection
     spectrum = noise_spectrum(grid, noise.length_scale, block).reshape(-1)
     forcing = jnp.diag(noise.process_intensity * spectrum)
@@ -115,10 +128,12 @@ def block_model(scenario, shape: RadialSmoothedBox, step, block=None) -> BlockMo
     x0 = jnp.zeros(kx * ky, mass.dtype)
     if f.honest:
         x0 = initial_modes(scenario)[:kx, :ky].reshape(-1)
+    elif process.initial_estimate is not None:
+        x0 = initial_modes(scenario, process.initial_estimate)[:kx, :ky].reshape(-1)
     return BlockModel(
         grid=grid, shape=shape, block=block, phi=phi, q=0.5 * (q + q.T),
         mass=jnp.diag(mass), mass_inverse=jnp.diag(1.0 / mass), x0=x0,
-        p0=jnp.diag(f.prior_variance * spectrum),
+        p0=jnp.diag(f.prior_variance * spectrum), generator=generator, process=process,
     )  # fmt: skip
 
 
@@ -183,14 +198,17 @@ def _draw(scenario, shape, step, positions, key):
     deviation = jnp.sqrt(scenario.noise.measurement_intensity / step)
     m = positions.shape[1]
 
+    times = step * jnp.arange(positions.shape[0], dtype=dtype)
+    forced = model.source_inputs(times, step)  # over the step that starts at t_i
+
     def advance(x, inputs):
-        s, k = inputs
+        s, k, u = inputs
         kw, kv = jax.random.split(k)
         y = model.output_matrix(s) @ x + deviation * jax.random.normal(kv, (m,), dtype)
-        return model.phi @ x + root @ jax.random.normal(kw, (n,), dtype), (x, y)
+        return model.phi @ x + u + root @ jax.random.normal(kw, (n,), dtype), (x, y)
 
     keys = jax.random.split(noise_key, positions.shape[0])
-    _, (states, outputs) = jax.lax.scan(advance, x0, (positions, keys))
+    _, (states, outputs) = jax.lax.scan(advance, x0, (positions, keys, forced))
     return model.to_field(states), outputs
 
 
