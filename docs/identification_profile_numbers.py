@@ -11,8 +11,16 @@ of a2 and r with `jaxsense.identify` (the scenario holds the profile, so `parame
 every knot, r = 3e-4. Writes docs/identification_profile.json and the table of
 docs/identification.md (between its `identification-profile-table` markers).
 
+The approach to the asymptotic regime (`--sequence`): the same study over experiments of
+growing information, chosen before any was run: m = 4, 9, 19, 39 fixed sensors at
+i / (m + 1), i = 1..m (spacings 0.2, 0.1, 0.05, 0.025: each design holds the previous one's
+sensors, so its data hold the previous design's and its Fisher information is at least as
+large), everything else as above, 200 replications each (seed = replication index; the
+m = 4 design is the study above). Writes the `sequence` entry of the JSON and the table
+between the `identification-sequence-table` markers.
+
 Run: `python docs/identification_profile_numbers.py` (two minutes on 2 cores);
-`--table-only` rewrites the table from the JSON.
+`--sequence` (ten minutes); `--table-only` rewrites both tables from the JSON.
 """
 
 import json
@@ -38,9 +46,18 @@ T_FINAL = 4.0
 OUT = Path(__file__).parent / "identification_profile.json"
 PAGE = Path(__file__).parent / "identification.md"
 BEGIN, END = "<!-- identification-profile-table -->", "<!-- /identification-profile-table -->"
+SEQUENCE_BEGIN = "<!-- identification-sequence-table -->"
+SEQUENCE_END = "<!-- /identification-sequence-table -->"
+SEQUENCE = (4, 9, 19, 39)  # fixed sensors at i / (m + 1): nested designs of growing information
+SEQUENCE_REPLICATIONS = 200
 
 
-def scenario(t_final: float = T_FINAL) -> js.Scenario:
+def positions(count: int) -> list[float]:
+    """`count` fixed sensors spread evenly: at `i / (count + 1)`, `i = 1..count`."""
+    return [i / (count + 1) for i in range(1, count + 1)]
+
+
+def scenario(t_final: float = T_FINAL, sensors: int = 4) -> js.Scenario:
     mesh = js.Mesh(8)
     process = js.Process(
         advection=js.PiecewiseLinear(PROFILE),
@@ -48,7 +65,7 @@ def scenario(t_final: float = T_FINAL) -> js.Scenario:
         initial_estimate=js.paper_initial_condition,
     )
     return js.Scenario(
-        js.Sensors([0.2, 0.4, 0.6, 0.8]), process=process, mesh=mesh, t_final=t_final,
+        js.Sensors(positions(sensors)), process=process, mesh=mesh, t_final=t_final,
         noise=js.Noise(1e-3, TRUTH["measurement_intensity"]),
         observer=js.AveragedOutputs(js.KALMAN, js.squared_exponential_prior(mesh),
                                     initial_state="prior"),
@@ -60,9 +77,9 @@ def truths() -> np.ndarray:
     return np.array([*PROFILE, TRUTH["measurement_intensity"]])
 
 
-def replicate(count: int, t_final: float = T_FINAL) -> dict:
+def replicate(count: int, t_final: float = T_FINAL, sensors: int = 4) -> dict:
     """`count` draws and fits: per unknown the estimates, standard errors, intervals."""
-    sc = scenario(t_final)
+    sc = scenario(t_final, sensors)
     fits = []
     for seed in range(count):
         data, _ = js.draw_data(sc, jax.random.key(seed), STEP)
@@ -124,11 +141,82 @@ def render(numbers: dict) -> str:
     return "\n".join(lines)
 
 
+def binomial_range(count: int, level: float = 0.95, mass: float = 0.95) -> tuple[int, int]:
+    """The central `mass` range of Binomial(count, level): where the number of intervals
+    that cover lies with probability `mass` (at least) when they are calibrated."""
+    cdf = np.cumsum([math.comb(count, k) * level**k * (1 - level) ** (count - k)
+                     for k in range(count + 1)])  # fmt: skip
+    tail = (1 - mass) / 2
+    return int(np.searchsorted(cdf, tail)), int(np.searchsorted(cdf, 1 - tail))
+
+
+def sequence(designs=SEQUENCE, count: int = SEQUENCE_REPLICATIONS) -> list[dict]:
+    """The study over the designs of growing information: per design (its sensor count
+    and positions) the rows of `table`, each with its bias in standard errors, its spread
+    over the median Laplace standard error, and whether its coverage lies in the
+    binomial range."""
+    low, high = binomial_range(count)
+    entries = []
+    for sensors in designs:
+        runs = replicate(count, sensors=sensors)
+        rows = table(runs)
+        for row in rows.values():
+            row["bias_in_standard_errors"] = row["bias"] / row["standard_error_of_mean"]
+            row["spread_over_laplace"] = row["spread"] / row["median_laplace_standard_error"]
+            row["coverage_in_binomial_range"] = bool(low <= round(row["coverage_95"] * count) <= high)
+        entries.append({
+            "sensors": sensors,
+            "positions": positions(sensors),
+            "replications": count,
+            "converged": int(runs["converged"].sum()),
+            "binomial_range": [low / count, high / count],
+            "parameters": rows,
+        })  # fmt: skip
+        print(f"{sensors} sensors done", file=sys.stderr, flush=True)
+    return entries
+
+
+def render_sequence(numbers: dict) -> str:
+    """The markdown table of the JSON's `sequence` entry."""
+    entries = numbers["sequence"]
+    low, high = entries[0]["binomial_range"]
+    count = entries[0]["replications"]
+    converged = ", ".join(f"{e['converged']}" for e in entries)
+    lines = [
+        f"{count} replications per design (converged: {converged}); a calibrated 95 % "
+        f"interval covers {100 * low:.1f} %–{100 * high:.1f} % of the time with 95 % "
+        "probability (marked ✓).",
+        "",
+        "| sensors | unknown | truth | bias ± its standard error | bias / standard error "
+        "| spread of the estimates | median Laplace standard error | spread / Laplace "
+        "| 95 % coverage | flagged identifiable |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for entry in entries:
+        for name, row in entry["parameters"].items():
+            mark = " ✓" if row["coverage_in_binomial_range"] else ""
+            lines.append(
+                f"| {entry['sensors']} | `{name}` | {row['truth']:.3g} "
+                f"| {row['bias']:.2g} ± {row['standard_error_of_mean']:.2g} "
+                f"| {row['bias_in_standard_errors']:.1f} | {row['spread']:.3g} "
+                f"| {row['median_laplace_standard_error']:.3g} "
+                f"| {row['spread_over_laplace']:.2f} | {100 * row['coverage_95']:.1f} %{mark} "
+                f"| {100 * row['identifiable_fraction']:.0f} % |"
+            )
+    return "\n".join(lines)
+
+
+def _replace(text: str, begin: str, end: str, body: str) -> str:
+    head, rest = text.split(begin)
+    _, tail = rest.split(end)
+    return f"{head}{begin}\n{body}\n{end}{tail}"
+
+
 def write_table(numbers: dict) -> None:
-    text = PAGE.read_text()
-    head, rest = text.split(BEGIN)
-    _, tail = rest.split(END)
-    PAGE.write_text(f"{head}{BEGIN}\n{render(numbers)}\n{END}{tail}")
+    text = _replace(PAGE.read_text(), BEGIN, END, render(numbers))
+    if "sequence" in numbers and SEQUENCE_BEGIN in text:
+        text = _replace(text, SEQUENCE_BEGIN, SEQUENCE_END, render_sequence(numbers))
+    PAGE.write_text(text)
 
 
 def main() -> dict:
@@ -136,9 +224,17 @@ def main() -> dict:
         numbers = json.loads(OUT.read_text())
         write_table(numbers)
         return numbers
+    if "--sequence" in sys.argv:  # the designs of growing information, into the JSON
+        numbers = json.loads(OUT.read_text())
+        numbers["sequence_setting"] = __doc__.split("\n\n")[2].replace("\n", " ")
+        numbers["sequence"] = sequence()
+        OUT.write_text(json.dumps(numbers, indent=2) + "\n")
+        write_table(numbers)
+        return numbers
     count = int(sys.argv[sys.argv.index("--replications") + 1]) if "--replications" in sys.argv \
         else REPLICATIONS  # fmt: skip
     runs = replicate(count)
+    previous = json.loads(OUT.read_text()) if OUT.exists() else {}
     out = {
         "setting": __doc__.split("\n\n")[1].replace("\n", " "),
         "replications": count,
@@ -146,6 +242,9 @@ def main() -> dict:
         "parameters": table(runs),
         "versions": {"jax": jax.__version__, "jaxsense": js.__version__},
     }
+    for key in ("sequence_setting", "sequence"):  # the --sequence study stays
+        if key in previous:
+            out[key] = previous[key]
     OUT.write_text(json.dumps(out, indent=2) + "\n")
     if BEGIN in PAGE.read_text():
         write_table(out)
