@@ -12,15 +12,23 @@ every knot, r = 3e-4. Writes docs/identification_profile.json and the table of
 docs/identification.md (between its `identification-profile-table` markers).
 
 The approach to the asymptotic regime (`--sequence`): the same study over experiments of
-growing information, chosen before any was run: m = 4, 9, 19, 39 fixed sensors at
-i / (m + 1), i = 1..m (spacings 0.2, 0.1, 0.05, 0.025: each design holds the previous one's
+growing information, chosen before any was run: fixed sensors at every multiple of a
+spacing h = 0.2, 0.1, 0.05, 0.025 inside [0.1, 0.9] (where the centre of a sensor of
+half-width 0.1 may lie): m = 4, 9, 17, 33 sensors; each design holds the previous one's
 sensors, so its data hold the previous design's and its Fisher information is at least as
-large), everything else as above, 200 replications each (seed = replication index; the
-m = 4 design is the study above). Writes the `sequence` entry of the JSON and the table
+large. Everything else as above, 200 replications each (seed = replication index; the
+h = 0.2 design is the study above). Writes the `sequence` entry of the JSON and the table
 between the `identification-sequence-table` markers.
 
+Profile-likelihood intervals (`--profile-likelihood`): the study above (m = 4, seeds
+0-199) with `identify(..., profile_likelihood=("advection[2]",))`, the weakest knot's 95 %
+profile-likelihood interval beside its Laplace interval, on the same fits. Writes the
+`profile_likelihood` entry of the JSON and the table between the
+`identification-profile-likelihood-table` markers.
+
 Run: `python docs/identification_profile_numbers.py` (two minutes on 2 cores);
-`--sequence` (ten minutes); `--table-only` rewrites both tables from the JSON.
+`--sequence` (ten minutes); `--profile-likelihood` (ten minutes); `--table-only` rewrites
+the tables from the JSON.
 """
 
 import json
@@ -48,16 +56,21 @@ PAGE = Path(__file__).parent / "identification.md"
 BEGIN, END = "<!-- identification-profile-table -->", "<!-- /identification-profile-table -->"
 SEQUENCE_BEGIN = "<!-- identification-sequence-table -->"
 SEQUENCE_END = "<!-- /identification-sequence-table -->"
-SEQUENCE = (4, 9, 19, 39)  # fixed sensors at i / (m + 1): nested designs of growing information
+SEQUENCE = (0.2, 0.1, 0.05, 0.025)  # sensor spacings: nested designs of growing information
 SEQUENCE_REPLICATIONS = 200
+LIKELIHOOD_BEGIN = "<!-- identification-profile-likelihood-table -->"
+LIKELIHOOD_END = "<!-- /identification-profile-likelihood-table -->"
+WEAKEST = "advection[2]"  # the outflow knot: the flattest direction of the study above
 
 
-def positions(count: int) -> list[float]:
-    """`count` fixed sensors spread evenly: at `i / (count + 1)`, `i = 1..count`."""
-    return [i / (count + 1) for i in range(1, count + 1)]
+def positions(spacing: float = 0.2) -> list[float]:
+    """Fixed sensors at every multiple of `spacing` (`1 / spacing` an integer) inside
+    [0.1, 0.9], where the centre of a sensor of half-width 0.1 may lie."""
+    n = round(1 / spacing)
+    return [k / n for k in range(math.ceil(n / 10), math.floor(9 * n / 10) + 1)]
 
 
-def scenario(t_final: float = T_FINAL, sensors: int = 4) -> js.Scenario:
+def scenario(t_final: float = T_FINAL, spacing: float = 0.2) -> js.Scenario:
     mesh = js.Mesh(8)
     process = js.Process(
         advection=js.PiecewiseLinear(PROFILE),
@@ -65,7 +78,7 @@ def scenario(t_final: float = T_FINAL, sensors: int = 4) -> js.Scenario:
         initial_estimate=js.paper_initial_condition,
     )
     return js.Scenario(
-        js.Sensors(positions(sensors)), process=process, mesh=mesh, t_final=t_final,
+        js.Sensors(positions(spacing)), process=process, mesh=mesh, t_final=t_final,
         noise=js.Noise(1e-3, TRUTH["measurement_intensity"]),
         observer=js.AveragedOutputs(js.KALMAN, js.squared_exponential_prior(mesh),
                                     initial_state="prior"),
@@ -77,9 +90,9 @@ def truths() -> np.ndarray:
     return np.array([*PROFILE, TRUTH["measurement_intensity"]])
 
 
-def replicate(count: int, t_final: float = T_FINAL, sensors: int = 4) -> dict:
+def replicate(count: int, t_final: float = T_FINAL, spacing: float = 0.2) -> dict:
     """`count` draws and fits: per unknown the estimates, standard errors, intervals."""
-    sc = scenario(t_final, sensors)
+    sc = scenario(t_final, spacing)
     fits = []
     for seed in range(count):
         data, _ = js.draw_data(sc, jax.random.key(seed), STEP)
@@ -151,29 +164,93 @@ def binomial_range(count: int, level: float = 0.95, mass: float = 0.95) -> tuple
 
 
 def sequence(designs=SEQUENCE, count: int = SEQUENCE_REPLICATIONS) -> list[dict]:
-    """The study over the designs of growing information: per design (its sensor count
-    and positions) the rows of `table`, each with its bias in standard errors, its spread
+    """The study over the designs of growing information: per design (its sensor spacing,
+    count and positions) the rows of `table`, each with its bias in standard errors, its spread
     over the median Laplace standard error, and whether its coverage lies in the
     binomial range."""
     low, high = binomial_range(count)
     entries = []
-    for sensors in designs:
-        runs = replicate(count, sensors=sensors)
+    for spacing in designs:
+        runs = replicate(count, spacing=spacing)
         rows = table(runs)
         for row in rows.values():
             row["bias_in_standard_errors"] = row["bias"] / row["standard_error_of_mean"]
             row["spread_over_laplace"] = row["spread"] / row["median_laplace_standard_error"]
-            row["coverage_in_binomial_range"] = bool(low <= round(row["coverage_95"] * count) <= high)
+            row["coverage_in_binomial_range"] = bool(
+                low <= round(row["coverage_95"] * count) <= high
+            )
         entries.append({
-            "sensors": sensors,
-            "positions": positions(sensors),
+            "spacing": spacing,
+            "sensors": len(positions(spacing)),
+            "positions": positions(spacing),
             "replications": count,
             "converged": int(runs["converged"].sum()),
             "binomial_range": [low / count, high / count],
             "parameters": rows,
         })  # fmt: skip
-        print(f"{sensors} sensors done", file=sys.stderr, flush=True)
+        print(f"spacing {spacing} done", file=sys.stderr, flush=True)
     return entries
+
+
+def profile_likelihood(count: int = REPLICATIONS, unknown: str = WEAKEST) -> dict:
+    """The study above with the profile-likelihood interval of `unknown` beside its
+    Laplace interval on every fit: per kind, the coverage, the misses below and above
+    the truth, the median length and the open ends."""
+    sc = scenario()
+    low, high = binomial_range(count)
+    kinds = {"laplace": ([], []), "profile_likelihood": ([], [])}
+    converged = 0
+    for seed in range(count):
+        data, _ = js.draw_data(sc, jax.random.key(seed), STEP)
+        fit = js.identify(sc, data, NAMES, start=START, profile_likelihood=(unknown,))
+        j = fit.names.index(unknown)
+        converged += bool(fit.converged)
+        kinds["laplace"][0].append(float(fit.lower[j]))
+        kinds["laplace"][1].append(float(fit.upper[j]))
+        kinds["profile_likelihood"][0].append(float(fit.profile_likelihood_lower[j]))
+        kinds["profile_likelihood"][1].append(float(fit.profile_likelihood_upper[j]))
+    truth = float(truths()[list(fit.names).index(unknown)])
+    rows = {}
+    for kind, (lower, upper) in kinds.items():
+        lower, upper = np.array(lower), np.array(upper)
+        inside = (lower <= truth) & (truth <= upper)
+        open_ends = ~np.isfinite(lower) | ~np.isfinite(upper)
+        rows[kind] = {
+            "coverage_95": float(inside.mean()),
+            "coverage_in_binomial_range": bool(low <= inside.sum() <= high),
+            "truth_below_interval": int((truth < lower).sum()),
+            "truth_above_interval": int((truth > upper).sum()),
+            "median_length": float(np.median(upper - lower)),
+            "open_ends": int(open_ends.sum()),
+        }
+    return {
+        "unknown": unknown, "truth": truth, "replications": count, "converged": converged,
+        "binomial_range": [low / count, high / count], "intervals": rows,
+    }  # fmt: skip
+
+
+def render_likelihood(numbers: dict) -> str:
+    """The markdown table of the JSON's `profile_likelihood` entry."""
+    entry = numbers["profile_likelihood"]
+    low, high = entry["binomial_range"]
+    lines = [
+        f"`{entry['unknown']}` (truth {entry['truth']:g}), {entry['replications']} replications "
+        f"({entry['converged']} converged), the two intervals on the same fits; a calibrated "
+        f"95 % interval covers {100 * low:.1f} %–{100 * high:.1f} % of the time with 95 % "
+        "probability (marked ✓).",
+        "",
+        "| interval | 95 % coverage | truth below it | truth above it | median length "
+        "| open ends |",
+        "|---|---|---|---|---|---|",
+    ]
+    for kind, label in (("laplace", "Laplace"), ("profile_likelihood", "profile likelihood")):
+        row = entry["intervals"][kind]
+        mark = " ✓" if row["coverage_in_binomial_range"] else ""
+        lines.append(
+            f"| {label} | {100 * row['coverage_95']:.1f} %{mark} | {row['truth_below_interval']} "
+            f"| {row['truth_above_interval']} | {row['median_length']:.3g} | {row['open_ends']} |"
+        )
+    return "\n".join(lines)
 
 
 def render_sequence(numbers: dict) -> str:
@@ -216,6 +293,8 @@ def write_table(numbers: dict) -> None:
     text = _replace(PAGE.read_text(), BEGIN, END, render(numbers))
     if "sequence" in numbers and SEQUENCE_BEGIN in text:
         text = _replace(text, SEQUENCE_BEGIN, SEQUENCE_END, render_sequence(numbers))
+    if "profile_likelihood" in numbers and LIKELIHOOD_BEGIN in text:
+        text = _replace(text, LIKELIHOOD_BEGIN, LIKELIHOOD_END, render_likelihood(numbers))
     PAGE.write_text(text)
 
 
@@ -231,6 +310,13 @@ def main() -> dict:
         OUT.write_text(json.dumps(numbers, indent=2) + "\n")
         write_table(numbers)
         return numbers
+    if "--profile-likelihood" in sys.argv:  # the weakest knot's two intervals, into the JSON
+        numbers = json.loads(OUT.read_text())
+        numbers["profile_likelihood_setting"] = __doc__.split("\n\n")[3].replace("\n", " ")
+        numbers["profile_likelihood"] = profile_likelihood()
+        OUT.write_text(json.dumps(numbers, indent=2) + "\n")
+        write_table(numbers)
+        return numbers
     count = int(sys.argv[sys.argv.index("--replications") + 1]) if "--replications" in sys.argv \
         else REPLICATIONS  # fmt: skip
     runs = replicate(count)
@@ -242,7 +328,12 @@ def main() -> dict:
         "parameters": table(runs),
         "versions": {"jax": jax.__version__, "jaxsense": js.__version__},
     }
-    for key in ("sequence_setting", "sequence"):  # the --sequence study stays
+    for key in (
+        "sequence_setting",
+        "sequence",
+        "profile_likelihood_setting",
+        "profile_likelihood",
+    ):  # the --sequence and --profile-likelihood studies stay
         if key in previous:
             out[key] = previous[key]
     OUT.write_text(json.dumps(out, indent=2) + "\n")
