@@ -44,6 +44,7 @@ of position cannot be learnt (it has no values to learn): give its profile inste
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import equinox as eqx
@@ -79,6 +80,10 @@ _LBFGS_GRADIENT = 1e-3  # L-BFGS hands over to Newton's steps below this gradien
 _ARMIJO = 1e-4  # sufficient decrease
 _BACKTRACKS = 30  # halvings before a line search gives up
 IDENTIFIABLE_BELOW = 1.0  # relative standard error under which a parameter is learnt
+_CHI2_95 = _Z95**2  # chi-square(1)'s 95 % quantile: the profile likelihood's threshold
+_PROFILE_DOUBLINGS = 6  # doublings of the search beyond the Laplace end before an end is open
+_PROFILE_TOLERANCE = 1e-4  # on the signed root sqrt(deviance) at an end (1.96 there)
+_PROFILE_ROOT_STEPS = 30  # regula falsi steps at most per end
 
 
 class _Objective(eqx.Module):
@@ -170,7 +175,13 @@ class Identification(eqx.Module):
         newton_decrement: `g^T H^-1 g` at the end (`inf` if `H` is not positive definite).
         converged: `H` positive definite and the decrement below the tolerance.
         iterations: L-BFGS iterations plus Newton steps taken.
-        evaluations: calls of the value-and-gradient program (the Hessian's included).
+        evaluations: calls of the value-and-gradient program (the Hessian's and the
+            profile likelihood's included).
+        profile_likelihood_lower, profile_likelihood_upper: the 95 % profile-likelihood
+            intervals of the unknowns `identify(..., profile_likelihood=...)` asked for
+            (`nan` for the others; an end the likelihood never falls to is open: `-inf`
+            or `inf`, `0` for the lower end of a positive parameter; `None` when none was
+            asked for).
 
     Examples:
         >>> import jax
@@ -203,6 +214,8 @@ class Identification(eqx.Module):
     evaluations: int = eqx.field(static=True)
     names: tuple = eqx.field(static=True, default=())
     knots: tuple = eqx.field(static=True, default=())
+    profile_likelihood_lower: Float[Array, " p"] | None = None
+    profile_likelihood_upper: Float[Array, " p"] | None = None
 
     def parameter(self, j: int) -> str:
         """The parameter the `j`-th unknown belongs to (`advection` for `advection[2]`)."""
@@ -244,8 +257,9 @@ class Identification(eqx.Module):
     def to_json(self) -> dict:
         """JSON-ready: per unknown (a scalar parameter, or one knot of a profile) its
         estimate, standard error, interval, start, identifiability, `parameter` and `knot`
-        (the knot's position, `null` for a scalar; `null` for any non-finite value), then
-        the fit's summary."""
+        (the knot's position, `null` for a scalar; `null` for any non-finite value), for
+        the unknowns profiled `profile_likelihood_lower` and `_upper` (`null` for an open
+        end), then the fit's summary."""
 
         def number(x):
             x = float(x)
@@ -266,6 +280,15 @@ class Identification(eqx.Module):
             }
             for j, name in enumerate(self.names)
         }
+        if self.profile_likelihood_lower is not None:  # only the unknowns profiled
+            for j, name in enumerate(self.names):
+                if not np.isnan(float(self.profile_likelihood_lower[j])):
+                    parameters[name]["profile_likelihood_lower"] = number(
+                        self.profile_likelihood_lower[j]
+                    )
+                    parameters[name]["profile_likelihood_upper"] = number(
+                        self.profile_likelihood_upper[j]
+                    )
         return {
             "parameters": parameters,
             "log_likelihood": number(self.log_likelihood),
@@ -431,6 +454,140 @@ def _hessian(cost, u):
     return 0.5 * (h + h.T), 2 * p
 
 
+def _minimise_others(cost, u, j, hessian_at_fit):
+    """`min over u_others of cost(u)` with `u[j]` held: Newton steps on the others'
+    Hessian (central differences of the gradient), each backtracked until the value does
+    not rise, from `u`. Returns `(u, value, evaluations)`; `value` is `inf` where the
+    likelihood is non-finite at the start (an end beyond which the model overflows)."""
+    others = np.array([k for k in range(u.shape[0]) if k != j])
+    value, grad = _value_and_grad(cost, u)
+    evaluations = 1
+    if not np.isfinite(float(value)):
+        return u, math.inf, evaluations
+    for _ in range(_NEWTON_STEPS):
+        if not others.size:
+            break
+        columns = []
+        for k in others:
+            e = jnp.zeros(u.shape[0], u.dtype).at[k].set(_HESSIAN_STEP)
+            plus, minus = _value_and_grad(cost, u + e)[1], _value_and_grad(cost, u - e)[1]
+            columns.append(np.asarray(plus - minus)[others] / (2 * _HESSIAN_STEP))
+        evaluations += 2 * others.size
+        block = np.stack(columns, axis=1)
+        block = 0.5 * (block + block.T)
+        if not np.linalg.eigvalsh(block)[0] > 0:  # not convex here: the fit's block instead
+            block = hessian_at_fit[np.ix_(others, others)]
+        g = np.asarray(grad)[others]
+        newton = np.linalg.solve(block, g)
+        if float(g @ newton) <= 1e-10:  # the decrement: 2 x the value still to gain
+            break
+        step = 1.0
+        for _ in range(_BACKTRACKS):
+            trial = u.at[others].add(-step * jnp.asarray(newton, u.dtype))
+            new_value, new_grad = _value_and_grad(cost, trial)
+            evaluations += 1
+            if np.isfinite(float(new_value)) and float(new_value) <= float(value):
+                break
+            step /= 2
+        else:
+            break
+        u, value, grad = trial, new_value, new_grad
+    return u, float(value), evaluations
+
+
+def _profile_end(cost, u_fit, value_fit, hessian, j, side, width):
+    """One end of the 95 % profile-likelihood interval of `u[j]`: the value on `side`
+    (+1 or -1) of the fit where the deviance `2 (min over the others of cost - cost at
+    the fit)` reaches chi-square(1)'s 95 % quantile. Its signed root `z = sqrt(deviance)`
+    is found by regula falsi (Illinois) on `z - 1.96` (near linear where the likelihood
+    is near quadratic), the first trial at the Laplace end `width` away and doubling
+    beyond it until bracketed; an end not reached after `_PROFILE_DOUBLINGS` doublings
+    is open (`side * inf`). Each trial re-optimises the others from the last trial's,
+    moved along the fit's conditional direction `-H_oo^-1 H_oj`. Returns `(end, calls)`."""
+    p = u_fit.shape[0]
+    others = [k for k in range(p) if k != j]
+    direction = np.zeros(p)
+    direction[j] = 1.0
+    if others:
+        h_oo = hessian[np.ix_(others, others)]
+        if np.linalg.eigvalsh(h_oo)[0] > 0:
+            direction[others] = -np.linalg.solve(h_oo, hessian[others, j])
+    evaluations = 0
+    last = (0.0, u_fit)  # the offset and the optimum of the others there
+
+    def root(offset):
+        nonlocal evaluations, last
+        start = last[1] + jnp.asarray((offset - last[0]) * direction, u_fit.dtype)
+        start = start.at[j].set(u_fit[j] + offset)
+        u, value, calls = _minimise_others(cost, start, j, hessian)
+        evaluations += calls
+        if not math.isfinite(value):
+            return math.inf
+        last = (offset, u)
+        return math.sqrt(max(2 * (value - value_fit), 0.0)) - _Z95
+
+    a, fa = 0.0, -_Z95
+    b = side * width
+    fb = root(b)
+    for _ in range(_PROFILE_DOUBLINGS):
+        if fb >= 0:
+            break
+        a, fa, b = b, fb, 2 * b
+        fb = root(b)
+    else:
+        if fb < 0:
+            return side * math.inf, evaluations
+    if math.isinf(fb):  # the model overflows beyond: halve towards the fit until finite
+        for _ in range(_BACKTRACKS):
+            middle = 0.5 * (a + b)
+            fm = root(middle)
+            if math.isfinite(fm):
+                if fm >= 0:
+                    b, fb = middle, fm
+                    break
+                a, fa = middle, fm
+            else:
+                b = middle
+        else:  # finite only ever below the threshold: the end is where it overflows
+            return float(u_fit[j] + b), evaluations
+    for _ in range(_PROFILE_ROOT_STEPS):
+        c = b - fb * (b - a) / (fb - fa)
+        fc = root(c)
+        if not math.isfinite(fc):
+            c, fc = 0.5 * (a + b), root(0.5 * (a + b))
+        if abs(fc) <= _PROFILE_TOLERANCE:
+            return float(u_fit[j] + c), evaluations
+        if fc * fb < 0:
+            a, fa = b, fb
+        else:  # Illinois: the end kept has its value halved
+            fa /= 2
+        b, fb = c, fc
+    return float(u_fit[j] + b), evaluations
+
+
+def _profile_likelihood_rows(labels, names, chosen) -> list[int]:
+    """The unknowns (indices into `labels`) that `identify`'s `profile_likelihood` names:
+    `True` for all, an unknown's label, or a parameter's name for all its knots."""
+    if chosen is True:
+        return list(range(len(labels)))
+    if chosen is False or chosen is None:
+        return []
+    try:
+        chosen = (chosen,) if isinstance(chosen, str) else tuple(chosen)
+    except TypeError:  # not a name, nor names: the item is the whole value
+        chosen = (chosen,)
+    rows = []
+    for item in chosen:
+        found = [j for j, label in enumerate(labels) if item in (label, label.split("[")[0])]
+        if not isinstance(item, str) or not found:
+            raise ValueError(
+                f"profile_likelihood={item!r} is invalid: name an unknown of the fit "
+                f"({', '.join(labels)}), a parameter of {names}, or True for all"
+            )
+        rows += [j for j in found if j not in rows]
+    return sorted(rows)
+
+
 def identify(
     scenario: Scenario,
     data: SensorData,
@@ -440,6 +597,7 @@ def identify(
     scales: dict | None = None,
     max_iterations: int = IDENTIFY["max_iterations"],
     tolerance: float = IDENTIFY["tolerance"],
+    profile_likelihood: tuple[str, ...] | str | bool = (),
 ) -> Identification:
     """The maximum-likelihood estimates of `parameters` from recorded data, with Laplace
     standard errors, 95 % intervals and an identifiability report.
@@ -473,16 +631,27 @@ def identify(
             `LIBRARY["decay"]` = 3e-3: the paper's values), each `> 0`.
         max_iterations: L-BFGS iterations at most (`>= 1`); Newton steps follow.
         tolerance: the Newton decrement `g^T H^-1 g` below which the fit has converged.
+        profile_likelihood: the unknowns (`Identification.names`, or a parameter's name
+            for all its knots; `True` for all) whose 95 % profile-likelihood intervals to
+            compute: the set of values where `2 (log L_max - max over the others of
+            log L) <= 3.84` (chi-square(1)'s 95 % quantile), the others re-optimised by
+            Newton steps at every trial value (about a hundred likelihood gradients per
+            end). Unlike the Laplace interval it follows a likelihood that is not
+            quadratic (it is invariant under the transform `u`); an end where the
+            likelihood never falls that far within 64 Laplace half-widths is open
+            (`inf`). Default `()`: none.
 
     Returns:
         (Identification): estimates, standard errors, intervals, `identifiable`, the
-            Hessian and its eigenvalues, the log-likelihood, `converged`, iterations.
+            Hessian and its eigenvalues, the log-likelihood, `converged`, iterations, and
+            the profile-likelihood intervals asked for.
 
     Raises:
         ValueError: if a parameter name is unknown or repeated, a chosen coefficient is a
             plain function of position (no values to learn), a starting value is not
             finite (or not `> 0` for a positive parameter) or a profile's start has the
-            wrong number of knots, a scale is not `> 0`, or as `estimate`.
+            wrong number of knots, a scale is not `> 0`, `profile_likelihood` names no
+            unknown of the fit, or as `estimate`.
         RuntimeError: if the log-likelihood becomes non-finite during the descent.
 
     Examples:
@@ -500,6 +669,16 @@ def identify(
         Traceback (most recent call last):
         ...
         ValueError: parameter 'wind' is invalid: choose from diffusion, advection, ...
+
+        The 95 % profile-likelihood interval of `r` beside its Laplace interval (`nan`
+        for the unknowns not asked for):
+
+        >>> import numpy as np
+        >>> fit = js.identify(truth, data, ("advection", "measurement_intensity"),
+        ...                   profile_likelihood="measurement_intensity")
+        >>> low, high = fit.profile_likelihood_lower, fit.profile_likelihood_upper
+        >>> bool(low[1] < fit.estimates[1] < high[1]), bool(np.isnan(low[0]))
+        (True, True)
 
         A profile: the process holds `a2` on three knots, whose values are learnt.
 
@@ -534,6 +713,7 @@ def identify(
     counts = profile_counts(scenario, names)
     values = _start_values(scenario, names, counts, start)
     labels, knots = _unknowns(scenario, names, counts)
+    profiled = _profile_likelihood_rows(labels, names, profile_likelihood)
     dtype = scenario.sensors.positions.dtype
     theta0 = np.concatenate([np.atleast_1d(values[name]) for name in names]).astype(float)
     logs = np.array([PARAMETERS[label.split("[")[0]] == "log" for label in labels])
@@ -570,8 +750,22 @@ def identify(
         iterations += 1
     sizes = np.array([scale.get(label.split("[")[0], 1.0) for label in labels])
     converged = positive and decrement <= tolerance
-    return _result(cost, (labels, knots), logs, sizes, theta0, u, value, value0, hessian,
-                   decrement, positive, converged, iterations, evaluations)  # fmt: skip
+    fit = _result(cost, (labels, knots), logs, sizes, theta0, u, value, value0, hessian,
+                  decrement, positive, converged, iterations, evaluations)  # fmt: skip
+    if not profiled:
+        return fit
+    ends = np.full((2, len(labels)), np.nan)
+    for j in profiled:
+        se_u = float(fit.standard_errors[j]) / (float(fit.estimates[j]) if logs[j] else 1.0)
+        width = _Z95 * se_u if math.isfinite(se_u) and se_u > 0 else 1.0
+        for row, side in ((0, -1), (1, 1)):
+            end, calls = _profile_end(cost, u, float(value), hessian, j, side, width)
+            ends[row, j] = math.exp(end) if logs[j] else end  # exp(-inf) = 0, exp(inf) = inf
+            evaluations += calls
+    return dataclasses.replace(
+        fit, profile_likelihood_lower=jnp.asarray(ends[0]),
+        profile_likelihood_upper=jnp.asarray(ends[1]), evaluations=int(evaluations),
+    )  # fmt: skip
 
 
 def _result(cost, names, logs, sizes, theta0, u, value, value0, hessian, decrement, positive,
