@@ -60,6 +60,7 @@ SEQUENCE = (0.2, 0.1, 0.05, 0.025)  # sensor spacings: nested designs of growing
 SEQUENCE_REPLICATIONS = 200
 LIKELIHOOD_BEGIN = "<!-- identification-profile-likelihood-table -->"
 LIKELIHOOD_END = "<!-- /identification-profile-likelihood-table -->"
+FIGURE = Path(__file__).parent / "figures" / "identification_sequence.png"
 WEAKEST = "advection[2]"  # the outflow knot: the flattest direction of the study above
 
 
@@ -266,8 +267,8 @@ def render_sequence(numbers: dict) -> str:
         "",
         "| sensors | unknown | truth | bias ± its standard error | bias / standard error "
         "| spread of the estimates | median Laplace standard error | spread / Laplace "
-        "| 95 % coverage | flagged identifiable |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| bias / Laplace variance | 95 % coverage | flagged identifiable |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for entry in entries:
         for name, row in entry["parameters"].items():
@@ -277,10 +278,63 @@ def render_sequence(numbers: dict) -> str:
                 f"| {row['bias']:.2g} ± {row['standard_error_of_mean']:.2g} "
                 f"| {row['bias_in_standard_errors']:.1f} | {row['spread']:.3g} "
                 f"| {row['median_laplace_standard_error']:.3g} "
-                f"| {row['spread_over_laplace']:.2f} | {100 * row['coverage_95']:.1f} %{mark} "
+                f"| {row['spread_over_laplace']:.2f} "
+                f"| {row['bias'] / row['median_laplace_standard_error'] ** 2:.2g} "
+                f"| {100 * row['coverage_95']:.1f} %{mark} "
                 f"| {100 * row['identifiable_fraction']:.0f} % |"
             )
     return "\n".join(lines)
+
+
+def sequence_figure(numbers: dict):
+    """The sequence's four numbers per unknown against the sensor count: the bias in its
+    standard errors, the spread over the median Laplace standard error, the coverage (the
+    binomial range shaded) and the median Laplace standard error (the information)."""
+    import matplotlib.pyplot as plt
+
+    entries = numbers["sequence"]
+    sensors = [e["sensors"] for e in entries]
+    fig, axes = plt.subplots(2, 2, figsize=(9, 6.2), sharex=True, layout="constrained")
+    low, high = entries[0]["binomial_range"]
+    axes[0, 0].axhspan(-1, 1, color="0.9")
+    axes[0, 1].axhline(1, color="0.6", lw=0.8)
+    axes[1, 0].axhspan(100 * low, 100 * high, color="0.9")
+    axes[1, 0].axhline(95, color="0.6", lw=0.8)
+    for name in entries[0]["parameters"]:
+        rows = [e["parameters"][name] for e in entries]
+        label = "r" if name == "measurement_intensity" else f"a2 at {rows[0]['knot']:g}"
+        # the bias in standard errors has itself a standard error of about 1
+        axes[0, 0].errorbar(sensors, [r["bias_in_standard_errors"] for r in rows], yerr=1,
+                            marker="o", capsize=3, label=label)  # fmt: skip
+        axes[0, 1].plot(sensors, [r["spread_over_laplace"] for r in rows], marker="o")
+        axes[1, 0].plot(sensors, [100 * r["coverage_95"] for r in rows], marker="o")
+        axes[1, 1].plot(sensors, [r["median_laplace_standard_error"] / rows[0]["truth"]
+                                  if name == "measurement_intensity"
+                                  else r["median_laplace_standard_error"] for r in rows],
+                        marker="o")  # fmt: skip
+    axes[0, 0].set_ylabel("bias / its standard error")
+    axes[0, 1].set_ylabel("spread / median Laplace s.e.")
+    axes[1, 0].set_ylabel("95 % interval coverage (%)")
+    axes[1, 1].set_ylabel("median Laplace s.e. (r: relative)")
+    # information proportional to m would make the standard errors fall like m^-1/2
+    first = entries[0]["parameters"]["advection[2]"]["median_laplace_standard_error"]
+    axes[1, 1].plot(sensors, [first * math.sqrt(sensors[0] / m) for m in sensors], "k--",
+                    lw=0.8, label="∝ m^-1/2")  # fmt: skip
+    axes[1, 1].legend(fontsize=8)
+    for ax in axes[1]:
+        ax.set_xlabel("fixed sensors m")
+    for ax in axes.flat:
+        ax.set_xscale("log")
+        ax.set_xticks(sensors, [str(m) for m in sensors])
+        ax.minorticks_off()
+    axes[1, 1].set_yscale("log")
+    ticks = [0.02, 0.03, 0.05, 0.1, 0.2]
+    axes[1, 1].set_yticks(ticks, [f"{t:g}" for t in ticks])
+    axes[1, 1].minorticks_off()
+    axes[0, 1].legend(*axes[0, 0].get_legend_handles_labels(), fontsize=8)
+    fig.suptitle(f"Profile study over nested designs, {entries[0]['replications']} "
+                 "replications each (shaded: the calibrated range)", fontsize=10)  # fmt: skip
+    return fig
 
 
 def _replace(text: str, begin: str, end: str, body: str) -> str:
@@ -293,6 +347,12 @@ def write_table(numbers: dict) -> None:
     text = _replace(PAGE.read_text(), BEGIN, END, render(numbers))
     if "sequence" in numbers and SEQUENCE_BEGIN in text:
         text = _replace(text, SEQUENCE_BEGIN, SEQUENCE_END, render_sequence(numbers))
+        import matplotlib
+
+        matplotlib.use("Agg")
+        from jaxsense._io import save_figure
+
+        save_figure(FIGURE, sequence_figure(numbers))
     if "profile_likelihood" in numbers and LIKELIHOOD_BEGIN in text:
         text = _replace(text, LIKELIHOOD_BEGIN, LIKELIHOOD_END, render_likelihood(numbers))
     PAGE.write_text(text)
