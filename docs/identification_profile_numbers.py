@@ -270,6 +270,14 @@ def render_sequence(numbers: dict) -> str:
         "| bias / Laplace variance | 95 % coverage | flagged identifiable |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+
+    def ratio(row):  # the constant of bias ~ c / I, for the knots (r's units make it noise)
+        return (
+            ""
+            if row["knot"] is None
+            else f"{row['bias'] / row['median_laplace_standard_error'] ** 2:.2g}"
+        )
+
     for entry in entries:
         for name, row in entry["parameters"].items():
             mark = " ✓" if row["coverage_in_binomial_range"] else ""
@@ -279,7 +287,7 @@ def render_sequence(numbers: dict) -> str:
                 f"| {row['bias_in_standard_errors']:.1f} | {row['spread']:.3g} "
                 f"| {row['median_laplace_standard_error']:.3g} "
                 f"| {row['spread_over_laplace']:.2f} "
-                f"| {row['bias'] / row['median_laplace_standard_error'] ** 2:.2g} "
+                f"| {ratio(row)} "
                 f"| {100 * row['coverage_95']:.1f} %{mark} "
                 f"| {100 * row['identifiable_fraction']:.0f} % |"
             )
