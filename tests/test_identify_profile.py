@@ -115,6 +115,19 @@ def test_the_pages_profile_table_is_the_one_its_script_writes_from_the_json():
     assert list(numbers["parameters"]) == [
         "advection[0]", "advection[1]", "advection[2]", "measurement_intensity"
     ]  # fmt: skip
+    # the sequence of designs and the profile-likelihood intervals, written the same way
+    sequence = f"{script.SEQUENCE_BEGIN}\n{script.render_sequence(numbers)}\n{script.SEQUENCE_END}"
+    assert sequence in page
+    likelihood = script.render_likelihood(numbers)
+    assert f"{script.LIKELIHOOD_BEGIN}\n{likelihood}\n{script.LIKELIHOOD_END}" in page
+    # nested designs (each holds the previous one's sensors), the first one the study's
+    designs = [set(script.positions(h)) for h in script.SEQUENCE]
+    assert all(small < large for small, large in zip(designs, designs[1:], strict=False))
+    assert [e["sensors"] for e in numbers["sequence"]] == [len(d) for d in designs]
+    first = numbers["sequence"][0]["parameters"]  # the m = 4 design: the study, reproduced
+    for name, row in numbers["parameters"].items():
+        assert {key: first[name][key] for key in row} == row, name
+    assert script.binomial_range(200) == (184, 196)  # 92 %-98 %, as the page says
 
 
 # --- slow: gradients under vmap, a small replication study, the command line ----------------
