@@ -27,8 +27,8 @@ profile-likelihood interval beside its Laplace interval, on the same fits. Write
 `identification-profile-likelihood-table` markers.
 
 Run: `python docs/identification_profile_numbers.py` (two minutes on 2 cores);
-`--sequence` (ten minutes); `--profile-likelihood` (ten minutes); `--table-only` rewrites
-the tables from the JSON.
+`--sequence` and `--profile-likelihood` (several times longer each); `--table-only`
+rewrites the tables and the figure from the JSON.
 """
 
 import json

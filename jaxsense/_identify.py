@@ -40,6 +40,15 @@ stays positive, the identity for `a2` and `a3`), and gets its own standard error
 and identifiability flag; the unknowns are named `advection[0]`, ..., `advection[k-1]`
 (`Identification.names`, `knots` their positions). A coefficient given as a plain function
 of position cannot be learnt (it has no values to learn): give its profile instead.
+
+Where the log-likelihood is not near quadratic (a weakly identified unknown) the Laplace
+interval is too short; `profile_likelihood=` asks for the 95 % profile-likelihood interval
+of chosen unknowns instead: the values `v` of `u_j` where the deviance
+`2 (min over the others of cost(u) with u_j = v - cost at the fit)` stays below
+chi-square(1)'s 95 % quantile, 3.84. Each end is a root of the signed root
+`sqrt(deviance) - 1.96` (regula falsi, from the Laplace end, doubling until bracketed),
+the others re-optimised by Newton steps at every trial value. As a set of values of `u_j`
+mapped back it does not depend on the transform.
 """
 
 from __future__ import annotations
@@ -259,7 +268,7 @@ class Identification(eqx.Module):
         estimate, standard error, interval, start, identifiability, `parameter` and `knot`
         (the knot's position, `null` for a scalar; `null` for any non-finite value), for
         the unknowns profiled `profile_likelihood_lower` and `_upper` (`null` for an open
-        end), then the fit's summary."""
+        end, `0` for the open lower end of a positive parameter), then the fit's summary."""
 
         def number(x):
             x = float(x)
