@@ -511,8 +511,10 @@ def _profile_end(cost, u_fit, value_fit, hessian, j, side, width):
     is found by regula falsi (Illinois) on `z - 1.96` (near linear where the likelihood
     is near quadratic), the first trial at the Laplace end `width` away and doubling
     beyond it until bracketed; an end not reached after `_PROFILE_DOUBLINGS` doublings
-    is open (`side * inf`). Each trial re-optimises the others from the last trial's,
-    moved along the fit's conditional direction `-H_oo^-1 H_oj`. Returns `(end, calls)`."""
+    is open (`side * inf`); next to a trial where the model overflows, bisection (an end
+    where it never falls that far before overflowing is where it overflows). Each trial
+    re-optimises the others from the last trial's, moved along the fit's conditional
+    direction `-H_oo^-1 H_oj`. Returns `(end, calls)`."""
     p = u_fit.shape[0]
     others = [k for k in range(p) if k != j]
     direction = np.zeros(p)
@@ -546,29 +548,16 @@ def _profile_end(cost, u_fit, value_fit, hessian, j, side, width):
     else:
         if fb < 0:
             return side * math.inf, evaluations
-    if math.isinf(fb):  # the model overflows beyond: halve towards the fit until finite
-        for _ in range(_BACKTRACKS):
-            middle = 0.5 * (a + b)
-            fm = root(middle)
-            if math.isfinite(fm):
-                if fm >= 0:
-                    b, fb = middle, fm
-                    break
-                a, fa = middle, fm
-            else:
-                b = middle
-        else:  # finite only ever below the threshold: the end is where it overflows
-            return float(u_fit[j] + b), evaluations
     for _ in range(_PROFILE_ROOT_STEPS):
-        c = b - fb * (b - a) / (fb - fa)
+        # bisection next to a trial where the model overflowed (an infinite deviance,
+        # beyond the threshold), regula falsi otherwise
+        c = 0.5 * (a + b) if math.isinf(fa) or math.isinf(fb) else b - fb * (b - a) / (fb - fa)
         fc = root(c)
-        if not math.isfinite(fc):
-            c, fc = 0.5 * (a + b), root(0.5 * (a + b))
         if abs(fc) <= _PROFILE_TOLERANCE:
             return float(u_fit[j] + c), evaluations
         if fc * fb < 0:
             a, fa = b, fb
-        else:  # Illinois: the end kept has its value halved
+        elif math.isfinite(fa):  # Illinois: the end kept has its value halved
             fa /= 2
         b, fb = c, fc
     return float(u_fit[j] + b), evaluations

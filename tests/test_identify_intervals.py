@@ -75,6 +75,15 @@ def test_a_likelihood_that_never_falls_far_enough_gives_open_ends():
     assert _ends(flat, jnp.zeros(2), 0, Z95) == [-math.inf, math.inf]
 
 
+def test_an_end_beyond_which_the_model_overflows_is_where_it_overflows():
+    # the deviance u0^2 would reach 3.84 at 1.96, but the cost is infinite beyond u0 = 1
+    def overflowing(u):
+        return jnp.where(u[0] > 1.0, jnp.inf, 0.5 * u[0] ** 2) + 0.5 * (u[1] - u[0]) ** 2
+
+    lower, upper = _ends(overflowing, jnp.zeros(2), 0, Z95)
+    assert lower == pytest.approx(-Z95, abs=1e-9) and upper == pytest.approx(1.0, abs=1e-8)
+
+
 def test_profile_likelihood_names_must_be_unknowns_of_the_fit():
     sc = js.Scenario(js.Sensors([0.3, 0.6]), mesh=js.Mesh(8), noise=js.Noise(1e-3, 1e-3),
                      observer=js.AveragedOutputs())  # fmt: skip
