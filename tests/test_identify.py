@@ -125,15 +125,21 @@ def run_identify(path, out, capsys, *extra):
 @pytest.mark.parametrize("name", ["line_example.csv", "numpy_example.csv"])
 def test_identify_runs_on_the_committed_example_data(tmp_path, capsys, name):
     out = tmp_path / "out"
+    profiled = name == "numpy_example.csv"  # and r's profile-likelihood interval
     code, captured = run_identify(
         ROOT / "examples" / "data" / name, out, capsys,
         "--parameters", "advection,measurement_intensity", "--elements", "8",
+        *(["--profile-likelihood", "measurement_intensity"] if profiled else []),
     )  # fmt: skip
     assert code == 0, captured.err
+    assert ("95 % profile likelihood [" in captured.out) == profiled, captured.out
     written = json.loads((out / "identify.json").read_text())
     assert list(written["parameters"]) == ["advection", "measurement_intensity"]
     r = written["parameters"]["measurement_intensity"]
     assert r["lower"] < r["estimate"] < r["upper"] and r["standard_error"] > 0
+    if profiled:
+        assert r["profile_likelihood_lower"] < r["estimate"] < r["profile_likelihood_upper"]
+        assert "profile_likelihood_lower" not in written["parameters"]["advection"]
     assert written["log_likelihood"] >= written["start_log_likelihood"]
     assert isinstance(written["converged"], bool)
 
@@ -144,6 +150,12 @@ def test_unknown_parameter_names_and_bad_starts_are_refused_before_any_compute(t
                                   "--parameters", "advection,wind")  # fmt: skip
     assert code == 2 and not out.exists()
     assert "--parameters: parameter 'wind' is invalid: choose from diffusion" in captured.err
+    code, captured = run_identify(ROOT / "examples" / "data" / "numpy_example.csv", out, capsys,
+                                  "--profile-likelihood", "decay")  # fmt: skip
+    assert code == 2 and not out.exists()
+    assert "--profile-likelihood decay is invalid: name a parameter of --parameters" in (
+        captured.err
+    )
     bad = tmp_path / "bad.csv"  # the data's checks are estimate's: a bad file, one line
     bad.write_text((ROOT / "examples" / "data" / "numpy_example.csv").read_text()
                    .replace("0.0500,probe,0.522479", "0.0500,probe,1.522479"))  # fmt: skip

@@ -329,6 +329,12 @@ LINE_COMMANDS = [
             *o.gain("", prior_variance=o.FILTER_PRIOR_VARIANCE)[2:],
             *DATA_MODEL, *PLANE_DATA_MODEL,
             *PROFILE_KNOTS,
+            o.Option("--profile-likelihood", {"default": "", "metavar": "NAMES",
+                                              "help": "comma-separated names of --parameters "
+                                              "(a profile's name: all its knots; or all) "
+                                              "whose 95 %% profile-likelihood intervals to "
+                                              "compute as well (about a hundred likelihood "
+                                              "gradients per end); default: none"}),
         ],
         run=c.identify, files=lambda args: list(c.IDENTIFY_FILES), check=c.check_identify,
     ),

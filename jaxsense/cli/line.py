@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import math
 import sys
 import time
 from argparse import Namespace
@@ -1008,6 +1009,14 @@ def check_identify(args: Namespace) -> None:
             check_identify_names(args.parameter_names)
         except ValueError as error:
             raise ValueError(f"--parameters: {error}") from None
+    chosen = [name.strip() for name in args.profile_likelihood.split(",") if name.strip()]
+    for name in chosen:
+        if name != "all" and name.split("[")[0] not in args.parameter_names:
+            raise ValueError(
+                f"--profile-likelihood {name} is invalid: name a parameter of --parameters "
+                f"({', '.join(args.parameter_names)}), one of a profile's knots NAME[i], or all"
+            )
+    args.profile_likelihood_names = True if "all" in chosen else tuple(chosen)
     if any(name.startswith("prior_") for name in names) and args.prior_variance == 0:
         raise ValueError("--prior-variance=0 is invalid with a prior parameter to learn: "
                          "give its starting value > 0")  # fmt: skip
@@ -1024,7 +1033,8 @@ def identify(args: Namespace, out: Output) -> str:
              "prior_length_scale": args.prior_length_scale}  # fmt: skip
     with ticking(args, "identify"):
         begin = time.perf_counter()
-        fit = run_identify(scenario, data, args.parameter_names, start=start)
+        fit = run_identify(scenario, data, args.parameter_names, start=start,
+                           profile_likelihood=args.profile_likelihood_names)  # fmt: skip
         wall = time.perf_counter() - begin
     out.json("identify.json", {
         "data": str(args.data), "rows": data.num_rows, "sensors": list(data.sensors),
@@ -1039,14 +1049,23 @@ def identify(args: Namespace, out: Output) -> str:
             "initial_estimate": args.initial_estimate,
             **{f"{name}_knots": getattr(args, f"{name}_knots")
                for name in ("diffusion", "advection", "decay")},
+            "profile_likelihood": args.profile_likelihood,
             **({"space": "plane", "grid": [scenario.mesh.nx, scenario.mesh.ny],
                 "modes": list(args.modes), "wind": list(args.wind)}
                if data.space == "plane" else {}),
         },
         "wall_time_s": wall, "versions": _versions(),
     })  # fmt: skip
+    def interval(j):  # the profile-likelihood interval, where it was computed
+        low = fit.profile_likelihood_lower
+        if low is None or math.isnan(float(low[j])):  # NaN: not profiled
+            return ""
+        return (f" (95 % profile likelihood [{float(low[j]):.4g}, "
+                f"{float(fit.profile_likelihood_upper[j]):.4g}])")  # fmt: skip
+
     summary = ", ".join(
         f"{name} {float(fit.estimates[j]):.4g} +- {float(fit.standard_errors[j]):.2g}"
+        + interval(j)
         + ("" if bool(fit.identifiable[j]) else " (not identifiable from these data)")
         for j, name in enumerate(fit.names)
     )
