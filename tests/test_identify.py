@@ -20,7 +20,7 @@ from scipy import stats
 
 import jaxsense as js
 from jaxsense._estimate import likelihood_inputs
-from jaxsense._identify import PARAMETERS, _Objective, _value_and_grad
+from jaxsense._identify import PARAMETERS, WIND_PARAMETERS, _Objective, _value_and_grad
 from jaxsense.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,7 +59,7 @@ def replications():
 def test_the_objectives_gradient_in_every_unconstrained_parameter_is_central_differences():
     # All seven parameters in one program: every path into the scenario (the process, the
     # noise, the rebuilt prior) and every transform is differentiated.
-    names = tuple(PARAMETERS)
+    names = tuple(name for name in PARAMETERS if name not in WIND_PARAMETERS)  # the line's
     sc = scenario()
     data, _ = js.draw_data(sc, jax.random.key(1000), STEP)
     cost = _Objective(sc, likelihood_inputs(sc, data), jnp.array([0.01, 0.1]), names)
