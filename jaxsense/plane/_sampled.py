@@ -41,7 +41,8 @@ class BlockModel(eqx.Module):
     """The sampled model on a block of modes (`r = Kx Ky` of them, row-major `(i, j)`):
     what the sampled-data filter reads. `mass` and `mass_inverse` are `M` and `M⁻¹` on the
     block (diagonal, held dense: `r` is small); `x0`, `p0` the estimate's start and its
-    error covariance.
+    error covariance; `generator` the block's `F_r`, whose exponential `phi` is, and
+    `process` the scenario's, whose known source enters by `source_inputs`.
 
     Examples:
         >>> import jax.numpy as jnp
