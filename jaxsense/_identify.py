@@ -463,6 +463,20 @@ def _lbfgs(cost, u, max_iterations):
     return u, value, grad, first, iterations, evaluations
 
 
+def _backtrack(cost, u, value, move):
+    """The step `u - t move` with the largest `t = 1, 1/2, 1/4, ...` (at most `_BACKTRACKS`
+    halvings) at which the value is finite and does not rise: `(trial, value, grad,
+    calls)`, with `trial = None` where no such step was found."""
+    step = 1.0
+    for calls in range(1, _BACKTRACKS + 1):
+        trial = u - step * move
+        new_value, new_grad = _value_and_grad(cost, trial)
+        if np.isfinite(float(new_value)) and float(new_value) <= float(value):
+            return trial, new_value, new_grad, calls
+        step /= 2
+    return None, None, None, _BACKTRACKS
+
+
 def _hessian(cost, u):
     """Central differences of the exact gradient, symmetrised; `2 p` gradient calls."""
     p = u.shape[0]
@@ -502,15 +516,10 @@ def _minimise_others(cost, u, j, hessian_at_fit):
         newton = np.linalg.solve(block, g)
         if float(g @ newton) <= 1e-10:  # the decrement: 2 x the value still to gain
             break
-        step = 1.0
-        for _ in range(_BACKTRACKS):
-            trial = u.at[others].add(-step * jnp.asarray(newton, u.dtype))
-            new_value, new_grad = _value_and_grad(cost, trial)
-            evaluations += 1
-            if np.isfinite(float(new_value)) and float(new_value) <= float(value):
-                break
-            step /= 2
-        else:
+        move = jnp.zeros_like(u).at[others].set(jnp.asarray(newton, u.dtype))
+        trial, new_value, new_grad, calls = _backtrack(cost, u, value, move)
+        evaluations += calls
+        if trial is None:
             break
         u, value, grad = trial, new_value, new_grad
     return u, float(value), evaluations
@@ -763,15 +772,9 @@ def identify(
         decrement = float(np.asarray(grad) @ newton)
         if decrement <= tolerance or newton_step == _NEWTON_STEPS:
             break
-        step = 1.0
-        for _ in range(30):  # backtrack until the likelihood does not fall
-            trial = u - step * jnp.asarray(newton, dtype)
-            new_value, new_grad = _value_and_grad(cost, trial)
-            evaluations += 1
-            if np.isfinite(float(new_value)) and float(new_value) <= float(value):
-                break
-            step /= 2
-        else:
+        trial, new_value, new_grad, calls = _backtrack(cost, u, value, jnp.asarray(newton, dtype))
+        evaluations += calls
+        if trial is None:
             break
         u, value, grad = trial, new_value, new_grad
         iterations += 1
