@@ -500,6 +500,26 @@ def _draw(scenario, shape, step, times, key):
 _draw_jit = eqx.filter_jit(_draw)
 
 
+def check_sampling(scenario: Scenario, sample_step, purpose: str) -> int:
+    """The line's checks of a sampling design, for `purpose` (`draw_data`, the Fisher
+    information): `SmoothedBox` sensors, a policy that reads no measurement and a step in
+    `(0, t_final]`; returns the number of samples."""
+    sensors = scenario.sensors
+    if not isinstance(sensors, Sensors) or not isinstance(sensors.shape, SmoothedBox):
+        raise ValueError(f"scenario.sensors is invalid: {purpose} needs line Sensors with a "
+                         "SmoothedBox shape (the data format's shape)")  # fmt: skip
+    if not isinstance(scenario.policy, FixedGuidance | OpenLoopGuidance):
+        raise ValueError(
+            f"policy={type(scenario.policy).__name__} is invalid for {purpose}: the sensors "
+            "must not read the measurements (FixedGuidance or OpenLoopGuidance; plan a "
+            "receding horizon first with jaxsense.plan_filter)"
+        )
+    t_final = float(scenario.t_final)
+    if not (isinstance(sample_step, int | float) and 0 < sample_step <= t_final):
+        raise ValueError(f"sample_step={sample_step!r} is invalid: need 0 < step <= {t_final:g}")
+    return int(np.floor(t_final / sample_step + 1e-9)) + 1
+
+
 def draw_data(
     scenario: Scenario,
     key: PRNGKeyArray,
@@ -551,20 +571,8 @@ def draw_data(
     """
     if scenario.dimension == 2:
         return _draw_plane(scenario, key, sample_step, metadata)
+    count = check_sampling(scenario, sample_step, "draw_data")
     sensors = scenario.sensors
-    if not isinstance(sensors, Sensors) or not isinstance(sensors.shape, SmoothedBox):
-        raise ValueError("scenario.sensors is invalid: draw_data needs line Sensors with a "
-                         "SmoothedBox shape (the data format's shape)")  # fmt: skip
-    if not isinstance(scenario.policy, FixedGuidance | OpenLoopGuidance):
-        raise ValueError(
-            f"policy={type(scenario.policy).__name__} is invalid for draw_data: the sensors "
-            "must not read the measurements (FixedGuidance or OpenLoopGuidance; plan a "
-            "receding horizon first with jaxsense.plan_filter)"
-        )
-    t_final = float(scenario.t_final)
-    if not (isinstance(sample_step, int | float) and 0 < sample_step <= t_final):
-        raise ValueError(f"sample_step={sample_step!r} is invalid: need 0 < step <= {t_final:g}")
-    count = int(np.floor(t_final / sample_step + 1e-9)) + 1
     times = sample_step * np.arange(count)
     shape = sensors.shape
     m = sensors.positions.shape[0]

@@ -33,12 +33,16 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._checks import is_concrete
-from ._estimate import check_estimate, sampled_model, sensor_paths, source_inputs
+from ._estimate import (
+    check_estimate,
+    check_sampling,
+    sampled_model,
+    sensor_paths,
+    source_inputs,
+)
 from ._fem import interpolate
 from ._filtering import output_matrix
-from ._guidance import FixedGuidance, OpenLoopGuidance
-from ._problem import Scenario, Sensors
-from ._sensors import SmoothedBox
+from ._problem import Scenario
 from .data import SensorData
 
 # The parameters whose information is computed, and where each sits in the scenario.
@@ -131,19 +135,8 @@ def _check(scenario: Scenario, names, sample_step) -> tuple[tuple, int]:
             )
     if len(set(names)) != len(names):
         raise ValueError(f"parameters={names} is invalid: a parameter is named twice")
+    count = check_sampling(scenario, sample_step, "the Fisher information")
     sensors = scenario.sensors
-    if not isinstance(sensors, Sensors) or not isinstance(sensors.shape, SmoothedBox):
-        raise ValueError("scenario.sensors is invalid: the Fisher information needs line "
-                         "Sensors with a SmoothedBox shape (as draw_data)")  # fmt: skip
-    if not isinstance(scenario.policy, FixedGuidance | OpenLoopGuidance):
-        raise ValueError(
-            f"policy={type(scenario.policy).__name__} is invalid for the Fisher information: "
-            "the sensors must not read the measurements (FixedGuidance or OpenLoopGuidance)"
-        )
-    t_final = float(scenario.t_final)
-    if not (isinstance(sample_step, int | float) and 0 < sample_step <= t_final):
-        raise ValueError(f"sample_step={sample_step!r} is invalid: need 0 < step <= {t_final:g}")
-    count = int(np.floor(t_final / sample_step + 1e-9)) + 1
     m = sensors.positions.shape[0]
     shape = sensors.shape
     if not is_concrete(shape.half_width):  # traced (a design's objective): checked outside
