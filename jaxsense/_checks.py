@@ -6,8 +6,26 @@ those values were validated when the module was first built.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
+import equinox as eqx
 import jax
 import numpy as np
+
+
+class StaticFunction(eqx.Module):
+    """A plain function (of position, or of position and time) as a pytree without leaves:
+    the function is static, as the initial fields always were, so a module holding one
+    flattens to the same leaves as before and passes through `jax.vmap` (an
+    `equinox.Module` is kept as it is instead, with its array leaves)."""
+
+    function: Callable = eqx.field(static=True)
+
+    def __call__(self, *args):
+        return self.function(*args)
+
+    def __repr__(self) -> str:
+        return repr(self.function)
 
 
 def require_float64(what: str) -> None:

@@ -22,7 +22,14 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from . import _integrators as integrators
-from ._checks import check_memory, check_scalar, float_leaf, is_concrete, require_float64
+from ._checks import (
+    StaticFunction,
+    check_memory,
+    check_scalar,
+    float_leaf,
+    is_concrete,
+    require_float64,
+)
 from ._defaults import FILTER_NOISE_STEP, LIBRARY, NOISE_STEPS
 from ._defaults import NOISE_METHODS as _NOISE_METHOD_NAMES
 from ._defaults import SOLVERS as _SOLVER_NAMES
@@ -174,20 +181,6 @@ class PiecewiseLinear(eqx.Module):
         return jnp.interp(jnp.asarray(xi), self.knots(), jnp.asarray(self.values))
 
 
-class _Function(eqx.Module):
-    """A plain function of position (or of position and time) as a pytree without leaves:
-    the function is static, as the initial fields always were, so a `Process` holding one
-    flattens to the same leaves as before and passes through `jax.vmap`."""
-
-    function: Callable = eqx.field(static=True)
-
-    def __call__(self, *args):
-        return self.function(*args)
-
-    def __repr__(self) -> str:
-        return repr(self.function)
-
-
 def _is_field(value) -> bool:
     return callable(value) and not isinstance(value, jax.Array | np.ndarray)
 
@@ -195,11 +188,11 @@ def _is_field(value) -> bool:
 def _coefficient(value):
     """Converter of a coefficient: a scalar (a float leaf, as always), or a field of
     position (a module such as `PiecewiseLinear` stays as it is, with its leaves; a plain
-    function becomes a leafless `_Function`)."""
+    function becomes a leafless `StaticFunction`)."""
     if isinstance(value, eqx.Module) and callable(value):
         return value
     if _is_field(value):
-        return _Function(value)
+        return StaticFunction(value)
     return float_leaf(value)
 
 
@@ -208,7 +201,7 @@ def _field(name: str, *, of: str = "xi"):
         if isinstance(value, eqx.Module) and callable(value):
             return value
         if _is_field(value):
-            return _Function(value)
+            return StaticFunction(value)
         if value is None and name == "source":
             return None
         arrays = " or PiecewiseLinear(values) for values at equally spaced points"

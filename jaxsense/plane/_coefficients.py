@@ -27,14 +27,12 @@ those of `a1`, `a3`), bit for bit.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from .._checks import float_leaf, is_concrete
+from .._checks import StaticFunction, float_leaf, is_concrete
 from ._grid import Grid, Kronecker, Stencil, scatter_elements
 
 
@@ -122,19 +120,6 @@ class PiecewiseBilinear(eqx.Module):
             + (1 - fx) * fy * values[i, j + 1]
             + fx * fy * values[i + 1, j + 1]
         )
-
-
-class PlaneFunction(eqx.Module):
-    """A plain function of position (or of position and time) as a leafless pytree: the
-    function is static, as the initial fields always were."""
-
-    function: Callable = eqx.field(static=True)
-
-    def __call__(self, *args):
-        return self.function(*args)
-
-    def __repr__(self) -> str:
-        return repr(self.function)
 
 
 def is_varying(value) -> bool:
@@ -294,7 +279,7 @@ def check_process(process, grid: Grid, honest: bool = False) -> None:
     nodes = (xs[:, None], ys[None, :])
     for name in ("initial", "initial_estimate"):
         value = getattr(process, name)
-        if isinstance(value, PlaneFunction):  # a plain function (modules check themselves)
+        if isinstance(value, StaticFunction):  # a plain function (modules check themselves)
             _sampled(name, lambda value=value: initial_values(value, grid), nodes)
     if process.source is not None:
         zero = jnp.zeros((), points[0].dtype)

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from .._checks import check_scalar, float_leaf, is_concrete
+from .._checks import StaticFunction, check_scalar, float_leaf, is_concrete
 from .._defaults import PLANE
 from .._fem import (
     Mesh,
@@ -387,18 +387,6 @@ class Stencil(eqx.Module):
         return jax.vmap(self)(columns).reshape(nx * ny, nx * ny).T
 
 
-class _Velocity(eqx.Module):
-    """A plain velocity function as a leafless pytree (the function is static)."""
-
-    function: Callable = eqx.field(static=True)
-
-    def __call__(self, xi, eta):
-        return self.function(xi, eta)
-
-    def __repr__(self) -> str:
-        return repr(self.function)
-
-
 class WindField(eqx.Module):
     """Any velocity field `a2(ξ, η) = (vx, vy)`, given as a function of the positions.
 
@@ -445,7 +433,7 @@ class WindField(eqx.Module):
             raise ValueError(
                 f"quadrature_order={quadrature_order!r} is invalid: need an integer in 1..8"
             )
-        self.velocity = velocity if isinstance(velocity, eqx.Module) else _Velocity(velocity)
+        self.velocity = velocity if isinstance(velocity, eqx.Module) else StaticFunction(velocity)
         self.quadrature_order = int(quadrature_order)
 
     def __call__(self, xi, eta):

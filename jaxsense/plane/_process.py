@@ -12,9 +12,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import ArrayLike, Float
 
-from .._checks import check_scalar, float_leaf, is_concrete
+from .._checks import StaticFunction, check_scalar, float_leaf, is_concrete
 from .._defaults import PLANE
-from ._coefficients import PiecewiseBilinear, PlaneFunction
+from ._coefficients import PiecewiseBilinear
 from ._grid import ConstantWind, Swirl, WindField
 
 
@@ -202,7 +202,7 @@ def _coefficient(name: str, value):
     if isinstance(value, eqx.Module) and callable(value):
         return value
     if callable(value) and not isinstance(value, jax.Array | np.ndarray):
-        return PlaneFunction(value)
+        return StaticFunction(value)
     if is_concrete(value) and np.ndim(value) != 0:
         raise ValueError(
             f"{name} is invalid: an array of shape {np.shape(value)} was given; need a scalar, "
@@ -216,7 +216,7 @@ def _field(name: str, value, *, of: str = "(ξ, η, lx, ly)"):
     if isinstance(value, eqx.Module) and callable(value):
         return value
     if callable(value) and not isinstance(value, jax.Array | np.ndarray):
-        return PlaneFunction(value)
+        return StaticFunction(value)
     arrays = "" if name == "source" else " or PiecewiseBilinear(values) (values at knots)"
     shown = f"an array of shape {np.shape(value)}" if np.ndim(value) else repr(value)
     raise TypeError(f"{name}={shown} is invalid: need a function of {of}{arrays}")
